@@ -1,0 +1,64 @@
+"""Communication between rovers: typed messages through channel objects (Fig. 1).
+
+Followers never read the leader's variables: they read the last message a
+channel delivered. The ideal channel delivers every message at once; delay,
+loss and noise are properties of a channel (see :class:`Channel`).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import numpy as np
+
+M = TypeVar("M")
+
+
+@dataclass(frozen=True)
+class LeaderState:
+    """Leader -> followers, continuous (Sec. VI.B). Arrays over leaders (L, ...)."""
+
+    t_s: float  # time stamp (s)
+    r0_m: np.ndarray  # (L, 2) position
+    v0_m_s: np.ndarray  # (L, 2) velocity
+    f0_n_kg: np.ndarray  # (L, 2) control force per unit mass after saturation (Eq. 30)
+    psi0_rad: np.ndarray  # (L,) heading (s0, n0 follow from it, Eqs. 3-4)
+    omega0_rad_s: np.ndarray  # (L,) turn rate
+    omega0_dot_rad_s2: np.ndarray  # (L,) rate of the turn rate
+    q_n_m: np.ndarray  # (F,) each follower's slot Q_N (formation separations)
+    q_s_m: np.ndarray  # (F,) each follower's slot Q_S
+
+
+class Channel(Generic[M]):
+    """A one-way link: ``send(msg, t)``, ``receive(t)`` -> last delivered message.
+
+    Args:
+        delay_s: fixed latency (s); 0 = same step.
+        drop_probability: chance that a message is lost (independent draws).
+        seed: seed of the loss draws (bit-identical runs for the same seed).
+    """
+
+    def __init__(self, delay_s: float = 0.0, drop_probability: float = 0.0, seed: int = 0) -> None:
+        self.delay_s = float(delay_s)
+        self.drop_probability = float(drop_probability)
+        self._rng = np.random.default_rng(seed)
+        self._queue: deque[tuple[float, M]] = deque()
+        self._last: M | None = None
+
+    def send(self, msg: M, t_s: float) -> None:
+        """Offer a message at time ``t_s``."""
+        if self.drop_probability > 0.0 and self._rng.random() < self.drop_probability:
+            return
+        if self.delay_s <= 0.0:
+            self._last = msg
+        else:
+            self._queue.append((t_s + self.delay_s, msg))
+
+    def receive(self, t_s: float) -> M | None:
+        """The newest message delivered by ``t_s`` (None before the first)."""
+        q = self._queue
+        while q and q[0][0] <= t_s + 1e-12:
+            self._last = q.popleft()[1]
+        return self._last

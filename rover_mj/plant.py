@@ -1,0 +1,130 @@
+"""The plant: the one place that reads MjData and applies forces.
+
+It owns the compiled world, the rover groups (adapters behind the rover seam)
+and the terrain map. Per control step:
+
+    obs = plant.observe()           # planar state + terrain truth at time t
+    ...controllers compute desired forces F_d (N, 2), newtons...
+    sat = plant.step(F_d)          # saturate, apply terrain, integrate to t + dt
+
+The loop is ``mj_step2`` (integrate) then ``mj_step1`` (kinematics and
+velocities at the new state), so observations always reflect the current state.
+Controllers, estimators, formations and the mission timeline never see MjData.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from .scenario import Scenario
+from .terrain import TerrainMap
+from .world import World, build_world
+
+
+@dataclass
+class Observation:
+    """Fleet state at time ``t_s`` (arrays are views owned by the plant: copy to keep)."""
+
+    t_s: float
+    xy_m: np.ndarray  # (N, 2) position r_n
+    v_m_s: np.ndarray  # (N, 2) velocity v_n
+    heading_rad: np.ndarray  # (N,) psi_n (kept at rest)
+    speed_m_s: np.ndarray  # (N,) |v_n|
+    mu: np.ndarray  # (N,) true Coulomb coefficient under each rover
+    beta_s_per_m: np.ndarray  # (N,) true viscous coefficient under each rover
+    zone: np.ndarray  # (N,) int zone index (0 = default, see TerrainMap.zone_names)
+
+
+class Plant:
+    """Fleet of rovers in a compiled MuJoCo world on a terrain map."""
+
+    def __init__(self, world: World, terrain: TerrainMap, g_m_s2: float) -> None:
+        self.world, self.terrain = world, terrain
+        self.model, self.data = world.model, world.data
+        self.names = world.rover_names
+        self.n = n = len(self.names)
+        self.g = float(g_m_s2)
+        self.dt = float(self.model.opt.timestep)
+        self.mass_kg = np.zeros(n)
+        self.f_max_n = np.zeros(n)
+        self._groups = []
+        for group, idx in world.groups:
+            sl = slice(int(idx[0]), int(idx[-1]) + 1)
+            if not np.array_equal(idx, np.arange(sl.start, sl.stop)):
+                sl = idx  # non-contiguous fleet indices (mixed fleets): fancy indexing
+            self._groups.append((group, sl))
+            self.mass_kg[sl] = group.mass_kg
+            self.f_max_n[sl] = group.f_max_n
+        self.xy_m = np.zeros((n, 2))
+        self.v_m_s = np.zeros((n, 2))
+        self.heading_rad = np.zeros(n)
+        self.speed_m_s = np.zeros(n)
+        self.mu = np.zeros(n)
+        self.beta_s_per_m = np.zeros(n)
+        self.zone = np.zeros(n, dtype=np.int32)
+        self.f_applied_n = np.zeros((n, 2))
+        self.saturated = np.zeros(n, dtype=bool)
+        self._obs = Observation(0.0, self.xy_m, self.v_m_s, self.heading_rad, self.speed_m_s,
+                                self.mu, self.beta_s_per_m, self.zone)
+        mujoco.mj_step1(self.model, self.data)
+        self._read()
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, terrain: TerrainMap) -> Plant:
+        """Build the world of ``scenario`` and wrap it."""
+        return cls(build_world(scenario, terrain), terrain, scenario.physics.g_m_s2)
+
+    @property
+    def t_s(self) -> float:
+        """Simulation time (s)."""
+        return float(self.data.time)
+
+    def _read(self) -> None:
+        for group, sl in self._groups:
+            if isinstance(sl, slice):
+                group.read_state(self.xy_m[sl], self.v_m_s[sl], self.heading_rad[sl])
+            else:
+                xy, v, h = self.xy_m[sl], self.v_m_s[sl], self.heading_rad[sl]
+                group.read_state(xy, v, h)
+                self.xy_m[sl], self.v_m_s[sl], self.heading_rad[sl] = xy, v, h
+        np.hypot(self.v_m_s[:, 0], self.v_m_s[:, 1], out=self.speed_m_s)
+        self.terrain.lookup_into(self.xy_m, self.mu, self.beta_s_per_m, self.zone)
+        self._obs.t_s = float(self.data.time)
+
+    def observe(self) -> Observation:
+        """The fleet's state and the terrain truth under each rover, now."""
+        return self._obs
+
+    def step(self, f_desired_n: np.ndarray) -> np.ndarray:
+        """Apply desired planar forces (N, 2) in newtons for one time step.
+
+        Returns the (N,) saturation flags; ``self.f_applied_n`` holds the force
+        each rover's actuators actually deliver (|F| <= F_max).
+        """
+        for group, sl in self._groups:
+            if isinstance(sl, slice):
+                self.saturated[sl] = group.actuate(f_desired_n[sl], self.f_applied_n[sl])
+                group.apply_terrain(self.mu[sl], self.beta_s_per_m[sl])
+            else:
+                out = self.f_applied_n[sl]
+                self.saturated[sl] = group.actuate(f_desired_n[sl], out)
+                self.f_applied_n[sl] = out
+                group.apply_terrain(self.mu[sl], self.beta_s_per_m[sl])
+        mujoco.mj_step2(self.model, self.data)
+        for group, _ in self._groups:
+            group.after_step()
+        mujoco.mj_step1(self.model, self.data)
+        self._read()
+        return self.saturated
+
+    def terrain_force_n(self) -> np.ndarray:
+        """(N, 2) terrain force applied in the last step (NaN where a model does not report it)."""
+        out = np.full((self.n, 2), np.nan)
+        for group, sl in self._groups:
+            f = group.terrain_force_n()
+            if f is not None:
+                out[sl] = f
+        return out

@@ -1,0 +1,17 @@
+"""Rover models behind the rover seam (see :mod:`rover_mj.rovers.base`)."""
+
+from __future__ import annotations
+
+from .base import RoverGroup, RoverModel
+from .point_mass import PointMass
+
+#: scenario ``model = "..."`` name -> adapter
+REGISTRY: dict[str, RoverModel] = {m.name: m for m in (PointMass(),)}
+
+
+def rover_model(name: str) -> RoverModel:
+    """The adapter registered under ``name`` (KeyError if none)."""
+    return REGISTRY[name]
+
+
+__all__ = ["REGISTRY", "RoverGroup", "RoverModel", "rover_model"]

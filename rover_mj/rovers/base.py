@@ -1,0 +1,108 @@
+"""The rover seam: what every rover model implements.
+
+A rover model is an MJCF file in ``models/rovers/`` plus an adapter class. The
+world builder and the plant talk to rovers only through this interface, so
+nothing above it assumes slide joints, motors or external-force terrain.
+
+An adapter works on a *group*: all rovers of one model in a world, handled at
+once with index arrays (no per-rover Python loop in the hot path).
+
+Life cycle:
+1. ``validate(rover, file, key)``: check the scenario's rover entry (mass,
+   F_max, model-specific parameters); raise :class:`InputError`.
+2. ``configure(spec, prefix, rover)``: after the world builder attached a copy
+   of the MJCF under ``prefix``, write the rover's parameters into that copy
+   (mass, F_max limits, sizes).
+3. ``bind(model, data, prefixes, rovers, dt, g)`` -> :class:`RoverGroup`, which
+   resolves names to index arrays once; then, every step:
+   ``read_state`` -> ``actuate`` -> ``apply_terrain`` -> ``mj_step`` -> ``after_step``.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..paths import models_dir
+
+
+class RoverGroup(ABC):
+    """All rovers of one model inside one compiled world, as arrays.
+
+    Attributes:
+        n: number of rovers in the group.
+        mass_kg: (n,) masses the formation layer uses (m_n in the paper).
+        f_max_n: (n,) planar force limits F_max (N).
+    """
+
+    n: int
+    mass_kg: np.ndarray
+    f_max_n: np.ndarray
+
+    @abstractmethod
+    def read_state(
+        self, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray
+    ) -> None:
+        """Write the planar state of the group's rovers into the (n, 2), (n, 2), (n,) outputs.
+
+        ``xy_m`` is the point the formation layer controls, ``v_m_s`` its
+        velocity in the world frame and ``heading_rad`` the heading psi (from +X,
+        counter-clockwise); at rest a rover keeps its last heading.
+        """
+
+    @abstractmethod
+    def actuate(self, f_desired_n: np.ndarray, f_out_n: np.ndarray) -> np.ndarray:
+        """Turn desired planar forces (n, 2) into actuator commands.
+
+        Writes the force the rover can actually deliver into ``f_out_n`` and
+        returns an (n,) bool array: True where the actuators are saturated.
+        """
+
+    @abstractmethod
+    def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
+        """Make the terrain (n,) Coulomb mu and viscous beta (s/m) act for the next step."""
+
+    def after_step(self) -> None:  # noqa: B027 - optional hook, empty by default
+        """Hook run right after ``mj_step`` (e.g. exact stops of the stiction law)."""
+
+    def terrain_force_n(self) -> np.ndarray | None:
+        """(n, 2) planar terrain force applied in the last step, if the model knows it."""
+        return None
+
+
+class RoverModel(ABC):
+    """A rover model: its MJCF file and how to configure and bind it."""
+
+    #: name used in scenarios (``model = "point_mass"``)
+    name: ClassVar[str]
+    #: MJCF file name inside ``models/rovers/``
+    mjcf_file: ClassVar[str]
+    #: names the MJCF must define (checked when the world is built)
+    required_names: ClassVar[dict[str, tuple[str, ...]]]
+
+    def mjcf_path(self) -> Path:
+        """Path of this model's MJCF file."""
+        return models_dir() / "rovers" / self.mjcf_file
+
+    @abstractmethod
+    def validate(self, rover: Any, file: str, key: str) -> None:
+        """Raise InputError if the scenario's rover entry is unusable for this model."""
+
+    @abstractmethod
+    def configure(self, spec: Any, prefix: str, rover: Any) -> None:
+        """Write the rover's parameters into its attached copy inside ``spec``."""
+
+    @abstractmethod
+    def bind(
+        self,
+        model: Any,
+        data: Any,
+        prefixes: Sequence[str],
+        rovers: Sequence[Any],
+        g_m_s2: float,
+    ) -> RoverGroup:
+        """Resolve names to index arrays in the compiled world and return the group."""

@@ -1,0 +1,178 @@
+"""The paper's point-mass rover (Sec. II.B) behind the rover seam.
+
+MJCF: ``models/rovers/point_mass.xml``: a body on planar slide joints ``x``, ``y``
+with force motors ``fx``, ``fy`` (gear 1, N). Terrain acts as a per-step
+generalized force on the two slide dofs (``qfrc_applied``):
+
+* viscous  F_v = -beta m g v                                    (Eq. 13)
+* Coulomb  F_c = -mu m g s with exact stiction                  (Eq. 12)
+
+The Coulomb part is an implicit, velocity-level law (see docs/physics.md): the
+velocity at the end of the step is predicted without Coulomb from everything
+else acting in that step (clamped actuator force, viscous force) and the mass
+MuJoCo integrates (body mass plus armature). If Coulomb friction can stop the
+rover within the step, it cancels the predicted velocity exactly (the rover stops
+and, after the step, its velocity is snapped to exactly 0); otherwise it acts
+with magnitude mu m g against the predicted velocity. The force is overwritten,
+never accumulated, every step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ..errors import InputError
+from ..laws.saturation import saturate_norm
+from .base import RoverGroup, RoverModel
+
+#: speed below which a rover keeps its last heading (m/s)
+HEADING_HOLD_SPEED_M_S = 1e-3
+
+
+def _contiguous(idx: np.ndarray, what: str) -> slice:
+    flat = idx.ravel()
+    if not np.array_equal(flat, np.arange(flat[0], flat[0] + flat.size)):
+        raise RuntimeError(f"point_mass group: {what} addresses are not contiguous: {flat}")
+    return slice(int(flat[0]), int(flat[0] + flat.size))
+
+
+class PointMassGroup(RoverGroup):
+    """All point-mass rovers of a world, as views into MjData."""
+
+    def __init__(
+        self, model: Any, data: Any, prefixes: Sequence[str], rovers: Sequence[Any], g_m_s2: float
+    ) -> None:
+        self.n = n = len(prefixes)
+        self.model, self.data = model, data
+        jid = np.array([[model.joint(p + a).id for a in ("x", "y")] for p in prefixes])
+        aid = np.array([[model.actuator(p + a).id for a in ("fx", "fy")] for p in prefixes])
+        bid = np.array([model.body(p + "base").id for p in prefixes])
+        qsl = _contiguous(model.jnt_qposadr[jid], "qpos")
+        dsl = _contiguous(model.jnt_dofadr[jid], "dof")
+        asl = _contiguous(aid, "actuator")
+        # Views: resolved once, no named access and no copies in the hot loop.
+        self._qpos = data.qpos[qsl].reshape(n, 2)
+        self._qvel = data.qvel[dsl].reshape(n, 2)
+        self._ctrl = data.ctrl[asl].reshape(n, 2)
+        self._qfrc = data.qfrc_applied[dsl].reshape(n, 2)
+        self._offset = model.body_pos[bid, :2].copy()
+        self._ctrl_lo = model.actuator_ctrlrange[asl, 0].reshape(n, 2).copy()
+        self._ctrl_hi = model.actuator_ctrlrange[asl, 1].reshape(n, 2).copy()
+        self._frc_lo = model.actuator_forcerange[asl, 0].reshape(n, 2).copy()
+        self._frc_hi = model.actuator_forcerange[asl, 1].reshape(n, 2).copy()
+        self.mass_kg = model.body_mass[bid].copy()
+        self.f_max_n = np.array([float(r.f_max_n) for r in rovers])
+        self.g = float(g_m_s2)
+        self.dt = float(model.opt.timestep)
+        # The mass MuJoCo integrates on each slide dof: body mass + armature.
+        self._m_eff = self.mass_kg[:, None] + model.dof_armature[dsl].reshape(n, 2)
+        _check_diagonal_mass(model, data, dsl, self._m_eff)
+        self._heading = np.array([np.deg2rad(float(r.start_heading_deg)) for r in rovers])
+        self._stop = np.zeros(n, dtype=bool)
+        self._f_terrain = np.zeros((n, 2))
+        self._f_act = np.zeros((n, 2))
+        self._v_pred = np.zeros((n, 2))
+
+    def read_state(self, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
+        np.add(self._offset, self._qpos, out=xy_m)
+        v_m_s[...] = self._qvel
+        speed = np.hypot(v_m_s[:, 0], v_m_s[:, 1])
+        moving = speed > HEADING_HOLD_SPEED_M_S
+        # psi = atan2(v_Y, v_X)   (Eq. 5, argument order as in the notes)
+        np.copyto(self._heading, np.arctan2(v_m_s[:, 1], v_m_s[:, 0]), where=moving)
+        heading_rad[...] = self._heading
+
+    def actuate(self, f_desired_n: np.ndarray, f_out_n: np.ndarray) -> np.ndarray:
+        # F = sat{|F_d|, F_max} u   (Eqs. 9-10, 30, 39)
+        _, saturated = saturate_norm(f_desired_n, self.f_max_n, out=f_out_n)
+        self._ctrl[...] = f_out_n
+        return saturated
+
+    def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
+        m_g = self.mass_kg * self.g
+        # the force the motors will deliver: MuJoCo's ctrlrange, then forcerange (gear 1)
+        np.clip(self._ctrl, self._ctrl_lo, self._ctrl_hi, out=self._f_act)
+        np.clip(self._f_act, self._frc_lo, self._frc_hi, out=self._f_act)
+        v = self._qvel
+        # F_viscous = -beta m g v   (Eq. 13)
+        f_visc = -(beta_s_per_m * m_g)[:, None] * v
+        # predicted end-of-step velocity without Coulomb
+        np.multiply(self.dt / self._m_eff, self._f_act + f_visc, out=self._v_pred)
+        self._v_pred += v
+        speed_pred = np.hypot(self._v_pred[:, 0], self._v_pred[:, 1])
+        coulomb = mu * m_g  # |F_Coulomb| = mu m g   (Eq. 12)
+        # Coulomb can stop the rover within this step: cancel the predicted velocity.
+        np.less_equal(speed_pred * self._m_eff[:, 0], self.dt * coulomb, out=self._stop)
+        safe = np.where(self._stop, 1.0, speed_pred)
+        f_coul = np.where(
+            self._stop[:, None],
+            -self._m_eff / self.dt * self._v_pred,
+            -(coulomb / safe)[:, None] * self._v_pred,  # -mu m g s   (Eq. 12)
+        )
+        np.add(f_visc, f_coul, out=self._f_terrain)
+        self._qfrc[...] = self._f_terrain  # overwrite, never accumulate
+
+    def after_step(self) -> None:
+        # exact stop: snap the stopped rovers' velocity to 0
+        self._qvel[self._stop] = 0.0
+
+    def terrain_force_n(self) -> np.ndarray:
+        return self._f_terrain
+
+
+def _check_diagonal_mass(model: Any, data: Any, dsl: slice, m_eff: np.ndarray) -> None:
+    """The stiction law assumes M is diagonal on the slide dofs and equals m + armature."""
+    mujoco.mj_forward(model, data)
+    full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, full)
+    block = full[dsl, dsl]
+    if not np.allclose(block, np.diag(m_eff.ravel()), rtol=1e-12, atol=1e-12):
+        raise RuntimeError("point_mass: the slide-dof mass matrix is not diag(m + armature)")
+
+
+class PointMass(RoverModel):
+    """Adapter of ``models/rovers/point_mass.xml``."""
+
+    name = "point_mass"
+    mjcf_file = "point_mass.xml"
+    required_names = {
+        "body": ("base",),
+        "joint": ("x", "y"),
+        "actuator": ("fx", "fy"),
+        "geom": ("hull",),
+    }
+
+    def validate(self, rover: Any, file: str, key: str) -> None:
+        for field in ("mass_kg", "f_max_n", "radius_m"):
+            value = float(getattr(rover, field))
+            if not np.isfinite(value) or value <= 0.0:
+                raise InputError(file, f"{key}.{field}", f"must be a finite number > 0, got {value!r}")
+
+    def configure(self, spec: Any, prefix: str, rover: Any) -> None:
+        body = spec.body(prefix + "base")
+        body.mass = float(rover.mass_kg)
+        # a solid sphere's inertia; irrelevant to the slide dofs but kept physical
+        i = 0.4 * float(rover.mass_kg) * float(rover.radius_m) ** 2
+        body.inertia = [i, i, i]
+        body.pos = [body.pos[0], body.pos[1], float(rover.radius_m)]
+        geom = spec.geom(prefix + "hull")
+        geom.size = [float(rover.radius_m), 0.0, 0.0]
+        f_max = float(rover.f_max_n)
+        for a in ("fx", "fy"):
+            act = spec.actuator(prefix + a)
+            act.ctrlrange = [-f_max, f_max]
+            act.forcerange = [-f_max, f_max]
+
+    def bind(
+        self,
+        model: Any,
+        data: Any,
+        prefixes: Sequence[str],
+        rovers: Sequence[Any],
+        g_m_s2: float,
+    ) -> PointMassGroup:
+        return PointMassGroup(model, data, prefixes, rovers, g_m_s2)

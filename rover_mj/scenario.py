@@ -1,0 +1,232 @@
+"""Typed scenarios, loaded from TOML.
+
+A scenario file holds only what differs from the defaults below; a misspelt
+key is an error (see :mod:`rover_mj.config`). Units are in the field names,
+paper symbols in the comments. ``load_scenario`` validates everything (rover
+models, gains, formation feasibility) before anything is simulated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+from .config import from_dict, read_toml
+from .errors import InputError
+
+
+@dataclass(frozen=True)
+class Physics:
+    """World settings."""
+
+    dt_s: float = 0.001  # physics and control time step (s); see docs/physics.md for the choice
+    g_m_s2: float = 3.7  # gravity g (m/s^2); Mars
+
+
+@dataclass(frozen=True)
+class Rover:
+    """One rover. The first rover of a scenario is the leader (n = 0)."""
+
+    name: str  # unique name (the paper mission: leader, follower1, follower2)
+    model: str = "point_mass"  # rover model: a file in models/rovers/ with its adapter
+    mass_kg: float = 30.0  # m_n (kg)
+    f_max_n: float = 45.0  # F_n^max (N): limit on the control force's norm (Eqs. 9-10)
+    radius_m: float = 0.3  # hull radius (m): contact with obstacles, drawing
+    start_xy_m: tuple[float, float] = (0.0, 0.0)  # initial position (m), at rest
+    start_heading_deg: float = 90.0  # initial heading psi (deg from +X, CCW); north = 90
+    saturation_delay_s: float = 0.5  # tau_n (s): saturation held this long is reported
+    # leader only: PI velocity controller (Eq. 29); reading of the paper's gains in docs/
+    k_p_s1: float = 32.0  # k_P (1/s)
+    k_i_s2: float = 64.0  # k_I (1/s^2)
+    # followers only: direct adaptive law (Eq. 38) and estimators (Eqs. 45-48)
+    k_s2: float = 16.0  # k_n (1/s^2), > 0
+    c_s1: float = 16.0  # c_n (1/s), > 0
+    p_s1: float = 1.0  # p_n (1/s), 0 < p_n < c_n (Eq. 49)
+    mu_hat0: float = 0.1  # initial value of the four Coulomb estimates (-)
+    beta_hat0_s_per_m: float = 0.07  # initial value of the four viscous estimates (s/m)
+    estimate: bool = True  # False: estimates stay at their initial values (a PD follower)
+
+
+@dataclass(frozen=True)
+class Formation:
+    """A rigid formation (Eqs. 21-25): each follower's slot (Q_N, Q_S) in the leader's path frame."""
+
+    shape: Literal["line", "column", "wedge", "general"] = "line"
+    spacing_m: float = 2.5  # distance between neighbouring slots (m): line, column, wedge
+    side: Literal["right", "left"] = "right"  # line: followers to the leader's right (Q_N > 0)
+    wedge_half_angle_deg: float = 45.0  # wedge: angle of each arm from the leader's back (deg)
+    q_n_m: tuple[float, ...] = ()  # general: Q_N per follower (m); > 0 right of the leader
+    q_s_m: tuple[float, ...] = ()  # general: Q_S per follower (m); > 0 behind the leader
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One step of the mission timeline (leader commands before shaping)."""
+
+    kind: Literal["straight", "turn", "stop"]
+    duration_s: float = 0.0  # length of the phase (s); "stop" may have 0 (holds to the end)
+    speed_m_s: float | None = None  # v_0d (m/s); None keeps the previous phase's speed
+    turn_rate_rad_s: float | None = None  # turn: omega_0d (rad/s), < 0 clockwise
+    turn_radius_m: float | None = None  # turn: radius (m) instead of a rate ...
+    turn_direction: Literal["left", "right"] = "left"  # ... turning this way
+    formation: Formation | None = None  # step change to this formation at the phase start
+
+
+@dataclass(frozen=True)
+class Shaping:
+    """How mission commands reach the leader's PI (see PAPER-NOTES, 'commands are shaped')."""
+
+    accel_m_s2: float = 0.5  # speed command ramp rate (m/s^2)
+    turn_ramp_s: float = 1.0  # time to ramp the turn rate between two values (s), smooth (C1)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole run: fleet, terrain, timeline."""
+
+    name: str = "scenario"  # used for output folder names
+    terrain_map: str = ""  # terrain map file, relative to the scenario file; "" = uniform
+    uniform_mu: float = 0.1  # mu of the uniform terrain used when terrain_map is ""
+    uniform_beta_s_per_m: float = 0.07  # beta (s/m) of that uniform terrain
+    seed: int = 0  # seed of every random draw of the run
+    duration_s: float = 0.0  # simulated time (s); 0 = the sum of the phases
+    physics: Physics = field(default_factory=Physics)
+    shaping: Shaping = field(default_factory=Shaping)
+    formation: Formation = field(default_factory=Formation)  # the formation at the start
+    rovers: tuple[Rover, ...] = ()
+    phases: tuple[Phase, ...] = ()
+    source: str = field(default="<dict>", compare=False)  # file it came from (set by the loader)
+
+    @property
+    def base_dir(self) -> Path:
+        """Folder relative paths of this scenario are resolved against."""
+        return Path(self.source).parent if self.source not in ("<dict>", "") else Path.cwd()
+
+    def terrain_path(self) -> Path | None:
+        """Resolved path of the terrain map, or None for uniform terrain."""
+        if not self.terrain_map:
+            return None
+        p = Path(self.terrain_map)
+        return p if p.is_absolute() else self.base_dir / p
+
+    def total_duration_s(self) -> float:
+        """Simulated time of the run (s)."""
+        return self.duration_s if self.duration_s > 0 else sum(p.duration_s for p in self.phases)
+
+
+def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
+    """Build and validate a scenario from a mapping (as read from TOML)."""
+    if "source" in data:
+        raise InputError(source, "source", "unknown key (set by the loader)")
+    sc = from_dict(Scenario, data, source)
+    sc = replace(sc, source=source)
+    validate_scenario(sc)
+    return sc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read, type-check and validate a scenario TOML file."""
+    return scenario_from_dict(read_toml(path), str(path))
+
+
+def _positive(file: str, key: str, value: float, strict: bool = True) -> None:
+    if not (value > 0.0 if strict else value >= 0.0):
+        raise InputError(file, key, f"must be {'>' if strict else '>='} 0, got {value!r}")
+
+
+def validate_scenario(sc: Scenario) -> None:
+    """Check everything a run needs; raise InputError naming the key."""
+    from .rovers import REGISTRY  # late import: rovers import mujoco
+
+    f = sc.source
+    _positive(f, "physics.dt_s", sc.physics.dt_s)
+    if sc.physics.dt_s > 0.01:
+        raise InputError(f, "physics.dt_s", f"{sc.physics.dt_s} s is too coarse (at most 0.01 s)")
+    _positive(f, "physics.g_m_s2", sc.physics.g_m_s2)
+    _positive(f, "duration_s", sc.duration_s, strict=False)
+    _positive(f, "uniform_mu", sc.uniform_mu, strict=False)
+    _positive(f, "uniform_beta_s_per_m", sc.uniform_beta_s_per_m, strict=False)
+    _positive(f, "shaping.accel_m_s2", sc.shaping.accel_m_s2)
+    _positive(f, "shaping.turn_ramp_s", sc.shaping.turn_ramp_s, strict=False)
+    if not sc.rovers:
+        raise InputError(f, "rovers", "at least one rover is required")
+    names: set[str] = set()
+    for i, r in enumerate(sc.rovers):
+        key = f"rovers[{i}]"
+        if not r.name or r.name in names:
+            raise InputError(f, f"{key}.name", f"rover names must be unique and non-empty: {r.name!r}")
+        if "/" in r.name:
+            raise InputError(f, f"{key}.name", f"'/' is not allowed in a rover name: {r.name!r}")
+        names.add(r.name)
+        if r.model not in REGISTRY:
+            raise InputError(
+                f, f"{key}.model",
+                f"unknown rover model {r.model!r}; known: {', '.join(sorted(REGISTRY))}",
+            )
+        REGISTRY[r.model].validate(r, f, key)
+        _positive(f, f"{key}.saturation_delay_s", r.saturation_delay_s, strict=False)
+        if i == 0:
+            _positive(f, f"{key}.k_p_s1", r.k_p_s1)
+            _positive(f, f"{key}.k_i_s2", r.k_i_s2, strict=False)
+        else:
+            validate_follower_gains(r, f, key)
+        _positive(f, f"{key}.mu_hat0", r.mu_hat0, strict=False)
+        _positive(f, f"{key}.beta_hat0_s_per_m", r.beta_hat0_s_per_m, strict=False)
+    for i, ph in enumerate(sc.phases):
+        _validate_phase(sc, ph, f, f"phases[{i}]")
+    # formation feasibility needs the formation module (pure numpy)
+    from .formations import check_feasible, slots
+
+    n_f = len(sc.rovers) - 1
+    slots(sc.formation, n_f, f, "formation")
+    check_feasible(sc, f)
+
+
+def validate_follower_gains(r: Rover, file: str, key: str) -> None:
+    """k_n > 0, c_n > 0 and 0 < p_n < c_n (Eq. 49), else an error naming the follower."""
+    who = f"follower {r.name!r}"
+    if not r.k_s2 > 0.0:
+        raise InputError(file, f"{key}.k_s2", f"{who}: k_n must be > 0, got k_s2={r.k_s2}")
+    if not r.c_s1 > 0.0:
+        raise InputError(file, f"{key}.c_s1", f"{who}: c_n must be > 0, got c_s1={r.c_s1}")
+    if not 0.0 < r.p_s1 < r.c_s1:
+        raise InputError(
+            file, f"{key}.p_s1",
+            f"{who}: the gain condition 0 < p_n < c_n (Eq. 49) fails: p_s1={r.p_s1}, c_s1={r.c_s1}",
+        )
+
+
+def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
+    _positive(f, f"{key}.duration_s", ph.duration_s, strict=False)
+    if ph.speed_m_s is not None and ph.speed_m_s < 0:
+        raise InputError(f, f"{key}.speed_m_s", f"must be >= 0, got {ph.speed_m_s}")
+    if ph.kind == "turn":
+        if (ph.turn_rate_rad_s is None) == (ph.turn_radius_m is None):
+            raise InputError(f, key, "a turn needs exactly one of turn_rate_rad_s or turn_radius_m")
+        if ph.turn_radius_m is not None and not ph.turn_radius_m > 0:
+            raise InputError(f, f"{key}.turn_radius_m", f"must be > 0, got {ph.turn_radius_m}")
+    elif ph.turn_rate_rad_s is not None or ph.turn_radius_m is not None:
+        raise InputError(f, key, f"a {ph.kind!r} phase takes no turn rate or radius")
+    if ph.kind == "stop" and ph.speed_m_s not in (None, 0.0):
+        raise InputError(f, f"{key}.speed_m_s", "a stop phase has speed 0")
+    if ph.formation is not None:
+        from .formations import slots
+
+        slots(ph.formation, len(sc.rovers) - 1, f, f"{key}.formation")
+
+
+def turn_rate(ph: Phase, speed_m_s: float) -> float:
+    """omega_0d (rad/s) of a phase, from its rate or radius and the leader speed."""
+    if ph.kind != "turn":
+        return 0.0
+    if ph.turn_rate_rad_s is not None:
+        return ph.turn_rate_rad_s
+    sign = 1.0 if ph.turn_direction == "left" else -1.0
+    return sign * speed_m_s / ph.turn_radius_m  # omega = v / R
+
+
+__all__ = [
+    "Formation", "Phase", "Physics", "Rover", "Scenario", "Shaping", "load_scenario",
+    "scenario_from_dict", "turn_rate", "validate_follower_gains",
+]

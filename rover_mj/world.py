@@ -1,0 +1,183 @@
+"""Compose the MuJoCo world with ``mujoco.MjSpec``.
+
+world.xml (ground, light, camera) + one attached copy of a rover model per rover
+(name prefix ``"<rover name>/"``; each model file is loaded once and attached with
+``copy_during_attach``) + terrain zones drawn as flat visual geoms (no collision)
++ obstacles as collision geoms that block rovers.
+
+Rovers are attached grouped by model, so that each rover model's joints,
+dofs and actuators are contiguous (its adapter then works on views).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from .errors import InputError
+from .paths import models_dir
+from .rovers import REGISTRY, RoverGroup
+from .scenario import Scenario
+from .terrain import TerrainMap, Zone
+
+#: RGBA per zone kind (zones are drawn flat, a few mm above the ground)
+KIND_RGBA = {
+    "easy": (0.78, 0.62, 0.45, 1.0),
+    "difficult": (0.85, 0.55, 0.15, 1.0),
+    "saturating": (0.75, 0.25, 0.15, 1.0),
+    "impassable": (0.25, 0.1, 0.1, 1.0),
+    "obstacle": (0.35, 0.3, 0.28, 1.0),
+}
+ZONE_THICKNESS_M = 0.002  # visual zone slabs
+OBSTACLE_CONTYPE, OBSTACLE_CONAFFINITY = 0, 6  # touched by chassis (bit 2) and wheels (bit 4)
+
+
+@dataclass
+class World:
+    """A compiled world and the rover groups bound to it."""
+
+    spec: Any  # mujoco.MjSpec (compiled)
+    model: Any  # mujoco.MjModel
+    data: Any  # mujoco.MjData
+    rover_names: tuple[str, ...]  # fleet order (index 0 = leader)
+    groups: list[tuple[RoverGroup, np.ndarray]]  # (group, fleet indices of its rovers)
+
+    def to_xml(self) -> str:
+        """The compiled world as MJCF (for archives)."""
+        return self.spec.to_xml()
+
+
+def _check_names(spec: Any, model_name: str, required: dict[str, tuple[str, ...]], path: str) -> None:
+    lookup = {"body": spec.body, "joint": spec.joint, "actuator": spec.actuator,
+              "geom": spec.geom, "site": spec.site}
+    for kind, names in required.items():
+        for name in names:
+            if lookup[kind](name) is None:
+                raise InputError(path, f"{kind} {name!r}",
+                                 f"rover model {model_name!r} needs a {kind} named {name!r}")
+
+
+def triangulate(poly: np.ndarray) -> list[tuple[int, int, int]]:
+    """Ear-clipping triangulation of a simple CCW polygon (K, 2) -> K-2 index triangles."""
+    idx = list(range(len(poly)))
+    tris: list[tuple[int, int, int]] = []
+
+    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    guard = 0
+    while len(idx) > 3 and guard < 10 * len(poly) ** 2:
+        guard += 1
+        for k in range(len(idx)):
+            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % len(idx)]
+            a, b, c = poly[i0], poly[i1], poly[i2]
+            if cross(a, b, c) <= 0:
+                continue  # reflex vertex
+            inside = False
+            for j in idx:
+                if j in (i0, i1, i2):
+                    continue
+                p = poly[j]
+                if cross(a, b, p) >= 0 and cross(b, c, p) >= 0 and cross(c, a, p) >= 0:
+                    inside = True
+                    break
+            if not inside:
+                tris.append((i0, i1, i2))
+                idx.pop(k)
+                break
+    if len(idx) == 3:
+        tris.append((idx[0], idx[1], idx[2]))
+    return tris
+
+
+def _prism_mesh(spec: Any, name: str, poly: np.ndarray, height: float) -> None:
+    """A vertical prism over polygon ``poly`` (K, 2, CCW) from z=0 to z=height."""
+    k = len(poly)
+    verts = np.concatenate([np.c_[poly, np.zeros(k)], np.c_[poly, np.full(k, height)]])
+    faces = []
+    for a, b, c in triangulate(poly):
+        faces += [(a + k, b + k, c + k), (a, c, b)]  # top up, bottom down
+    for i in range(k):
+        j = (i + 1) % k
+        faces += [(i, j, j + k), (i, j + k, i + k)]
+    spec.add_mesh(name=name, uservert=verts.ravel().tolist(),
+                  userface=np.asarray(faces).ravel().tolist(),
+                  inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+
+
+def _add_zone_geom(spec: Any, zone: Zone, i: int, collide: bool) -> None:
+    body = spec.worldbody
+    rgba = list(KIND_RGBA.get(zone.kind, (0.5, 0.5, 0.5, 1.0)))
+    if collide:
+        h, z0, contype, conaff = zone.height_m, 0.0, OBSTACLE_CONTYPE, OBSTACLE_CONAFFINITY
+    else:
+        rgba[3] = 0.9
+        h, z0, contype, conaff = ZONE_THICKNESS_M, 0.0005 * i, 0, 0
+    name = f"zone/{zone.name}"
+    common = dict(name=name, rgba=rgba, contype=contype, conaffinity=conaff, group=1 if not collide else 0)
+    if zone.shape == "circle":
+        cx, cy = zone.center_m
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[zone.radius_m, h / 2, 0],
+                      pos=[cx, cy, z0 + h / 2], condim=1, **common)
+    else:
+        mesh = f"zonemesh/{zone.name}"
+        _prism_mesh(spec, mesh, np.asarray(zone.vertices_m), h)
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh, pos=[0, 0, z0], condim=1, **common)
+
+
+def build_world(scenario: Scenario, terrain: TerrainMap) -> World:
+    """Compose, compile and bind the world of ``scenario`` on ``terrain``."""
+    world = mujoco.MjSpec.from_file(str(models_dir() / "world.xml"))
+    world.option.timestep = scenario.physics.dt_s
+    world.option.gravity = [0.0, 0.0, -scenario.physics.g_m_s2]
+    xmin, ymin, xmax, ymax = terrain.bounds_m()
+    for r in scenario.rovers:
+        xmin, ymin = min(xmin, r.start_xy_m[0]), min(ymin, r.start_xy_m[1])
+        xmax, ymax = max(xmax, r.start_xy_m[0]), max(ymax, r.start_xy_m[1])
+    cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+    half = max(xmax - xmin, ymax - ymin) / 2 + 10.0
+    ground = world.geom("ground")
+    ground.size = [half, half, 0.1]
+    ground.pos = [cx, cy, 0.0]
+    cam = world.camera("overview")
+    cam.pos = [cx, cy, 2.2 * half]
+
+    for i, zone in enumerate(terrain.zones):
+        _add_zone_geom(world, zone, i + 1, collide=zone.kind == "obstacle")
+
+    # one spec per rover model file; rovers attached grouped by model
+    by_model: dict[str, list[int]] = {}
+    for i, r in enumerate(scenario.rovers):
+        by_model.setdefault(r.model, []).append(i)
+    for model_name, members in by_model.items():
+        adapter = REGISTRY[model_name]
+        path = adapter.mjcf_path()
+        try:
+            child = mujoco.MjSpec.from_file(str(path))
+        except Exception as exc:  # noqa: BLE001 - MuJoCo raises ValueError with its message
+            raise InputError(str(path), "", f"rover model does not load: {exc}") from None
+        _check_names(child, model_name, adapter.required_names, str(path))
+        world.copy_during_attach = True  # attach deep copies: one child spec, N rovers
+        root = [b for b in child.worldbody.bodies][0]
+        for i in members:
+            r = scenario.rovers[i]
+            frame = world.worldbody.add_frame(pos=[r.start_xy_m[0], r.start_xy_m[1], 0.0])
+            frame.attach_body(child.body(root.name), f"{r.name}/", "")
+            adapter.configure(world, f"{r.name}/", r)
+    try:
+        model = world.compile()
+    except Exception as exc:  # noqa: BLE001
+        raise InputError(scenario.source, "", f"the world does not compile: {exc}") from None
+    data = mujoco.MjData(model)
+    groups = []
+    for model_name, members in by_model.items():
+        rovers = [scenario.rovers[i] for i in members]
+        group = REGISTRY[model_name].bind(
+            model, data, [f"{r.name}/" for r in rovers], rovers, scenario.physics.g_m_s2
+        )
+        groups.append((group, np.asarray(members)))
+    mujoco.mj_resetData(model, data)
+    return World(world, model, data, tuple(r.name for r in scenario.rovers), groups)
