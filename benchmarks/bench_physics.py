@@ -1,0 +1,70 @@
+"""Benchmark: the physics layer (terrain lookup + terrain forces + saturation) against bare mj_step.
+
+For 3, 30 and 300 point-mass rovers on a terrain map with several zones, times in
+one run (same process, same world):
+  bare  = mujoco.mj_step on the compiled world
+  plant = Plant.step (saturation, terrain lookup, implicit Coulomb + viscous forces,
+          mj_step2 + mj_step1)
+and prints plant / bare. Target (issue 2): ratio <= 2 at 300 rovers.
+
+    python benchmarks/bench_physics.py [--steps 3000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import mujoco
+import numpy as np
+
+from rover_mj.plant import Plant
+from rover_mj.scenario import scenario_from_dict
+from rover_mj.terrain import terrain_from_dict
+
+
+def bench_terrain():
+    zones = []
+    for i in range(4):
+        zones.append({"name": f"rect{i}", "kind": "difficult", "mu": 0.2, "beta_s_per_m": 0.14,
+                      "shape": "rectangle", "center_m": [10.0 * i, 5.0], "size_m": [6.0, 4.0],
+                      "angle_deg": 15.0 * i})
+    for i in range(3):
+        zones.append({"name": f"circ{i}", "kind": "saturating", "mu": 0.3, "beta_s_per_m": 0.28,
+                      "shape": "circle", "center_m": [12.0 * i, 30.0], "radius_m": 3.0})
+    zones.append({"name": "poly", "kind": "difficult", "mu": 0.2, "beta_s_per_m": 0.14,
+                  "shape": "polygon",
+                  "vertices_m": [[0, 40], [20, 42], [30, 55], [10, 50], [0, 40]]})
+    return terrain_from_dict({"default": {"name": "easy", "kind": "easy", "mu": 0.1,
+                                          "beta_s_per_m": 0.07}, "zones": zones})
+
+
+def timed(fn, steps: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        fn()
+    return (time.perf_counter() - t0) / steps
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=3000)
+    args = ap.parse_args()
+    tm = bench_terrain()
+    print(f"{'rovers':>7} {'bare mj_step (us)':>18} {'plant step (us)':>16} {'ratio':>6}")
+    for n in (3, 30, 300):
+        rovers = [{"name": f"r{i}", "start_xy_m": [2.0 * (i % 20), 2.0 * (i // 20)]}
+                  for i in range(n)]
+        sc = scenario_from_dict({"rovers": rovers, "formation": {"shape": "column", "spacing_m": 1.0}})
+        plant = Plant.from_scenario(sc, tm)
+        m, d = plant.model, plant.data
+        rng = np.random.default_rng(0)
+        force = rng.uniform(-60, 60, size=(n, 2))
+        timed(lambda: plant.step(force), 200)  # warm-up
+        bare = timed(lambda: mujoco.mj_step(m, d), args.steps)
+        full = timed(lambda: plant.step(force), args.steps)
+        print(f"{n:>7} {bare * 1e6:>18.1f} {full * 1e6:>16.1f} {full / bare:>6.2f}")
+
+
+if __name__ == "__main__":
+    main()

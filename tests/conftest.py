@@ -1,0 +1,41 @@
+"""Shared helpers for the tests: small scenarios and terrain maps built in code."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rover_mj.plant import Plant
+from rover_mj.scenario import scenario_from_dict
+from rover_mj.terrain import terrain_from_dict, uniform_terrain
+
+G = 3.7  # Mars gravity used throughout (m/s^2)
+
+
+def one_rover(mass_kg: float = 30.0, f_max_n: float = 45.0, xy=(0.0, 0.0), **extra) -> dict:
+    """A single-rover scenario dict."""
+    return {"rovers": [{"name": "r0", "mass_kg": mass_kg, "f_max_n": f_max_n,
+                        "start_xy_m": list(xy), **extra}]}
+
+
+def make_plant(scenario: dict, terrain=None, mu: float = 0.1, beta: float = 0.07) -> Plant:
+    """A plant for a scenario dict on a terrain map (uniform mu, beta by default)."""
+    sc = scenario_from_dict(scenario)
+    tm = terrain if terrain is not None else uniform_terrain(mu, beta)
+    return Plant.from_scenario(sc, tm)
+
+
+def patch_map(x_border: float, mu_in: float, beta_in: float, mu_out: float = 0.1,
+              beta_out: float = 0.07) -> object:
+    """Easy ground for x < x_border, a patch (mu_in, beta_in) for x >= x_border."""
+    return terrain_from_dict({
+        "default": {"name": "easy", "kind": "easy", "mu": mu_out, "beta_s_per_m": beta_out},
+        "zones": [{"name": "patch", "kind": "saturating", "mu": mu_in, "beta_s_per_m": beta_in,
+                   "shape": "rectangle", "center_m": [x_border + 500.0, 0.0],
+                   "size_m": [1000.0, 1000.0]}],
+    })
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
