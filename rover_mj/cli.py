@@ -27,7 +27,7 @@ DEFAULT_SCENARIO = experiments_dir() / "demo" / "scenario.toml"
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # argparse's own errors: status 2, one line
         self.print_usage(sys.stderr)
-        raise SystemExit(f"rover-mj: error: <cli>: {message}")
+        self.exit(2, f"rover-mj: error: <cli>: {message}\n")
 
 
 def _parser() -> argparse.ArgumentParser:

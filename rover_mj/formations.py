@@ -63,16 +63,23 @@ def rigid_q(q_n: np.ndarray, q_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarr
     Args:
         q_n, q_s: (F,) slot separations (m).
         psi0, omega0, omega0_dot: (F,) the leader's heading (rad), turn rate (rad/s)
-            and its rate (rad/s^2), as each follower received them.
+            and its rate (rad/s^2), as each follower received them; (1,) broadcasts.
     """
-    s0 = np.stack([np.cos(psi0), np.sin(psi0)], axis=1)  # s0   (Eq. 3)
-    n0 = np.stack([-s0[:, 1], s0[:, 0]], axis=1)  # n0 = k x s0   (Eq. 4)
-    qn, qs = q_n[:, None], q_s[:, None]
-    w, wd = omega0[:, None], omega0_dot[:, None]
-    q = -qn * n0 - qs * s0  # q = -Q_N n0 - Q_S s0   (Eq. 23)
-    q_d = w * (qn * s0 - qs * n0)  # q_dot = omega0 (Q_N s0 - Q_S n0)
-    # q_dd = (Q_N omega0_dot + Q_S omega0^2) s0 + (Q_N omega0^2 - Q_S omega0_dot) n0
-    q_dd = (qn * wd + qs * w * w) * s0 + (qn * w * w - qs * wd) * n0
+    c, s = np.cos(psi0), np.sin(psi0)  # s0 = (c, s), n0 = k x s0 = (-s, c)   (Eqs. 3-4)
+    q = np.empty((q_n.shape[0], 2))
+    # q = -Q_N n0 - Q_S s0   (Eq. 23)
+    np.subtract(q_n * s, q_s * c, out=q[:, 0])
+    np.add(q_n * c, q_s * s, out=q[:, 1])
+    np.negative(q[:, 1], out=q[:, 1])
+    jq = np.empty_like(q)  # J q: q turned +90 deg = Q_N s0 - Q_S n0
+    np.negative(q[:, 1], out=jq[:, 0])
+    jq[:, 1] = q[:, 0]
+    w = omega0[:, None] if omega0.ndim else omega0
+    wd = omega0_dot[:, None] if omega0_dot.ndim else omega0_dot
+    q_d = w * jq  # q_dot = omega0 (Q_N s0 - Q_S n0)
+    # q_dd = omega0_dot J q - omega0^2 q
+    #      = (Q_N omega0_dot + Q_S omega0^2) s0 + (Q_N omega0^2 - Q_S omega0_dot) n0
+    q_dd = wd * jq - (w * w) * q
     return q, q_d, q_dd
 
 

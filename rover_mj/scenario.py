@@ -151,6 +151,10 @@ def validate_scenario(sc: Scenario) -> None:
     _positive(f, "shaping.turn_ramp_s", sc.shaping.turn_ramp_s, strict=False)
     if not sc.rovers:
         raise InputError(f, "rovers", "at least one rover is required")
+    if sc.terrain_path() is not None:
+        from .terrain import load_terrain_map
+
+        load_terrain_map(sc.terrain_path())  # a bad map is refused now, naming its file
     names: set[str] = set()
     for i, r in enumerate(sc.rovers):
         key = f"rovers[{i}]"

@@ -8,6 +8,7 @@ through a :class:`~rover_mj.channels.Channel` of
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,7 +19,6 @@ from .laws.follower import (
     estimator_rates,
     estimators,
     follower_adaptive,
-    formation_error,
     lyapunov,
     tracking_errors,
 )
@@ -77,7 +77,13 @@ class Result:
 
 
 class Simulation:
-    """One fleet on one terrain, stepped with the paper's controllers."""
+    """One fleet on one terrain, stepped with the paper's controllers.
+
+    ``step()`` advances one control step; after it the attributes below hold that
+    step's values (the monitors are computed every step, logged or not):
+    ``e``, ``e_dot`` (F, 2), ``V``, ``V_dot`` (F,), ``e_formation`` (float),
+    ``f_desired`` (N, 2), ``saturated`` (N,), ``estimating`` (F,), ``theta`` (F, 4, 2).
+    """
 
     def __init__(self, scenario: Scenario, terrain: TerrainMap | None = None) -> None:
         self.sc = sc = scenario
@@ -93,131 +99,156 @@ class Simulation:
         lead = rovers[0]
         self.k_p = np.array([lead.k_p_s1])
         self.k_i = np.array([lead.k_i_s2])
+        self.fmax_per_kg0 = self.fmax[:1] / self.mass[:1]
         self.integral = np.zeros((1, 2))
         fol = rovers[1:]
         self.k = np.array([r.k_s2 for r in fol])
         self.c = np.array([r.c_s1 for r in fol])
         self.p = np.array([r.p_s1 for r in fol])
-        self.estimate = np.array([r.estimate for r in fol], dtype=bool)
+        self.no_estimate = ~np.array([r.estimate for r in fol], dtype=bool)
         self.theta = np.zeros((self.nf, 4, 2))
         self.theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]
         self.theta[:, 2:4, :] = np.array([r.beta_hat0_s_per_m for r in fol])[:, None, None]
-        self.leader_of = np.zeros(self.nf, dtype=np.int64)  # fleet leader index per follower
+        # leader of each follower: one fleet here, so leader arrays (1, ...) broadcast
+        self.leader_of = slice(0, 1)
         self.timeline = Timeline(sc)
         self.shaper = CommandShaper(sc.shaping.accel_m_s2, sc.shaping.turn_ramp_s,
                                     np.deg2rad(lead.start_heading_deg))
-        self.formation = sc.formation
-        self.q_n, self.q_s = slots(self.formation, self.nf)
+        self.formation = None
+        self.segment = None
+        self.q_n = self.q_s = np.zeros(self.nf)
+        self.size_m = 1.0
         self.to_followers: Channel[LeaderState] = Channel()
         self._omega0_prev = 0.0
+        self._mass_f = self.mass[1:, None]
         self.f_desired = np.zeros((n, 2))
+        self.e = np.zeros((self.nf, 2))
+        self.e_dot = np.zeros((self.nf, 2))
+        self.V = np.zeros(self.nf)
+        self.V_dot = np.zeros(self.nf)
+        self.e_formation = 0.0
+        self.saturated = np.zeros(n, dtype=bool)
+        self.estimating = np.zeros(self.nf, dtype=bool)
+        self.commands = (0.0, 0.0, 0.0)  # shaped (v_0d, omega_0d, psi_0d)
+        self.targets = (0.0, 0.0)  # mission (v_0d, omega_0d) before shaping
+
+    def _set_formation(self, formation) -> None:
+        self.formation = formation
+        self.q_n, self.q_s = slots(formation, self.nf)
+        self.size_m = max(float(np.max(np.hypot(self.q_n, self.q_s))), 1e-9) if self.nf else 1.0
 
     def _leader_sense(self, f0: np.ndarray, v0: np.ndarray, psi0: float) -> tuple[float, float]:
-        n0 = np.array([-np.sin(psi0), np.cos(psi0)])
-        speed = max(float(np.hypot(*v0)), OMEGA_SPEED_GUARD_M_S)
-        omega0 = float(f0 @ n0) / speed  # lateral acceleration / speed (lateral force dropped)
-        omega0_dot = (omega0 - self._omega0_prev) / self.dt
+        speed = max(math.hypot(v0[0], v0[1]), OMEGA_SPEED_GUARD_M_S)
+        # omega_0 = f_0 . n_0 / v_0: lateral acceleration over speed (lateral force dropped)
+        omega0 = (-f0[0] * math.sin(psi0) + f0[1] * math.cos(psi0)) / speed
+        omega0_dot = (omega0 - self._omega0_prev) / self.dt  # backward difference
         self._omega0_prev = omega0
         return omega0, omega0_dot
 
+    def step(self) -> None:
+        """One control step: observe, command, control, actuate, integrate, monitor."""
+        plant, dt, g = self.plant, self.dt, self.g
+        obs = plant.observe()
+        t = obs.t_s
+        seg = self.timeline.at(t)
+        if seg is not self.segment:
+            self.segment = seg
+            formation = seg.formation if seg is not None else self.formation
+            if formation is not self.formation:
+                self._set_formation(formation)
+        v_t, w_t = (seg.speed_m_s, seg.turn_rate_rad_s) if seg is not None else (0.0, 0.0)
+        self.targets = (v_t, w_t)
+        v_cmd, w_cmd, psi_cmd = self.commands = self.shaper.step(t, dt, v_t, w_t)
+        # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30)
+        f0d, self.integral, _ = leader_pi(
+            np.array([v_cmd]), np.array([psi_cmd]), obs.v_m_s[:1], self.integral,
+            self.k_p, self.k_i, self.fmax_per_kg0, dt)
+        f0, _ = saturate_norm(f0d, self.fmax_per_kg0)
+        omega0, omega0_dot = self._leader_sense(f0[0], obs.v_m_s[0], float(obs.heading_rad[0]))
+        self.to_followers.send(LeaderState(
+            t, obs.xy_m[:1].copy(), obs.v_m_s[:1].copy(), f0, obs.heading_rad[:1].copy(),
+            np.array([omega0]), np.array([omega0_dot]), self.q_n, self.q_s), t)
+        self.f_desired[0] = f0d[0] * self.mass[0]
+        if self.nf:
+            msg = self.to_followers.receive(t)  # followers see only the message
+            li = self.leader_of
+            psi0 = msg.psi0_rad[li]
+            s0 = np.array([[math.cos(psi0[0]), math.sin(psi0[0])]])
+            q, q_d, q_dd = rigid_q(msg.q_n_m, msg.q_s_m, psi0, msg.omega0_rad_s[li],
+                                   msg.omega0_dot_rad_s2[li])
+            r0, v0 = msg.r0_m[li], msg.v0_m_s[li]
+            rn, vn = obs.xy_m[1:], obs.v_m_s[1:]
+            psin = obs.heading_rad[1:]
+            sn = np.empty_like(vn)
+            np.cos(psin, out=sn[:, 0])
+            np.sin(psin, out=sn[:, 1])
+            e, e_dot = tracking_errors(r0, v0, rn, vn, q, q_d)
+            fnd = follower_adaptive(msg.f0_n_kg[li], s0, v0, sn, vn, e, e_dot, q_dd,
+                                    self.theta, self.k, self.c, g)
+            np.multiply(fnd, self._mass_f, out=self.f_desired[1:])
+            # monitors (Eqs. 36, 54-55, 59), from the truth under follower and leader
+            self.e, self.e_dot = e, e_dot
+            self.e_formation = float(np.hypot(e[:, 0], e[:, 1]).sum()) / self.size_m
+            self.V, self.V_dot = lyapunov(e, e_dot, self.theta, obs.mu[1:], obs.mu[li],
+                                          obs.beta_s_per_m[1:], obs.beta_s_per_m[li],
+                                          self.k, self.c, self.p, g)
+        sat = plant.step(self.f_desired)
+        self.saturated = sat
+        if self.nf:
+            frozen = sat[1:] | self.no_estimate  # halted while saturated (Sec. VI.A)
+            self.estimating = ~frozen
+            rates = estimator_rates(e, e_dot, self.p, s0, v0, sn, vn)
+            self.theta = estimators(self.theta, rates, frozen, dt)
+
     def run(self, duration_s: float | None = None, log_every: int = 1) -> Result:
-        """Run for ``duration_s`` (default: the scenario's) and return the log."""
-        sc, plant, dt, g = self.sc, self.plant, self.dt, self.g
+        """Run for ``duration_s`` (default: the scenario's) and return the log.
+
+        Row i holds the state observed at t_i, the commands and forces computed from
+        it, and the estimates used in that step.
+        """
+        sc, plant = self.sc, self.plant
         total = sc.total_duration_s() if duration_s is None else duration_s
-        steps = int(round(total / dt))
-        rows = steps // log_every + 1
+        steps = int(round(total / self.dt))
+        rows = (steps - 1) // log_every + 1 if steps else 0
         n, nf = self.n, self.nf
+        z = np.zeros
         log = Result(
-            names=plant.names, t_s=np.zeros(rows), xy_m=np.zeros((rows, n, 2)),
-            v_m_s=np.zeros((rows, n, 2)), heading_rad=np.zeros((rows, n)),
-            f_desired_n=np.zeros((rows, n, 2)), f_applied_n=np.zeros((rows, n, 2)),
-            saturated=np.zeros((rows, n), bool), mu=np.zeros((rows, n)),
-            beta_s_per_m=np.zeros((rows, n)), zone=np.zeros((rows, n), np.int32),
-            e_m=np.zeros((rows, nf, 2)), e_dot_m_s=np.zeros((rows, nf, 2)),
-            theta=np.zeros((rows, nf, 4, 2)), estimating=np.zeros((rows, nf), bool),
-            lyapunov=np.zeros((rows, nf)), lyapunov_rate=np.zeros((rows, nf)),
-            formation_error=np.zeros(rows), v_cmd_m_s=np.zeros(rows),
-            omega_cmd_rad_s=np.zeros(rows), psi_cmd_rad=np.zeros(rows),
-            v_mission_m_s=np.zeros(rows), omega_mission_rad_s=np.zeros(rows),
-            phase=np.zeros(rows, np.int32), zone_names=self.terrain.zone_names(),
+            names=plant.names, t_s=z(rows), xy_m=z((rows, n, 2)), v_m_s=z((rows, n, 2)),
+            heading_rad=z((rows, n)), f_desired_n=z((rows, n, 2)), f_applied_n=z((rows, n, 2)),
+            saturated=z((rows, n), bool), mu=z((rows, n)), beta_s_per_m=z((rows, n)),
+            zone=z((rows, n), np.int32), e_m=z((rows, nf, 2)), e_dot_m_s=z((rows, nf, 2)),
+            theta=z((rows, nf, 4, 2)), estimating=z((rows, nf), bool), lyapunov=z((rows, nf)),
+            lyapunov_rate=z((rows, nf)), formation_error=z(rows), v_cmd_m_s=z(rows),
+            omega_cmd_rad_s=z(rows), psi_cmd_rad=z(rows), v_mission_m_s=z(rows),
+            omega_mission_rad_s=z(rows), phase=z(rows, np.int32),
+            zone_names=self.terrain.zone_names(),
         )
-        size = np.array([max(float(np.max(np.hypot(self.q_n, self.q_s))), 1e-9)]) if nf else np.ones(1)
-        fleet_of = np.zeros(nf, dtype=np.int64)
-        mass_f = self.mass[1:]
         row = 0
-        for k in range(steps + 1):
-            obs = plant.observe()
-            t = obs.t_s
-            seg = self.timeline.at(t)
-            if seg is not None and seg.formation is not self.formation:
-                self.formation = seg.formation
-                self.q_n, self.q_s = slots(self.formation, nf)
-                size[0] = max(float(np.max(np.hypot(self.q_n, self.q_s))), 1e-9)
-            v_t = seg.speed_m_s if seg is not None else 0.0
-            w_t = seg.turn_rate_rad_s if seg is not None else 0.0
-            v_cmd, w_cmd, psi_cmd = self.shaper.step(t, dt, v_t, w_t)
-            # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30)
-            f0d, self.integral, _ = leader_pi(
-                np.array([v_cmd]), np.array([psi_cmd]), obs.v_m_s[:1], self.integral,
-                self.k_p, self.k_i, self.fmax[:1] / self.mass[:1], dt)
-            f0, _ = saturate_norm(f0d, self.fmax[:1] / self.mass[:1])
-            omega0, omega0_dot = self._leader_sense(f0[0], obs.v_m_s[0], float(obs.heading_rad[0]))
-            self.to_followers.send(LeaderState(
-                t, obs.xy_m[:1].copy(), obs.v_m_s[:1].copy(), f0, obs.heading_rad[:1].copy(),
-                np.array([omega0]), np.array([omega0_dot]), self.q_n, self.q_s), t)
-            msg = self.to_followers.receive(t)
-            self.f_desired[0] = f0d[0] * self.mass[0]
-            if nf:
-                li = self.leader_of
-                psi0 = msg.psi0_rad[li]
-                s0 = np.stack([np.cos(psi0), np.sin(psi0)], axis=1)
-                q, q_d, q_dd = rigid_q(msg.q_n_m, msg.q_s_m, psi0, msg.omega0_rad_s[li],
-                                       msg.omega0_dot_rad_s2[li])
-                r0, v0 = msg.r0_m[li], msg.v0_m_s[li]
-                rn, vn = obs.xy_m[1:], obs.v_m_s[1:]
-                psin = obs.heading_rad[1:]
-                sn = np.stack([np.cos(psin), np.sin(psin)], axis=1)
-                e, e_dot = tracking_errors(r0, v0, rn, vn, q, q_d)
-                fnd = follower_adaptive(msg.f0_n_kg[li], s0, v0, sn, vn, e, e_dot, q_dd,
-                                        self.theta, self.k, self.c, g)
-                self.f_desired[1:] = fnd * mass_f[:, None]
-            log_now = k % log_every == 0
-            if log_now:
-                log.t_s[row] = t
+        for k in range(steps):
+            logging = k % log_every == 0
+            if logging:  # the observation this step acts on
+                obs = plant.observe()
+                log.t_s[row] = obs.t_s
                 log.xy_m[row] = obs.xy_m
                 log.v_m_s[row] = obs.v_m_s
                 log.heading_rad[row] = obs.heading_rad
                 log.mu[row] = obs.mu
                 log.beta_s_per_m[row] = obs.beta_s_per_m
                 log.zone[row] = obs.zone
+            theta_used = self.theta
+            self.step()
+            if logging:
                 log.f_desired_n[row] = self.f_desired
-                log.v_cmd_m_s[row], log.omega_cmd_rad_s[row], log.psi_cmd_rad[row] = v_cmd, w_cmd, psi_cmd
-                log.v_mission_m_s[row], log.omega_mission_rad_s[row] = v_t, w_t
-                log.phase[row] = seg.index if seg is not None else -1
-                if nf:
-                    log.e_m[row], log.e_dot_m_s[row] = e, e_dot
-                    log.theta[row] = self.theta
-                    log.formation_error[row] = formation_error(e, fleet_of, size)[0]
-                    li = self.leader_of
-                    v_l, v_l_dot = lyapunov(e, e_dot, self.theta, obs.mu[1:], obs.mu[li],
-                                            obs.beta_s_per_m[1:], obs.beta_s_per_m[li],
-                                            self.k, self.c, self.p, g)
-                    log.lyapunov[row], log.lyapunov_rate[row] = v_l, v_l_dot
-            if k == steps:
-                if log_now:
-                    log.f_applied_n[row] = self.f_desired
-                    log.saturated[row] = False
-                    row += 1
-                break
-            sat = plant.step(self.f_desired)
-            if nf:
-                frozen = sat[1:] | ~self.estimate
-                rates = estimator_rates(e, e_dot, self.p, s0, v0, sn, vn)
-                self.theta = estimators(self.theta, rates, frozen, dt)
-            if log_now:
                 log.f_applied_n[row] = plant.f_applied_n
-                log.saturated[row] = sat
+                log.saturated[row] = self.saturated
+                log.v_cmd_m_s[row], log.omega_cmd_rad_s[row], log.psi_cmd_rad[row] = self.commands
+                log.v_mission_m_s[row], log.omega_mission_rad_s[row] = self.targets
+                log.phase[row] = self.segment.index if self.segment is not None else -1
                 if nf:
-                    log.estimating[row] = ~frozen
+                    log.e_m[row], log.e_dot_m_s[row] = self.e, self.e_dot
+                    log.theta[row] = theta_used
+                    log.estimating[row] = self.estimating
+                    log.formation_error[row] = self.e_formation
+                    log.lyapunov[row], log.lyapunov_rate[row] = self.V, self.V_dot
                 row += 1
         return log

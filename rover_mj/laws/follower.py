@@ -57,19 +57,24 @@ def follower_adaptive(
 
 def estimator_rates(e: np.ndarray, e_dot: np.ndarray, p: np.ndarray, s0: np.ndarray,
                     v0: np.ndarray, sn: np.ndarray, vn: np.ndarray) -> np.ndarray:
-    """theta_dot (F, 4, 2) from Eqs. 45-48."""
+    """theta_dot (F, 4, 2) from Eqs. 45-48 (leader arrays (1, 2) broadcast)."""
     sigma = e_dot + p[:, None] * e  # [e_dot_nj + p_n e_nj]
     rates = np.empty((e.shape[0], 4, 2))
-    rates[:, MU_N] = sigma * sn  # mu_hat_nj_dot = sigma_j (cos psi_n, sin psi_n)_j   (Eq. 45)
-    rates[:, MU_0N] = -sigma * s0  # mu_hat_0nj_dot = -sigma_j (cos psi_0, sin psi_0)_j   (Eq. 46)
-    rates[:, BETA_N] = sigma * vn  # beta_hat_nj_dot = sigma_j v_nj   (Eq. 47)
-    rates[:, BETA_0N] = -sigma * v0  # beta_hat_0nj_dot = -sigma_j v_0j   (Eq. 48)
+    np.multiply(sigma, sn, out=rates[:, MU_N])  # mu_hat_nj_dot = sigma_j (cos, sin psi_n)_j  (Eq. 45)
+    np.multiply(sigma, s0, out=rates[:, MU_0N])  # mu_hat_0nj_dot = -sigma_j (cos, sin psi_0)_j (Eq. 46)
+    np.multiply(sigma, vn, out=rates[:, BETA_N])  # beta_hat_nj_dot = sigma_j v_nj   (Eq. 47)
+    np.multiply(sigma, v0, out=rates[:, BETA_0N])  # beta_hat_0nj_dot = -sigma_j v_0j   (Eq. 48)
+    rates[:, MU_0N::2] *= -1.0  # the minus signs of Eqs. 46 and 48
     return rates
 
 
 def estimators(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, dt: float) -> np.ndarray:
-    """Euler step of the estimates; halted where ``frozen`` (F,) (saturated, Sec. VI.A)."""
-    return np.where(frozen[:, None, None], theta, theta + rates * dt)
+    """Euler step of the estimates; halted where ``frozen`` (F,) (saturated, Sec. VI.A).
+
+    Frozen estimates are returned bit-identical (their increment is exactly 0).
+    """
+    step = rates * (dt * ~frozen)[:, None, None]
+    return theta + step
 
 
 def lyapunov(e: np.ndarray, e_dot: np.ndarray, theta: np.ndarray, mu_n: np.ndarray,
@@ -79,16 +84,20 @@ def lyapunov(e: np.ndarray, e_dot: np.ndarray, theta: np.ndarray, mu_n: np.ndarr
 
     Args:
         mu_n, beta_n: (F,) true coefficients under each follower.
-        mu_0, beta_0: (F,) true coefficients under its leader.
+        mu_0, beta_0: (F,) (or (1,)) true coefficients under its leader.
     """
-    kk, cc, pp = k[:, None], c[:, None], p[:, None]
-    # 0.5 E^T Gamma E, Gamma = [[k + p c, p], [p, 1]]   (Eqs. 53-55)
-    quad = 0.5 * ((kk + pp * cc) * e * e + 2.0 * pp * e * e_dot + e_dot * e_dot)
-    truth = np.stack([mu_n, mu_0, beta_n, beta_0], axis=1)[:, :, None]
-    tilde = truth - theta  # M_tilde = mu I - M_hat, ...   (Eqs. 41-44)
-    v = quad.sum(axis=1) + 0.5 * g * (tilde * tilde).sum(axis=(1, 2))
+    ee = (e * e).sum(axis=1)
+    dd = (e_dot * e_dot).sum(axis=1)
+    ed = (e * e_dot).sum(axis=1)
+    # sum_j 0.5 E_j^T Gamma E_j, Gamma = [[k + p c, p], [p, 1]]   (Eqs. 53-55)
+    quad = 0.5 * ((k + p * c) * ee + 2.0 * p * ed + dd)
+    # M_tilde = mu I - M_hat, ... (Eqs. 41-44): squared estimate errors, both directions
+    t = theta
+    est = ((mu_n[:, None] - t[:, MU_N]) ** 2 + (mu_0[:, None] - t[:, MU_0N]) ** 2
+           + (beta_n[:, None] - t[:, BETA_N]) ** 2 + (beta_0[:, None] - t[:, BETA_0N]) ** 2)
+    v = quad + 0.5 * g * est.sum(axis=1)
     # V_dot = -(c - p)|e_dot|^2 - k p |e|^2   (Eq. 59)
-    v_dot = -(c - p) * (e_dot * e_dot).sum(axis=1) - k * p * (e * e).sum(axis=1)
+    v_dot = -(c - p) * dd - k * p * ee
     return v, v_dot
 
 

@@ -33,15 +33,19 @@ def leader_pi(
         the error would push the output further out of the disc.
     """
     # v_0d = v_0d s_0d,  s_0d = (cos psi_0d, sin psi_0d)   (Eqs. 26-27)
-    v0d_vec = v0d[:, None] * np.stack([np.cos(psi0d), np.sin(psi0d)], axis=1)
-    err = v0d_vec - v0
+    err = np.empty_like(v0)
+    np.multiply(v0d, np.cos(psi0d), out=err[:, 0])
+    np.multiply(v0d, np.sin(psi0d), out=err[:, 1])
+    err -= v0
     integral_new = integral + err * dt
     # f_0d = k_P (v_0d - v_0) + k_I int (v_0d - v_0) dt   (Eq. 29)
     f0d = k_p[:, None] * err + k_i[:, None] * integral_new
     norm = np.hypot(f0d[:, 0], f0d[:, 1])
     saturated = norm >= f_max_per_kg  # sat{m_0 f_0d, F_0^max}   (Eq. 30)
-    winding = saturated & (np.einsum("ij,ij->i", f0d, err) > 0.0)
-    if winding.any():  # anti-windup: hold the integral, recompute the output
-        integral_new = np.where(winding[:, None], integral, integral_new)
+    if saturated.max():
+        # anti-windup (conditional integration): hold the integral where the error
+        # pushes the output further out of the disc, and recompute the output
+        winding = saturated & ((f0d * err).sum(axis=1) > 0.0)
+        integral_new[winding] = integral[winding]
         f0d = k_p[:, None] * err + k_i[:, None] * integral_new
     return f0d, integral_new, saturated

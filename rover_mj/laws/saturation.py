@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+_TINY = 1e-300
+_ULP_GUARD = 1.0 - 4.0 * np.finfo(float).eps
+
 
 def saturate_norm(
     f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray | None = None
@@ -23,10 +26,8 @@ def saturate_norm(
     """
     norm = np.hypot(f_desired[:, 0], f_desired[:, 1])
     saturated = norm >= f_max  # |w| >= sigma   (Eq. 10)
-    # scale = sigma / |w| on the saturated branch, 1 otherwise   (Eq. 9)
-    scale = np.divide(f_max, norm, out=np.ones_like(norm), where=saturated & (norm > 0.0))
-    # Guard the last ulp: sigma/|w| * w can exceed sigma by one rounding step.
-    scale *= np.where(saturated, 1.0 - 4.0 * np.finfo(float).eps, 1.0)
+    # scale = min(1, sigma / |w|); the guard keeps |F| <= sigma despite rounding   (Eq. 9)
+    scale = np.minimum(1.0, (f_max * _ULP_GUARD) / (norm + _TINY))
     if out is None:
         out = np.empty_like(f_desired)
     np.multiply(f_desired, scale[:, None], out=out)

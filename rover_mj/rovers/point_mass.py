@@ -60,10 +60,6 @@ class PointMassGroup(RoverGroup):
         self._ctrl = data.ctrl[asl].reshape(n, 2)
         self._qfrc = data.qfrc_applied[dsl].reshape(n, 2)
         self._offset = model.body_pos[bid, :2].copy()
-        self._ctrl_lo = model.actuator_ctrlrange[asl, 0].reshape(n, 2).copy()
-        self._ctrl_hi = model.actuator_ctrlrange[asl, 1].reshape(n, 2).copy()
-        self._frc_lo = model.actuator_forcerange[asl, 0].reshape(n, 2).copy()
-        self._frc_hi = model.actuator_forcerange[asl, 1].reshape(n, 2).copy()
         self.mass_kg = model.body_mass[bid].copy()
         self.f_max_n = np.array([float(r.f_max_n) for r in rovers])
         self.g = float(g_m_s2)
@@ -72,53 +68,53 @@ class PointMassGroup(RoverGroup):
         self._m_eff = self.mass_kg[:, None] + model.dof_armature[dsl].reshape(n, 2)
         _check_diagonal_mass(model, data, dsl, self._m_eff)
         self._heading = np.array([np.deg2rad(float(r.start_heading_deg)) for r in rovers])
+        self._m_g = self.mass_kg * self.g
+        self._dt_over_m = self.dt / self._m_eff
+        self._m_over_dt = self._m_eff[:, 0] / self.dt
         self._stop = np.zeros(n, dtype=bool)
         self._f_terrain = np.zeros((n, 2))
-        self._f_act = np.zeros((n, 2))
         self._v_pred = np.zeros((n, 2))
 
     def read_state(self, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
         np.add(self._offset, self._qpos, out=xy_m)
         v_m_s[...] = self._qvel
-        speed = np.hypot(v_m_s[:, 0], v_m_s[:, 1])
-        moving = speed > HEADING_HOLD_SPEED_M_S
-        # psi = atan2(v_Y, v_X)   (Eq. 5, argument order as in the notes)
-        np.copyto(self._heading, np.arctan2(v_m_s[:, 1], v_m_s[:, 0]), where=moving)
+        vx, vy = v_m_s[:, 0], v_m_s[:, 1]
+        moving = np.hypot(vx, vy) > HEADING_HOLD_SPEED_M_S
+        # psi = atan2(v_Y, v_X)   (Eq. 5, argument order as in the notes); held at rest
+        np.arctan2(vy, vx, out=self._heading, where=moving)
         heading_rad[...] = self._heading
 
     def actuate(self, f_desired_n: np.ndarray, f_out_n: np.ndarray) -> np.ndarray:
-        # F = sat{|F_d|, F_max} u   (Eqs. 9-10, 30, 39)
+        # F = sat{|F_d|, F_max} u   (Eqs. 9-10, 30, 39); |F_j| <= |F| <= F_max, so the
+        # per-axis ctrlrange/forcerange (+-F_max) never clip: they are the outer guard.
         _, saturated = saturate_norm(f_desired_n, self.f_max_n, out=f_out_n)
         self._ctrl[...] = f_out_n
         return saturated
 
     def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
-        m_g = self.mass_kg * self.g
-        # the force the motors will deliver: MuJoCo's ctrlrange, then forcerange (gear 1)
-        np.clip(self._ctrl, self._ctrl_lo, self._ctrl_hi, out=self._f_act)
-        np.clip(self._f_act, self._frc_lo, self._frc_hi, out=self._f_act)
-        v = self._qvel
+        # The force the motors deliver this step is ctrl (gear 1, within both ranges: see actuate).
+        v, vp, f = self._qvel, self._v_pred, self._f_terrain
         # F_viscous = -beta m g v   (Eq. 13)
-        f_visc = -(beta_s_per_m * m_g)[:, None] * v
-        # predicted end-of-step velocity without Coulomb
-        np.multiply(self.dt / self._m_eff, self._f_act + f_visc, out=self._v_pred)
-        self._v_pred += v
-        speed_pred = np.hypot(self._v_pred[:, 0], self._v_pred[:, 1])
-        coulomb = mu * m_g  # |F_Coulomb| = mu m g   (Eq. 12)
-        # Coulomb can stop the rover within this step: cancel the predicted velocity.
-        np.less_equal(speed_pred * self._m_eff[:, 0], self.dt * coulomb, out=self._stop)
-        safe = np.where(self._stop, 1.0, speed_pred)
-        f_coul = np.where(
-            self._stop[:, None],
-            -self._m_eff / self.dt * self._v_pred,
-            -(coulomb / safe)[:, None] * self._v_pred,  # -mu m g s   (Eq. 12)
-        )
-        np.add(f_visc, f_coul, out=self._f_terrain)
-        self._qfrc[...] = self._f_terrain  # overwrite, never accumulate
+        np.multiply(v, (beta_s_per_m * self._m_g)[:, None], out=f)
+        np.negative(f, out=f)
+        # predicted end-of-step velocity without Coulomb: v + dt (F_act + F_visc) / m_eff
+        np.add(self._ctrl, f, out=vp)
+        vp *= self._dt_over_m
+        vp += v
+        speed_pred = np.hypot(vp[:, 0], vp[:, 1])
+        coulomb = mu * self._m_g  # |F_Coulomb| = mu m g   (Eq. 12)
+        # Coulomb can stop the rover within this step (m |v_pred| <= dt mu m g): cancel v_pred
+        np.less_equal(speed_pred * self._m_over_dt, coulomb, out=self._stop)
+        # F_Coulomb = -gain v_pred, gain = m/dt (stop) or mu m g / |v_pred| (-mu m g s, Eq. 12)
+        gain = coulomb / (speed_pred + 1e-300)
+        np.copyto(gain, self._m_over_dt, where=self._stop)
+        vp *= gain[:, None]
+        f -= vp
+        self._qfrc[...] = f  # overwrite, never accumulate
 
     def after_step(self) -> None:
         # exact stop: snap the stopped rovers' velocity to 0
-        self._qvel[self._stop] = 0.0
+        np.copyto(self._qvel, 0.0, where=self._stop[:, None])
 
     def terrain_force_n(self) -> np.ndarray:
         return self._f_terrain

@@ -1,0 +1,99 @@
+"""Bad input: clear errors naming file, key and problem, before anything runs; never a traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from rover_mj.errors import InputError
+from rover_mj.scenario import load_scenario, scenario_from_dict
+
+GOOD_ROVER = '[[rovers]]\nname = "leader"\n'
+
+
+def write(tmp_path, text, name="scenario.toml"):
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+@pytest.mark.parametrize("body,key,words", [
+    ('[[rovers]]\nname = "a"\nmodel = "tank"\n', "rovers[0].model", "unknown rover model"),
+    ('[[rovers]]\nname = "a"\nmass_kg = 0\n', "rovers[0].mass_kg", "> 0"),
+    ('[[rovers]]\nname = "a"\nmass_kg = -3\n', "rovers[0].mass_kg", "> 0"),
+    ('[[rovers]]\nname = "a"\nf_max_n = 0.0\n', "rovers[0].f_max_n", "> 0"),
+    ('[[rovers]]\nname = "a"\nf_max = 45.0\n', "rovers[0].f_max", "did you mean 'f_max_n'"),
+    ('[[rovers]]\nname = "a"\nmass_kg = "heavy"\n', "rovers[0].mass_kg", "must be a number"),
+    ('[[rovers]]\nname = "a"\nmass_kg = nan\n', "rovers[0].mass_kg", "finite"),
+    ('[[rovers]]\nname = "a"\n[[rovers]]\nname = "a"\n', "rovers[1].name", "unique"),
+    ('[phsyics]\ndt_s = 0.001\n' + GOOD_ROVER, "phsyics", "did you mean 'physics'"),
+    ('[physics]\ndt_s = -0.001\n' + GOOD_ROVER, "physics.dt_s", "> 0"),
+    (GOOD_ROVER + '[[phases]]\nkind = "strait"\n', "phases[0].kind", "did you mean 'straight'"),
+    (GOOD_ROVER + '[[phases]]\nkind = "straight"\nduration_s = -1\n', "phases[0].duration_s", ">= 0"),
+    (GOOD_ROVER + '[[phases]]\nkind = "turn"\nduration_s = 1\n', "phases[0]", "exactly one of"),
+    (GOOD_ROVER + '[[phases]]\nkind = "turn"\nturn_radius_m = -2\n', "phases[0].turn_radius_m", "> 0"),
+    ('terrain_map = "missing.toml"\n' + GOOD_ROVER, "", "No such file"),
+    ('name = "x"\nrovers = 3\n', "rovers", "must be a list"),
+    ('name = \n', "", "TOML syntax error"),
+])
+def test_scenario_errors_name_file_key_and_reason(tmp_path, body, key, words):
+    path = write(tmp_path, body)
+    with pytest.raises(InputError) as info:
+        load_scenario(path)
+    err = info.value
+    assert words in str(err)
+    assert key in str(err)
+    if "missing.toml" in body:
+        assert "missing.toml" in err.file
+    else:
+        assert err.file == str(path)
+
+
+def test_rover_model_missing_required_names(tmp_path, monkeypatch):
+    # a model file without the names its adapter needs is refused naming the model and the name
+    from rover_mj.rovers import REGISTRY
+    bad = tmp_path / "bad.xml"
+    bad.write_text('<mujoco><worldbody><body name="base"><joint name="x" type="slide"/>'
+                   '<geom name="hull" size="0.3"/></body></worldbody></mujoco>')
+    pm = REGISTRY["point_mass"]
+    monkeypatch.setattr(type(pm), "mjcf_path", lambda self: bad)
+    from rover_mj.sim import Simulation
+    with pytest.raises(InputError) as info:
+        Simulation(scenario_from_dict({"rovers": [{"name": "a"}]}))
+    assert "bad.xml" in str(info.value) and "'y'" in str(info.value)
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "rover_mj", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=120)
+
+
+def test_cli_bad_scenario_one_line_no_traceback_nothing_written(tmp_path):
+    path = write(tmp_path, '[[rovers]]\nname = "a"\nmass_kg = -1\n')
+    out = tmp_path / "out"
+    proc = _cli("run", str(path), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert str(path) in proc.stderr and "rovers[0].mass_kg" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_cli_bad_arguments(tmp_path):
+    proc = _cli("run", "--duration", "abc", cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--duration" in proc.stderr
+    proc = _cli("fly", cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    proc = _cli("run", str(tmp_path / "nope.toml"), cwd=tmp_path)
+    assert proc.returncode == 2 and "file not found" in proc.stderr and "nope.toml" in proc.stderr
+
+
+def test_cli_runs_a_scenario(tmp_path):
+    out = tmp_path / "run"
+    proc = _cli("run", "--duration", "0.5", "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "results.json").exists() and (out / "log.npz").exists()
+    assert not list(out.glob("*.part"))
