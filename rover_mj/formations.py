@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import InputError
+from .laws._jit import njit
 
 if TYPE_CHECKING:
     from .scenario import Formation, Scenario
@@ -56,6 +57,7 @@ def slots(formation: Formation, n_followers: int, file: str = "<dict>",
     return q_n, q_s
 
 
+@njit
 def rigid_q(q_n: np.ndarray, q_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarray,
             omega0_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Separation vector and its rates for rigid slots, all (F, 2).
@@ -65,21 +67,26 @@ def rigid_q(q_n: np.ndarray, q_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarr
         psi0, omega0, omega0_dot: (F,) the leader's heading (rad), turn rate (rad/s)
             and its rate (rad/s^2), as each follower received them; (1,) broadcasts.
     """
-    c, s = np.cos(psi0), np.sin(psi0)  # s0 = (c, s), n0 = k x s0 = (-s, c)   (Eqs. 3-4)
-    q = np.empty((q_n.shape[0], 2))
-    # q = -Q_N n0 - Q_S s0   (Eq. 23)
-    np.subtract(q_n * s, q_s * c, out=q[:, 0])
-    np.add(q_n * c, q_s * s, out=q[:, 1])
-    np.negative(q[:, 1], out=q[:, 1])
-    jq = np.empty_like(q)  # J q: q turned +90 deg = Q_N s0 - Q_S n0
-    np.negative(q[:, 1], out=jq[:, 0])
-    jq[:, 1] = q[:, 0]
-    w = omega0[:, None] if omega0.ndim else omega0
-    wd = omega0_dot[:, None] if omega0_dot.ndim else omega0_dot
-    q_d = w * jq  # q_dot = omega0 (Q_N s0 - Q_S n0)
-    # q_dd = omega0_dot J q - omega0^2 q
-    #      = (Q_N omega0_dot + Q_S omega0^2) s0 + (Q_N omega0^2 - Q_S omega0_dot) n0
-    q_dd = wd * jq - (w * w) * q
+    nf = q_n.shape[0]
+    q = np.empty((nf, 2))
+    q_d = np.empty((nf, 2))
+    q_dd = np.empty((nf, 2))
+    for f in range(nf):
+        i = 0 if psi0.shape[0] == 1 else f
+        c, s = math.cos(psi0[i]), math.sin(psi0[i])  # s0 = (c, s), n0 = k x s0 = (-s, c)
+        w, wd = omega0[i], omega0_dot[i]
+        # q = -Q_N n0 - Q_S s0   (Eq. 23)
+        qx = q_n[f] * s - q_s[f] * c
+        qy = -q_n[f] * c - q_s[f] * s
+        # J q (q turned +90 deg) = Q_N s0 - Q_S n0
+        jx, jy = -qy, qx
+        q[f, 0], q[f, 1] = qx, qy
+        # q_dot = omega0 (Q_N s0 - Q_S n0)
+        q_d[f, 0], q_d[f, 1] = w * jx, w * jy
+        # q_dd = omega0_dot J q - omega0^2 q
+        #      = (Q_N omega0_dot + Q_S omega0^2) s0 + (Q_N omega0^2 - Q_S omega0_dot) n0
+        q_dd[f, 0] = wd * jx - w * w * qx
+        q_dd[f, 1] = wd * jy - w * w * qy
     return q, q_d, q_dd
 
 

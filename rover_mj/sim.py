@@ -15,6 +15,7 @@ import numpy as np
 
 from .channels import Channel, LeaderState
 from .formations import rigid_q, slots
+from .laws._jit import njit
 from .laws.follower import (
     estimator_rates,
     estimators,
@@ -23,7 +24,7 @@ from .laws.follower import (
     tracking_errors,
 )
 from .laws.leader import leader_pi
-from .laws.saturation import saturate_norm
+from .laws.saturation import saturate_norm_into
 from .mission import CommandShaper, Timeline
 from .plant import Plant
 from .scenario import Scenario
@@ -74,6 +75,68 @@ class Result:
     def speed_m_s(self) -> np.ndarray:
         """(T, N) speeds."""
         return np.hypot(self.v_m_s[..., 0], self.v_m_s[..., 1])
+
+
+@njit
+def _leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
+                   integral: np.ndarray, k_p: np.ndarray, k_i: np.ndarray,
+                   f_max_per_kg: np.ndarray, dt: float, omega_prev: float,
+                   f0d_out: np.ndarray, f0_out: np.ndarray) -> tuple[float, float]:
+    """Leader PI (Eqs. 26-30) and the leader's sensing of its own turn rate.
+
+    Writes f_0d and f_0 (after saturation) per unit mass into (1, 2) outputs and the
+    integral in place; returns (omega_0, omega_0_dot).
+    """
+    f0d, integral_new, _ = leader_pi(np.array([v_cmd]), np.array([psi_cmd]), v0, integral,
+                                     k_p, k_i, f_max_per_kg, dt)
+    integral[:, :] = integral_new
+    f0d_out[:, :] = f0d
+    sat = np.empty(1, dtype=np.bool_)
+    saturate_norm_into(f0d, f_max_per_kg, f0_out, sat)  # F_0 = sat{m f_0d, F_0^max} u_0 (Eq. 30)
+    speed = max(math.hypot(v0[0, 0], v0[0, 1]), OMEGA_SPEED_GUARD_M_S)
+    # omega_0 = f_0 . n_0 / v_0: lateral acceleration over speed (lateral force dropped)
+    omega0 = (-f0_out[0, 0] * math.sin(psi0) + f0_out[0, 1] * math.cos(psi0)) / speed
+    return omega0, (omega0 - omega_prev) / dt  # omega_0_dot: backward difference
+
+
+@njit
+def _follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.ndarray,
+                     omega0: np.ndarray, omega0_dot: np.ndarray, q_n: np.ndarray, q_s: np.ndarray,
+                     rn: np.ndarray, vn: np.ndarray, psin: np.ndarray, theta: np.ndarray,
+                     k: np.ndarray, c: np.ndarray, p: np.ndarray, g: float,
+                     mu_n: np.ndarray, mu_0: np.ndarray, beta_n: np.ndarray, beta_0: np.ndarray,
+                     f_nd_out: np.ndarray, e_out: np.ndarray, e_dot_out: np.ndarray,
+                     v_out: np.ndarray, v_dot_out: np.ndarray, rates_out: np.ndarray) -> float:
+    """Followers' law (Eq. 38) from a received leader message and their own sensing.
+
+    Writes f_nd (F, 2, per unit mass), e, e_dot, V, V_dot and the estimator rates
+    (Eqs. 45-48, applied after the step once saturation is known); returns the
+    formation error sum_n |e_n| (not yet divided by L, Eq. 36).
+    """
+    q, q_d, q_dd = rigid_q(q_n, q_s, psi0, omega0, omega0_dot)
+    e, e_dot = tracking_errors(r0, v0, rn, vn, q, q_d)
+    s0 = np.empty((1, 2))
+    s0[0, 0], s0[0, 1] = math.cos(psi0[0]), math.sin(psi0[0])
+    sn = np.empty_like(vn)
+    for f in range(sn.shape[0]):
+        sn[f, 0], sn[f, 1] = math.cos(psin[f]), math.sin(psin[f])
+    f_nd_out[:, :] = follower_adaptive(f0, s0, v0, sn, vn, e, e_dot, q_dd, theta, k, c, g)
+    rates_out[:, :, :] = estimator_rates(e, e_dot, p, s0, v0, sn, vn)
+    v, v_dot = lyapunov(e, e_dot, theta, mu_n, mu_0, beta_n, beta_0, k, c, p, g)
+    e_out[:, :] = e
+    e_dot_out[:, :] = e_dot
+    v_out[:] = v
+    v_dot_out[:] = v_dot
+    total = 0.0
+    for f in range(e.shape[0]):
+        total += math.hypot(e[f, 0], e[f, 1])
+    return total
+
+
+@njit
+def _estimate_kernel(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, dt: float) -> None:
+    """theta <- estimators(theta, rates, frozen, dt), in place."""
+    theta[:, :, :] = estimators(theta, rates, frozen, dt)
 
 
 class Simulation:
@@ -129,6 +192,11 @@ class Simulation:
         self.e_formation = 0.0
         self.saturated = np.zeros(n, dtype=bool)
         self.estimating = np.zeros(self.nf, dtype=bool)
+        self._f0d = np.zeros((1, 2))
+        self._f0 = np.zeros((1, 2))
+        self._f_nd = np.zeros((self.nf, 2))
+        self._rates = np.zeros((self.nf, 4, 2))
+        self._frozen = np.zeros(self.nf, dtype=bool)
         self.commands = (0.0, 0.0, 0.0)  # shaped (v_0d, omega_0d, psi_0d)
         self.targets = (0.0, 0.0)  # mission (v_0d, omega_0d) before shaping
 
@@ -137,17 +205,9 @@ class Simulation:
         self.q_n, self.q_s = slots(formation, self.nf)
         self.size_m = max(float(np.max(np.hypot(self.q_n, self.q_s))), 1e-9) if self.nf else 1.0
 
-    def _leader_sense(self, f0: np.ndarray, v0: np.ndarray, psi0: float) -> tuple[float, float]:
-        speed = max(math.hypot(v0[0], v0[1]), OMEGA_SPEED_GUARD_M_S)
-        # omega_0 = f_0 . n_0 / v_0: lateral acceleration over speed (lateral force dropped)
-        omega0 = (-f0[0] * math.sin(psi0) + f0[1] * math.cos(psi0)) / speed
-        omega0_dot = (omega0 - self._omega0_prev) / self.dt  # backward difference
-        self._omega0_prev = omega0
-        return omega0, omega0_dot
-
     def step(self) -> None:
         """One control step: observe, command, control, actuate, integrate, monitor."""
-        plant, dt, g = self.plant, self.dt, self.g
+        plant, dt = self.plant, self.dt
         obs = plant.observe()
         t = obs.t_s
         seg = self.timeline.at(t)
@@ -158,47 +218,33 @@ class Simulation:
                 self._set_formation(formation)
         v_t, w_t = (seg.speed_m_s, seg.turn_rate_rad_s) if seg is not None else (0.0, 0.0)
         self.targets = (v_t, w_t)
-        v_cmd, w_cmd, psi_cmd = self.commands = self.shaper.step(t, dt, v_t, w_t)
-        # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30)
-        f0d, self.integral, _ = leader_pi(
-            np.array([v_cmd]), np.array([psi_cmd]), obs.v_m_s[:1], self.integral,
-            self.k_p, self.k_i, self.fmax_per_kg0, dt)
-        f0, _ = saturate_norm(f0d, self.fmax_per_kg0)
-        omega0, omega0_dot = self._leader_sense(f0[0], obs.v_m_s[0], float(obs.heading_rad[0]))
+        v_cmd, _, psi_cmd = self.commands = self.shaper.step(t, dt, v_t, w_t)
+        # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30), own turn rate
+        omega0, omega0_dot = _leader_kernel(
+            v_cmd, psi_cmd, obs.v_m_s[:1], float(obs.heading_rad[0]), self.integral, self.k_p,
+            self.k_i, self.fmax_per_kg0, dt, self._omega0_prev, self._f0d, self._f0)
+        self._omega0_prev = omega0
         self.to_followers.send(LeaderState(
-            t, obs.xy_m[:1].copy(), obs.v_m_s[:1].copy(), f0, obs.heading_rad[:1].copy(),
-            np.array([omega0]), np.array([omega0_dot]), self.q_n, self.q_s), t)
-        self.f_desired[0] = f0d[0] * self.mass[0]
+            t, obs.xy_m[:1].copy(), obs.v_m_s[:1].copy(), self._f0.copy(),
+            obs.heading_rad[:1].copy(), np.array([omega0]), np.array([omega0_dot]),
+            self.q_n, self.q_s), t)
+        np.multiply(self._f0d, self.mass[:1, None], out=self.f_desired[:1])
         if self.nf:
             msg = self.to_followers.receive(t)  # followers see only the message
-            li = self.leader_of
-            psi0 = msg.psi0_rad[li]
-            s0 = np.array([[math.cos(psi0[0]), math.sin(psi0[0])]])
-            q, q_d, q_dd = rigid_q(msg.q_n_m, msg.q_s_m, psi0, msg.omega0_rad_s[li],
-                                   msg.omega0_dot_rad_s2[li])
-            r0, v0 = msg.r0_m[li], msg.v0_m_s[li]
-            rn, vn = obs.xy_m[1:], obs.v_m_s[1:]
-            psin = obs.heading_rad[1:]
-            sn = np.empty_like(vn)
-            np.cos(psin, out=sn[:, 0])
-            np.sin(psin, out=sn[:, 1])
-            e, e_dot = tracking_errors(r0, v0, rn, vn, q, q_d)
-            fnd = follower_adaptive(msg.f0_n_kg[li], s0, v0, sn, vn, e, e_dot, q_dd,
-                                    self.theta, self.k, self.c, g)
-            np.multiply(fnd, self._mass_f, out=self.f_desired[1:])
-            # monitors (Eqs. 36, 54-55, 59), from the truth under follower and leader
-            self.e, self.e_dot = e, e_dot
-            self.e_formation = float(np.hypot(e[:, 0], e[:, 1]).sum()) / self.size_m
-            self.V, self.V_dot = lyapunov(e, e_dot, self.theta, obs.mu[1:], obs.mu[li],
-                                          obs.beta_s_per_m[1:], obs.beta_s_per_m[li],
-                                          self.k, self.c, self.p, g)
+            total = _follower_kernel(
+                msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, msg.omega0_rad_s,
+                msg.omega0_dot_rad_s2, msg.q_n_m, msg.q_s_m, obs.xy_m[1:], obs.v_m_s[1:],
+                obs.heading_rad[1:], self.theta, self.k, self.c, self.p, self.g, obs.mu[1:],
+                obs.mu[:1], obs.beta_s_per_m[1:], obs.beta_s_per_m[:1], self._f_nd, self.e,
+                self.e_dot, self.V, self.V_dot, self._rates)
+            self.e_formation = total / self.size_m  # Eq. 36
+            np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
         sat = plant.step(self.f_desired)
         self.saturated = sat
         if self.nf:
-            frozen = sat[1:] | self.no_estimate  # halted while saturated (Sec. VI.A)
-            self.estimating = ~frozen
-            rates = estimator_rates(e, e_dot, self.p, s0, v0, sn, vn)
-            self.theta = estimators(self.theta, rates, frozen, dt)
+            np.logical_or(sat[1:], self.no_estimate, out=self._frozen)  # halted (Sec. VI.A)
+            np.logical_not(self._frozen, out=self.estimating)
+            _estimate_kernel(self.theta, self._rates, self._frozen, dt)
 
     def run(self, duration_s: float | None = None, log_every: int = 1) -> Result:
         """Run for ``duration_s`` (default: the scenario's) and return the log.

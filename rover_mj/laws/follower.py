@@ -5,23 +5,44 @@ Estimates are kept as an (F, 4, 2) array ``theta``: index 0 mu_hat_n, 1 mu_hat_0
 
 The paper's lateral-force terms (omega_0 v_0 n_0 - omega_n v_n n_n in Eq. 38)
 are dropped together with the plant's lateral force (Eq. 15): see docs/physics.md.
+
+Arrays of the leader's quantities are per follower, (F, ...), or (1, ...) for one
+leader shared by all followers.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from ._jit import njit
 
 MU_N, MU_0N, BETA_N, BETA_0N = 0, 1, 2, 3
 
 
+@njit
+def _row(a: np.ndarray, f: int) -> int:
+    """Row of a leader-side array for follower f ((1, ...) arrays broadcast)."""
+    return 0 if a.shape[0] == 1 else f
+
+
+@njit
 def tracking_errors(r0: np.ndarray, v0: np.ndarray, rn: np.ndarray, vn: np.ndarray,
                     q: np.ndarray, q_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """e_n and e_n-dot, (F, 2) each (m, m/s)."""
-    e = r0 - rn + q  # e_n = r_0 - r_n + q_n   (Eq. 32)
-    e_dot = v0 - vn + q_dot  # e_n_dot = v_0 - v_n + q_n_dot   (Eq. 33)
+    nf = rn.shape[0]
+    e = np.empty((nf, 2))
+    e_dot = np.empty((nf, 2))
+    for f in range(nf):
+        i = _row(r0, f)
+        for j in range(2):
+            e[f, j] = r0[i, j] - rn[f, j] + q[f, j]  # e_n = r_0 - r_n + q_n   (Eq. 32)
+            e_dot[f, j] = v0[i, j] - vn[f, j] + q_dot[f, j]  # v_0 - v_n + q_n_dot   (Eq. 33)
     return e, e_dot
 
 
+@njit
 def follower_adaptive(
     f0: np.ndarray,
     s0: np.ndarray,
@@ -48,35 +69,53 @@ def follower_adaptive(
         k, c: (F,) gains k_n (1/s^2), c_n (1/s).
         g: gravity (m/s^2).
     """
-    # (M_n s_n - M_0n s_0 + B_n v_n - B_0n v_0) g, with diagonal estimate matrices   (Eq. 40)
-    friction = (theta[:, MU_N] * sn - theta[:, MU_0N] * s0
-                + theta[:, BETA_N] * vn - theta[:, BETA_0N] * v0) * g
-    # f_nd = f_0 + friction + q_dd + c_n e_dot + k_n e   (Eq. 38)
-    return f0 + friction + q_dd + c[:, None] * e_dot + k[:, None] * e
+    nf = e.shape[0]
+    f_nd = np.empty((nf, 2))
+    for f in range(nf):
+        i = _row(s0, f)
+        for j in range(2):
+            # (M_n s_n - M_0n s_0 + B_n v_n - B_0n v_0) g, diagonal estimate matrices (Eq. 40)
+            friction = (theta[f, MU_N, j] * sn[f, j] - theta[f, MU_0N, j] * s0[i, j]
+                        + theta[f, BETA_N, j] * vn[f, j] - theta[f, BETA_0N, j] * v0[i, j]) * g
+            # f_nd = f_0 + friction + q_dd + c_n e_dot + k_n e   (Eq. 38)
+            f_nd[f, j] = (f0[i, j] + friction + q_dd[f, j] + c[f] * e_dot[f, j]
+                          + k[f] * e[f, j])
+    return f_nd
 
 
+@njit
 def estimator_rates(e: np.ndarray, e_dot: np.ndarray, p: np.ndarray, s0: np.ndarray,
                     v0: np.ndarray, sn: np.ndarray, vn: np.ndarray) -> np.ndarray:
-    """theta_dot (F, 4, 2) from Eqs. 45-48 (leader arrays (1, 2) broadcast)."""
-    sigma = e_dot + p[:, None] * e  # [e_dot_nj + p_n e_nj]
-    rates = np.empty((e.shape[0], 4, 2))
-    np.multiply(sigma, sn, out=rates[:, MU_N])  # mu_hat_nj_dot = sigma_j (cos, sin psi_n)_j  (Eq. 45)
-    np.multiply(sigma, s0, out=rates[:, MU_0N])  # mu_hat_0nj_dot = -sigma_j (cos, sin psi_0)_j (Eq. 46)
-    np.multiply(sigma, vn, out=rates[:, BETA_N])  # beta_hat_nj_dot = sigma_j v_nj   (Eq. 47)
-    np.multiply(sigma, v0, out=rates[:, BETA_0N])  # beta_hat_0nj_dot = -sigma_j v_0j   (Eq. 48)
-    rates[:, MU_0N::2] *= -1.0  # the minus signs of Eqs. 46 and 48
+    """theta_dot (F, 4, 2) from Eqs. 45-48."""
+    nf = e.shape[0]
+    rates = np.empty((nf, 4, 2))
+    for f in range(nf):
+        i = _row(s0, f)
+        for j in range(2):
+            sigma = e_dot[f, j] + p[f] * e[f, j]  # [e_dot_nj + p_n e_nj]
+            rates[f, MU_N, j] = sigma * sn[f, j]  # mu_hat_nj_dot = sigma (cos, sin psi_n)_j (Eq. 45)
+            rates[f, MU_0N, j] = -sigma * s0[i, j]  # mu_hat_0nj_dot = -sigma (cos, sin psi_0)_j (46)
+            rates[f, BETA_N, j] = sigma * vn[f, j]  # beta_hat_nj_dot = sigma v_nj   (Eq. 47)
+            rates[f, BETA_0N, j] = -sigma * v0[i, j]  # beta_hat_0nj_dot = -sigma v_0j   (Eq. 48)
     return rates
 
 
+@njit
 def estimators(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, dt: float) -> np.ndarray:
     """Euler step of the estimates; halted where ``frozen`` (F,) (saturated, Sec. VI.A).
 
-    Frozen estimates are returned bit-identical (their increment is exactly 0).
+    Frozen estimates are returned bit-identical.
     """
-    step = rates * (dt * ~frozen)[:, None, None]
-    return theta + step
+    out = theta.copy()
+    for f in range(theta.shape[0]):
+        if not frozen[f]:
+            for a in range(4):
+                for j in range(2):
+                    out[f, a, j] += rates[f, a, j] * dt
+    return out
 
 
+@njit
 def lyapunov(e: np.ndarray, e_dot: np.ndarray, theta: np.ndarray, mu_n: np.ndarray,
              mu_0: np.ndarray, beta_n: np.ndarray, beta_0: np.ndarray, k: np.ndarray,
              c: np.ndarray, p: np.ndarray, g: float) -> tuple[np.ndarray, np.ndarray]:
@@ -84,28 +123,40 @@ def lyapunov(e: np.ndarray, e_dot: np.ndarray, theta: np.ndarray, mu_n: np.ndarr
 
     Args:
         mu_n, beta_n: (F,) true coefficients under each follower.
-        mu_0, beta_0: (F,) (or (1,)) true coefficients under its leader.
+        mu_0, beta_0: (F,) or (1,) true coefficients under its leader.
     """
-    ee = (e * e).sum(axis=1)
-    dd = (e_dot * e_dot).sum(axis=1)
-    ed = (e * e_dot).sum(axis=1)
-    # sum_j 0.5 E_j^T Gamma E_j, Gamma = [[k + p c, p], [p, 1]]   (Eqs. 53-55)
-    quad = 0.5 * ((k + p * c) * ee + 2.0 * p * ed + dd)
-    # M_tilde = mu I - M_hat, ... (Eqs. 41-44): squared estimate errors, both directions
-    t = theta
-    est = ((mu_n[:, None] - t[:, MU_N]) ** 2 + (mu_0[:, None] - t[:, MU_0N]) ** 2
-           + (beta_n[:, None] - t[:, BETA_N]) ** 2 + (beta_0[:, None] - t[:, BETA_0N]) ** 2)
-    v = quad + 0.5 * g * est.sum(axis=1)
-    # V_dot = -(c - p)|e_dot|^2 - k p |e|^2   (Eq. 59)
-    v_dot = -(c - p) * dd - k * p * ee
+    nf = e.shape[0]
+    v = np.empty(nf)
+    v_dot = np.empty(nf)
+    for f in range(nf):
+        i = _row(mu_0, f)
+        quad = 0.0
+        est = 0.0
+        ee = 0.0
+        dd = 0.0
+        for j in range(2):
+            ej, dj = e[f, j], e_dot[f, j]
+            # 0.5 E_j^T Gamma E_j, Gamma = [[k + p c, p], [p, 1]]   (Eqs. 53-55)
+            quad += 0.5 * ((k[f] + p[f] * c[f]) * ej * ej + 2.0 * p[f] * ej * dj + dj * dj)
+            # squared estimate errors, M_tilde = mu I - M_hat, ...   (Eqs. 41-44)
+            est += ((mu_n[f] - theta[f, MU_N, j]) ** 2 + (mu_0[i] - theta[f, MU_0N, j]) ** 2
+                    + (beta_n[f] - theta[f, BETA_N, j]) ** 2
+                    + (beta_0[i] - theta[f, BETA_0N, j]) ** 2)
+            ee += ej * ej
+            dd += dj * dj
+        v[f] = quad + 0.5 * g * est  # V_n = sum_j V_nj   (Eq. 54)
+        v_dot[f] = -(c[f] - p[f]) * dd - k[f] * p[f] * ee  # (Eq. 59)
     return v, v_dot
 
 
+@njit
 def formation_error(e: np.ndarray, fleet_of: np.ndarray, size_m: np.ndarray) -> np.ndarray:
     """e_formation = sum_n |e_n| / L per fleet (Eqs. 36-37), a fraction.
 
     Args:
         e: (F, 2) follower errors; fleet_of: (F,) fleet index; size_m: (K,) L = max Q_n.
     """
-    total = np.bincount(fleet_of, weights=np.hypot(e[:, 0], e[:, 1]), minlength=size_m.size)
+    total = np.zeros(size_m.shape[0])
+    for f in range(e.shape[0]):
+        total[fleet_of[f]] += math.hypot(e[f, 0], e[f, 1])
     return total / size_m

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from ._jit import njit
 
+
+@njit
 def leader_pi(
     v0d: np.ndarray,
     psi0d: np.ndarray,
@@ -32,20 +37,27 @@ def leader_pi(
         Conditional integration: while saturated, the integral is held whenever
         the error would push the output further out of the disc.
     """
-    # v_0d = v_0d s_0d,  s_0d = (cos psi_0d, sin psi_0d)   (Eqs. 26-27)
-    err = np.empty_like(v0)
-    np.multiply(v0d, np.cos(psi0d), out=err[:, 0])
-    np.multiply(v0d, np.sin(psi0d), out=err[:, 1])
-    err -= v0
-    integral_new = integral + err * dt
-    # f_0d = k_P (v_0d - v_0) + k_I int (v_0d - v_0) dt   (Eq. 29)
-    f0d = k_p[:, None] * err + k_i[:, None] * integral_new
-    norm = np.hypot(f0d[:, 0], f0d[:, 1])
-    saturated = norm >= f_max_per_kg  # sat{m_0 f_0d, F_0^max}   (Eq. 30)
-    if saturated.max():
-        # anti-windup (conditional integration): hold the integral where the error
-        # pushes the output further out of the disc, and recompute the output
-        winding = saturated & ((f0d * err).sum(axis=1) > 0.0)
-        integral_new[winding] = integral[winding]
-        f0d = k_p[:, None] * err + k_i[:, None] * integral_new
+    n = v0.shape[0]
+    f0d = np.empty((n, 2))
+    integral_new = np.empty((n, 2))
+    saturated = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        # v_0d = v_0d s_0d,  s_0d = (cos psi_0d, sin psi_0d)   (Eqs. 26-27)
+        ex = v0d[i] * math.cos(psi0d[i]) - v0[i, 0]
+        ey = v0d[i] * math.sin(psi0d[i]) - v0[i, 1]
+        ix = integral[i, 0] + ex * dt
+        iy = integral[i, 1] + ey * dt
+        # f_0d = k_P (v_0d - v_0) + k_I int (v_0d - v_0) dt   (Eq. 29)
+        fx = k_p[i] * ex + k_i[i] * ix
+        fy = k_p[i] * ey + k_i[i] * iy
+        sat = math.hypot(fx, fy) >= f_max_per_kg[i]  # sat{m_0 f_0d, F_0^max}   (Eq. 30)
+        if sat and fx * ex + fy * ey > 0.0:
+            # anti-windup (conditional integration): the error pushes the output further
+            # out of the disc, so the integral is held and the output recomputed
+            ix, iy = integral[i, 0], integral[i, 1]
+            fx = k_p[i] * ex + k_i[i] * ix
+            fy = k_p[i] * ey + k_i[i] * iy
+        f0d[i, 0], f0d[i, 1] = fx, fy
+        integral_new[i, 0], integral_new[i, 1] = ix, iy
+        saturated[i] = sat
     return f0d, integral_new, saturated

@@ -2,15 +2,32 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-_TINY = 1e-300
-_ULP_GUARD = 1.0 - 4.0 * np.finfo(float).eps
+from ._jit import njit
+
+_ULP_GUARD = 1.0 - 4.0 * np.finfo(np.float64).eps
 
 
-def saturate_norm(
-    f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
+@njit
+def saturate_norm_into(f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray,
+                       saturated: np.ndarray) -> None:
+    """In-place form of :func:`saturate_norm`: writes ``out`` (N, 2) and ``saturated`` (N,)."""
+    for i in range(f_desired.shape[0]):
+        fx, fy = f_desired[i, 0], f_desired[i, 1]
+        norm = math.hypot(fx, fy)
+        saturated[i] = norm >= f_max[i]  # |w| >= sigma   (Eq. 10)
+        # sat{|F_d|, F_max} u: scale by sigma/|w| when saturated   (Eq. 9);
+        # the guard keeps |F| <= sigma despite rounding
+        scale = min(1.0, f_max[i] * _ULP_GUARD / norm) if norm > 0.0 else 1.0
+        out[i, 0] = fx * scale
+        out[i, 1] = fy * scale
+
+
+def saturate_norm(f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Saturate planar force vectors on their magnitude (a disc, not a box).
 
     F = sat{|F_d|, F_max} u,  u = F_d / |F_d|        (Eqs. 9-10)
@@ -24,11 +41,9 @@ def saturate_norm(
         (f, saturated): (N, 2) available force with |f| <= f_max exactly, and (N,)
         bool, True where |F_d| >= F_max (Eq. 10's ``|w| >= sigma`` branch).
     """
-    norm = np.hypot(f_desired[:, 0], f_desired[:, 1])
-    saturated = norm >= f_max  # |w| >= sigma   (Eq. 10)
-    # scale = min(1, sigma / |w|); the guard keeps |F| <= sigma despite rounding   (Eq. 9)
-    scale = np.minimum(1.0, (f_max * _ULP_GUARD) / (norm + _TINY))
+    f_desired = np.ascontiguousarray(f_desired, dtype=np.float64)
     if out is None:
         out = np.empty_like(f_desired)
-    np.multiply(f_desired, scale[:, None], out=out)
+    saturated = np.empty(f_desired.shape[0], dtype=np.bool_)
+    saturate_norm_into(f_desired, np.ascontiguousarray(f_max, dtype=np.float64), out, saturated)
     return out, saturated

@@ -19,6 +19,7 @@ never accumulated, every step.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -26,7 +27,8 @@ import mujoco
 import numpy as np
 
 from ..errors import InputError
-from ..laws.saturation import saturate_norm
+from ..laws._jit import njit
+from ..laws.saturation import saturate_norm_into
 from .base import RoverGroup, RoverModel
 
 #: speed below which a rover keeps its last heading (m/s)
@@ -69,55 +71,79 @@ class PointMassGroup(RoverGroup):
         _check_diagonal_mass(model, data, dsl, self._m_eff)
         self._heading = np.array([np.deg2rad(float(r.start_heading_deg)) for r in rovers])
         self._m_g = self.mass_kg * self.g
-        self._dt_over_m = self.dt / self._m_eff
-        self._m_over_dt = self._m_eff[:, 0] / self.dt
         self._stop = np.zeros(n, dtype=bool)
+        self._saturated = np.zeros(n, dtype=bool)
         self._f_terrain = np.zeros((n, 2))
-        self._v_pred = np.zeros((n, 2))
 
     def read_state(self, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
-        np.add(self._offset, self._qpos, out=xy_m)
-        v_m_s[...] = self._qvel
-        vx, vy = v_m_s[:, 0], v_m_s[:, 1]
-        moving = np.hypot(vx, vy) > HEADING_HOLD_SPEED_M_S
-        # psi = atan2(v_Y, v_X)   (Eq. 5, argument order as in the notes); held at rest
-        np.arctan2(vy, vx, out=self._heading, where=moving)
-        heading_rad[...] = self._heading
+        _read_kernel(self._offset, self._qpos, self._qvel, self._heading, xy_m, v_m_s, heading_rad)
 
     def actuate(self, f_desired_n: np.ndarray, f_out_n: np.ndarray) -> np.ndarray:
         # F = sat{|F_d|, F_max} u   (Eqs. 9-10, 30, 39); |F_j| <= |F| <= F_max, so the
         # per-axis ctrlrange/forcerange (+-F_max) never clip: they are the outer guard.
-        _, saturated = saturate_norm(f_desired_n, self.f_max_n, out=f_out_n)
+        saturate_norm_into(f_desired_n, self.f_max_n, f_out_n, self._saturated)
         self._ctrl[...] = f_out_n
-        return saturated
+        return self._saturated
 
     def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
-        # The force the motors deliver this step is ctrl (gear 1, within both ranges: see actuate).
-        v, vp, f = self._qvel, self._v_pred, self._f_terrain
-        # F_viscous = -beta m g v   (Eq. 13)
-        np.multiply(v, (beta_s_per_m * self._m_g)[:, None], out=f)
-        np.negative(f, out=f)
-        # predicted end-of-step velocity without Coulomb: v + dt (F_act + F_visc) / m_eff
-        np.add(self._ctrl, f, out=vp)
-        vp *= self._dt_over_m
-        vp += v
-        speed_pred = np.hypot(vp[:, 0], vp[:, 1])
-        coulomb = mu * self._m_g  # |F_Coulomb| = mu m g   (Eq. 12)
-        # Coulomb can stop the rover within this step (m |v_pred| <= dt mu m g): cancel v_pred
-        np.less_equal(speed_pred * self._m_over_dt, coulomb, out=self._stop)
-        # F_Coulomb = -gain v_pred, gain = m/dt (stop) or mu m g / |v_pred| (-mu m g s, Eq. 12)
-        gain = coulomb / (speed_pred + 1e-300)
-        np.copyto(gain, self._m_over_dt, where=self._stop)
-        vp *= gain[:, None]
-        f -= vp
-        self._qfrc[...] = f  # overwrite, never accumulate
+        _terrain_kernel(mu, beta_s_per_m, self._m_g, self._m_eff, self.dt, self._ctrl, self._qvel,
+                        self._qfrc, self._f_terrain, self._stop)
 
     def after_step(self) -> None:
-        # exact stop: snap the stopped rovers' velocity to 0
-        np.copyto(self._qvel, 0.0, where=self._stop[:, None])
+        _snap_kernel(self._qvel, self._stop)
 
     def terrain_force_n(self) -> np.ndarray:
         return self._f_terrain
+
+
+@njit
+def _read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading: np.ndarray,
+                 xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
+    for i in range(qpos.shape[0]):
+        vx, vy = qvel[i, 0], qvel[i, 1]
+        xy_m[i, 0] = offset[i, 0] + qpos[i, 0]
+        xy_m[i, 1] = offset[i, 1] + qpos[i, 1]
+        v_m_s[i, 0], v_m_s[i, 1] = vx, vy
+        if math.hypot(vx, vy) > HEADING_HOLD_SPEED_M_S:
+            # psi = atan2(v_Y, v_X)   (Eq. 5, argument order as in the notes); held at rest
+            heading[i] = math.atan2(vy, vx)
+        heading_rad[i] = heading[i]
+
+
+@njit
+def _terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.ndarray,
+                    dt: float, ctrl: np.ndarray, qvel: np.ndarray, qfrc: np.ndarray,
+                    f_terrain: np.ndarray, stop: np.ndarray) -> None:
+    """Viscous (Eq. 13) + implicit Coulomb with stiction (Eq. 12) as qfrc_applied."""
+    for i in range(qvel.shape[0]):
+        vx, vy = qvel[i, 0], qvel[i, 1]
+        # F_viscous = -beta m g v   (Eq. 13)
+        fvx, fvy = -beta[i] * m_g[i] * vx, -beta[i] * m_g[i] * vy
+        # predicted end-of-step velocity without Coulomb: v + dt (F_act + F_visc) / m_eff
+        # (F_act = ctrl: gear 1, within both ranges, see actuate)
+        px = vx + dt * (ctrl[i, 0] + fvx) / m_eff[i, 0]
+        py = vy + dt * (ctrl[i, 1] + fvy) / m_eff[i, 1]
+        coulomb = mu[i] * m_g[i]  # |F_Coulomb| = mu m g   (Eq. 12)
+        speed = math.hypot(px, py)
+        if speed * m_eff[i, 0] <= dt * coulomb:
+            # Coulomb can stop the rover within this step: cancel the predicted velocity
+            stop[i] = True
+            fcx, fcy = -m_eff[i, 0] / dt * px, -m_eff[i, 1] / dt * py
+        else:
+            # F_Coulomb = -mu m g s, s along the predicted velocity   (Eq. 12)
+            stop[i] = False
+            fcx, fcy = -coulomb * px / speed, -coulomb * py / speed
+        f_terrain[i, 0], f_terrain[i, 1] = fvx + fcx, fvy + fcy
+        qfrc[i, 0], qfrc[i, 1] = f_terrain[i, 0], f_terrain[i, 1]  # overwrite, never accumulate
+
+
+@njit
+def _snap_kernel(qvel: np.ndarray, stop: np.ndarray) -> None:
+    """Exact stop: the stopped rovers' velocity is set to exactly 0 after the step."""
+    for i in range(qvel.shape[0]):
+        if stop[i]:
+            qvel[i, 0] = 0.0
+            qvel[i, 1] = 0.0
 
 
 def _check_diagonal_mass(model: Any, data: Any, dsl: slice, m_eff: np.ndarray) -> None:
