@@ -1,0 +1,925 @@
+"""Terrain zone maps: where the ground is easy, difficult, saturating, impassable or blocked.
+
+A terrain map is a TOML (or JSON) file with a ``default`` zone that covers the
+whole plane and a list of ``zones`` (polygons, rotated rectangles, circles)
+painted on top of it. The file format is documented in
+``docs/terrain-maps.md``; :func:`load_terrain_map` reads it and
+:meth:`TerrainMap.lookup_into` answers "which zone is under each rover?" in
+the simulator's 1 ms loop.
+
+Conventions:
+
+* Painter's rule: a point takes the properties of the LAST zone in the file
+  that contains it; if none contains it, the default zone.
+* Zone index: 0 is the default zone, ``i + 1`` is ``zones[i]``.
+* Boundaries have measure zero and a point exactly on one may go either way.
+  The exact test is half-open ray casting (a ray towards +x) for polygons and
+  rectangles and ``d**2 <= r**2`` for circles. Non-finite positions get the
+  default zone.
+
+Speed: the lookup is vectorised over rovers. At construction the plane around
+the zones is rasterised into square cells; a cell that no zone boundary comes
+near (with a rigorous floating-point margin) stores its zone index, and only
+the points that fall in the other cells ("boundary cells") run the exact test.
+The result is bit-identical to running the exact test on every point.
+
+This module does not import MuJoCo.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rover_mj.errors import InputError
+
+KINDS: tuple[str, ...] = ("easy", "difficult", "saturating", "impassable", "obstacle")
+SHAPES: tuple[str, ...] = ("polygon", "rectangle", "circle")
+DEFAULT_OBSTACLE_HEIGHT_M = 0.5
+
+_TOP_KEYS = ("name", "description", "default", "zones")
+_DEFAULT_KEYS = ("name", "kind", "mu", "beta_s_per_m")
+_COMMON_ZONE_KEYS = ("name", "kind", "mu", "beta_s_per_m", "shape", "height_m")
+_SHAPE_KEYS = {
+    "polygon": ("vertices_m",),
+    "rectangle": ("center_m", "size_m", "angle_deg"),
+    "circle": ("center_m", "radius_m"),
+}
+_REQUIRED_SHAPE_KEYS = {
+    "polygon": ("vertices_m",),
+    "rectangle": ("center_m", "size_m"),
+    "circle": ("center_m", "radius_m"),
+}
+_ALL_ZONE_KEYS = _COMMON_ZONE_KEYS + ("vertices_m", "center_m", "size_m", "angle_deg", "radius_m")
+
+# Cells in the acceleration raster (about; int16 cells, so 8 MB) and its longest side.
+_GRID_CELLS = 2048 * 2048
+_GRID_MAX_SIDE = 16384
+# Elements per temporary array when rasterising (bounds memory).
+_CHUNK_ELEMENTS = 1 << 20
+# Largest accepted coordinate or length (m); keeps every geometric product finite.
+_MAX_COORD_M = 1e9
+# Bound on polygon edge slopes dx/dy in the exact test (see _Geometry._build_columns).
+_MAX_SLOPE = 1e290
+# Up to this many points the exact test uses cached (M, W) tiles instead of broadcasting.
+_TILE_MAX = 64
+
+
+# --------------------------------------------------------------------------------------------
+# Data classes
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Zone:
+    """One terrain zone (validated; build it with :func:`terrain_from_dict`).
+
+    Attributes:
+        name: unique name within the map.
+        kind: one of :data:`KINDS`.
+        mu: Coulomb friction coefficient (-), finite and >= 0.
+        beta_s_per_m: viscous coefficient (s/m), finite and >= 0.
+        shape: ``"default"`` (the default zone), ``"polygon"``, ``"rectangle"``
+            or ``"circle"``.
+        vertices_m: (K, 2) vertices (m), counter-clockwise, last vertex NOT
+            repeated; polygons and rectangles, else None. Read-only.
+        center_m: (x, y) centre (m); circles and rectangles, else None.
+        radius_m: radius (m); circles, else None.
+        size_m: (width, height) (m), full sizes along the rectangle's rotated
+            x and y axes; rectangles, else None.
+        angle_deg: rectangle rotation, counter-clockwise (deg); 0 otherwise.
+        height_m: obstacle height (m); 0 for non-obstacles.
+    """
+
+    name: str
+    kind: str
+    mu: float
+    beta_s_per_m: float
+    shape: str
+    vertices_m: np.ndarray | None = None
+    center_m: tuple[float, float] | None = None
+    radius_m: float | None = None
+    size_m: tuple[float, float] | None = None
+    angle_deg: float = 0.0
+    height_m: float = 0.0
+
+    def _key(self) -> tuple:
+        verts = None if self.vertices_m is None else tuple(map(tuple, self.vertices_m.tolist()))
+        return (self.name, self.kind, self.mu, self.beta_s_per_m, self.shape, verts,
+                self.center_m, self.radius_m, self.size_m, self.angle_deg, self.height_m)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Zone):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of the zone's shape (m); infinite for the default."""
+        if self.vertices_m is not None:
+            lo = self.vertices_m.min(axis=0)
+            hi = self.vertices_m.max(axis=0)
+            return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+        if self.shape == "circle":
+            cx, cy = self.center_m
+            r = self.radius_m
+            return cx - r, cy - r, cx + r, cy + r
+        inf = math.inf
+        return -inf, -inf, inf, inf
+
+    def to_dict(self) -> dict:
+        """The zone as a file-format table (obstacle mu/beta written out)."""
+        d: dict[str, Any] = {"name": self.name, "kind": self.kind,
+                             "mu": float(self.mu), "beta_s_per_m": float(self.beta_s_per_m)}
+        if self.shape == "default":
+            return d
+        d["shape"] = self.shape
+        if self.shape == "polygon":
+            ring = [[float(x), float(y)] for x, y in self.vertices_m.tolist()]
+            d["vertices_m"] = ring + [list(ring[0])]
+        elif self.shape == "rectangle":
+            d["center_m"] = [float(self.center_m[0]), float(self.center_m[1])]
+            d["size_m"] = [float(self.size_m[0]), float(self.size_m[1])]
+            d["angle_deg"] = float(self.angle_deg)
+        else:
+            d["center_m"] = [float(self.center_m[0]), float(self.center_m[1])]
+            d["radius_m"] = float(self.radius_m)
+        if self.kind == "obstacle":
+            d["height_m"] = float(self.height_m)
+        return d
+
+
+@dataclass(frozen=True)
+class TerrainMap:
+    """A default zone plus zones painted over it (last zone wins).
+
+    Attributes:
+        default: the zone covering every point no other zone covers (index 0).
+        zones: the painted zones in file order (zone ``i`` has index ``i + 1``).
+        source: the file the map came from, or ``"<dict>"``.
+        name: the map's title (may be empty).
+        description: free text (may be empty).
+    """
+
+    default: Zone
+    zones: tuple[Zone, ...]
+    source: str
+    name: str = ""
+    description: str = ""
+    _geom: _Geometry = field(init=False, repr=False, compare=False, default=None)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "zones", tuple(self.zones))
+        object.__setattr__(self, "_geom", _Geometry(self.default, self.zones))
+
+    def zone_names(self) -> tuple[str, ...]:
+        """Zone names by zone index (index 0 is the default zone)."""
+        return (self.default.name,) + tuple(z.name for z in self.zones)
+
+    def lookup(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Terrain under each position.
+
+        Args:
+            xy_m: (N, 2) positions (m).
+
+        Returns:
+            mu (N,) float64 Coulomb coefficients (-), beta_s_per_m (N,) float64
+            viscous coefficients (s/m) and zone index (N,) int32 (0 = default,
+            ``i + 1`` = ``zones[i]``).
+        """
+        xy = np.ascontiguousarray(xy_m, dtype=np.float64)
+        if xy.ndim != 2 or xy.shape[1] != 2:
+            raise ValueError(f"lookup: expected an (N, 2) array of positions, got shape {xy.shape}")
+        n = xy.shape[0]
+        mu = np.empty(n)
+        beta = np.empty(n)
+        zone = np.empty(n, dtype=np.int32)
+        self.lookup_into(xy, mu, beta, zone)
+        return mu, beta, zone
+
+    def lookup_into(self, xy_m: np.ndarray, mu_out: np.ndarray, beta_out: np.ndarray,
+                    zone_out: np.ndarray) -> None:
+        """Like :meth:`lookup`, writing into preallocated arrays (for the hot loop).
+
+        Args:
+            xy_m: (N, 2) float64 positions (m).
+            mu_out: (N,) float64, receives mu (-).
+            beta_out: (N,) float64, receives beta (s/m).
+            zone_out: (N,) int32, receives the zone index.
+
+        Inputs are not validated (see :meth:`lookup` for a checked version).
+        """
+        g = self._geom
+        if g.grid is None:  # no zones, or features too small for a raster
+            with np.errstate(invalid="ignore", over="ignore"):  # non-finite positions
+                ids = g.exact_index(xy_m)
+        else:
+            lo, hi, org = g.clamps(xy_m.shape[0])
+            # Interleaved x, y as one contiguous vector: scalar and same-shape operands are
+            # several times faster than broadcasting a (2,) row over (N, 2).
+            u = np.multiply(xy_m.reshape(-1), g.inv_h)
+            np.fmax(u, lo, out=u)  # NaN -> lo, a default border cell (like the exact test)
+            np.fmin(u, hi, out=u)
+            u -= org
+            cells = u.astype(np.intp)  # non-negative, so truncation is floor
+            ids = g.grid[cells[1::2], cells[::2]]
+            hard = np.flatnonzero(ids < 0)
+            if hard.size:  # finite and inside the raster, as non-finite ones were clamped
+                ids[hard] = g.exact_index(xy_m.take(hard, axis=0), finite=True)
+        zone_out[:] = ids
+        mu_out[:] = g.mu_table.take(ids)  # (np.take with out= is slower)
+        beta_out[:] = g.beta_table.take(ids)
+
+    def _lookup_exact(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reference lookup that runs the exact test on every point (no raster)."""
+        xy = np.ascontiguousarray(xy_m, dtype=np.float64).reshape(-1, 2)
+        g = self._geom
+        with np.errstate(invalid="ignore", over="ignore"):  # non-finite positions
+            zone = g.exact_index(xy).astype(np.int32)
+        return g.mu_table[zone], g.beta_table[zone], zone
+
+    def obstacles(self) -> tuple[Zone, ...]:
+        """The zones of kind ``"obstacle"``, in file order."""
+        return tuple(z for z in self.zones if z.kind == "obstacle")
+
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) over all zones (m); (0, 0, 0, 0) if there are none."""
+        if not self.zones:
+            return 0.0, 0.0, 0.0, 0.0
+        b = np.array([z.bounds_m() for z in self.zones])
+        return (float(b[:, 0].min()), float(b[:, 1].min()),
+                float(b[:, 2].max()), float(b[:, 3].max()))
+
+    def to_dict(self) -> dict:
+        """The resolved map in the file format; ``terrain_from_dict`` reads it back.
+
+        Rectangles stay rectangles, polygons are written counter-clockwise as
+        closed rings and obstacles get explicit mu, beta_s_per_m and height_m.
+        The dict is JSON- and TOML-serialisable.
+        """
+        d: dict[str, Any] = {}
+        if self.name:
+            d["name"] = self.name
+        if self.description:
+            d["description"] = self.description
+        d["default"] = self.default.to_dict()
+        d["zones"] = [z.to_dict() for z in self.zones]
+        return d
+
+
+# --------------------------------------------------------------------------------------------
+# Geometry: exact test and raster acceleration
+# --------------------------------------------------------------------------------------------
+
+
+class _Geometry:
+    """Precomputed arrays for the point-in-zone tests of one map."""
+
+    def __init__(self, default: Zone, zones: tuple[Zone, ...]) -> None:
+        self.n_zones = len(zones)
+        self.mu_table = np.array([default.mu] + [z.mu for z in zones], dtype=np.float64)
+        self.beta_table = np.array([default.beta_s_per_m] + [z.beta_s_per_m for z in zones],
+                                   dtype=np.float64)
+        # Edge and circle arrays for rasterising (the exact test has its own layout).
+        x1, y1, x2, y2 = [], [], [], []
+        cx, cy, rad = [], [], []
+        n_edges = 0
+        for z in zones:
+            if z.vertices_m is not None:
+                v = np.asarray(z.vertices_m, dtype=np.float64)
+                w = np.roll(v, -1, axis=0)
+                x1.append(v[:, 0])
+                y1.append(v[:, 1])
+                x2.append(w[:, 0])
+                y2.append(w[:, 1])
+                n_edges += v.shape[0]
+            else:
+                cx.append(z.center_m[0])
+                cy.append(z.center_m[1])
+                rad.append(z.radius_m)
+        cat = (lambda a: np.concatenate(a)[None, :]) if n_edges else (lambda a: np.empty((1, 0)))
+        self.ex1, self.ey1, self.ex2, self.ey2 = cat(x1), cat(y1), cat(x2), cat(y2)
+        self.cx = np.array(cx, dtype=np.float64)[None, :]
+        self.cy = np.array(cy, dtype=np.float64)[None, :]
+        self.rad = np.array(rad, dtype=np.float64)
+        self._build_columns(zones)
+        self.grid_flat = None
+        self.grid = None
+        self._clamp_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        if self.n_zones:
+            self._build_grid()
+
+    # -- exact test ------------------------------------------------------------------------
+
+    def _build_columns(self, zones: tuple[Zone, ...]) -> None:
+        """One column per polygon edge, per circle and for the default zone.
+
+        Zones are laid out in REVERSE order, each zone's columns contiguous, the default
+        zone's column last, so that one ``logical_xor.reduceat`` gives the containment of
+        every zone and ``argmax`` finds the last containing one. Every column runs both the
+        ray-crossing and the circle formula; the unused one is made always-false with
+        harmless finite data (no inf * 0 for finite points).
+        """
+        big = np.finfo(np.float64).max
+        cols: list[tuple] = []  # (y1, y2, x1, slope, cx, cy, r2) per column, as arrays
+        seg = []
+        width = 0
+        for z in reversed(zones):
+            seg.append(width)
+            if z.vertices_m is not None:
+                v = z.vertices_m
+                w = np.roll(v, -1, axis=0)
+                dx = w[:, 0] - v[:, 0]
+                dy = w[:, 1] - v[:, 1]
+                with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+                    slope = np.where(dy != 0.0, dx / np.where(dy != 0.0, dy, 1.0), 0.0)
+                # Clipping only affects edges with |dy| < |dx| * 1e-290 (x-intercept stays
+                # within the edge's x range, so far-away points are unaffected) and keeps
+                # (py - y1) * slope finite for every point inside the raster.
+                slope = np.clip(slope, -_MAX_SLOPE, _MAX_SLOPE)
+                k = v.shape[0]
+                cols.append((v[:, 1], w[:, 1], v[:, 0], slope, np.zeros(k), np.zeros(k),
+                             np.full(k, -1.0)))
+                width += k
+            else:
+                cols.append(([big], [big], [0.0], [0.0], [z.center_m[0]], [z.center_m[1]],
+                             [z.radius_m * z.radius_m]))
+                width += 1
+        seg.append(width)
+        # Default column: always crosses (y1 < py < y2, x-intercept +inf) for finite points.
+        cols.append(([-big], [np.inf], [np.inf], [0.0], [0.0], [0.0], [-1.0]))
+        width += 1
+        self._rows = tuple(np.concatenate([np.asarray(c[i], dtype=np.float64) for c in cols])
+                           [None, :] for i in range(7))
+        self._seg = np.array(seg, dtype=np.intp)
+        self._width = width
+        self._has_circles = self.rad.size > 0
+        self._tile_cache: dict[int, tuple[np.ndarray, ...]] = {}
+
+    def _columns(self, m: int) -> tuple[np.ndarray, ...]:
+        """Column data as (m, W) tiles for small m (same-shape ufuncs are fastest)."""
+        if m > _TILE_MAX:
+            return self._rows
+        c = self._tile_cache.get(m)
+        if c is None:
+            c = tuple(np.repeat(r, m, axis=0) for r in self._rows)
+            self._tile_cache[m] = c
+        return c
+
+    def exact_index(self, xy: np.ndarray, finite: bool = False) -> np.ndarray:
+        """(M, 2) positions -> (M,) zone index (intp) by the exact test, painter's rule.
+
+        Polygons: half-open ray casting towards +x (an edge counts if exactly one of its
+        end points is strictly above the point and the point is left of the crossing).
+        Circles: ``dx*dx + dy*dy <= r*r``. Pass ``finite=True`` only if every coordinate is
+        finite and below 1e290 in magnitude; otherwise non-finite positions get the default
+        zone, and the call should be wrapped in ``np.errstate`` to silence their warnings.
+        """
+        m = xy.shape[0]
+        if m == 0:
+            return np.zeros(0, dtype=np.intp)
+        y1, y2, x1, slope, cx, cy, r2 = self._columns(m)
+        if m <= _TILE_MAX:
+            px, py = np.repeat(xy.T, self._width, axis=1).reshape(2, m, self._width)
+        else:
+            px = xy[:, 0:1]
+            py = xy[:, 1:2]
+        straddle = y1 > py
+        straddle ^= y2 > py
+        t = py - y1
+        t *= slope
+        t += x1
+        hit = px < t
+        hit &= straddle
+        if self._has_circles:
+            dx = px - cx
+            dy = py - cy
+            dx *= dx
+            dy *= dy
+            dx += dy
+            hit |= dx <= r2
+        inside = np.logical_xor.reduceat(hit, self._seg, axis=1)
+        if not finite:
+            inside[:, -1] = True  # the default zone contains every point, even NaN ones
+        return self.n_zones - np.argmax(inside, axis=1)
+
+    # -- raster --------------------------------------------------------------------------
+
+    def _build_grid(self) -> None:
+        """Rasterise the zones; cells no boundary comes near get their zone index.
+
+        Why this is exact: the exact test evaluated in floating point differs
+        from the true geometric answer only for points within a few ulps of the
+        coordinates' magnitude (``err``) of a boundary. A cell is "clean" only
+        if its rectangle grown by ``pad`` (>> err) meets no boundary; then every
+        point that the lookup maps to that cell (index rounding is << pad) is
+        more than ``err`` from every boundary, so its exact-test answer equals
+        the true answer, which is constant over the grown cell (it is connected
+        and boundary-free). Adjacent clean cells in a row share one answer, so
+        one exact test per run of clean cells fills the raster. Points outside
+        the raster are far from every zone (default) and are clamped onto the
+        clean default border cells. Everything else runs the exact test.
+        """
+        bx = [self.ex1, self.ex2, (self.cx - self.rad), (self.cx + self.rad)]
+        by = [self.ey1, self.ey2, (self.cy - self.rad), (self.cy + self.rad)]
+        xs = np.concatenate([a.ravel() for a in bx])
+        ys = np.concatenate([a.ravel() for a in by])
+        xmin, xmax, ymin, ymax = xs.min(), xs.max(), ys.min(), ys.max()
+        scale = max(1.0, float(np.abs(xs).max()), float(np.abs(ys).max()))
+        pad = 1e-9 * scale
+        wx, wy = xmax - xmin, ymax - ymin
+        h = max(math.sqrt(wx * wy / _GRID_CELLS), max(wx, wy) / _GRID_MAX_SIDE)
+        if not h > 1e3 * pad:
+            return  # features too small for a raster at this coordinate magnitude
+        nx = math.ceil(wx / h) + 4
+        ny = math.ceil(wy / h) + 4
+        x0 = xmin - 2.0 * h
+        y0 = ymin - 2.0 * h
+        q = 2.0 * pad  # marking margin, strictly larger than pad
+        rows = np.arange(ny, dtype=np.float64)
+        band_lo = (y0 + rows * h - q)[None, :]
+        band_hi = (y0 + (rows + 1.0) * h + q)[None, :]
+        row_start = (np.arange(ny, dtype=np.int64) * nx)[None, :]
+        lo_parts: list[np.ndarray] = []
+        hi_parts: list[np.ndarray] = []
+
+        def mark(sel: np.ndarray, xl: np.ndarray, xr: np.ndarray) -> None:
+            """Mark cells [xl - q, xr + q] of the selected (item, row) entries as dirty."""
+            il = np.clip(np.floor((xl[sel] - q - x0) / h), 0, nx - 1).astype(np.int64)
+            ir = np.clip(np.floor((xr[sel] + q - x0) / h), 0, nx - 1).astype(np.int64)
+            base = np.broadcast_to(row_start, sel.shape)[sel]
+            lo_parts.append(base + il)
+            hi_parts.append(base + ir + 1)
+
+        chunk = max(1, _CHUNK_ELEMENTS // ny)  # items per pass, bounding temporary memory
+        for s in range(0, self.ex1.shape[1], chunk):
+            sl = slice(s, s + chunk)
+            x1 = self.ex1[0, sl][:, None]
+            y1 = self.ey1[0, sl][:, None]
+            x2 = self.ex2[0, sl][:, None]
+            y2 = self.ey2[0, sl][:, None]
+            # Part of each edge inside each padded row band, as an x interval.
+            sel = (np.maximum(y1, y2) >= band_lo) & (np.minimum(y1, y2) <= band_hi)
+            dx = x2 - x1
+            dy = y2 - y1
+            flat = dy == 0.0
+            safe = np.where(flat, 1.0, dy)
+            with np.errstate(over="ignore"):  # nearly horizontal edges: t clips to [0, 1]
+                ta = (band_lo - y1) / safe
+                tb = (band_hi - y1) / safe
+            tlo = np.where(flat, 0.0, np.clip(np.minimum(ta, tb), 0.0, 1.0))
+            thi = np.where(flat, 1.0, np.clip(np.maximum(ta, tb), 0.0, 1.0))
+            xa = x1 + tlo * dx
+            xb = x1 + thi * dx
+            mark(sel, np.minimum(xa, xb), np.maximum(xa, xb))
+
+        for s in range(0, self.rad.size, chunk):
+            sl = slice(s, s + chunk)
+            cx = self.cx[0, sl][:, None]
+            cy = self.cy[0, sl][:, None]
+            r = self.rad[sl, None]
+            r2 = r * r
+            dlo = band_lo - cy
+            dhi = band_hi - cy
+            sel = (dhi >= -r) & (dlo <= r)
+            dmin = np.where((dlo <= 0.0) & (dhi >= 0.0), 0.0,
+                            np.minimum(np.abs(dlo), np.abs(dhi)))
+            dmax = np.maximum(np.abs(dlo), np.abs(dhi))
+            # Half-widths of the circle over the band; sqrt amplifies rounding near the
+            # poles, so widen by sqrt(1e-12) * r.
+            wmax = np.sqrt(np.maximum(r2 - dmin * dmin, 0.0) + 1e-12 * r2)
+            wmin = np.sqrt(np.maximum(r2 - dmax * dmax - 1e-12 * r2, 0.0))
+            mark(sel, cx + wmin, cx + wmax)
+            mark(sel, cx - wmax, cx - wmin)
+
+        # Merge the dirty intervals (flat cell indices, half-open).
+        total = nx * ny
+        lo = np.concatenate(lo_parts)
+        hi = np.concatenate(hi_parts)
+        order = np.argsort(lo, kind="stable")
+        lo = lo[order]
+        hi_run = np.maximum.accumulate(hi[order])
+        first = np.ones(lo.size, dtype=bool)
+        first[1:] = lo[1:] > hi_run[:-1]
+        last = np.ones(lo.size, dtype=bool)
+        last[:-1] = first[1:]
+        d_lo = lo[first]
+        d_hi = hi_run[last]
+        # Segments: maximal pieces of rows that are entirely dirty or entirely clean.
+        cuts = np.concatenate([d_lo, d_hi, row_start[0], [total]])
+        cuts.sort()
+        keep = np.ones(cuts.size, dtype=bool)
+        keep[1:] = cuts[1:] != cuts[:-1]
+        cuts = cuts[keep]
+        seg_lo = cuts[:-1]
+        seg_len = np.diff(cuts)
+        k = np.searchsorted(d_lo, seg_lo, side="right") - 1
+        dirty = (k >= 0) & (seg_lo < d_hi[np.maximum(k, 0)])
+        clean = np.flatnonzero(~dirty)
+        centers = np.empty((clean.size, 2))
+        centers[:, 0] = x0 + ((seg_lo[clean] % nx) + 0.5) * h
+        centers[:, 1] = y0 + ((seg_lo[clean] // nx) + 0.5) * h
+        dtype = np.int16 if self.n_zones < np.iinfo(np.int16).max else np.int32
+        values = np.full(seg_lo.size, -1, dtype=dtype)
+        step = max(1, _CHUNK_ELEMENTS // self._width)
+        for i in range(0, clean.size, step):
+            values[clean[i:i + step]] = self.exact_index(centers[i:i + step], finite=True)
+        grid = np.repeat(values, seg_len)
+        grid.flags.writeable = False
+        self.grid_flat = grid
+        self.grid = grid.reshape(ny, nx)
+        self.nx, self.ny = nx, ny
+        self.h = h
+        self.inv_h = 1.0 / h
+        self.origin_m = (x0, y0)
+        self._scaled = ((x0 * self.inv_h, y0 * self.inv_h),
+                        (x0 * self.inv_h + 0.5, y0 * self.inv_h + 0.5),
+                        (x0 * self.inv_h + (nx - 0.5), y0 * self.inv_h + (ny - 0.5)))
+
+    def clamps(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Interleaved (2n,) lower/upper clamp and origin, in cell units, for n points."""
+        c = self._clamp_cache.get(n)
+        if c is None:
+            org, lo, hi = self._scaled
+            c = (np.tile(lo, n), np.tile(hi, n), np.tile(org, n))
+            if len(self._clamp_cache) > 64:
+                self._clamp_cache.clear()
+            self._clamp_cache[n] = c
+        return c
+
+
+# --------------------------------------------------------------------------------------------
+# Parsing and validation
+# --------------------------------------------------------------------------------------------
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    if len(text) > 60:
+        text = text[:57] + "..."
+    return f"{text} ({type(value).__name__})"
+
+
+def _suggest(key: str, valid: tuple[str, ...]) -> str:
+    close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
+    if not close:
+        close = [v for v in valid if v.startswith(key) or key.startswith(v)][:1]
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _check_unknown(table: dict, valid: tuple[str, ...], file: str, path: str, label: str) -> None:
+    for key in table:
+        if key not in valid:
+            sub = f"{path}.{key}" if path else str(key)
+            raise InputError(file, sub, f"{label}unknown key {key!r}{_suggest(str(key), valid)}; "
+                                        f"allowed keys: {', '.join(valid)}")
+
+
+def _number(value: Any, file: str, key: str, label: str, what: str,
+            limit: float = math.inf) -> float:
+    """A finite real number with ``abs(x) <= limit`` (bool and strings rejected)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(file, key, f"{label}{what} must be a number, got {_show(value)}")
+    try:
+        x = float(value)
+    except OverflowError:
+        raise InputError(file, key, f"{label}{what} is too large: {value}") from None
+    if not math.isfinite(x):
+        raise InputError(file, key, f"{label}{what} must be finite, got {x}")
+    if abs(x) > limit:
+        raise InputError(file, key, f"{label}{what} must be within +-{limit:g}, got {x}")
+    return x
+
+
+def _nonneg(value: Any, file: str, key: str, label: str, what: str) -> float:
+    x = _number(value, file, key, label, what)
+    if x < 0.0:
+        raise InputError(file, key, f"{label}{what} must be >= 0, got {x}")
+    return x
+
+
+def _positive(value: Any, file: str, key: str, label: str, what: str,
+              limit: float = math.inf) -> float:
+    x = _number(value, file, key, label, what, limit)
+    if not x > 0.0:
+        raise InputError(file, key, f"{label}{what} must be > 0, got {x}")
+    return x
+
+
+def _pair(value: Any, file: str, key: str, label: str, what: str) -> tuple[float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise InputError(file, key, f"{label}{what} must be a pair [x, y] of numbers, "
+                                    f"got {_show(value)}")
+    return (_number(value[0], file, f"{key}[0]", label, what, _MAX_COORD_M),
+            _number(value[1], file, f"{key}[1]", label, what, _MAX_COORD_M))
+
+
+def _string(value: Any, file: str, key: str, label: str, what: str) -> str:
+    if not isinstance(value, str):
+        raise InputError(file, key, f"{label}{what} must be a string, got {_show(value)}")
+    return value
+
+
+def _kind(table: dict, file: str, path: str, label: str) -> str:
+    if "kind" not in table:
+        raise InputError(file, f"{path}.kind", f"{label}missing required key 'kind' "
+                                               f"(one of: {', '.join(KINDS)})")
+    kind = table["kind"]
+    if kind not in KINDS:
+        raise InputError(file, f"{path}.kind", f"{label}unknown kind {kind!r}; "
+                                               f"allowed kinds: {', '.join(KINDS)}")
+    return kind
+
+
+def _name(table: dict, file: str, path: str) -> str:
+    if "name" not in table:
+        raise InputError(file, f"{path}.name", "missing required key 'name'")
+    name = _string(table["name"], file, f"{path}.name", "", "name")
+    if not name.strip():
+        raise InputError(file, f"{path}.name", "name must not be empty")
+    return name
+
+
+def _parse_default(raw: Any, file: str) -> Zone:
+    if not isinstance(raw, dict):
+        raise InputError(file, "default", f"must be a table ([default]), got {_show(raw)}")
+    name = _name(raw, file, "default")
+    label = f"default zone {name!r}: "
+    for key in raw:
+        if key in _ALL_ZONE_KEYS and key not in _DEFAULT_KEYS:
+            raise InputError(file, f"default.{key}",
+                             f"{label}the default zone covers the whole plane and has no shape; "
+                             f"remove {key!r} (allowed keys: {', '.join(_DEFAULT_KEYS)})")
+    _check_unknown(raw, _DEFAULT_KEYS, file, "default", label)
+    kind = _kind(raw, file, "default", label)
+    if kind == "obstacle":
+        raise InputError(file, "default.kind", f"{label}the default zone cannot be an obstacle")
+    vals = {}
+    for key in ("mu", "beta_s_per_m"):
+        if key not in raw:
+            raise InputError(file, f"default.{key}", f"{label}missing required key {key!r}")
+        vals[key] = _nonneg(raw[key], file, f"default.{key}", label, key)
+    return Zone(name=name, kind=kind, mu=vals["mu"], beta_s_per_m=vals["beta_s_per_m"],
+                shape="default")
+
+
+def _parse_vertices(value: Any, file: str, key: str, label: str) -> np.ndarray:
+    """Closed ring -> (K, 2) vertices without the repeated last one, input order."""
+    if not isinstance(value, (list, tuple)):
+        raise InputError(file, key, f"{label}vertices_m must be a list of [x, y] pairs, "
+                                    f"got {_show(value)}")
+    pts = [_pair(p, file, f"{key}[{i}]", label, "vertex") for i, p in enumerate(value)]
+    if len(pts) >= 2 and pts[0] != pts[-1]:
+        raise InputError(file, key, f"{label}unclosed polygon: the last vertex {list(pts[-1])} "
+                                    f"must repeat the first {list(pts[0])} (closed ring)")
+    ring = pts[:-1] if len(pts) >= 2 else pts
+    if len(set(ring)) < 3:
+        raise InputError(file, key, f"{label}too few vertices: a polygon needs at least 3 "
+                                    f"distinct vertices, got {len(set(ring))}")
+    for i in range(len(ring)):
+        if ring[i] == ring[(i + 1) % len(ring)]:
+            raise InputError(file, key, f"{label}vertices {i} and {(i + 1) % len(ring)} are "
+                                        f"identical (zero-length edge)")
+    return np.array(ring, dtype=np.float64)
+
+
+def _signed_area(v: np.ndarray) -> float:
+    w = np.roll(v, -1, axis=0)
+    return 0.5 * float(np.sum(v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]))
+
+
+def _first_intersection(v: np.ndarray) -> tuple[int, int] | None:
+    """First pair (i, j) of non-adjacent edges that touch or cross, or None.
+
+    Edge i runs from vertex i to vertex i+1 (mod K). Closed-segment test
+    including collinear overlaps and touching endpoints.
+    """
+    k = v.shape[0]
+    a = v
+    b = np.roll(v, -1, axis=0)
+
+    def orient(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - \
+            (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+
+    def on_seg(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return ((np.minimum(p[..., 0], q[..., 0]) <= r[..., 0])
+                & (r[..., 0] <= np.maximum(p[..., 0], q[..., 0]))
+                & (np.minimum(p[..., 1], q[..., 1]) <= r[..., 1])
+                & (r[..., 1] <= np.maximum(p[..., 1], q[..., 1])))
+
+    for i in range(k - 2):
+        j = np.arange(i + 2, k if i > 0 else k - 1)
+        if j.size == 0:
+            continue
+        ai, bi = a[i][None, :], b[i][None, :]
+        cj, dj = a[j], b[j]
+        d1 = orient(cj, dj, ai)
+        d2 = orient(cj, dj, bi)
+        d3 = orient(ai, bi, cj)
+        d4 = orient(ai, bi, dj)
+        proper = (((d1 > 0) & (d2 < 0)) | ((d1 < 0) & (d2 > 0))) & \
+            (((d3 > 0) & (d4 < 0)) | ((d3 < 0) & (d4 > 0)))
+        touch = ((d1 == 0) & on_seg(cj, dj, ai)) | ((d2 == 0) & on_seg(cj, dj, bi)) | \
+            ((d3 == 0) & on_seg(ai, bi, cj)) | ((d4 == 0) & on_seg(ai, bi, dj))
+        bad = np.flatnonzero(proper | touch)
+        if bad.size:
+            return i, int(j[bad[0]])
+    return None
+
+
+def _check_polygon(v: np.ndarray, file: str, key: str, label: str, convex: bool) -> np.ndarray:
+    """Validate a ring (input order); return it counter-clockwise."""
+    k = v.shape[0]
+    extent = float(np.max(np.ptp(v, axis=0)))
+    far = v[int(np.argmax(np.sum((v - v[0]) ** 2, axis=1)))] - v[0]
+    rel = v - v[0]
+    cross = rel[:, 0] * far[1] - rel[:, 1] * far[0]
+    if float(np.max(np.abs(cross))) <= 1e-12 * float(far @ far):
+        raise InputError(file, key, f"{label}zero area: all vertices are collinear")
+    hit = _first_intersection(v)
+    if hit is not None:
+        i, j = hit
+        raise InputError(file, key, f"{label}self-intersecting polygon: edge {i} (vertices {i}-"
+                                    f"{(i + 1) % k}) and edge {j} (vertices {j}-{(j + 1) % k}) "
+                                    f"intersect or touch")
+    area = _signed_area(v)
+    if abs(area) <= 1e-12 * extent * extent:
+        raise InputError(file, key, f"{label}zero area")
+    if area < 0.0:
+        v = v[::-1].copy()
+    if convex:
+        e = np.roll(v, -1, axis=0) - v
+        en = np.roll(e, -1, axis=0)
+        turn = e[:, 0] * en[:, 1] - e[:, 1] * en[:, 0]
+        if float(turn.min()) < -1e-12 * extent * extent:
+            raise InputError(file, key, f"{label}obstacle polygons must be convex (they become "
+                                        f"convex collision meshes); split it into convex parts")
+    return v
+
+
+def _rectangle_vertices(center: tuple[float, float], size: tuple[float, float],
+                        angle_deg: float) -> np.ndarray:
+    a = math.radians(angle_deg)
+    c, s = math.cos(a), math.sin(a)
+    hw, hh = 0.5 * size[0], 0.5 * size[1]
+    corners = ((-hw, -hh), (hw, -hh), (hw, hh), (-hw, hh))
+    return np.array([(center[0] + c * lx - s * ly, center[1] + s * lx + c * ly)
+                     for lx, ly in corners], dtype=np.float64)
+
+
+def _parse_zone(raw: Any, file: str, path: str, default: Zone) -> Zone:
+    if not isinstance(raw, dict):
+        raise InputError(file, path, f"each zone must be a table ([[zones]]), got {_show(raw)}")
+    name = _name(raw, file, path)
+    label = f"zone {name!r}: "
+    _check_unknown(raw, _ALL_ZONE_KEYS, file, path, label)
+    kind = _kind(raw, file, path, label)
+    if "shape" not in raw:
+        raise InputError(file, f"{path}.shape", f"{label}missing required key 'shape' "
+                                                f"(one of: {', '.join(SHAPES)})")
+    shape = raw["shape"]
+    if shape not in SHAPES:
+        raise InputError(file, f"{path}.shape", f"{label}unknown shape {shape!r}; "
+                                                f"allowed shapes: {', '.join(SHAPES)}")
+    allowed = _COMMON_ZONE_KEYS + _SHAPE_KEYS[shape]
+    for key in raw:
+        if key not in allowed:
+            raise InputError(file, f"{path}.{key}",
+                             f"{label}key {key!r} does not apply to shape {shape!r} "
+                             f"(shape keys: {', '.join(_SHAPE_KEYS[shape])})")
+    if "height_m" in raw and kind != "obstacle":
+        raise InputError(file, f"{path}.height_m",
+                         f"{label}height_m applies only to kind 'obstacle', not {kind!r}")
+    for key in _REQUIRED_SHAPE_KEYS[shape]:
+        if key not in raw:
+            raise InputError(file, f"{path}.{key}",
+                             f"{label}missing required key {key!r} for shape {shape!r}")
+    vals = {}
+    for key, fallback in (("mu", default.mu), ("beta_s_per_m", default.beta_s_per_m)):
+        if key in raw:
+            vals[key] = _nonneg(raw[key], file, f"{path}.{key}", label, key)
+        elif kind == "obstacle":
+            vals[key] = fallback
+        else:
+            raise InputError(file, f"{path}.{key}", f"{label}missing required key {key!r} "
+                                                    f"(only obstacles may omit it)")
+    height = 0.0
+    if kind == "obstacle":
+        height = DEFAULT_OBSTACLE_HEIGHT_M
+        if "height_m" in raw:
+            height = _positive(raw["height_m"], file, f"{path}.height_m", label, "height_m")
+    common = {"name": name, "kind": kind, "mu": vals["mu"],
+              "beta_s_per_m": vals["beta_s_per_m"], "shape": shape, "height_m": height}
+    if shape == "circle":
+        center = _pair(raw["center_m"], file, f"{path}.center_m", label, "center_m")
+        radius = _positive(raw["radius_m"], file, f"{path}.radius_m", label, "radius_m",
+                           _MAX_COORD_M)
+        return Zone(center_m=center, radius_m=radius, **common)
+    if shape == "rectangle":
+        center = _pair(raw["center_m"], file, f"{path}.center_m", label, "center_m")
+        sk = f"{path}.size_m"
+        size = _pair(raw["size_m"], file, sk, label, "size_m")
+        for i, s in enumerate(size):
+            if not s > 0.0:
+                raise InputError(file, f"{sk}[{i}]", f"{label}size_m must be > 0, got {s}")
+        angle = 0.0
+        if "angle_deg" in raw:
+            angle = _number(raw["angle_deg"], file, f"{path}.angle_deg", label, "angle_deg")
+        verts = _rectangle_vertices(center, size, angle)
+        verts.flags.writeable = False
+        return Zone(vertices_m=verts, center_m=center, size_m=size, angle_deg=angle, **common)
+    key = f"{path}.vertices_m"
+    ring = _parse_vertices(raw["vertices_m"], file, key, label)
+    verts = _check_polygon(ring, file, key, label, convex=kind == "obstacle")
+    verts.flags.writeable = False
+    return Zone(vertices_m=verts, **common)
+
+
+def terrain_from_dict(data: dict, source: str = "<dict>") -> TerrainMap:
+    """Validate a parsed terrain map (the file format as a dict) and build it.
+
+    Args:
+        data: the parsed TOML/JSON document.
+        source: the file name used in error messages.
+
+    Raises:
+        InputError: naming ``source``, the key path and what is wrong.
+    """
+    file = str(source)
+    if not isinstance(data, dict):
+        raise InputError(file, "", f"a terrain map must be a table/object, got {_show(data)}")
+    _check_unknown(data, _TOP_KEYS, file, "", "")
+    title = _string(data["name"], file, "name", "", "name") if "name" in data else ""
+    desc = (_string(data["description"], file, "description", "", "description")
+            if "description" in data else "")
+    if "default" not in data:
+        raise InputError(file, "default", "missing required table [default] (the zone "
+                                          "everywhere no other zone covers)")
+    default = _parse_default(data["default"], file)
+    raw_zones = data.get("zones", [])
+    if not isinstance(raw_zones, (list, tuple)):
+        raise InputError(file, "zones", f"zones must be an array of tables ([[zones]]), "
+                                        f"got {_show(raw_zones)}")
+    zones = []
+    seen = {default.name: "default"}
+    for i, raw in enumerate(raw_zones):
+        path = f"zones[{i}]"
+        zone = _parse_zone(raw, file, path, default)
+        if zone.name in seen:
+            raise InputError(file, f"{path}.name", f"duplicate zone name {zone.name!r} "
+                                                   f"(already used by {seen[zone.name]})")
+        seen[zone.name] = path
+        zones.append(zone)
+    return TerrainMap(default=default, zones=tuple(zones), source=file, name=title,
+                      description=desc)
+
+
+def load_terrain_map(path: str | os.PathLike) -> TerrainMap:
+    """Read a terrain map from a TOML file (or JSON if the name ends in ``.json``).
+
+    Raises:
+        InputError: missing/unreadable file, syntax error or invalid content.
+    """
+    file = os.fspath(path)
+    try:
+        with open(file, "rb") as fh:
+            raw = fh.read()
+    except OSError as exc:
+        raise InputError(file, "", f"cannot read terrain map: {exc.strerror or exc}") from None
+    try:
+        if file.lower().endswith(".json"):
+            data = json.loads(raw)
+        else:
+            data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise InputError(file, "", f"not UTF-8 text: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(file, "", f"JSON syntax error: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(file, "", f"TOML syntax error: {exc}") from None
+    except RecursionError:
+        raise InputError(file, "", "document is nested too deeply") from None
+    return terrain_from_dict(data, source=file)
+
+
+def uniform_terrain(mu: float, beta_s_per_m: float, name: str = "uniform") -> TerrainMap:
+    """A map with only a default zone of kind ``"easy"`` (named ``name``).
+
+    Args:
+        mu: Coulomb coefficient (-), finite and >= 0.
+        beta_s_per_m: viscous coefficient (s/m), finite and >= 0.
+        name: zone and map name.
+    """
+    return terrain_from_dict({"name": name, "default": {
+        "name": name, "kind": "easy", "mu": mu, "beta_s_per_m": beta_s_per_m}},
+        source="<uniform_terrain>")
