@@ -27,8 +27,25 @@ class LeaderState:
     psi0_rad: np.ndarray  # (L,) heading (s0, n0 follow from it, Eqs. 3-4)
     omega0_rad_s: np.ndarray  # (L,) turn rate
     omega0_dot_rad_s2: np.ndarray  # (L,) rate of the turn rate
+    a0_m_s2: np.ndarray  # (L, 2) measured acceleration (convoy feed-forward)
     q_n_m: np.ndarray  # (F,) each follower's slot Q_N (formation separations)
     q_s_m: np.ndarray  # (F,) each follower's slot Q_S
+    dq_n_m_s: np.ndarray  # (F,) slot rates (a ladder transition moves the slots)
+    dq_s_m_s: np.ndarray  # (F,)
+    ddq_n_m_s2: np.ndarray  # (F,) slot accelerations
+    ddq_s_m_s2: np.ndarray  # (F,)
+    convoy: bool  # True: followers tailgate along the leader's path at arc distance q_s_m
+
+
+@dataclass(frozen=True)
+class FollowerReport:
+    """Follower -> leader, event-triggered and resent periodically (Sec. VI.B)."""
+
+    t_s: float  # time stamp (s): the leader drops a report older than its expiry
+    follower: int  # follower index (0 = first follower)
+    saturated: bool  # saturation signal on (drive-limited for tau_n)
+    speed_m_s: float  # measured speed while the signal is on (v_bar_n), else 0
+    in_formation: bool  # in its slot (rendezvous)
 
 
 class Channel(Generic[M]):

@@ -31,7 +31,8 @@ def slots(formation: Formation, n_followers: int, file: str = "<dict>",
     if fm.shape == "line":
         side = 1.0 if fm.side == "right" else -1.0
         q_n, q_s = side * fm.spacing_m * j, np.zeros(n_followers)  # (Eq. 24)
-    elif fm.shape == "column":
+    elif fm.shape in ("column", "convoy"):
+        # convoy: Q_n is the path (arc) distance; its straight-line equivalent is a column
         q_n, q_s = np.zeros(n_followers), fm.spacing_m * j  # (Eq. 25)
     elif fm.shape == "wedge":
         if not 0.0 < fm.wedge_half_angle_deg < 90.0:
@@ -58,14 +59,18 @@ def slots(formation: Formation, n_followers: int, file: str = "<dict>",
 
 
 @njit
-def rigid_q(q_n: np.ndarray, q_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarray,
-            omega0_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Separation vector and its rates for rigid slots, all (F, 2).
+def slot_q(q_n: np.ndarray, q_s: np.ndarray, dq_n: np.ndarray, dq_s: np.ndarray,
+           ddq_n: np.ndarray, ddq_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarray,
+           omega0_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Separation vector and its rates for slots that may move in the leader's frame, (F, 2).
+
+    With the slot as a complex number Z = Q_S + i Q_N and s0 = e^{i psi0}:
+    q = -Z s0 (Eq. 23), q_dot = -(Z_dot + i omega0 Z) s0,
+    q_ddot = -(Z_ddot + 2 i omega0 Z_dot + (i omega0_dot - omega0^2) Z) s0.
 
     Args:
-        q_n, q_s: (F,) slot separations (m).
-        psi0, omega0, omega0_dot: (F,) the leader's heading (rad), turn rate (rad/s)
-            and its rate (rad/s^2), as each follower received them; (1,) broadcasts.
+        q_n, q_s, dq_n, dq_s, ddq_n, ddq_s: (F,) slot, its rate and acceleration (m, m/s, m/s^2).
+        psi0, omega0, omega0_dot: (F,) or (1,) leader heading (rad), turn rate (rad/s), its rate.
     """
     nf = q_n.shape[0]
     q = np.empty((nf, 2))
@@ -73,21 +78,137 @@ def rigid_q(q_n: np.ndarray, q_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarr
     q_dd = np.empty((nf, 2))
     for f in range(nf):
         i = 0 if psi0.shape[0] == 1 else f
-        c, s = math.cos(psi0[i]), math.sin(psi0[i])  # s0 = (c, s), n0 = k x s0 = (-s, c)
+        s0 = complex(math.cos(psi0[i]), math.sin(psi0[i]))
         w, wd = omega0[i], omega0_dot[i]
-        # q = -Q_N n0 - Q_S s0   (Eq. 23)
-        qx = q_n[f] * s - q_s[f] * c
-        qy = -q_n[f] * c - q_s[f] * s
-        # J q (q turned +90 deg) = Q_N s0 - Q_S n0
-        jx, jy = -qy, qx
-        q[f, 0], q[f, 1] = qx, qy
-        # q_dot = omega0 (Q_N s0 - Q_S n0)
-        q_d[f, 0], q_d[f, 1] = w * jx, w * jy
-        # q_dd = omega0_dot J q - omega0^2 q
-        #      = (Q_N omega0_dot + Q_S omega0^2) s0 + (Q_N omega0^2 - Q_S omega0_dot) n0
-        q_dd[f, 0] = wd * jx - w * w * qx
-        q_dd[f, 1] = wd * jy - w * w * qy
+        z = complex(q_s[f], q_n[f])
+        zd = complex(dq_s[f], dq_n[f])
+        zdd = complex(ddq_s[f], ddq_n[f])
+        a = -z * s0  # q = -Q_N n0 - Q_S s0   (Eq. 23)
+        b = -(zd + 1j * w * z) * s0
+        c = -(zdd + 2j * w * zd + (1j * wd - w * w) * z) * s0
+        q[f, 0], q[f, 1] = a.real, a.imag
+        q_d[f, 0], q_d[f, 1] = b.real, b.imag
+        q_dd[f, 0], q_dd[f, 1] = c.real, c.imag
     return q, q_d, q_dd
+
+
+@njit
+def rigid_q(q_n: np.ndarray, q_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarray,
+            omega0_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Separation vector and its rates for rigid slots, all (F, 2).
+
+    q = -Q_N n0 - Q_S s0 (Eq. 23), q_dot = omega0 (Q_N s0 - Q_S n0),
+    q_ddot = (Q_N omega0_dot + Q_S omega0^2) s0 + (Q_N omega0^2 - Q_S omega0_dot) n0.
+
+    Args:
+        q_n, q_s: (F,) slot separations (m).
+        psi0, omega0, omega0_dot: (F,) the leader's heading (rad), turn rate (rad/s)
+            and its rate (rad/s^2), as each follower received them; (1,) broadcasts.
+    """
+    zero = np.zeros_like(q_n)
+    return slot_q(q_n, q_s, zero, zero, zero, zero, psi0, omega0, omega0_dot)
+
+
+def smootherstep(tau: float) -> tuple[float, float, float]:
+    """C2 profile x(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1] and its first two derivatives."""
+    tau = min(1.0, max(0.0, tau))
+    x = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    xd = 30.0 * tau * tau * (1.0 - tau) ** 2
+    xdd = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+    return x, xd, xdd
+
+
+class Ladder:
+    """A ladder transition between two slot sets (Sec. VII): each follower keeps its
+    distance to the leader (interpolated if the two differ) while its bearing swings
+    with a C2 profile over ``duration_s``.
+    """
+
+    def __init__(self, q_n0: np.ndarray, q_s0: np.ndarray, q_n1: np.ndarray, q_s1: np.ndarray,
+                 t0_s: float, duration_s: float) -> None:
+        self.r0, self.r1 = np.hypot(q_n0, q_s0), np.hypot(q_n1, q_s1)
+        # bearing of Z = Q_S + i Q_N
+        self.a0 = np.arctan2(q_n0, q_s0)
+        self.a1 = np.arctan2(q_n1, q_s1)
+        self.t0, self.T = t0_s, duration_s
+
+    def slots(self, t_s: float) -> tuple[np.ndarray, ...]:
+        """(Q_N, Q_S, dQ_N, dQ_S, ddQ_N, ddQ_S) at t_s, each (F,)."""
+        x, xd, xdd = smootherstep((t_s - self.t0) / self.T)
+        xd, xdd = xd / self.T, xdd / self.T ** 2
+        r = self.r0 + (self.r1 - self.r0) * x
+        rd, rdd = (self.r1 - self.r0) * xd, (self.r1 - self.r0) * xdd
+        a = self.a0 + (self.a1 - self.a0) * x
+        ad, add = (self.a1 - self.a0) * xd, (self.a1 - self.a0) * xdd
+        e = np.exp(1j * a)
+        z = r * e
+        zd = (rd + 1j * r * ad) * e
+        zdd = (rdd - r * ad * ad + 1j * (2.0 * rd * ad + r * add)) * e
+        return z.imag, z.real, zd.imag, zd.real, zdd.imag, zdd.real
+
+    def done(self, t_s: float) -> bool:
+        return t_s >= self.t0 + self.T
+
+
+class LeaderPath:
+    """The leader's travelled path as the followers record it from its messages (convoy).
+
+    Samples are kept every ``ds_m`` of arc; positions are interpolated linearly, the
+    heading and the curvature kappa = d psi / d s from the stored headings.
+    """
+
+    def __init__(self, ds_m: float = 0.01, capacity: int = 4096) -> None:
+        self.ds = ds_m
+        self.xy = np.zeros((capacity, 2))
+        self.psi = np.zeros(capacity)  # unwrapped heading
+        self.s = np.zeros(capacity)  # arc length
+        self.n = 0
+
+    def add(self, r0: np.ndarray, psi0: float) -> None:
+        """Record the leader's position (2,) and heading (rad)."""
+        n = self.n
+        if n == 0:
+            self.xy[0], self.psi[0], self.s[0], self.n = r0, psi0, 0.0, 1
+            return
+        d = math.hypot(r0[0] - self.xy[n - 1, 0], r0[1] - self.xy[n - 1, 1])
+        if d < self.ds:
+            return
+        if n == self.xy.shape[0]:
+            self.xy = np.concatenate([self.xy, np.zeros_like(self.xy)])
+            self.psi = np.concatenate([self.psi, np.zeros_like(self.psi)])
+            self.s = np.concatenate([self.s, np.zeros_like(self.s)])
+        prev = self.psi[n - 1]
+        self.psi[n] = prev + math.remainder(psi0 - prev, 2.0 * math.pi)
+        self.xy[n] = r0
+        self.s[n] = self.s[n - 1] + d
+        self.n = n + 1
+
+    def head_arc(self, r0: np.ndarray) -> float:
+        """Arc length of the leader's current position r0 (beyond the last sample)."""
+        n = self.n - 1
+        return self.s[n] + math.hypot(r0[0] - self.xy[n, 0], r0[1] - self.xy[n, 1])
+
+    def at(self, arc: np.ndarray, window_m: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position (F, 2), heading (F,) and curvature (F,) at arc lengths (F,)."""
+        n = self.n
+        s, xy, psi = self.s[:n], self.xy[:n], self.psi[:n]
+        pos = np.empty((arc.size, 2))
+        head = np.empty(arc.size)
+        kappa = np.zeros(arc.size)
+        for f, a in enumerate(arc):
+            if n < 2 or a <= s[0]:  # before the record: straight back along the first heading
+                head[f] = psi[0]
+                pos[f] = xy[0] + (a - s[0]) * np.array([math.cos(psi[0]), math.sin(psi[0])])
+                continue
+            k = min(int(np.searchsorted(s, a)) - 1, n - 2)
+            u = (a - s[k]) / (s[k + 1] - s[k])
+            pos[f] = xy[k] + u * (xy[k + 1] - xy[k])
+            head[f] = psi[k] + u * (psi[k + 1] - psi[k])
+            lo = int(np.searchsorted(s, a - window_m))
+            hi = min(int(np.searchsorted(s, a + window_m)), n - 1)
+            if hi > lo:
+                kappa[f] = (psi[hi] - psi[lo]) / (s[hi] - s[lo])
+        return pos, head, kappa
 
 
 def slot_velocity_path(q_n: np.ndarray, q_s: np.ndarray, v0: float, omega0: float
@@ -111,7 +232,7 @@ def check_feasible(sc: Scenario, file: str) -> None:
     slot) must need at most FEASIBLE_FORCE_FRACTION of its F_max on the easy
     terrain (the scenario's uniform or default zone).
     """
-    from .scenario import turn_rate
+    from .mission import phase_motion
 
     if len(sc.rovers) < 1:
         return
@@ -120,20 +241,20 @@ def check_feasible(sc: Scenario, file: str) -> None:
     mass = np.array([r.mass_kg for r in sc.rovers])
     fmax = np.array([r.f_max_n for r in sc.rovers])
     formation = sc.formation
-    speed = 0.0
-    for i, ph in enumerate(sc.phases):
+    for i, (ph, (speed, w)) in enumerate(zip(sc.phases, phase_motion(sc), strict=True)):
         key = f"phases[{i}]"
         if ph.formation is not None:
             formation = ph.formation
-        if ph.kind == "stop":
-            speed = 0.0
+        if ph.kind == "convoy" and formation.shape != "convoy":
+            raise InputError(file, key, "a convoy phase needs a convoy formation "
+                             "(formation = { shape = \"convoy\", spacing_m = ... })")
+        if ph.kind in ("stop", "rendezvous"):
             continue
-        if ph.speed_m_s is not None:
-            speed = ph.speed_m_s
-        w = turn_rate(ph, speed)
         q_n, q_s = slots(formation, len(sc.rovers) - 1, file, key)
         q_n, q_s = np.r_[0.0, q_n], np.r_[0.0, q_s]
         along, across = slot_velocity_path(q_n, q_s, speed, w)
+        if formation.shape == "convoy":  # every follower runs along the leader's path
+            along, across = np.full_like(q_n, speed), np.zeros_like(q_n)
         slot_speed = np.hypot(along, across)
         if speed > 0:
             bad = np.flatnonzero(along <= 1e-3 * speed)

@@ -1,6 +1,6 @@
 """Mission timeline and command shaping (pure Python/numpy, no mujoco).
 
-The timeline turns the scenario's phases into targets (v_0d, omega_0d,
+The mission turns the scenario's phases into targets (v_0d, omega_0d,
 formation) at each time; the shaper makes the commands the leader's PI sees:
 speed rate-limited at ``shaping.accel_m_s2``, turn rate blended with a C1
 smoothstep over ``shaping.turn_ramp_s`` (a step in omega_0d would make
@@ -16,49 +16,106 @@ from dataclasses import dataclass
 from .scenario import Formation, Scenario, turn_rate
 
 
+def phase_motion(sc: Scenario) -> list[tuple[float, float]]:
+    """Mission (v_0d, omega_0d) of each phase: speeds carry over, a switch keeps the motion."""
+    out, speed, rate = [], 0.0, 0.0
+    for ph in sc.phases:
+        if ph.kind in ("rendezvous", "stop"):
+            speed, rate = 0.0, 0.0
+        else:
+            if ph.speed_m_s is not None:
+                speed = ph.speed_m_s
+            if ph.kind != "switch":
+                rate = turn_rate(ph, speed)
+        out.append((speed, rate))
+    return out
+
+
 @dataclass(frozen=True)
 class Segment:
-    """A resolved phase: what the leader is asked to do from t0_s to t1_s."""
+    """The phase in force: what the leader is asked to do."""
 
     index: int  # phase index in the scenario
     kind: str
-    t0_s: float
-    t1_s: float
+    t0_s: float  # when it started (s)
+    t1_s: float  # when it ends (s); inf for a rendezvous (ends on the flags) or a final stop
     speed_m_s: float  # v_0d target (m/s)
     turn_rate_rad_s: float  # omega_0d target (rad/s)
-    formation: Formation  # formation in force
+    formation: Formation  # formation in force (the target one during a switch)
+    transition: str  # "step" or "ladder" (switch phases)
+    timeout_s: float  # rendezvous timeout (s)
+
+    @property
+    def adapt(self) -> bool:
+        """Speed adaptation is off during rendezvous and commanded formation switches."""
+        return self.kind not in ("rendezvous", "switch")
 
 
-def resolve(sc: Scenario) -> list[Segment]:
-    """Phases -> time segments (speeds carried over where a phase gives none)."""
-    segs, t, speed, formation = [], 0.0, 0.0, sc.formation
-    for i, ph in enumerate(sc.phases):
-        if ph.formation is not None:
-            formation = ph.formation
-        if ph.kind == "stop":
-            speed = 0.0
-        elif ph.speed_m_s is not None:
-            speed = ph.speed_m_s
-        w = turn_rate(ph, speed)
-        t1 = t + ph.duration_s if ph.duration_s > 0 or ph.kind != "stop" else math.inf
-        segs.append(Segment(i, ph.kind, t, t1, speed, w, formation))
-        t = t1
-    return segs
+class Mission:
+    """The timeline as a state machine: phases run in order, each from the end of the last.
 
-
-class Timeline:
-    """Targets of the mission at time t (phases are consumed in order)."""
+    A rendezvous phase ends when every follower reports in formation (``advance``'s
+    ``all_in_formation``), or is aborted after its timeout.
+    """
 
     def __init__(self, sc: Scenario) -> None:
-        self.segments = resolve(sc)
-        self.initial_formation = sc.formation
-        self._k = 0
+        self.phases = sc.phases
+        self.motion = phase_motion(sc)
+        self.formation = sc.formation
+        self.segment: Segment | None = None
+        self.finished = not self.phases
+        self.aborted = ""
+        self.events: list[tuple[float, str, str]] = []  # (t, kind, text) since the last drain
+        self._k = -1
 
-    def at(self, t_s: float) -> Segment | None:
-        """The segment in force at ``t_s`` (None before the first / after the last)."""
-        while self._k < len(self.segments) and t_s >= self.segments[self._k].t1_s:
-            self._k += 1
-        return self.segments[self._k] if self._k < len(self.segments) else None
+    def _start(self, k: int, t_s: float) -> None:
+        self._k = k
+        if k >= len(self.phases):
+            self.segment, self.finished = None, True
+            self.events.append((t_s, "mission_end", "all phases done"))
+            return
+        ph = self.phases[k]
+        if ph.formation is not None:
+            self.formation = ph.formation
+        speed, rate = self.motion[k]
+        if ph.kind == "rendezvous":
+            t1 = math.inf
+        elif ph.kind == "stop" and ph.duration_s <= 0:
+            t1 = math.inf
+        else:
+            t1 = t_s + ph.duration_s
+        self.segment = Segment(k, ph.kind, t_s, t1, speed, rate, self.formation, ph.transition,
+                               ph.timeout_s)
+        self.events.append((t_s, "phase_start", f"phase {k}: {ph.kind}"))
+
+    def advance(self, t_s: float, all_in_formation: bool) -> Segment | None:
+        """The segment in force at ``t_s`` (None once the mission is over)."""
+        if self._k < 0:
+            if not self.phases:
+                return None
+            self._start(0, t_s)
+        while self.segment is not None:
+            seg = self.segment
+            if seg.kind == "rendezvous":
+                if all_in_formation:
+                    self.events.append((t_s, "rendezvous_done", "every follower in formation"))
+                    self._start(seg.index + 1, t_s)
+                    continue
+                if t_s - seg.t0_s >= seg.timeout_s:
+                    self.aborted = f"rendezvous timed out after {seg.timeout_s:g} s"
+                    self.events.append((t_s, "mission_aborted", self.aborted))
+                    self.segment, self.finished = None, True
+                break
+            if t_s >= seg.t1_s:
+                self._start(seg.index + 1, t_s)
+                continue
+            break
+        return self.segment
+
+    def drain_events(self) -> list[tuple[float, str, str]]:
+        """Events since the last call."""
+        ev, self.events = self.events, []
+        return ev
 
 
 class CommandShaper:
@@ -67,21 +124,30 @@ class CommandShaper:
     def __init__(self, accel_m_s2: float, turn_ramp_s: float, psi0d_rad: float) -> None:
         self.accel = accel_m_s2
         self.ramp = turn_ramp_s
-        self.v_cmd = 0.0  # shaped v_0d (m/s)
-        self.w_cmd = 0.0  # shaped omega_0d (rad/s)
+        self.v_shaped = 0.0  # shaped mission speed (m/s)
+        self.w_shaped = 0.0  # shaped mission turn rate (rad/s)
+        self.v_cmd = 0.0  # v_0d = scale * v_shaped (m/s)
+        self.w_cmd = 0.0  # omega_0d = scale * w_shaped (rad/s)
         self.psi_cmd = psi0d_rad  # psi_0d (rad)
         self._w_from = 0.0
         self._w_to = 0.0
         self._w_t0 = -math.inf
 
-    def step(self, t_s: float, dt: float, v_target: float, w_target: float) -> tuple[float, float, float]:
-        """Advance one step; returns (v_0d, omega_0d, psi_0d) for the PI."""
-        dv = v_target - self.v_cmd
-        self.v_cmd += max(-self.accel * dt, min(self.accel * dt, dv))
+    def step(self, t_s: float, dt: float, v_target: float, w_target: float,
+             scale: float = 1.0) -> tuple[float, float, float]:
+        """Advance one step; returns (v_0d, omega_0d, psi_0d) for the PI.
+
+        ``scale`` is the speed regulator's factor lambda, applied to both the speed
+        and the turn rate (Eqs. 70-71: the turn radius is kept).
+        """
+        dv = v_target - self.v_shaped
+        self.v_shaped += max(-self.accel * dt, min(self.accel * dt, dv))
         if w_target != self._w_to:
-            self._w_from, self._w_to, self._w_t0 = self.w_cmd, w_target, t_s
+            self._w_from, self._w_to, self._w_t0 = self.w_shaped, w_target, t_s
         x = 1.0 if self.ramp <= 0 else min(1.0, max(0.0, (t_s - self._w_t0) / self.ramp))
-        self.w_cmd = self._w_from + (self._w_to - self._w_from) * x * x * (3.0 - 2.0 * x)
+        self.w_shaped = self._w_from + (self._w_to - self._w_from) * x * x * (3.0 - 2.0 * x)
+        self.v_cmd = scale * self.v_shaped  # v_bar_0d = lambda v_0d   (Eqs. 69, 71)
+        self.w_cmd = scale * self.w_shaped  # omega_bar_0d = lambda omega_0d   (Eq. 70)
         # psi_0d = psi_0d^preturn + int omega_0d dt   (Eq. 28)
         self.psi_cmd += self.w_cmd * dt
         return self.v_cmd, self.w_cmd, self.psi_cmd

@@ -52,8 +52,8 @@ class Rover:
 class Formation:
     """A rigid formation (Eqs. 21-25): each follower's slot (Q_N, Q_S) in the leader's path frame."""
 
-    shape: Literal["line", "column", "wedge", "general"] = "line"
-    spacing_m: float = 2.5  # distance between neighbouring slots (m): line, column, wedge
+    shape: Literal["line", "column", "wedge", "general", "convoy"] = "line"
+    spacing_m: float = 2.5  # distance between neighbouring slots (m); convoy: path (arc) distance
     side: Literal["right", "left"] = "right"  # line: followers to the leader's right (Q_N > 0)
     wedge_half_angle_deg: float = 45.0  # wedge: angle of each arm from the leader's back (deg)
     q_n_m: tuple[float, ...] = ()  # general: Q_N per follower (m); > 0 right of the leader
@@ -62,15 +62,56 @@ class Formation:
 
 @dataclass(frozen=True)
 class Phase:
-    """One step of the mission timeline (leader commands before shaping)."""
+    """One step of the mission timeline (leader commands before shaping).
 
-    kind: Literal["straight", "turn", "stop"]
-    duration_s: float = 0.0  # length of the phase (s); "stop" may have 0 (holds to the end)
+    Kinds: ``rendezvous`` (the leader waits at rest until every follower reports in
+    formation, at most ``timeout_s``), ``straight``, ``turn`` (by rate or radius),
+    ``switch`` (to ``formation``, a rigid step or a ``ladder`` transition over
+    ``duration_s``, keeping the current motion), ``convoy`` (tailgating along the
+    leader's path, straight or turning), ``stop``.
+    """
+
+    kind: Literal["rendezvous", "straight", "turn", "switch", "convoy", "stop"]
+    duration_s: float = 0.0  # length of the phase (s); a final "stop" may have 0 (to the end)
     speed_m_s: float | None = None  # v_0d (m/s); None keeps the previous phase's speed
     turn_rate_rad_s: float | None = None  # turn: omega_0d (rad/s), < 0 clockwise
     turn_radius_m: float | None = None  # turn: radius (m) instead of a rate ...
     turn_direction: Literal["left", "right"] = "left"  # ... turning this way
-    formation: Formation | None = None  # step change to this formation at the phase start
+    formation: Formation | None = None  # the formation from this phase on (step change)
+    transition: Literal["step", "ladder"] = "step"  # switch: how the followers change slots
+    timeout_s: float = 60.0  # rendezvous: give up (and say why) after this long (s)
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """Properties of one communication link (Fig. 1)."""
+
+    delay_s: float = 0.0  # fixed latency (s)
+    drop_probability: float = 0.0  # chance each message is lost, independent draws
+
+
+@dataclass(frozen=True)
+class Comms:
+    """Leader <-> follower communication (Sec. VI.B)."""
+
+    leader_to_followers: ChannelSpec = field(default_factory=ChannelSpec)  # continuous state
+    followers_to_leader: ChannelSpec = field(default_factory=ChannelSpec)  # event signals
+    resend_s: float = 0.25  # followers resend their flags this often (s), and on change
+    expiry_s: float = 1.0  # the leader drops a flag not refreshed for this long (s)
+
+
+@dataclass(frozen=True)
+class Coordination:
+    """Saturation signals, speed regulator, rendezvous (Sec. VI); see docs/coordination.md."""
+
+    speed_adaptation: bool = True  # False: the leader ignores saturation signals (ablation)
+    freeze_estimates: bool = True  # halt a follower's estimates while it is saturated (Sec. VI.A)
+    hold_s: float = 0.5  # a signal clears after this long free of drive-limited saturation (s)
+    restore_per_s: float = 0.5  # rate at which the speed factor returns towards 1 (1/s)
+    in_formation_tol_m: float = 0.05  # in formation: |e_n| below this (m) ...
+    in_formation_tol_m_s: float = 0.05  # ... and |e_n_dot| below this (m/s) ...
+    in_formation_hold_s: float = 0.5  # ... for this long (s)
+    stall_s: float = 10.0  # rendezvous: a follower whose error has not shrunk for this long is reported
 
 
 @dataclass(frozen=True)
@@ -94,6 +135,8 @@ class Scenario:
     physics: Physics = field(default_factory=Physics)
     shaping: Shaping = field(default_factory=Shaping)
     formation: Formation = field(default_factory=Formation)  # the formation at the start
+    comms: Comms = field(default_factory=Comms)
+    coordination: Coordination = field(default_factory=Coordination)
     rovers: tuple[Rover, ...] = ()
     phases: tuple[Phase, ...] = ()
     source: str = field(default="<dict>", compare=False)  # file it came from (set by the loader)
@@ -112,7 +155,9 @@ class Scenario:
 
     def total_duration_s(self) -> float:
         """Simulated time of the run (s)."""
-        return self.duration_s if self.duration_s > 0 else sum(p.duration_s for p in self.phases)
+        if self.duration_s > 0:
+            return self.duration_s
+        return sum(p.timeout_s if p.kind == "rendezvous" else p.duration_s for p in self.phases)
 
 
 def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
@@ -179,6 +224,20 @@ def validate_scenario(sc: Scenario) -> None:
         _positive(f, f"{key}.beta_hat0_s_per_m", r.beta_hat0_s_per_m, strict=False)
     for i, ph in enumerate(sc.phases):
         _validate_phase(sc, ph, f, f"phases[{i}]")
+    for name in ("leader_to_followers", "followers_to_leader"):
+        ch = getattr(sc.comms, name)
+        _positive(f, f"comms.{name}.delay_s", ch.delay_s, strict=False)
+        if not 0.0 <= ch.drop_probability < 1.0:
+            raise InputError(f, f"comms.{name}.drop_probability",
+                             f"must be in [0, 1), got {ch.drop_probability}")
+    _positive(f, "comms.resend_s", sc.comms.resend_s)
+    if not sc.comms.expiry_s > sc.comms.resend_s + sc.comms.followers_to_leader.delay_s:
+        raise InputError(f, "comms.expiry_s", "must exceed resend_s + the follower->leader delay, "
+                         "or flags expire between two resends")
+    co = sc.coordination
+    for name in ("hold_s", "restore_per_s", "in_formation_tol_m", "in_formation_tol_m_s", "stall_s"):
+        _positive(f, f"coordination.{name}", getattr(co, name))
+    _positive(f, "coordination.in_formation_hold_s", co.in_formation_hold_s, strict=False)
     # formation feasibility needs the formation module (pure numpy)
     from .formations import check_feasible, slots
 
@@ -208,10 +267,23 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
     if ph.kind == "turn":
         if (ph.turn_rate_rad_s is None) == (ph.turn_radius_m is None):
             raise InputError(f, key, "a turn needs exactly one of turn_rate_rad_s or turn_radius_m")
+    if ph.kind in ("turn", "convoy"):
+        if ph.turn_rate_rad_s is not None and ph.turn_radius_m is not None:
+            raise InputError(f, key, "give turn_rate_rad_s or turn_radius_m, not both")
         if ph.turn_radius_m is not None and not ph.turn_radius_m > 0:
             raise InputError(f, f"{key}.turn_radius_m", f"must be > 0, got {ph.turn_radius_m}")
     elif ph.turn_rate_rad_s is not None or ph.turn_radius_m is not None:
         raise InputError(f, key, f"a {ph.kind!r} phase takes no turn rate or radius")
+    if ph.kind == "rendezvous" and ph.speed_m_s not in (None, 0.0):
+        raise InputError(f, f"{key}.speed_m_s", "the leader waits at rest during a rendezvous")
+    _positive(f, f"{key}.timeout_s", ph.timeout_s)
+    if ph.kind == "switch":
+        if ph.formation is None:
+            raise InputError(f, f"{key}.formation", "a switch phase needs the formation to switch to")
+        if ph.transition == "ladder" and not ph.duration_s > 0:
+            raise InputError(f, f"{key}.duration_s", "a ladder transition needs a duration > 0")
+    elif ph.transition != "step":
+        raise InputError(f, f"{key}.transition", "only a switch phase has a transition")
     if ph.kind == "stop" and ph.speed_m_s not in (None, 0.0):
         raise InputError(f, f"{key}.speed_m_s", "a stop phase has speed 0")
     if ph.formation is not None:
@@ -222,7 +294,7 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
 
 def turn_rate(ph: Phase, speed_m_s: float) -> float:
     """omega_0d (rad/s) of a phase, from its rate or radius and the leader speed."""
-    if ph.kind != "turn":
+    if ph.kind not in ("turn", "convoy") or (ph.turn_rate_rad_s is None and ph.turn_radius_m is None):
         return 0.0
     if ph.turn_rate_rad_s is not None:
         return ph.turn_rate_rad_s

@@ -1,9 +1,11 @@
-"""The closed loop: plant + leader PI + followers' adaptive laws + monitors.
+"""The closed loop: plant, leader, followers, coordination and monitors.
 
-This small module wires the pieces; the laws live in :mod:`rover_mj.laws`, the
-MuJoCo side in :mod:`rover_mj.plant`. Followers get the leader's state only
-through a :class:`~rover_mj.channels.Channel` of
-:class:`~rover_mj.channels.LeaderState` messages.
+This module wires the pieces; the laws live in :mod:`rover_mj.laws`, the
+coordination rules in :mod:`rover_mj.coordination`, the MuJoCo side in
+:mod:`rover_mj.plant`. Rovers talk only through channels
+(:mod:`rover_mj.channels`): the leader's state reaches the followers as
+:class:`LeaderState` messages, and the followers' saturation and in-formation
+flags reach the leader as :class:`FollowerReport` messages.
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .channels import Channel, LeaderState
-from .formations import rigid_q, slots
+from .channels import Channel, FollowerReport, LeaderState
+from .coordination import SpeedRegulator, in_formation, signal_update, slot_mission_speed
+from .formations import Ladder, LeaderPath, slot_q, slots
 from .laws._jit import njit
 from .laws.follower import (
     estimator_rates,
@@ -25,13 +28,15 @@ from .laws.follower import (
 )
 from .laws.leader import leader_pi
 from .laws.saturation import saturate_norm_into
-from .mission import CommandShaper, Timeline
+from .mission import CommandShaper, Mission
 from .plant import Plant
 from .scenario import Scenario
 from .terrain import TerrainMap, load_terrain_map, uniform_terrain
 
 #: below this speed the leader's turn rate f0.n0 / v0 is computed with v0 = this (m/s)
 OMEGA_SPEED_GUARD_M_S = 0.05
+#: the commanded speed factor follows the regulator's lambda down at most this fast (1/s)
+LAMBDA_DROP_PER_S = 2.0
 
 
 def terrain_of(sc: Scenario) -> TerrainMap:
@@ -40,6 +45,17 @@ def terrain_of(sc: Scenario) -> TerrainMap:
     if path is None:
         return uniform_terrain(sc.uniform_mu, sc.uniform_beta_s_per_m)
     return load_terrain_map(path)
+
+
+@dataclass
+class Event:
+    """Something that happened at one instant (logged to /fleet/events)."""
+
+    t_s: float
+    kind: str  # phase_start, saturation_reported, saturation_cleared, in_formation, ...
+    rover: str  # rover name, or "" for the fleet
+    value: float
+    text: str
 
 
 @dataclass
@@ -53,7 +69,8 @@ class Result:
     heading_rad: np.ndarray  # (T, N)
     f_desired_n: np.ndarray  # (T, N, 2) before saturation
     f_applied_n: np.ndarray  # (T, N, 2) delivered
-    saturated: np.ndarray  # (T, N) bool
+    saturated: np.ndarray  # (T, N) bool, actuator saturated this step
+    signal: np.ndarray  # (T, N) bool, saturation signal on (leader: local)
     mu: np.ndarray  # (T, N) true terrain
     beta_s_per_m: np.ndarray  # (T, N)
     zone: np.ndarray  # (T, N) int
@@ -61,20 +78,30 @@ class Result:
     e_dot_m_s: np.ndarray  # (T, F, 2) (Eq. 33)
     theta: np.ndarray  # (T, F, 4, 2) estimates (mu_n, mu_0n, beta_n, beta_0n) x (X, Y)
     estimating: np.ndarray  # (T, F) bool: estimates integrating this step
+    in_formation: np.ndarray  # (T, F) bool: in-formation flag
     lyapunov: np.ndarray  # (T, F) V_n (Eq. 54)
     lyapunov_rate: np.ndarray  # (T, F) analytic V_n-dot (Eq. 59)
     formation_error: np.ndarray  # (T,) Eq. 36, fraction
-    v_cmd_m_s: np.ndarray  # (T,) shaped v_0d
-    omega_cmd_rad_s: np.ndarray  # (T,) shaped omega_0d
+    v_cmd_m_s: np.ndarray  # (T,) v_0d the PI gets (shaped, adapted)
+    omega_cmd_rad_s: np.ndarray  # (T,) omega_0d the PI gets
     psi_cmd_rad: np.ndarray  # (T,) psi_0d
-    v_mission_m_s: np.ndarray  # (T,) mission target speed (unshaped)
-    omega_mission_rad_s: np.ndarray  # (T,) mission target turn rate (unshaped)
+    v_mission_m_s: np.ndarray  # (T,) mission target speed (unshaped, unadapted)
+    omega_mission_rad_s: np.ndarray  # (T,) mission target turn rate
+    speed_factor: np.ndarray  # (T,) lambda applied to the commands (1 = mission speed)
     phase: np.ndarray  # (T,) int phase index (-1 after the last)
+    q_n_m: np.ndarray  # (T, F) slot Q_N in force
+    q_s_m: np.ndarray  # (T, F) slot Q_S (convoy: arc distance)
+    events: list = field(default_factory=list)  # list[Event]
     zone_names: tuple[str, ...] = field(default=())
+    aborted: str = ""  # why the mission stopped early ("" = it did not)
 
     def speed_m_s(self) -> np.ndarray:
         """(T, N) speeds."""
         return np.hypot(self.v_m_s[..., 0], self.v_m_s[..., 1])
+
+    def events_of(self, kind: str) -> list:
+        """Events of one kind."""
+        return [e for e in self.events if e.kind == kind]
 
 
 @njit
@@ -101,7 +128,7 @@ def _leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
 
 @njit
 def _follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.ndarray,
-                     omega0: np.ndarray, omega0_dot: np.ndarray, q_n: np.ndarray, q_s: np.ndarray,
+                     q: np.ndarray, q_d: np.ndarray, q_dd: np.ndarray,
                      rn: np.ndarray, vn: np.ndarray, psin: np.ndarray, theta: np.ndarray,
                      k: np.ndarray, c: np.ndarray, p: np.ndarray, g: float,
                      mu_n: np.ndarray, mu_0: np.ndarray, beta_n: np.ndarray, beta_0: np.ndarray,
@@ -113,7 +140,6 @@ def _follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.nd
     (Eqs. 45-48, applied after the step once saturation is known); returns the
     formation error sum_n |e_n| (not yet divided by L, Eq. 36).
     """
-    q, q_d, q_dd = rigid_q(q_n, q_s, psi0, omega0, omega0_dot)
     e, e_dot = tracking_errors(r0, v0, rn, vn, q, q_d)
     s0 = np.empty((1, 2))
     s0[0, 0], s0[0, 1] = math.cos(psi0[0]), math.sin(psi0[0])
@@ -140,12 +166,13 @@ def _estimate_kernel(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, d
 
 
 class Simulation:
-    """One fleet on one terrain, stepped with the paper's controllers.
+    """One fleet on one terrain, stepped with the paper's controllers and Sec. VI's coordination.
 
     ``step()`` advances one control step; after it the attributes below hold that
     step's values (the monitors are computed every step, logged or not):
     ``e``, ``e_dot`` (F, 2), ``V``, ``V_dot`` (F,), ``e_formation`` (float),
-    ``f_desired`` (N, 2), ``saturated`` (N,), ``estimating`` (F,), ``theta`` (F, 4, 2).
+    ``f_desired`` (N, 2), ``saturated`` (N,), ``estimating`` (F,), ``theta`` (F, 4, 2),
+    ``signal_on`` (N,), ``flags_in_formation`` (F,), ``lam`` (speed factor).
     """
 
     def __init__(self, scenario: Scenario, terrain: TerrainMap | None = None) -> None:
@@ -153,7 +180,7 @@ class Simulation:
         self.terrain = terrain if terrain is not None else terrain_of(sc)
         self.plant = Plant.from_scenario(sc, self.terrain)
         n = self.plant.n
-        self.n, self.nf = n, n - 1
+        self.n, self.nf = n, nf = n, n - 1
         self.dt = sc.physics.dt_s
         self.g = sc.physics.g_m_s2
         rovers = sc.rovers
@@ -169,85 +196,269 @@ class Simulation:
         self.c = np.array([r.c_s1 for r in fol])
         self.p = np.array([r.p_s1 for r in fol])
         self.no_estimate = ~np.array([r.estimate for r in fol], dtype=bool)
-        self.theta = np.zeros((self.nf, 4, 2))
+        self.freeze = sc.coordination.freeze_estimates
+        self.theta = np.zeros((nf, 4, 2))
         self.theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]
         self.theta[:, 2:4, :] = np.array([r.beta_hat0_s_per_m for r in fol])[:, None, None]
-        # leader of each follower: one fleet here, so leader arrays (1, ...) broadcast
-        self.leader_of = slice(0, 1)
-        self.timeline = Timeline(sc)
+        self.mission = Mission(sc)
         self.shaper = CommandShaper(sc.shaping.accel_m_s2, sc.shaping.turn_ramp_s,
                                     np.deg2rad(lead.start_heading_deg))
-        self.formation = None
         self.segment = None
-        self.q_n = self.q_s = np.zeros(self.nf)
+        self.formation = None
+        self.ladder: Ladder | None = None
+        self.path = LeaderPath()
+        zeros = np.zeros(nf)
+        self.q_n, self.q_s = zeros.copy(), zeros.copy()
+        self.dq_n, self.dq_s, self.ddq_n, self.ddq_s = (zeros.copy() for _ in range(4))
         self.size_m = 1.0
-        self.to_followers: Channel[LeaderState] = Channel()
+        self._set_formation(sc.formation)
+        # channels (Fig. 1): one broadcast link down, one link up per follower
+        co, cm = sc.coordination, sc.comms
+        down, up = cm.leader_to_followers, cm.followers_to_leader
+        self.to_followers: Channel[LeaderState] = Channel(down.delay_s, down.drop_probability,
+                                                          seed=_seed(sc.seed, 0))
+        self.to_leader: list[Channel[FollowerReport]] = [
+            Channel(up.delay_s, up.drop_probability, seed=_seed(sc.seed, 1 + i)) for i in range(nf)]
+        self.resend_s, self.expiry_s = cm.resend_s, cm.expiry_s
+        self._last_sent = np.full(nf, -np.inf)
+        self._sent_state = np.zeros((nf, 2), dtype=bool)  # (saturated, in_formation) last sent
+        # saturation signals (index 0 = the leader's own, kept locally)
+        self.tau = np.array([r.saturation_delay_s for r in rovers])
+        self.hold_s = co.hold_s
+        self._sat_time = np.zeros(n)
+        self._free_time = np.zeros(n)
+        self.signal_on = np.zeros(n, dtype=bool)
+        self._report_speed = np.zeros(n)
+        self._signal_prev = np.zeros(n, dtype=bool)
+        # in-formation flags (followers)
+        self.tol = (co.in_formation_tol_m, co.in_formation_tol_m_s, co.in_formation_hold_s)
+        self._inform_time = np.zeros(nf)
+        self.flags_in_formation = np.zeros(nf, dtype=bool)
+        # the leader's view of the followers' flags
+        self._lv_sat = np.zeros(n, dtype=bool)
+        self._lv_speed = np.zeros(n)
+        self._lv_inform = np.zeros(nf, dtype=bool)
+        self._lv_time = np.full(nf, -np.inf)
+        self.adapt = co.speed_adaptation
+        self.regulator = SpeedRegulator(n, restore_per_s=co.restore_per_s)
+        self.lam = 1.0  # commanded speed factor (follows the regulator's lambda)
+        self.impassable = False
+        self.stall_s = co.stall_s
+        self._best_err = np.full(nf, np.inf)
+        self._best_time = np.zeros(nf)
+        self._stall_reported = np.zeros(nf, dtype=bool)
+        self.events: list[Event] = []
         self._omega0_prev = 0.0
+        self._v0_prev = np.zeros(2)
         self._mass_f = self.mass[1:, None]
         self.f_desired = np.zeros((n, 2))
-        self.e = np.zeros((self.nf, 2))
-        self.e_dot = np.zeros((self.nf, 2))
-        self.V = np.zeros(self.nf)
-        self.V_dot = np.zeros(self.nf)
+        self.e = np.zeros((nf, 2))
+        self.e_dot = np.zeros((nf, 2))
+        self.V = np.zeros(nf)
+        self.V_dot = np.zeros(nf)
         self.e_formation = 0.0
         self.saturated = np.zeros(n, dtype=bool)
-        self.estimating = np.zeros(self.nf, dtype=bool)
+        self.estimating = np.zeros(nf, dtype=bool)
         self._f0d = np.zeros((1, 2))
         self._f0 = np.zeros((1, 2))
-        self._f_nd = np.zeros((self.nf, 2))
-        self._rates = np.zeros((self.nf, 4, 2))
-        self._frozen = np.zeros(self.nf, dtype=bool)
-        self.commands = (0.0, 0.0, 0.0)  # shaped (v_0d, omega_0d, psi_0d)
-        self.targets = (0.0, 0.0)  # mission (v_0d, omega_0d) before shaping
+        self._f_nd = np.zeros((nf, 2))
+        self._rates = np.zeros((nf, 4, 2))
+        self._frozen = np.zeros(nf, dtype=bool)
+        self.commands = (0.0, 0.0, 0.0)  # (v_0d, omega_0d, psi_0d) the PI gets
+        self.targets = (0.0, 0.0)  # mission (v_0d, omega_0d) before shaping and adaptation
+        self.finished = False
 
-    def _set_formation(self, formation) -> None:
+    # -- formations ---------------------------------------------------------------------
+    def _set_formation(self, formation, t_s: float = 0.0, ladder_s: float = 0.0) -> None:
+        q_n, q_s = slots(formation, self.nf)
+        if ladder_s > 0 and self.nf:
+            self.ladder = Ladder(self.q_n.copy(), self.q_s.copy(), q_n, q_s, t_s, ladder_s)
+        else:
+            self.ladder = None
+            self.q_n, self.q_s = q_n, q_s
+            for a in (self.dq_n, self.dq_s, self.ddq_n, self.ddq_s):
+                a[:] = 0.0
         self.formation = formation
-        self.q_n, self.q_s = slots(formation, self.nf)
-        self.size_m = max(float(np.max(np.hypot(self.q_n, self.q_s))), 1e-9) if self.nf else 1.0
+        self.convoy = formation.shape == "convoy"
+        self.size_m = max(float(np.max(np.hypot(q_n, q_s))), 1e-9) if self.nf else 1.0
 
+    def _event(self, t: float, kind: str, rover: str, value: float, text: str) -> None:
+        self.events.append(Event(t, kind, rover, float(value), text))
+
+    # -- one step -------------------------------------------------------------------------
     def step(self) -> None:
-        """One control step: observe, command, control, actuate, integrate, monitor."""
-        plant, dt = self.plant, self.dt
+        """One control step: observe, coordinate, command, control, actuate, integrate, monitor."""
+        plant, dt, nf = self.plant, self.dt, self.nf
         obs = plant.observe()
         t = obs.t_s
-        seg = self.timeline.at(t)
+        names = plant.names
+        # leader: the followers' flags as received (an old flag expires)
+        for i in range(nf):
+            rep = self.to_leader[i].receive(t)
+            if rep is not None and rep.t_s > self._lv_time[i]:
+                self._lv_time[i] = rep.t_s
+                self._lv_sat[i + 1], self._lv_speed[i + 1] = rep.saturated, rep.speed_m_s
+                self._lv_inform[i] = rep.in_formation
+        stale = t - self._lv_time > self.expiry_s
+        if stale.any():
+            self._lv_sat[1:][stale] = False
+            self._lv_inform[stale] = False
+        # leader's own signal is local (Sec. VI.B)
+        self._lv_sat[0], self._lv_speed[0] = self.signal_on[0], self._report_speed[0]
+        # mission timeline
+        seg = self.mission.advance(t, bool(self._lv_inform.all()))
+        for te, kind, text in self.mission.drain_events():
+            self._event(te, kind, "", -1 if seg is None else seg.index, text)
         if seg is not self.segment:
             self.segment = seg
-            formation = seg.formation if seg is not None else self.formation
-            if formation is not self.formation:
-                self._set_formation(formation)
+            if seg is not None and seg.formation is not self.formation:
+                ladder = 0.0
+                if seg.kind == "switch" and seg.transition == "ladder":
+                    ladder = seg.t1_s - seg.t0_s
+                self._set_formation(seg.formation, t, ladder)
+                self.regulator.reset()
+            if seg is None:
+                self.finished = True
+        if self.ladder is not None:
+            (self.q_n, self.q_s, self.dq_n, self.dq_s, self.ddq_n,
+             self.ddq_s) = self.ladder.slots(t)
+            if self.ladder.done(t):
+                self.ladder = None
+                for a in (self.dq_n, self.dq_s, self.ddq_n, self.ddq_s):
+                    a[:] = 0.0
         v_t, w_t = (seg.speed_m_s, seg.turn_rate_rad_s) if seg is not None else (0.0, 0.0)
         self.targets = (v_t, w_t)
-        v_cmd, _, psi_cmd = self.commands = self.shaper.step(t, dt, v_t, w_t)
+        # speed regulator (Eqs. 68-71): lambda from the most limiting report
+        enabled = self.adapt and seg is not None and seg.adapt and self.ladder is None
+        slot_speed = np.empty(self.n)
+        slot_speed[0] = v_t
+        slot_speed[1:] = slot_mission_speed(v_t, w_t, self.q_n, self.q_s)
+        lam_reg = self.regulator.update(self._lv_sat, self._lv_speed, slot_speed, dt, enabled)
+        if enabled and self.regulator.impassable and not self.impassable:
+            self.impassable = True
+            who = names[self.regulator.limiting()]
+            self._event(t, "impassable", who, self._lv_speed[self.regulator.limiting()],
+                        f"{who} cannot move on this terrain (saturated at ~0 m/s): the fleet stops")
+        if self.impassable:
+            lam_reg = 0.0
+        if lam_reg < self.lam:
+            self.lam = max(lam_reg, self.lam - LAMBDA_DROP_PER_S * dt)
+        else:
+            self.lam = lam_reg
+        v_cmd, _, psi_cmd = self.commands = self.shaper.step(t, dt, v_t, w_t, self.lam)
         # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30), own turn rate
+        v0_now = obs.v_m_s[0]
         omega0, omega0_dot = _leader_kernel(
             v_cmd, psi_cmd, obs.v_m_s[:1], float(obs.heading_rad[0]), self.integral, self.k_p,
             self.k_i, self.fmax_per_kg0, dt, self._omega0_prev, self._f0d, self._f0)
         self._omega0_prev = omega0
+        a0 = ((v0_now - self._v0_prev) / dt)[None, :]
+        self._v0_prev = v0_now.copy()
         self.to_followers.send(LeaderState(
             t, obs.xy_m[:1].copy(), obs.v_m_s[:1].copy(), self._f0.copy(),
-            obs.heading_rad[:1].copy(), np.array([omega0]), np.array([omega0_dot]),
-            self.q_n, self.q_s), t)
+            obs.heading_rad[:1].copy(), np.array([omega0]), np.array([omega0_dot]), a0,
+            self.q_n.copy(), self.q_s.copy(), self.dq_n.copy(), self.dq_s.copy(),
+            self.ddq_n.copy(), self.ddq_s.copy(), self.convoy), t)
         np.multiply(self._f0d, self.mass[:1, None], out=self.f_desired[:1])
-        if self.nf:
+        if nf:
             msg = self.to_followers.receive(t)  # followers see only the message
+            q, q_d, q_dd = self._separation(msg)
             total = _follower_kernel(
-                msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, msg.omega0_rad_s,
-                msg.omega0_dot_rad_s2, msg.q_n_m, msg.q_s_m, obs.xy_m[1:], obs.v_m_s[1:],
-                obs.heading_rad[1:], self.theta, self.k, self.c, self.p, self.g, obs.mu[1:],
-                obs.mu[:1], obs.beta_s_per_m[1:], obs.beta_s_per_m[:1], self._f_nd, self.e,
-                self.e_dot, self.V, self.V_dot, self._rates)
+                msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, q, q_d, q_dd, obs.xy_m[1:],
+                obs.v_m_s[1:], obs.heading_rad[1:], self.theta, self.k, self.c, self.p, self.g,
+                obs.mu[1:], obs.mu[:1], obs.beta_s_per_m[1:], obs.beta_s_per_m[:1], self._f_nd,
+                self.e, self.e_dot, self.V, self.V_dot, self._rates)
             self.e_formation = total / self.size_m  # Eq. 36
             np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
         sat = plant.step(self.f_desired)
         self.saturated = sat
-        if self.nf:
-            np.logical_or(sat[1:], self.no_estimate, out=self._frozen)  # halted (Sec. VI.A)
-            np.logical_not(self._frozen, out=self.estimating)
-            _estimate_kernel(self.theta, self._rates, self._frozen, dt)
+        self._signals(t, obs, sat, v_cmd)
+        if nf:
+            frozen = self._frozen
+            if self.freeze:
+                np.logical_or(sat[1:], self.no_estimate, out=frozen)  # halted (Sec. VI.A)
+            else:
+                frozen[:] = self.no_estimate
+            np.logical_not(frozen, out=self.estimating)
+            _estimate_kernel(self.theta, self._rates, frozen, dt)
 
+    def _separation(self, msg: LeaderState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, q_dot, q_ddot (F, 2) from the leader's message (rigid, ladder or convoy)."""
+        if not msg.convoy:
+            return slot_q(msg.q_n_m, msg.q_s_m, msg.dq_n_m_s, msg.dq_s_m_s, msg.ddq_n_m_s2,
+                          msg.ddq_s_m_s2, msg.psi0_rad, msg.omega0_rad_s, msg.omega0_dot_rad_s2)
+        r0, v0, a0 = msg.r0_m[0], msg.v0_m_s[0], msg.a0_m_s2[0]
+        self.path.add(r0, float(msg.psi0_rad[0]))
+        speed = math.hypot(v0[0], v0[1])
+        s0 = np.array([math.cos(msg.psi0_rad[0]), math.sin(msg.psi0_rad[0])])
+        # tailgate point at arc distance Q_n behind the leader on its travelled path
+        pos, head, kappa = self.path.at(self.path.head_arc(r0) - msg.q_s_m)
+        t_hat = np.c_[np.cos(head), np.sin(head)]
+        n_hat = np.c_[-t_hat[:, 1], t_hat[:, 0]]
+        v_nd = speed * t_hat  # moves along the path at the leader's path speed
+        # a_nd = v0_dot t + kappa v0^2 n (the path's curvature in the feed-forward)
+        a_nd = float(a0 @ s0) * t_hat + (kappa * speed * speed)[:, None] * n_hat
+        return pos - r0, v_nd - v0, a_nd - a0
+
+    def _signals(self, t: float, obs, sat: np.ndarray, v_cmd: float) -> None:
+        """Saturation signals, in-formation flags, and the followers' reports to the leader."""
+        nf, names = self.nf, self.plant.names
+        heading = obs.heading_rad
+        f = self.plant.f_applied_n
+        s = np.c_[np.cos(heading), np.sin(heading)]
+        forward = (f * s).sum(axis=1) > 0.5 * np.hypot(f[:, 0], f[:, 1])
+        behind = np.empty(self.n, dtype=bool)
+        behind[0] = obs.speed_m_s[0] < v_cmd  # the leader lags its own command
+        behind[1:] = (self.e * s[1:]).sum(axis=1) > 0.0  # slot ahead along the heading
+        drive = sat & forward & behind
+        signal_update(drive, obs.speed_m_s, self.tau, self.hold_s, self.dt, self._sat_time,
+                      self._free_time, self.signal_on, self._report_speed)
+        changed = self.signal_on != self._signal_prev
+        if changed.any():
+            for i in np.flatnonzero(changed):
+                kind = "saturation_reported" if self.signal_on[i] else "saturation_cleared"
+                self._event(t, kind, names[i], obs.speed_m_s[i],
+                            f"{names[i]} {'saturated' if self.signal_on[i] else 'unsaturated'} "
+                            f"at {obs.speed_m_s[i]:.3f} m/s")
+            self._signal_prev[:] = self.signal_on
+        if not nf:
+            return
+        tol_m, tol_v, hold = self.tol
+        ok = in_formation(self.e, self.e_dot, tol_m, tol_v)
+        self._inform_time = np.where(ok, self._inform_time + self.dt, 0.0)
+        now = self._inform_time >= hold - 1e-12
+        for i in np.flatnonzero(now & ~self.flags_in_formation):
+            self._event(t, "in_formation", names[i + 1], float(np.hypot(*self.e[i])),
+                        f"{names[i + 1]} in formation")
+        self.flags_in_formation = now
+        if self.segment is not None and self.segment.kind == "rendezvous":
+            self._stall(t)
+        state = np.c_[self.signal_on[1:], now]
+        due = (t - self._last_sent >= self.resend_s - 1e-12) | (state != self._sent_state).any(axis=1)
+        for i in np.flatnonzero(due):
+            self.to_leader[i].send(FollowerReport(t, int(i), bool(state[i, 0]),
+                                                  float(self._report_speed[i + 1]),
+                                                  bool(state[i, 1])), t)
+            self._last_sent[i] = t
+            self._sent_state[i] = state[i]
+
+    def _stall(self, t: float) -> None:
+        """Rendezvous: report followers whose error has not shrunk for ``stall_s``."""
+        err = np.hypot(self.e[:, 0], self.e[:, 1])
+        better = err < 0.99 * self._best_err
+        self._best_err = np.where(better, err, self._best_err)
+        self._best_time = np.where(better, t, self._best_time)
+        stuck = (~self.flags_in_formation) & (t - self._best_time >= self.stall_s) & ~self._stall_reported
+        for i in np.flatnonzero(stuck):
+            name = self.plant.names[i + 1]
+            self._event(t, "rendezvous_stalled", name, float(err[i]),
+                        f"{name} makes no progress towards its slot ({err[i]:.2f} m away for "
+                        f"{self.stall_s:g} s): blocked? the leader keeps waiting")
+            self._stall_reported[i] = True
+
+    # -- a whole run ----------------------------------------------------------------------
     def run(self, duration_s: float | None = None, log_every: int = 1) -> Result:
-        """Run for ``duration_s`` (default: the scenario's) and return the log.
+        """Run for ``duration_s`` (default: the scenario's) or until the mission ends.
 
         Row i holds the state observed at t_i, the commands and forces computed from
         it, and the estimates used in that step.
@@ -261,12 +472,14 @@ class Simulation:
         log = Result(
             names=plant.names, t_s=z(rows), xy_m=z((rows, n, 2)), v_m_s=z((rows, n, 2)),
             heading_rad=z((rows, n)), f_desired_n=z((rows, n, 2)), f_applied_n=z((rows, n, 2)),
-            saturated=z((rows, n), bool), mu=z((rows, n)), beta_s_per_m=z((rows, n)),
-            zone=z((rows, n), np.int32), e_m=z((rows, nf, 2)), e_dot_m_s=z((rows, nf, 2)),
-            theta=z((rows, nf, 4, 2)), estimating=z((rows, nf), bool), lyapunov=z((rows, nf)),
-            lyapunov_rate=z((rows, nf)), formation_error=z(rows), v_cmd_m_s=z(rows),
-            omega_cmd_rad_s=z(rows), psi_cmd_rad=z(rows), v_mission_m_s=z(rows),
-            omega_mission_rad_s=z(rows), phase=z(rows, np.int32),
+            saturated=z((rows, n), bool), signal=z((rows, n), bool), mu=z((rows, n)),
+            beta_s_per_m=z((rows, n)), zone=z((rows, n), np.int32), e_m=z((rows, nf, 2)),
+            e_dot_m_s=z((rows, nf, 2)), theta=z((rows, nf, 4, 2)),
+            estimating=z((rows, nf), bool), in_formation=z((rows, nf), bool),
+            lyapunov=z((rows, nf)), lyapunov_rate=z((rows, nf)), formation_error=z(rows),
+            v_cmd_m_s=z(rows), omega_cmd_rad_s=z(rows), psi_cmd_rad=z(rows),
+            v_mission_m_s=z(rows), omega_mission_rad_s=z(rows), speed_factor=z(rows),
+            phase=z(rows, np.int32), q_n_m=z((rows, nf)), q_s_m=z((rows, nf)),
             zone_names=self.terrain.zone_names(),
         )
         row = 0
@@ -281,20 +494,37 @@ class Simulation:
                 log.mu[row] = obs.mu
                 log.beta_s_per_m[row] = obs.beta_s_per_m
                 log.zone[row] = obs.zone
-            theta_used = self.theta
+                theta_used = self.theta.copy()
             self.step()
             if logging:
                 log.f_desired_n[row] = self.f_desired
                 log.f_applied_n[row] = plant.f_applied_n
                 log.saturated[row] = self.saturated
+                log.signal[row] = self.signal_on
                 log.v_cmd_m_s[row], log.omega_cmd_rad_s[row], log.psi_cmd_rad[row] = self.commands
                 log.v_mission_m_s[row], log.omega_mission_rad_s[row] = self.targets
+                log.speed_factor[row] = self.lam
                 log.phase[row] = self.segment.index if self.segment is not None else -1
                 if nf:
                     log.e_m[row], log.e_dot_m_s[row] = self.e, self.e_dot
                     log.theta[row] = theta_used
                     log.estimating[row] = self.estimating
+                    log.in_formation[row] = self.flags_in_formation
                     log.formation_error[row] = self.e_formation
                     log.lyapunov[row], log.lyapunov_rate[row] = self.V, self.V_dot
+                    log.q_n_m[row], log.q_s_m[row] = self.q_n, self.q_s
                 row += 1
+            if self.mission.aborted:
+                break
+        for name in vars(log):
+            value = getattr(log, name)
+            if isinstance(value, np.ndarray) and value.shape[:1] == (rows,) and row < rows:
+                setattr(log, name, value[:row])
+        log.events = list(self.events)
+        log.aborted = self.mission.aborted
         return log
+
+
+def _seed(seed: int, stream: int) -> int:
+    """A deterministic, independent seed per random stream of a run."""
+    return int(np.random.SeedSequence([seed, stream]).generate_state(1)[0])

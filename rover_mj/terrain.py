@@ -219,7 +219,12 @@ class TerrainMap:
         Inputs are not validated (see :meth:`lookup` for a checked version).
         """
         g = self._geom
-        if g.grid is None:  # no zones, or features too small for a raster
+        if g.n_zones == 0:
+            zone_out.fill(0)
+            mu_out.fill(g.mu_table[0])
+            beta_out.fill(g.beta_table[0])
+            return
+        if g.grid is None:  # features too small for a raster
             with np.errstate(invalid="ignore", over="ignore"):  # non-finite positions
                 ids = g.exact_index(xy_m)
         else:
@@ -336,7 +341,7 @@ class _Geometry:
         for z in reversed(zones):
             seg.append(width)
             if z.vertices_m is not None:
-                v = z.vertices_m
+                v = np.asarray(z.vertices_m, dtype=np.float64)
                 w = np.roll(v, -1, axis=0)
                 dx = w[:, 0] - v[:, 0]
                 dy = w[:, 1] - v[:, 1]
@@ -534,6 +539,9 @@ class _Geometry:
         for i in range(0, clean.size, step):
             values[clean[i:i + step]] = self.exact_index(centers[i:i + step], finite=True)
         grid = np.repeat(values, seg_len)
+        border = grid.reshape(ny, nx)
+        if border[[0, -1], :].any() or border[:, [0, -1]].any():
+            return  # cannot happen (h >> pad); clamped far-away points rely on it
         grid.flags.writeable = False
         self.grid_flat = grid
         self.grid = grid.reshape(ny, nx)
@@ -634,10 +642,16 @@ def _kind(table: dict, file: str, path: str, label: str) -> str:
         raise InputError(file, f"{path}.kind", f"{label}missing required key 'kind' "
                                                f"(one of: {', '.join(KINDS)})")
     kind = table["kind"]
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:
         raise InputError(file, f"{path}.kind", f"{label}unknown kind {kind!r}; "
                                                f"allowed kinds: {', '.join(KINDS)}")
     return kind
+
+
+def _label(table: dict, what: str) -> str:
+    """Message prefix naming the zone, if it has a usable name."""
+    name = table.get("name")
+    return f"{what} {name!r}: " if isinstance(name, str) and name.strip() else ""
 
 
 def _name(table: dict, file: str, path: str) -> str:
@@ -652,14 +666,14 @@ def _name(table: dict, file: str, path: str) -> str:
 def _parse_default(raw: Any, file: str) -> Zone:
     if not isinstance(raw, dict):
         raise InputError(file, "default", f"must be a table ([default]), got {_show(raw)}")
-    name = _name(raw, file, "default")
-    label = f"default zone {name!r}: "
+    label = _label(raw, "default zone")
     for key in raw:
         if key in _ALL_ZONE_KEYS and key not in _DEFAULT_KEYS:
             raise InputError(file, f"default.{key}",
                              f"{label}the default zone covers the whole plane and has no shape; "
                              f"remove {key!r} (allowed keys: {', '.join(_DEFAULT_KEYS)})")
     _check_unknown(raw, _DEFAULT_KEYS, file, "default", label)
+    name = _name(raw, file, "default")
     kind = _kind(raw, file, "default", label)
     if kind == "obstacle":
         raise InputError(file, "default.kind", f"{label}the default zone cannot be an obstacle")
@@ -717,12 +731,8 @@ def _first_intersection(v: np.ndarray) -> tuple[int, int] | None:
                 & (np.minimum(p[..., 1], q[..., 1]) <= r[..., 1])
                 & (r[..., 1] <= np.maximum(p[..., 1], q[..., 1])))
 
-    for i in range(k - 2):
-        j = np.arange(i + 2, k if i > 0 else k - 1)
-        if j.size == 0:
-            continue
-        ai, bi = a[i][None, :], b[i][None, :]
-        cj, dj = a[j], b[j]
+    def first_bad(i: np.ndarray, j: np.ndarray) -> tuple[int, int] | None:
+        ai, bi, cj, dj = a[i], b[i], a[j], b[j]
         d1 = orient(cj, dj, ai)
         d2 = orient(cj, dj, bi)
         d3 = orient(ai, bi, cj)
@@ -732,8 +742,18 @@ def _first_intersection(v: np.ndarray) -> tuple[int, int] | None:
         touch = ((d1 == 0) & on_seg(cj, dj, ai)) | ((d2 == 0) & on_seg(cj, dj, bi)) | \
             ((d3 == 0) & on_seg(ai, bi, cj)) | ((d4 == 0) & on_seg(ai, bi, dj))
         bad = np.flatnonzero(proper | touch)
-        if bad.size:
-            return i, int(j[bad[0]])
+        return (int(i[bad[0]]), int(j[bad[0]])) if bad.size else None
+
+    # All pairs i < j with j >= i + 2, except (0, k - 1) which share vertex 0; row-major
+    # order, so the first hit is the lowest i, then the lowest j.
+    rows_per_pass = max(1, (1 << 16) // k)
+    for start in range(0, k - 2, rows_per_pass):
+        ii, jj = np.meshgrid(np.arange(start, min(start + rows_per_pass, k - 2)),
+                             np.arange(k), indexing="ij")
+        keep = (jj >= ii + 2) & ~((ii == 0) & (jj == k - 1))
+        hit = first_bad(ii[keep], jj[keep])
+        if hit is not None:
+            return hit
     return None
 
 
@@ -780,15 +800,15 @@ def _rectangle_vertices(center: tuple[float, float], size: tuple[float, float],
 def _parse_zone(raw: Any, file: str, path: str, default: Zone) -> Zone:
     if not isinstance(raw, dict):
         raise InputError(file, path, f"each zone must be a table ([[zones]]), got {_show(raw)}")
-    name = _name(raw, file, path)
-    label = f"zone {name!r}: "
+    label = _label(raw, "zone")
     _check_unknown(raw, _ALL_ZONE_KEYS, file, path, label)
+    name = _name(raw, file, path)
     kind = _kind(raw, file, path, label)
     if "shape" not in raw:
         raise InputError(file, f"{path}.shape", f"{label}missing required key 'shape' "
                                                 f"(one of: {', '.join(SHAPES)})")
     shape = raw["shape"]
-    if shape not in SHAPES:
+    if not isinstance(shape, str) or shape not in SHAPES:
         raise InputError(file, f"{path}.shape", f"{label}unknown shape {shape!r}; "
                                                 f"allowed shapes: {', '.join(SHAPES)}")
     allowed = _COMMON_ZONE_KEYS + _SHAPE_KEYS[shape]
@@ -817,7 +837,8 @@ def _parse_zone(raw: Any, file: str, path: str, default: Zone) -> Zone:
     if kind == "obstacle":
         height = DEFAULT_OBSTACLE_HEIGHT_M
         if "height_m" in raw:
-            height = _positive(raw["height_m"], file, f"{path}.height_m", label, "height_m")
+            height = _positive(raw["height_m"], file, f"{path}.height_m", label, "height_m",
+                               _MAX_COORD_M)
     common = {"name": name, "kind": kind, "mu": vals["mu"],
               "beta_s_per_m": vals["beta_s_per_m"], "shape": shape, "height_m": height}
     if shape == "circle":
