@@ -38,14 +38,18 @@ class LeaderState:
 
 
 @dataclass(frozen=True)
-class FollowerReport:
-    """Follower -> leader, event-triggered and resent periodically (Sec. VI.B)."""
+class FollowerReports:
+    """Follower -> leader reports sent in one step, one row per reporting follower (Sec. VI.B).
 
-    t_s: float  # time stamp (s): the leader drops a report older than its expiry
-    follower: int  # follower index (0 = first follower)
-    saturated: bool  # saturation signal on (drive-limited for tau_n)
-    speed_m_s: float  # measured speed while the signal is on (v_bar_n), else 0
-    in_formation: bool  # in its slot (rendezvous)
+    Event-triggered (a flag changed) and resent periodically; the leader drops a
+    follower's flags when its newest report is older than the expiry.
+    """
+
+    t_s: float  # time stamp (s)
+    follower: np.ndarray  # (k,) follower index (0 = first follower)
+    saturated: np.ndarray  # (k,) saturation signal on (drive-limited for tau_n)
+    speed_m_s: np.ndarray  # (k,) measured speed while the signal is on (v_bar_n), else 0
+    in_formation: np.ndarray  # (k,) in its slot
 
 
 class Channel(Generic[M]):
@@ -79,3 +83,35 @@ class Channel(Generic[M]):
         while q and q[0][0] <= t_s + 1e-12:
             self._last = q.popleft()[1]
         return self._last
+
+
+class LinkBank:
+    """N parallel one-way links (one per follower) with the same delay and loss.
+
+    ``send(reports, t)`` drops each row independently with ``drop_probability``;
+    ``receive(t)`` returns the batches delivered by ``t`` since the last call, oldest first.
+    """
+
+    def __init__(self, delay_s: float = 0.0, drop_probability: float = 0.0, seed: int = 0) -> None:
+        self.delay_s = float(delay_s)
+        self.drop_probability = float(drop_probability)
+        self._rng = np.random.default_rng(seed)
+        self._queue: deque[tuple[float, FollowerReports]] = deque()
+
+    def send(self, msg: FollowerReports, t_s: float) -> None:
+        """Offer a batch at time ``t_s``."""
+        if self.drop_probability > 0.0:
+            keep = self._rng.random(msg.follower.size) >= self.drop_probability
+            if not keep.all():
+                msg = FollowerReports(msg.t_s, msg.follower[keep], msg.saturated[keep],
+                                      msg.speed_m_s[keep], msg.in_formation[keep])
+        if msg.follower.size:
+            self._queue.append((t_s + self.delay_s, msg))
+
+    def receive(self, t_s: float) -> list[FollowerReports]:
+        """Batches delivered by ``t_s`` (each once)."""
+        out = []
+        q = self._queue
+        while q and q[0][0] <= t_s + 1e-12:
+            out.append(q.popleft()[1])
+        return out

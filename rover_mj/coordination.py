@@ -18,6 +18,7 @@ Pure logic over fleet arrays (no mujoco). See docs/coordination.md for the rules
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,17 +45,33 @@ def signal_update(drive_limited: np.ndarray, speed: np.ndarray, tau_s: np.ndarra
         report_speed[i] = speed[i] if on[i] else 0.0
 
 
-def drive_limited(saturated: np.ndarray, force: np.ndarray, heading_rad: np.ndarray,
-                  behind: np.ndarray, forward_cos: float = 0.5) -> np.ndarray:
-    """Saturated, pushing forward (cos(force, heading) > forward_cos) and behind its target, (N,)."""
-    fx, fy = force[:, 0], force[:, 1]
-    along = fx * np.cos(heading_rad) + fy * np.sin(heading_rad)
-    return saturated & (along > forward_cos * np.hypot(fx, fy)) & behind
-
-
 def slot_mission_speed(v0: float, omega0: float, q_n: np.ndarray, q_s: np.ndarray) -> np.ndarray:
     """|v_nd| = sqrt((v0 + omega0 Q_N)^2 + (omega0 Q_S)^2) per slot (m/s)."""
     return np.hypot(v0 + omega0 * q_n, omega0 * q_s)
+
+
+@njit
+def regulator_kernel(reports_on: np.ndarray, report_speed: np.ndarray, slot_speed: np.ndarray,
+                     min_slot_speed: float, latched: np.ndarray, active: np.ndarray, lam: float,
+                     restore_per_s: float, dt: float, enabled: bool) -> float:
+    """One step of the regulator; updates ``latched``/``active`` (N,) in place, returns lambda."""
+    target = 1.0
+    for i in range(latched.shape[0]):
+        usable = enabled and reports_on[i] and slot_speed[i] > min_slot_speed
+        if usable:
+            ratio = report_speed[i] / slot_speed[i]  # v_bar_n / v_nd_n   (Eqs. 69-70)
+            if not active[i]:
+                latched[i] = ratio  # a new report episode
+            else:
+                latched[i] = min(latched[i], ratio)  # latched at its minimum
+            target = min(target, latched[i])
+        else:
+            latched[i] = np.inf
+        active[i] = usable
+    target = max(target, 0.0)
+    if target < lam:
+        return target  # a lower lambda applies at once
+    return min(target, lam + restore_per_s * dt)  # restored at a bounded rate
 
 
 @dataclass
@@ -64,7 +81,7 @@ class SpeedRegulator:
     n_rovers: int
     restore_per_s: float = 0.5  # rate at which lambda returns towards 1 (1/s)
     min_slot_speed_m_s: float = 0.05  # slots slower than this are skipped (no ratio)
-    impassable_lambda: float = 0.02  # lambda* below this: the terrain is impassable
+    impassable_lambda: float = 0.02  # a report ratio below this: the terrain is impassable
 
     def __post_init__(self) -> None:
         self.lam = 1.0
@@ -72,30 +89,20 @@ class SpeedRegulator:
         self.active = np.zeros(self.n_rovers, dtype=bool)
 
     def reset(self) -> None:
-        """Forget every report (rendezvous, formation switches: no adaptation)."""
+        """Forget every report (at a formation change)."""
         self.latched[:] = np.inf
         self.active[:] = False
 
     def update(self, reports_on: np.ndarray, report_speed: np.ndarray, slot_speed: np.ndarray,
                dt: float, enabled: bool = True) -> float:
-        """One step: active reports (N,) with speeds, slot mission speeds (N,) -> lambda."""
-        if not enabled:
-            self.reset()
-            target = 1.0
-        else:
-            usable = reports_on & (slot_speed > self.min_slot_speed_m_s)
-            ratio = np.divide(report_speed, slot_speed, out=np.full(self.n_rovers, np.inf),
-                              where=usable)
-            started = usable & ~self.active
-            self.latched[started] = np.inf
-            self.active = usable
-            self.latched = np.where(usable, np.minimum(self.latched, ratio), np.inf)
-            target = min(1.0, float(self.latched.min())) if usable.any() else 1.0
-            target = max(target, 0.0)
-        if target < self.lam:
-            self.lam = target  # a lower lambda applies at once
-        else:
-            self.lam = min(target, self.lam + self.restore_per_s * dt)
+        """One step: active reports (N,) with speeds, slot mission speeds (N,) -> lambda.
+
+        Disabled (rendezvous, formation switches, ablation): reports are ignored and
+        lambda returns to 1 at the restore rate.
+        """
+        self.lam = regulator_kernel(reports_on, report_speed, slot_speed, self.min_slot_speed_m_s,
+                                    self.latched, self.active, self.lam, self.restore_per_s, dt,
+                                    enabled)
         return self.lam
 
     @property
@@ -108,10 +115,48 @@ class SpeedRegulator:
         return int(np.argmin(self.latched)) if self.active.any() else -1
 
 
+@njit
+def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
+                 speed: np.ndarray, e: np.ndarray, e_dot: np.ndarray, v_cmd: float,
+                 tau_s: np.ndarray, hold_s: float, dt: float, sat_time: np.ndarray,
+                 free_time: np.ndarray, signal_on: np.ndarray, report_speed: np.ndarray,
+                 tol_m: float, tol_m_s: float, inform_hold_s: float, inform_time: np.ndarray,
+                 inform: np.ndarray) -> bool:
+    """Saturation signals of all N rovers and in-formation flags of the F followers, in place.
+
+    Drive-limited: saturated, force forward (cos(F, s) > 0.5), behind the target
+    (followers: e_n . s_n > 0; the leader: slower than its command v_cmd).
+    Returns True when any signal or flag changed this step.
+    """
+    n = saturated.shape[0]
+    drive = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        c, s = math.cos(heading[i]), math.sin(heading[i])
+        fx, fy = force[i, 0], force[i, 1]
+        forward = fx * c + fy * s > 0.5 * math.hypot(fx, fy)
+        if i == 0:
+            behind = speed[0] < v_cmd
+        else:
+            behind = e[i - 1, 0] * c + e[i - 1, 1] * s > 0.0
+        drive[i] = saturated[i] and forward and behind
+    before = signal_on.copy()
+    signal_update(drive, speed, tau_s, hold_s, dt, sat_time, free_time, signal_on, report_speed)
+    changed = False
+    for i in range(n):
+        changed = changed or before[i] != signal_on[i]
+    for f in range(inform.shape[0]):
+        ok = (math.hypot(e[f, 0], e[f, 1]) < tol_m) and (math.hypot(e_dot[f, 0], e_dot[f, 1]) < tol_m_s)
+        inform_time[f] = inform_time[f] + dt if ok else 0.0
+        now = inform_time[f] >= inform_hold_s - 1e-12
+        changed = changed or now != inform[f]
+        inform[f] = now
+    return changed
+
+
 def in_formation(e: np.ndarray, e_dot: np.ndarray, tol_m: float, tol_m_s: float) -> np.ndarray:
     """(F,) True where |e_n| < tol_m and |e_n-dot| < tol_m_s."""
     return (np.hypot(e[:, 0], e[:, 1]) < tol_m) & (np.hypot(e_dot[:, 0], e_dot[:, 1]) < tol_m_s)
 
 
-__all__ = ["SpeedRegulator", "drive_limited", "in_formation", "signal_update",
-           "slot_mission_speed"]
+__all__ = ["SpeedRegulator", "flags_kernel", "in_formation", "regulator_kernel",
+           "signal_update", "slot_mission_speed"]

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .channels import Channel, FollowerReport, LeaderState
-from .coordination import SpeedRegulator, in_formation, signal_update, slot_mission_speed
+from .channels import Channel, FollowerReports, LeaderState, LinkBank
+from .coordination import SpeedRegulator, flags_kernel, slot_mission_speed
 from .formations import Ladder, LeaderPath, slot_q, slots
 from .laws._jit import njit
 from .laws.follower import (
@@ -217,10 +217,10 @@ class Simulation:
         down, up = cm.leader_to_followers, cm.followers_to_leader
         self.to_followers: Channel[LeaderState] = Channel(down.delay_s, down.drop_probability,
                                                           seed=_seed(sc.seed, 0))
-        self.to_leader: list[Channel[FollowerReport]] = [
-            Channel(up.delay_s, up.drop_probability, seed=_seed(sc.seed, 1 + i)) for i in range(nf)]
+        self.to_leader = LinkBank(up.delay_s, up.drop_probability, seed=_seed(sc.seed, 1))
         self.resend_s, self.expiry_s = cm.resend_s, cm.expiry_s
-        self._last_sent = np.full(nf, -np.inf)
+        self._last_sent_each = np.full(nf, -np.inf)
+        self._last_sent = -np.inf  # the oldest of the followers' last sends
         self._sent_state = np.zeros((nf, 2), dtype=bool)  # (saturated, in_formation) last sent
         # saturation signals (index 0 = the leader's own, kept locally)
         self.tau = np.array([r.saturation_delay_s for r in rovers])
@@ -234,6 +234,7 @@ class Simulation:
         self.tol = (co.in_formation_tol_m, co.in_formation_tol_m_s, co.in_formation_hold_s)
         self._inform_time = np.zeros(nf)
         self.flags_in_formation = np.zeros(nf, dtype=bool)
+        self._inform_prev = np.zeros(nf, dtype=bool)
         # the leader's view of the followers' flags
         self._lv_sat = np.zeros(n, dtype=bool)
         self._lv_speed = np.zeros(n)
@@ -293,14 +294,13 @@ class Simulation:
         t = obs.t_s
         names = plant.names
         # leader: the followers' flags as received (an old flag expires)
-        for i in range(nf):
-            rep = self.to_leader[i].receive(t)
-            if rep is not None and rep.t_s > self._lv_time[i]:
-                self._lv_time[i] = rep.t_s
-                self._lv_sat[i + 1], self._lv_speed[i + 1] = rep.saturated, rep.speed_m_s
-                self._lv_inform[i] = rep.in_formation
-        stale = t - self._lv_time > self.expiry_s
-        if stale.any():
+        for rep in self.to_leader.receive(t):
+            i = rep.follower
+            self._lv_time[i] = rep.t_s
+            self._lv_sat[i + 1], self._lv_speed[i + 1] = rep.saturated, rep.speed_m_s
+            self._lv_inform[i] = rep.in_formation
+        if nf and t - self._lv_time.min() > self.expiry_s:
+            stale = t - self._lv_time > self.expiry_s
             self._lv_sat[1:][stale] = False
             self._lv_inform[stale] = False
         # leader's own signal is local (Sec. VI.B)
@@ -403,44 +403,44 @@ class Simulation:
     def _signals(self, t: float, obs, sat: np.ndarray, v_cmd: float) -> None:
         """Saturation signals, in-formation flags, and the followers' reports to the leader."""
         nf, names = self.nf, self.plant.names
-        heading = obs.heading_rad
-        f = self.plant.f_applied_n
-        s = np.c_[np.cos(heading), np.sin(heading)]
-        forward = (f * s).sum(axis=1) > 0.5 * np.hypot(f[:, 0], f[:, 1])
-        behind = np.empty(self.n, dtype=bool)
-        behind[0] = obs.speed_m_s[0] < v_cmd  # the leader lags its own command
-        behind[1:] = (self.e * s[1:]).sum(axis=1) > 0.0  # slot ahead along the heading
-        drive = sat & forward & behind
-        signal_update(drive, obs.speed_m_s, self.tau, self.hold_s, self.dt, self._sat_time,
-                      self._free_time, self.signal_on, self._report_speed)
-        changed = self.signal_on != self._signal_prev
-        if changed.any():
-            for i in np.flatnonzero(changed):
-                kind = "saturation_reported" if self.signal_on[i] else "saturation_cleared"
-                self._event(t, kind, names[i], obs.speed_m_s[i],
-                            f"{names[i]} {'saturated' if self.signal_on[i] else 'unsaturated'} "
+        tol_m, tol_v, hold = self.tol
+        changed = flags_kernel(sat, self.plant.f_applied_n, obs.heading_rad, obs.speed_m_s,
+                               self.e, self.e_dot, v_cmd, self.tau, self.hold_s, self.dt,
+                               self._sat_time, self._free_time, self.signal_on,
+                               self._report_speed, tol_m, tol_v, hold, self._inform_time,
+                               self.flags_in_formation)
+        if changed:
+            for i in np.flatnonzero(self.signal_on != self._signal_prev):
+                on = bool(self.signal_on[i])
+                self._event(t, "saturation_reported" if on else "saturation_cleared", names[i],
+                            obs.speed_m_s[i], f"{names[i]} {'saturated' if on else 'unsaturated'} "
                             f"at {obs.speed_m_s[i]:.3f} m/s")
+            for i in np.flatnonzero(self.flags_in_formation & ~self._inform_prev):
+                self._event(t, "in_formation", names[i + 1], float(np.hypot(*self.e[i])),
+                            f"{names[i + 1]} in formation")
             self._signal_prev[:] = self.signal_on
+            self._inform_prev[:] = self.flags_in_formation
         if not nf:
             return
-        tol_m, tol_v, hold = self.tol
-        ok = in_formation(self.e, self.e_dot, tol_m, tol_v)
-        self._inform_time = np.where(ok, self._inform_time + self.dt, 0.0)
-        now = self._inform_time >= hold - 1e-12
-        for i in np.flatnonzero(now & ~self.flags_in_formation):
-            self._event(t, "in_formation", names[i + 1], float(np.hypot(*self.e[i])),
-                        f"{names[i + 1]} in formation")
-        self.flags_in_formation = now
         if self.segment is not None and self.segment.kind == "rendezvous":
             self._stall(t)
-        state = np.c_[self.signal_on[1:], now]
-        due = (t - self._last_sent >= self.resend_s - 1e-12) | (state != self._sent_state).any(axis=1)
-        for i in np.flatnonzero(due):
-            self.to_leader[i].send(FollowerReport(t, int(i), bool(state[i, 0]),
-                                                  float(self._report_speed[i + 1]),
-                                                  bool(state[i, 1])), t)
-            self._last_sent[i] = t
-            self._sent_state[i] = state[i]
+        if changed or t - self._last_sent >= self.resend_s - 1e-12:
+            # a flag changed (event-triggered) or the periodic resend is due
+            if changed:
+                sent = self._sent_state
+                due = ((self.signal_on[1:] != sent[:, 0]) | (self.flags_in_formation != sent[:, 1])
+                       | (t - self._last_sent_each >= self.resend_s - 1e-12))
+            else:
+                due = t - self._last_sent_each >= self.resend_s - 1e-12
+            idx = np.flatnonzero(due)
+            if idx.size:
+                self.to_leader.send(FollowerReports(
+                    t, idx, self.signal_on[1:][idx].copy(), self._report_speed[1:][idx].copy(),
+                    self.flags_in_formation[idx].copy()), t)
+                self._last_sent_each[idx] = t
+                self._sent_state[idx, 0] = self.signal_on[1:][idx]
+                self._sent_state[idx, 1] = self.flags_in_formation[idx]
+                self._last_sent = float(self._last_sent_each.min())
 
     def _stall(self, t: float) -> None:
         """Rendezvous: report followers whose error has not shrunk for ``stall_s``."""

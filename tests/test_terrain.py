@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import math
+import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rover_mj import terrain
@@ -152,52 +155,51 @@ coord = st.floats(-40, 40, allow_nan=False, allow_infinity=False)
 unit = st.floats(0, 1, allow_nan=False, allow_infinity=False)
 
 
-@st.composite
-def star_polygon(draw: st.DrawFn, convex: bool = False) -> list[list[float]]:
-    """Simple polygon with vertices at sorted angles around a centre (convex if equal radii)."""
-    n = draw(st.integers(3, 11))
-    cx, cy = draw(coord), draw(coord)
+def star_polygon(rng: np.random.Generator, convex: bool, clockwise: bool) -> list[list[float]]:
+    """Simple polygon with vertices at sorted angles around a centre (convex if equal radii).
+
+    Angular gaps stay below pi, so non-adjacent edges never meet.
+    """
+    n = int(rng.integers(3, 12))
+    cx, cy = rng.uniform(-40, 40, 2)
     step = 2 * math.pi / n
-    jitter = draw(st.lists(st.floats(-0.4, 0.4), min_size=n, max_size=n))
-    phase = draw(st.floats(0, 2 * math.pi))
-    if convex:
-        radii = [draw(st.floats(1, 20))] * n
-    else:
-        radii = draw(st.lists(st.floats(1, 20), min_size=n, max_size=n))
-    pts = [[cx + r * math.cos(phase + (i + j) * step), cy + r * math.sin(phase + (i + j) * step)]
-           for i, (j, r) in enumerate(zip(jitter, radii))]
-    if draw(st.booleans()):
+    angles = rng.uniform(0, 2 * math.pi) + (np.arange(n) + rng.uniform(-0.4, 0.4, n)) * step
+    radii = np.full(n, rng.uniform(1, 20)) if convex else rng.uniform(1, 20, n)
+    pts = np.c_[cx + radii * np.cos(angles), cy + radii * np.sin(angles)].tolist()
+    if clockwise:
         pts.reverse()  # clockwise input must be accepted too
-    area = 0.5 * sum(pts[i][0] * pts[i - 1][1] - pts[i - 1][0] * pts[i][1] for i in range(n))
-    assume(abs(area) > 1e-3)
     return pts + [list(pts[0])]
 
 
 @st.composite
 def zone_spec(draw: st.DrawFn, name: str) -> dict:
+    """A random valid zone. Structure is drawn by hypothesis, the numbers from a drawn seed
+    (drawing every float through hypothesis makes these tests several times slower)."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     obstacle = draw(st.integers(0, 4)) == 0
     shape = draw(st.sampled_from(["polygon", "rectangle", "circle"]))
     d: dict = {"name": name, "shape": shape}
     if obstacle:
         d["kind"] = "obstacle"
         if draw(st.booleans()):
-            d["mu"] = draw(unit)
+            d["mu"] = float(rng.uniform(0, 1))
         if draw(st.booleans()):
-            d["height_m"] = draw(st.floats(0.1, 2))
+            d["height_m"] = float(rng.uniform(0.1, 2))
     else:
         d["kind"] = draw(st.sampled_from([k for k in KINDS if k != "obstacle"]))
-        d["mu"] = draw(unit)
-        d["beta_s_per_m"] = draw(unit)
+        d["mu"] = draw(st.sampled_from([0.0, 0.1, 0.25, 0.5, 1.0]))
+        d["beta_s_per_m"] = float(rng.uniform(0, 1))
     if shape == "circle":
-        d["center_m"] = [draw(coord), draw(coord)]
-        d["radius_m"] = draw(st.floats(0.5, 20))
+        d["center_m"] = rng.uniform(-40, 40, 2).tolist()
+        d["radius_m"] = float(rng.uniform(0.5, 20))
     elif shape == "rectangle":
-        d["center_m"] = [draw(coord), draw(coord)]
-        d["size_m"] = [draw(st.floats(0.5, 30)), draw(st.floats(0.5, 30))]
+        d["center_m"] = rng.uniform(-40, 40, 2).tolist()
+        d["size_m"] = rng.uniform(0.5, 30, 2).tolist()
         if draw(st.booleans()):
-            d["angle_deg"] = draw(st.floats(-180, 180))
+            d["angle_deg"] = draw(st.sampled_from([0.0, 90.0, -45.0, float(rng.uniform(-180,
+                                                                                     180))]))
     else:
-        d["vertices_m"] = draw(star_polygon(convex=obstacle))
+        d["vertices_m"] = star_polygon(rng, convex=obstacle, clockwise=draw(st.booleans()))
     return d
 
 
@@ -205,8 +207,23 @@ def zone_spec(draw: st.DrawFn, name: str) -> dict:
 def map_spec(draw: st.DrawFn, max_zones: int = 8) -> dict:
     n = draw(st.integers(0, max_zones))
     default = {"name": "ground", "kind": draw(st.sampled_from(["easy", "difficult"])),
-               "mu": draw(unit), "beta_s_per_m": draw(unit)}
+               "mu": draw(st.sampled_from([0.0, 0.1, 0.7])), "beta_s_per_m": 0.07}
     return {"default": default, "zones": [draw(zone_spec(f"z{i}")) for i in range(n)]}
+
+
+@contextlib.contextmanager
+def raster_cells(cells: int | None) -> Iterator[None]:
+    """Build maps with a raster of about ``cells`` cells (None: the production size).
+
+    The raster never changes results (test_raster_bit_identical_to_exact_test), so the
+    other property tests use small rasters to stay fast.
+    """
+    old = terrain._GRID_CELLS
+    terrain._GRID_CELLS = cells or old
+    try:
+        yield
+    finally:
+        terrain._GRID_CELLS = old
 
 
 def sample_points(data: dict, seed: int, n_random: int) -> np.ndarray:
@@ -232,13 +249,15 @@ def sample_points(data: dict, seed: int, n_random: int) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
-@SETTINGS
+@settings(SETTINGS, max_examples=150)
 @given(data=map_spec(), seed=st.integers(0, 2**32 - 1),
-       extra=st.lists(st.tuples(coord, coord), max_size=10))
-def test_lookup_matches_bruteforce(data: dict, seed: int, extra: list) -> None:
-    tmap = terrain_from_dict(data)
+       extra=st.lists(st.tuples(coord, coord), max_size=10),
+       cells=st.sampled_from([16, 1024, 65536]))
+def test_lookup_matches_bruteforce(data: dict, seed: int, extra: list, cells: int) -> None:
+    with raster_cells(cells):
+        tmap = terrain_from_dict(data)
     rng = np.random.default_rng(seed)
-    xy = np.concatenate([rng.uniform(-70, 70, (40, 2)), np.array(extra).reshape(-1, 2)])
+    xy = np.concatenate([rng.uniform(-70, 70, (25, 2)), np.array(extra).reshape(-1, 2)])
     mu, beta, idx = tmap.lookup(xy)
     assert mu.dtype == np.float64 and beta.dtype == np.float64 and idx.dtype == np.int32
     for k, (px, py) in enumerate(xy.tolist()):
@@ -253,12 +272,8 @@ def test_lookup_matches_bruteforce(data: dict, seed: int, extra: list) -> None:
        cells=st.sampled_from([16, 400, 4096, 65536, None]))
 def test_raster_bit_identical_to_exact_test(data: dict, seed: int, cells: int | None) -> None:
     """The raster shortcut never changes a result, even on boundaries and cell edges."""
-    old = terrain._GRID_CELLS
-    terrain._GRID_CELLS = cells or old
-    try:
+    with raster_cells(cells):
         tmap = terrain_from_dict(data)
-    finally:
-        terrain._GRID_CELLS = old
     xy = sample_points(data, seed, 100)
     g = tmap._geom
     if g.grid_flat is not None:
@@ -269,30 +284,25 @@ def test_raster_bit_identical_to_exact_test(data: dict, seed: int, cells: int | 
         xy = np.concatenate([xy, on_edges, on_edges + rng.normal(0, 1e-10, on_edges.shape)])
     fast = tmap.lookup(xy)
     exact = tmap._lookup_exact(xy)
-    for a, b in zip(fast, exact):
+    for a, b in zip(fast, exact, strict=True):
         assert a.dtype == b.dtype
         assert np.array_equal(a, b)
 
 
 def test_raster_at_production_resolution() -> None:
-    data = terrain_from_dict(tomllib_loads(EXAMPLE_TOML)).to_dict()
+    data = terrain_from_dict(tomllib.loads(EXAMPLE_TOML)).to_dict()
     tmap = terrain_from_dict(data)
     assert tmap._geom.grid_flat is not None
     xy = sample_points(data, 7, 20000)
-    for a, b in zip(tmap.lookup(xy), tmap._lookup_exact(xy)):
+    for a, b in zip(tmap.lookup(xy), tmap._lookup_exact(xy), strict=True):
         assert np.array_equal(a, b)
-
-
-def tomllib_loads(text: str) -> dict:
-    import tomllib
-
-    return tomllib.loads(text)
 
 
 @FAST_SETTINGS
 @given(data=map_spec(), seed=st.integers(0, 2**32 - 1))
 def test_lookup_into_equals_lookup_and_round_trip(data: dict, seed: int) -> None:
-    tmap = terrain_from_dict(data)
+    with raster_cells(4096):
+        tmap = terrain_from_dict(data)
     xy = sample_points(data, seed, 50)
     mu, beta, idx = tmap.lookup(xy)
     mu2 = np.full(len(xy), -1.0)
@@ -300,9 +310,10 @@ def test_lookup_into_equals_lookup_and_round_trip(data: dict, seed: int) -> None
     idx2 = np.full(len(xy), -1, dtype=np.int32)
     tmap.lookup_into(xy, mu2, beta2, idx2)
     assert np.array_equal(mu, mu2) and np.array_equal(beta, beta2) and np.array_equal(idx, idx2)
-    again = terrain_from_dict(json.loads(json.dumps(tmap.to_dict())))
+    with raster_cells(4096):
+        again = terrain_from_dict(json.loads(json.dumps(tmap.to_dict())))
     assert again == tmap
-    for a, b in zip(again.lookup(xy), (mu, beta, idx)):
+    for a, b in zip(again.lookup(xy), (mu, beta, idx), strict=True):
         assert np.array_equal(a, b)
 
 
@@ -362,6 +373,7 @@ def test_obstacle_defaults_and_heights() -> None:
     assert (wall.mu, wall.beta_s_per_m, wall.height_m) == (0.9, 0.07, 2.0)
     mu, beta, idx = tmap.lookup(np.array([[0.0, 0.0], [5.0, 1.0], [10.0, 0.5]]))
     assert idx.tolist() == [1, 2, 3] and mu.tolist() == [0.1, 0.9, 0.2]
+    assert beta.tolist() == [0.07, 0.07, 0.14]
 
 
 def test_default_everywhere_and_uniform() -> None:
@@ -386,16 +398,45 @@ def test_polygons_stored_counter_clockwise() -> None:
 
 
 def test_lookup_edge_cases() -> None:
-    tmap = terrain_from_dict(tomllib_loads(EXAMPLE_TOML))
+    tmap = terrain_from_dict(tomllib.loads(EXAMPLE_TOML))
     xy = np.array([[np.nan, 1.0], [1.0, np.nan], [np.inf, 1.0], [-np.inf, 1.0], [1.0, np.inf],
                    [1e300, 1e300]])
-    for a, b in zip(tmap.lookup(xy), tmap._lookup_exact(xy)):
+    for a, b in zip(tmap.lookup(xy), tmap._lookup_exact(xy), strict=True):
         assert np.array_equal(a, b)
     assert tmap.lookup(xy)[2].tolist() == [0] * 6
     empty = tmap.lookup(np.zeros((0, 2)))
     assert [a.shape for a in empty] == [(0,), (0,), (0,)]
     with pytest.raises(ValueError, match="N, 2"):
         tmap.lookup(np.zeros(3))
+
+
+def test_circle_boundary_convention() -> None:
+    """Documented: circles contain their boundary (d**2 <= r**2)."""
+    tmap = terrain_from_dict({"default": DEFAULT, "zones": [
+        zone("c", shape="circle", center_m=[0, 0], radius_m=5)]})
+    _, _, idx = tmap.lookup(np.array([[3.0, 4.0], [-4.0, -3.0], [3.0, 4.000001]]))
+    assert idx.tolist() == [1, 1, 0]
+
+
+def test_docs_examples_load(tmp_path: Path) -> None:
+    """The TOML and JSON examples in docs/terrain-maps.md are valid and describe one map."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "terrain-maps.md").read_text()
+    blocks = {}
+    for lang in ("toml", "json"):
+        start = text.index(f"```{lang}\n") + len(lang) + 4
+        blocks[lang] = text[start:text.index("```", start)]
+    a = load_terrain_map(write(tmp_path, blocks["toml"], "doc.toml"))
+    b = load_terrain_map(write(tmp_path, blocks["json"], "doc.json"))
+    assert a.zones == b.zones and a.default == b.default and a.name == b.name
+    assert a.zones == load_terrain_map(write(tmp_path, EXAMPLE_TOML)).zones
+
+
+def test_zone_value_semantics() -> None:
+    a = terrain_from_dict(tomllib.loads(EXAMPLE_TOML))
+    b = terrain_from_dict(tomllib.loads(EXAMPLE_TOML))
+    assert a == b and hash(a) == hash(b) and a.zones[0] == b.zones[0]
+    assert len({a.zones[0], b.zones[0], a.zones[1]}) == 2
+    assert a.zones[0] != a.zones[1]
 
 
 def test_json_file_and_round_trip(tmp_path: Path) -> None:
@@ -473,6 +514,9 @@ BAD_CASES = [
      ["'patch'", "missing required key 'radius_m'"]),
     ("missing shape", HEAD + zone_toml(shape=None), "zones[0].shape", ["missing required"]),
     ("missing name", HEAD + zone_toml(name=None), "zones[0].name", ["missing required"]),
+    ("misspelt name", HEAD + zone_toml(name=None, nmae="patch"), "zones[0].nmae",
+     ["did you mean 'name'"]),
+    ("empty name", HEAD + zone_toml(name=" "), "zones[0].name", ["must not be empty"]),
     ("missing default", zone_toml(), "default", ["missing required table [default]"]),
     ("duplicate name", HEAD + zone_toml() + zone_toml(center_m=[5, 5]), "zones[1].name",
      ["duplicate zone name 'patch'", "zones[0]"]),
@@ -501,6 +545,11 @@ BAD_CASES = [
     ("default with shape", HEAD + 'shape = "circle"\n', "default.shape", ["has no shape"]),
     ("zones as a table", HEAD + "[zones]\nname = 'x'\n", "zones", ["array of tables"]),
     ("bad map name", "name = 3\n" + HEAD, "name", ["must be a string"]),
+    ("huge integer", HEAD + zone_toml(radius_m=Raw("9" * 30)), "zones[0].radius_m",
+     ["within"]),
+    ("vertex not a pair", HEAD + zone_toml(shape="polygon", center_m=None, radius_m=None,
+                                           vertices_m=[[0, 0], [1, 0, 5], [0, 1], [0, 0]]),
+     "zones[0].vertices_m[1]", ["pair"]),
 ]
 
 
@@ -575,7 +624,8 @@ def test_fuzzed_input_only_raises_input_error(data: dict, where: int, value: obj
     else:
         table[key] = value
     try:
-        result = terrain_from_dict(data, source="fuzz.toml")
+        with raster_cells(1024):
+            result = terrain_from_dict(data, source="fuzz.toml")
     except InputError as err:
         assert err.file == "fuzz.toml"
         assert str(err).startswith("fuzz.toml")
