@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 
 import mujoco
-from bench_physics import bench_terrain, timed
+from bench_physics import bench_terrain, interleaved, timed
 
 from rover_mj.scenario import scenario_from_dict
 from rover_mj.sim import Simulation
@@ -38,8 +38,7 @@ def main() -> None:
         sim = Simulation(scenario_from_dict(fleet(n)), terrain=tm)
         m, d = sim.plant.model, sim.plant.data
         timed(sim.step, 500)  # warm-up, and the fleet gets moving
-        bare = timed(lambda: mujoco.mj_step(m, d), args.steps)  # noqa: B023
-        full = timed(sim.step, args.steps)
+        bare, full = interleaved(lambda: mujoco.mj_step(m, d), sim.step, args.steps // 5)
         print(f"{n:>7} {bare * 1e6:>18.1f} {full * 1e6:>17.1f} {full / bare:>6.2f}")
 
 

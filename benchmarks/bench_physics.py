@@ -5,7 +5,8 @@ one run (same process, same world):
   bare  = mujoco.mj_step on the compiled world
   plant = Plant.step (saturation, terrain lookup, implicit Coulomb + viscous forces,
           mj_step2 + mj_step1)
-and prints plant / bare. Target (issue 2): ratio <= 2 at 300 rovers.
+and prints plant / bare (best of 7 interleaved blocks each: machine noise only adds
+time, so the minimum is the cost). Target (issue 2): ratio <= 2 at 300 rovers.
 
     python benchmarks/bench_physics.py [--steps 3000]
 """
@@ -39,11 +40,24 @@ def bench_terrain():
                                           "beta_s_per_m": 0.07}, "zones": zones})
 
 
-def timed(fn, steps: int) -> float:
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        fn()
-    return (time.perf_counter() - t0) / steps
+def timed(fn, steps: int, rounds: int = 1) -> float:
+    """Seconds per call: the best of ``rounds`` blocks of ``steps`` calls (noise only adds)."""
+    best = float("inf")
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / steps)
+    return best
+
+
+def interleaved(bare, full, steps: int, rounds: int = 7) -> tuple[float, float]:
+    """Best-of-rounds seconds per call of two functions, timed in alternating blocks."""
+    b = f = float("inf")
+    for _ in range(rounds):
+        b = min(b, timed(bare, steps))
+        f = min(f, timed(full, steps))
+    return b, f
 
 
 def main() -> None:
@@ -61,8 +75,8 @@ def main() -> None:
         rng = np.random.default_rng(0)
         force = rng.uniform(-60, 60, size=(n, 2))
         timed(lambda: plant.step(force), 200)  # warm-up
-        bare = timed(lambda: mujoco.mj_step(m, d), args.steps)
-        full = timed(lambda: plant.step(force), args.steps)
+        bare, full = interleaved(lambda: mujoco.mj_step(m, d), lambda: plant.step(force),
+                                 args.steps // 5)
         print(f"{n:>7} {bare * 1e6:>18.1f} {full * 1e6:>16.1f} {full / bare:>6.2f}")
 
 

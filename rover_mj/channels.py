@@ -16,7 +16,7 @@ import numpy as np
 M = TypeVar("M")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class LeaderState:
     """Leader -> followers, continuous (Sec. VI.B). Arrays over leaders (L, ...)."""
 

@@ -21,8 +21,8 @@ import numpy as np
 
 from .scenario import Scenario
 from .terrain import TerrainMap
-from .zone_lookup import ZoneLookup
 from .world import World, build_world
+from .zone_lookup import ZoneLookup
 
 
 @dataclass

@@ -107,23 +107,30 @@ class Result:
 @njit
 def _leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
                    integral: np.ndarray, k_p: np.ndarray, k_i: np.ndarray,
-                   f_max_per_kg: np.ndarray, dt: float, omega_prev: float,
-                   f0d_out: np.ndarray, f0_out: np.ndarray) -> tuple[float, float]:
-    """Leader PI (Eqs. 26-30) and the leader's sensing of its own turn rate.
+                   f_max_per_kg: np.ndarray, dt: float, sense: np.ndarray,
+                   f0d_out: np.ndarray, f0_out: np.ndarray, a0_out: np.ndarray) -> bool:
+    """Leader PI (Eqs. 26-30) and the leader's sensing of its own motion.
 
-    Writes f_0d and f_0 (after saturation) per unit mass into (1, 2) outputs and the
-    integral in place; returns (omega_0, omega_0_dot).
+    Writes f_0d and f_0 (after saturation) per unit mass and the measured
+    acceleration a_0 (backward difference) into (1, 2) outputs, the integral in
+    place, and ``sense`` = [omega_0, omega_0_dot, v0x_prev, v0y_prev]; returns
+    whether the PI output is saturated.
     """
-    f0d, integral_new, _ = leader_pi(np.array([v_cmd]), np.array([psi_cmd]), v0, integral,
-                                     k_p, k_i, f_max_per_kg, dt)
+    f0d, integral_new, sat = leader_pi(np.array([v_cmd]), np.array([psi_cmd]), v0, integral,
+                                       k_p, k_i, f_max_per_kg, dt)
     integral[:, :] = integral_new
     f0d_out[:, :] = f0d
-    sat = np.empty(1, dtype=np.bool_)
-    saturate_norm_into(f0d, f_max_per_kg, f0_out, sat)  # F_0 = sat{m f_0d, F_0^max} u_0 (Eq. 30)
+    s = np.empty(1, dtype=np.bool_)
+    saturate_norm_into(f0d, f_max_per_kg, f0_out, s)  # F_0 = sat{m f_0d, F_0^max} u_0 (Eq. 30)
     speed = max(math.hypot(v0[0, 0], v0[0, 1]), OMEGA_SPEED_GUARD_M_S)
     # omega_0 = f_0 . n_0 / v_0: lateral acceleration over speed (lateral force dropped)
     omega0 = (-f0_out[0, 0] * math.sin(psi0) + f0_out[0, 1] * math.cos(psi0)) / speed
-    return omega0, (omega0 - omega_prev) / dt  # omega_0_dot: backward difference
+    sense[1] = (omega0 - sense[0]) / dt  # omega_0_dot: backward difference
+    sense[0] = omega0
+    a0_out[0, 0] = (v0[0, 0] - sense[2]) / dt
+    a0_out[0, 1] = (v0[0, 1] - sense[3]) / dt
+    sense[2], sense[3] = v0[0, 0], v0[0, 1]
+    return sat[0]
 
 
 @njit
@@ -242,6 +249,8 @@ class Simulation:
         self._lv_time = np.full(nf, -np.inf)
         self.adapt = co.speed_adaptation
         self.regulator = SpeedRegulator(n, restore_per_s=co.restore_per_s)
+        self._slot_speed = np.zeros(n)
+        self._slot_key = None
         self.lam = 1.0  # commanded speed factor (follows the regulator's lambda)
         self.impassable = False
         self.stall_s = co.stall_s
@@ -249,8 +258,13 @@ class Simulation:
         self._best_time = np.zeros(nf)
         self._stall_reported = np.zeros(nf, dtype=bool)
         self.events: list[Event] = []
-        self._omega0_prev = 0.0
-        self._v0_prev = np.zeros(2)
+        o = self.plant.observe()  # persistent buffers: slice them once
+        self._v_lead, self._xy_lead, self._psi_lead = o.v_m_s[:1], o.xy_m[:1], o.heading_rad[:1]
+        self._xy_f, self._v_f, self._psi_f = o.xy_m[1:], o.v_m_s[1:], o.heading_rad[1:]
+        self._mu_f, self._mu_l = o.mu[1:], o.mu[:1]
+        self._beta_f, self._beta_l = o.beta_s_per_m[1:], o.beta_s_per_m[:1]
+        self._sense = np.zeros(4)  # leader: omega_0, omega_0_dot, previous v_0 (x, y)
+        self._a0 = np.zeros((1, 2))
         self._mass_f = self.mass[1:, None]
         self.f_desired = np.zeros((n, 2))
         self.e = np.zeros((nf, 2))
@@ -277,8 +291,7 @@ class Simulation:
         else:
             self.ladder = None
             self.q_n, self.q_s = q_n, q_s
-            for a in (self.dq_n, self.dq_s, self.ddq_n, self.ddq_s):
-                a[:] = 0.0
+            self.dq_n, self.dq_s, self.ddq_n, self.ddq_s = (np.zeros(self.nf) for _ in range(4))
         self.formation = formation
         self.convoy = formation.shape == "convoy"
         self.size_m = max(float(np.max(np.hypot(q_n, q_s))), 1e-9) if self.nf else 1.0
@@ -307,8 +320,9 @@ class Simulation:
         self._lv_sat[0], self._lv_speed[0] = self.signal_on[0], self._report_speed[0]
         # mission timeline
         seg = self.mission.advance(t, bool(self._lv_inform.all()))
-        for te, kind, text in self.mission.drain_events():
-            self._event(te, kind, "", -1 if seg is None else seg.index, text)
+        if self.mission.events:
+            for te, kind, text in self.mission.drain_events():
+                self._event(te, kind, "", -1 if seg is None else seg.index, text)
         if seg is not self.segment:
             self.segment = seg
             if seg is not None and seg.formation is not self.formation:
@@ -324,15 +338,17 @@ class Simulation:
              self.ddq_s) = self.ladder.slots(t)
             if self.ladder.done(t):
                 self.ladder = None
-                for a in (self.dq_n, self.dq_s, self.ddq_n, self.ddq_s):
-                    a[:] = 0.0
+                self.dq_n, self.dq_s, self.ddq_n, self.ddq_s = (np.zeros(self.nf) for _ in range(4))
         v_t, w_t = (seg.speed_m_s, seg.turn_rate_rad_s) if seg is not None else (0.0, 0.0)
         self.targets = (v_t, w_t)
         # speed regulator (Eqs. 68-71): lambda from the most limiting report
         enabled = self.adapt and seg is not None and seg.adapt and self.ladder is None
-        slot_speed = np.empty(self.n)
-        slot_speed[0] = v_t
-        slot_speed[1:] = slot_mission_speed(v_t, w_t, self.q_n, self.q_s)
+        slot_speed = self._slot_speed
+        key = self._slot_key
+        if key is None or v_t != key[0] or w_t != key[1] or self.q_n is not key[2]:
+            self._slot_key = (v_t, w_t, self.q_n)  # slot mission speeds, when they change
+            slot_speed[0] = v_t
+            slot_speed[1:] = slot_mission_speed(v_t, w_t, self.q_n, self.q_s)
         lam_reg = self.regulator.update(self._lv_sat, self._lv_speed, slot_speed, dt, enabled)
         if enabled and self.regulator.impassable and not self.impassable:
             self.impassable = True
@@ -347,27 +363,24 @@ class Simulation:
             self.lam = lam_reg
         v_cmd, _, psi_cmd = self.commands = self.shaper.step(t, dt, v_t, w_t, self.lam)
         # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30), own turn rate
-        v0_now = obs.v_m_s[0]
-        omega0, omega0_dot = _leader_kernel(
-            v_cmd, psi_cmd, obs.v_m_s[:1], float(obs.heading_rad[0]), self.integral, self.k_p,
-            self.k_i, self.fmax_per_kg0, dt, self._omega0_prev, self._f0d, self._f0)
-        self._omega0_prev = omega0
-        a0 = ((v0_now - self._v0_prev) / dt)[None, :]
-        self._v0_prev = v0_now.copy()
+        sense = self._sense
+        _leader_kernel(v_cmd, psi_cmd, self._v_lead, float(obs.heading_rad[0]), self.integral,
+                       self.k_p, self.k_i, self.fmax_per_kg0, dt, sense, self._f0d, self._f0,
+                       self._a0)
+        # the slot arrays are replaced, never mutated, so the message may share them
         self.to_followers.send(LeaderState(
-            t, obs.xy_m[:1].copy(), obs.v_m_s[:1].copy(), self._f0.copy(),
-            obs.heading_rad[:1].copy(), np.array([omega0]), np.array([omega0_dot]), a0,
-            self.q_n.copy(), self.q_s.copy(), self.dq_n.copy(), self.dq_s.copy(),
-            self.ddq_n.copy(), self.ddq_s.copy(), self.convoy), t)
+            t, self._xy_lead.copy(), self._v_lead.copy(), self._f0.copy(), self._psi_lead.copy(),
+            sense[0:1].copy(), sense[1:2].copy(), self._a0.copy(), self.q_n, self.q_s, self.dq_n,
+            self.dq_s, self.ddq_n, self.ddq_s, self.convoy), t)
         np.multiply(self._f0d, self.mass[:1, None], out=self.f_desired[:1])
         if nf:
             msg = self.to_followers.receive(t)  # followers see only the message
             q, q_d, q_dd = self._separation(msg)
             total = _follower_kernel(
-                msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, q, q_d, q_dd, obs.xy_m[1:],
-                obs.v_m_s[1:], obs.heading_rad[1:], self.theta, self.k, self.c, self.p, self.g,
-                obs.mu[1:], obs.mu[:1], obs.beta_s_per_m[1:], obs.beta_s_per_m[:1], self._f_nd,
-                self.e, self.e_dot, self.V, self.V_dot, self._rates)
+                msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, q, q_d, q_dd, self._xy_f,
+                self._v_f, self._psi_f, self.theta, self.k, self.c, self.p, self.g, self._mu_f,
+                self._mu_l, self._beta_f, self._beta_l, self._f_nd, self.e, self.e_dot, self.V,
+                self.V_dot, self._rates)
             self.e_formation = total / self.size_m  # Eq. 36
             np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
         sat = plant.step(self.f_desired)
