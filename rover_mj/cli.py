@@ -1,6 +1,7 @@
 """The ``rover-mj`` command line.
 
     rover-mj run [SCENARIO.toml] [--out DIR] [--duration S]
+    rover-mj world [SCENARIO.toml] --xml WORLD.xml
 
 Bad input (scenario, terrain map, model, arguments) prints one line naming the
 file, the key and what is wrong, and exits with status 2 before anything runs.
@@ -39,7 +40,26 @@ def _parser() -> argparse.ArgumentParser:
                      help="scenario TOML file (default: the demo mission)")
     run.add_argument("--out", help="output folder (default: runs/<scenario>-<time>/)")
     run.add_argument("--duration", type=float, help="simulated time (s), overrides the scenario's")
+    world = sub.add_parser("world", help="write a scenario's compiled world as MJCF (for simulate)")
+    world.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO), help="scenario TOML file")
+    world.add_argument("--xml", required=True, help="output MJCF file (open it with "
+                       "`python -m mujoco.viewer --mjcf=FILE` or MuJoCo's simulate)")
     return ap
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from .scenario import load_scenario
+    from .sim import terrain_of
+    from .world import build_world
+
+    sc = load_scenario(args.scenario)
+    xml = build_world(sc, terrain_of(sc)).to_xml()
+    out = Path(args.xml)
+    tmp = out.with_name(out.name + ".part")
+    tmp.write_text(xml)
+    tmp.replace(out)
+    print(f"rover-mj: wrote {out} ({len(sc.rovers)} rovers)")
+    return 0
 
 
 def summarize(res, sc) -> dict:
@@ -88,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "run":
             return cmd_run(args)
+        if args.command == "world":
+            return cmd_world(args)
     except InputError as exc:
         print(f"rover-mj: error: {exc}", file=sys.stderr)
         return 2

@@ -471,13 +471,15 @@ class Simulation:
 
     # -- a whole run ----------------------------------------------------------------------
     def run(self, duration_s: float | None = None, log_every: int = 1) -> Result:
-        """Run for ``duration_s`` (default: the scenario's) or until the mission ends.
+        """Run for ``duration_s``; by default until the mission ends (or the scenario's
+        ``duration_s`` when it sets one). A mission aborted (rendezvous timeout) ends the run.
 
         Row i holds the state observed at t_i, the commands and forces computed from
         it, and the estimates used in that step.
         """
         sc, plant = self.sc, self.plant
         total = sc.total_duration_s() if duration_s is None else duration_s
+        until_end = duration_s is None and sc.duration_s <= 0
         steps = int(round(total / self.dt))
         rows = (steps - 1) // log_every + 1 if steps else 0
         n, nf = self.n, self.nf
@@ -527,7 +529,7 @@ class Simulation:
                     log.lyapunov[row], log.lyapunov_rate[row] = self.V, self.V_dot
                     log.q_n_m[row], log.q_s_m[row] = self.q_n, self.q_s
                 row += 1
-            if self.mission.aborted:
+            if self.mission.aborted or (until_end and self.finished):
                 break
         for name in vars(log):
             value = getattr(log, name)

@@ -97,3 +97,13 @@ def test_cli_runs_a_scenario(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert (out / "results.json").exists() and (out / "log.npz").exists()
     assert not list(out.glob("*.part"))
+
+
+def test_cli_world_writes_mjcf_that_loads(tmp_path):
+    import mujoco
+
+    out = tmp_path / "world.xml"
+    proc = _cli("world", "--xml", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    m = mujoco.MjModel.from_xml_path(str(out))
+    assert m.nu == 6 and m.geom("zone/crater").id >= 0
