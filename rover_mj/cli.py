@@ -2,6 +2,7 @@
 
     rover-mj run [SCENARIO.toml] [--out DIR] [--duration S]
     rover-mj world [SCENARIO.toml] --xml WORLD.xml
+    rover-mj recover BROKEN.mcap FIXED.mcap
 
 Bad input (scenario, terrain map, model, arguments) prints one line naming the
 file, the key and what is wrong, and exits with status 2 before anything runs.
@@ -11,11 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
 
 from . import __version__
 from .errors import InputError
@@ -40,6 +40,12 @@ def _parser() -> argparse.ArgumentParser:
                      help="scenario TOML file (default: the demo mission)")
     run.add_argument("--out", help="output folder (default: runs/<scenario>-<time>/)")
     run.add_argument("--duration", type=float, help="simulated time (s), overrides the scenario's")
+    run.add_argument("--progress", choices=("auto", "bar", "lines", "off"), default="auto",
+                     help="progress on stderr: a bar (auto: only on a terminal), or one line "
+                     "per second of simulated time")
+    rec = sub.add_parser("recover", help="turn a truncated MCAP (a killed run) into a valid file")
+    rec.add_argument("broken", help="the truncated file (e.g. run.mcap.part)")
+    rec.add_argument("fixed", help="the valid, indexed file to write")
     world = sub.add_parser("world", help="write a scenario's compiled world as MJCF (for simulate)")
     world.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO), help="scenario TOML file")
     world.add_argument("--xml", required=True, help="output MJCF file (open it with "
@@ -80,6 +86,7 @@ def summarize(res, sc) -> dict:
 def cmd_run(args: argparse.Namespace) -> int:
     from .scenario import load_scenario
     from .sim import Simulation
+    from .sinks.mcap_sink import McapSink
 
     sc = load_scenario(args.scenario)
     if args.duration is not None and not args.duration > 0:
@@ -87,17 +94,65 @@ def cmd_run(args: argparse.Namespace) -> int:
     sim = Simulation(sc)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
+    sinks = [McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
+                      sc.physics.dt_s, seed=sc.seed)]
+    mode = args.progress
+    if mode == "auto":
+        mode = "bar" if sys.stderr.isatty() else "off"
+    if mode != "off":
+        total = args.duration if args.duration else sc.total_duration_s()
+        sinks.append(Progress(total, bar=mode == "bar"))
+    previous = signal.signal(signal.SIGTERM, _sigterm)
     t0 = time.perf_counter()
-    res = sim.run(args.duration)
+    try:
+        res = sim.run(args.duration, sinks=tuple(sinks))
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - t0
     summary = summarize(res, sc) | {"wall_time_s": wall}
-    tmp = out / "log.npz.part"
-    with tmp.open("wb") as fh:
-        np.savez_compressed(fh, **{k: v for k, v in vars(res).items() if isinstance(v, np.ndarray)})
-    tmp.replace(out / "log.npz")
-    (out / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    tmp = out / "results.json.part"
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    tmp.replace(out / "results.json")
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
           f"max formation error {100 * summary['max_formation_error']:.3f} %; output in {out}")
+    return 0
+
+
+class Progress:
+    """A sink that reports progress after each block the other sinks have written."""
+
+    def __init__(self, total_s: float, bar: bool) -> None:
+        self.total, self.bar, self.t0 = max(total_s, 1e-9), bar, time.perf_counter()
+
+    def write_block(self, log, start: int, stop: int) -> None:
+        if stop <= 0:
+            return
+        t = float(log.t_s[stop - 1])
+        if self.bar:
+            k = int(30 * min(1.0, t / self.total))
+            sys.stderr.write(f"\r[{'#' * k}{'.' * (30 - k)}] {t:6.1f} / {self.total:.1f} s sim, "
+                             f"{time.perf_counter() - self.t0:5.1f} s wall")
+        else:
+            sys.stderr.write(f"rover-mj: t = {t:.3f} s written\n")
+        sys.stderr.flush()
+
+    def close(self, events=None) -> None:  # noqa: ARG002 - sink interface
+        if self.bar:
+            sys.stderr.write("\n")
+
+
+def _sigterm(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    raise KeyboardInterrupt  # the run's sinks finish their files on the way out
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from .sinks.mcap_sink import recover
+
+    src = Path(args.broken)
+    if not src.is_file():
+        raise InputError(str(src), "", "file not found")
+    n = recover(src, args.fixed)
+    print(f"rover-mj: recovered {n} messages from {src} into {args.fixed}")
     return 0
 
 
@@ -110,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_run(args)
         if args.command == "world":
             return cmd_world(args)
+        if args.command == "recover":
+            return cmd_recover(args)
     except InputError as exc:
         print(f"rover-mj: error: {exc}", file=sys.stderr)
         return 2

@@ -92,6 +92,7 @@ class Result:
     q_n_m: np.ndarray  # (T, F) slot Q_N in force
     q_s_m: np.ndarray  # (T, F) slot Q_S (convoy: arc distance)
     events: list = field(default_factory=list)  # list[Event]
+    phase_kinds: dict = field(default_factory=dict)  # phase index -> kind
     zone_names: tuple[str, ...] = field(default=())
     aborted: str = ""  # why the mission stopped early ("" = it did not)
 
@@ -470,12 +471,16 @@ class Simulation:
             self._stall_reported[i] = True
 
     # -- a whole run ----------------------------------------------------------------------
-    def run(self, duration_s: float | None = None, log_every: int = 1) -> Result:
+    def run(self, duration_s: float | None = None, log_every: int = 1, sinks: tuple = (),
+            block_s: float = 1.0) -> Result:
         """Run for ``duration_s``; by default until the mission ends (or the scenario's
         ``duration_s`` when it sets one). A mission aborted (rendezvous timeout) ends the run.
 
         Row i holds the state observed at t_i, the commands and forces computed from
-        it, and the estimates used in that step.
+        it, and the estimates used in that step. Every ``block_s`` of simulated time the
+        new rows are handed to each sink (``write_block(log, start, stop)``); at the end,
+        also after Ctrl-C or an error, the sinks get the last rows and are closed
+        (``close(events)``), so their files are complete.
         """
         sc, plant = self.sc, self.plant
         total = sc.total_duration_s() if duration_s is None else duration_s
@@ -496,8 +501,30 @@ class Simulation:
             v_mission_m_s=z(rows), omega_mission_rad_s=z(rows), speed_factor=z(rows),
             phase=z(rows, np.int32), q_n_m=z((rows, nf)), q_s_m=z((rows, nf)),
             zone_names=self.terrain.zone_names(),
+            phase_kinds={i: ph.kind for i, ph in enumerate(sc.phases)} | {-1: "done"},
         )
+        self._log, self._row, self._flushed = log, 0, 0
+        block_rows = max(1, int(round(block_s / (self.dt * log_every))))
+        try:
+            self._loop(log, steps, log_every, until_end, sinks, block_rows)
+        finally:
+            row, flushed = self._row, self._flushed
+            for sink in sinks:
+                sink.write_block(log, flushed, row)
+                sink.close(self.events)
+            for name in vars(log):
+                value = getattr(log, name)
+                if isinstance(value, np.ndarray) and value.shape[:1] == (rows,) and row < rows:
+                    setattr(log, name, value[:row])
+            log.events = list(self.events)
+            log.aborted = self.mission.aborted
+        return log
+
+    def _loop(self, log: Result, steps: int, log_every: int, until_end: bool, sinks: tuple,
+              block_rows: int) -> None:
+        plant, nf = self.plant, self.nf
         row = 0
+        flushed = 0
         for k in range(steps):
             logging = k % log_every == 0
             if logging:  # the observation this step acts on
@@ -529,15 +556,13 @@ class Simulation:
                     log.lyapunov[row], log.lyapunov_rate[row] = self.V, self.V_dot
                     log.q_n_m[row], log.q_s_m[row] = self.q_n, self.q_s
                 row += 1
+                self._row = row
+                if sinks and row - flushed >= block_rows:
+                    for sink in sinks:
+                        sink.write_block(log, flushed, row)
+                    flushed = self._flushed = row
             if self.mission.aborted or (until_end and self.finished):
                 break
-        for name in vars(log):
-            value = getattr(log, name)
-            if isinstance(value, np.ndarray) and value.shape[:1] == (rows,) and row < rows:
-                setattr(log, name, value[:row])
-        log.events = list(self.events)
-        log.aborted = self.mission.aborted
-        return log
 
 
 def _seed(seed: int, stream: int) -> int:

@@ -95,7 +95,7 @@ def test_cli_runs_a_scenario(tmp_path):
     out = tmp_path / "run"
     proc = _cli("run", "--duration", "0.5", "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert (out / "results.json").exists() and (out / "log.npz").exists()
+    assert (out / "results.json").exists() and (out / "run.mcap").exists()
     assert not list(out.glob("*.part"))
 
 

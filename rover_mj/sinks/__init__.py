@@ -1,0 +1,1 @@
+"""Sinks beside the simulation loop: MCAP archive and Rerun recording writers."""

@@ -1,0 +1,328 @@
+"""MCAP archive of a run: protobuf messages with their schemas embedded (docs/log-format.md).
+
+:class:`McapSink` consumes blocks of rows of a :class:`~rover_mj.sim.Result` as the
+loop produces them. It writes to ``<path>.part``, flushes a chunk after every
+block (so a killed run loses at most one block, 1 s of simulated time by default)
+and renames to ``<path>`` when closed; :func:`recover` turns a truncated file into
+a valid, indexed one. :func:`read_archive` reads an archive back.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
+from foxglove_schemas_protobuf.TriangleListPrimitive_pb2 import TriangleListPrimitive
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.timestamp_pb2 import Timestamp
+from mcap.well_known import MessageEncoding
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+from .schemas import FleetEvent, FormationError, LeaderCommand, RoverControl, RoverState, Tracking
+
+METADATA_NAME = "rover_mj"
+
+
+def _ns(t_s: float) -> int:
+    return int(round(t_s * 1e9))
+
+
+def _stamp(t_s: float) -> Timestamp:
+    ns = _ns(t_s)
+    return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
+
+
+def zone_polygon(zone: Any, segments: int = 48) -> np.ndarray:
+    """(K, 2) outline of a zone (circles as ``segments``-gons), counter-clockwise."""
+    if zone.shape == "circle":
+        a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+        cx, cy = zone.center_m
+        return np.c_[cx + zone.radius_m * np.cos(a), cy + zone.radius_m * np.sin(a)]
+    return np.asarray(zone.vertices_m, dtype=float)
+
+
+def terrain_scene(terrain: Any) -> SceneUpdate:
+    """The terrain map as a foxglove.SceneUpdate: filled zones and their labels."""
+    from ..world import KIND_RGBA, triangulate
+
+    update = SceneUpdate()
+    for i, zone in enumerate(terrain.zones):
+        poly = zone_polygon(zone)
+        r, g, b, _ = KIND_RGBA.get(zone.kind, (0.5, 0.5, 0.5, 1.0))
+        ent = SceneEntity(frame_id="world", id=f"zone/{zone.name}", frame_locked=False)
+        tri = TriangleListPrimitive(color=Color(r=r, g=g, b=b, a=0.8))
+        z = 0.001 * (i + 1)
+        for a, bb, c in triangulate(poly):
+            for k in (a, bb, c):
+                tri.points.append(Point3(x=float(poly[k, 0]), y=float(poly[k, 1]), z=z))
+        ent.triangles.append(tri)
+        cx, cy = poly.mean(axis=0)
+        ent.texts.append(TextPrimitive(
+            pose=Pose(position=Vector3(x=float(cx), y=float(cy), z=0.5),
+                      orientation=Quaternion(w=1.0)),
+            billboard=True, font_size=14.0, scale_invariant=True,
+            color=Color(r=1.0, g=1.0, b=1.0, a=1.0), text=f"{zone.name} ({zone.kind})"))
+        update.entities.append(ent)
+    return update
+
+
+class McapSink:
+    """Writes a run's records to an MCAP archive, in blocks.
+
+    Args:
+        path: final file name; data goes to ``<path>.part`` until :meth:`close`.
+        scenario: the run's Scenario (resolved, archived as JSON metadata).
+        terrain: its TerrainMap (archived, and drawn on ``/terrain/map``).
+        names: rover names (index 0 = leader).
+        world_xml: the compiled world as MJCF (attachment ``model.xml``).
+        dt_s, log_every: time step and the Result's row stride, to decimate.
+        rate_hz: continuous signals are written at this rate (>= 100 Hz by default);
+            saturation and signal changes are written at the exact step they happen.
+    """
+
+    def __init__(self, path: str | Path, scenario: Any, terrain: Any, names: tuple[str, ...],
+                 world_xml: str, dt_s: float, log_every: int = 1, rate_hz: float = 100.0,
+                 seed: int = 0, extra_metadata: dict[str, str] | None = None) -> None:
+        from .. import __version__
+        from ..config import to_dict
+
+        self.path = Path(path)
+        self.part = self.path.with_name(self.path.name + ".part")
+        self.names = names
+        self.nf = len(names) - 1
+        row_dt = dt_s * log_every
+        self.decim = max(1, int(round(1.0 / (rate_hz * row_dt)))) if rate_hz > 0 else 1
+        self._fh = open(self.part, "wb")  # noqa: SIM115 - closed in close()
+        self._w = Writer(self._fh, chunk_size=4 * 1024 * 1024, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library=f"rover_mj {__version__}")
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._events_written = 0
+        import mujoco
+
+        scen = to_dict(scenario)
+        scen.pop("source", None)  # archived separately as scenario_source
+        meta = {
+            "package": "rover_mj", "version": __version__, "mujoco_version": mujoco.__version__,
+            "seed": str(seed), "scenario_json": json.dumps(scen, sort_keys=True),
+            "terrain_json": json.dumps(terrain.to_dict(), sort_keys=True),
+            "scenario_source": str(scenario.source), "dt_s": repr(dt_s),
+            "g_m_s2": repr(scenario.physics.g_m_s2), "rovers": json.dumps(list(names)),
+            "created_unix_s": str(int(time.time())),
+        }
+        meta.update(extra_metadata or {})
+        self._w.add_metadata(METADATA_NAME, meta)
+        now = time.time_ns()
+        self._w.add_attachment(now, 0, "model.xml", "application/xml", world_xml.encode())
+        src = Path(str(scenario.source))
+        if src.is_file():
+            self._w.add_attachment(now, 0, "scenario.toml", "application/toml", src.read_bytes())
+        tpath = scenario.terrain_path()
+        if tpath is not None and Path(tpath).is_file():
+            self._w.add_attachment(now, 0, "terrain" + Path(tpath).suffix,
+                                   "application/toml", Path(tpath).read_bytes())
+        self._write("/terrain/map", terrain_scene(terrain), 0.0)
+        self._w.flush()
+
+    def _write(self, topic: str, msg: Any, t_s: float) -> None:
+        ch = self._channels.get(topic)
+        if ch is None:
+            cls = type(msg)
+            name = cls.DESCRIPTOR.full_name
+            if name not in self._schemas:
+                self._schemas[name] = register_schema(self._w, cls)
+            ch = self._w.register_channel(topic=topic, message_encoding=MessageEncoding.Protobuf,
+                                          schema_id=self._schemas[name])
+            self._channels[topic] = ch
+        ns = _ns(t_s)
+        self._w.add_message(channel_id=ch, log_time=ns, data=msg.SerializeToString(),
+                            publish_time=ns)
+
+    def rows(self, log: Any, start: int, stop: int) -> np.ndarray:
+        """Row indices of [start, stop) to write: every ``decim``-th, plus every row where a
+        saturation flag or signal changes (exact decisions)."""
+        idx = np.arange(start, stop)
+        keep = idx % self.decim == 0
+        if stop > start:
+            lo = max(start - 1, 0)
+            flags = np.concatenate([log.saturated[lo:stop], log.signal[lo:stop]], axis=1)
+            changed = np.zeros(stop - lo, dtype=bool)
+            changed[1:] = (flags[1:] != flags[:-1]).any(axis=1)
+            keep |= changed[start - lo:]
+        return idx[keep]
+
+    def write_block(self, log: Any, start: int, stop: int) -> None:
+        """Write rows [start, stop) of ``log`` and flush them to disk as a chunk."""
+        names, nf = self.names, self.nf
+        zn = log.zone_names
+        rows = self.rows(log, start, stop)
+        speeds = np.hypot(log.v_m_s[rows, :, 0], log.v_m_s[rows, :, 1])
+        forces = np.hypot(log.f_applied_n[rows, :, 0], log.f_applied_n[rows, :, 1])
+        for r, i in enumerate(rows):
+            t = float(log.t_s[i])
+            xy, v, psi = log.xy_m[i], log.v_m_s[i], log.heading_rad[i]
+            poses = PosesInFrame(timestamp=_stamp(t), frame_id="world")
+            for n, name in enumerate(names):
+                self._write(f"/rovers/{name}/state", RoverState(
+                    t=t, x=xy[n, 0], y=xy[n, 1], vx=v[n, 0], vy=v[n, 1], speed=speeds[r, n],
+                    heading=psi[n], mu=log.mu[i, n], beta=log.beta_s_per_m[i, n],
+                    zone=zn[log.zone[i, n]] if zn else str(log.zone[i, n])), t)
+                fd, fa = log.f_desired_n[i, n], log.f_applied_n[i, n]
+                self._write(f"/rovers/{name}/control", RoverControl(
+                    fx_desired=fd[0], fy_desired=fd[1], fx=fa[0], fy=fa[1],
+                    force=forces[r, n], saturated=bool(log.saturated[i, n]),
+                    signal=bool(log.signal[i, n])), t)
+                h = psi[n] / 2.0
+                poses.poses.append(Pose(position=Vector3(x=xy[n, 0], y=xy[n, 1], z=0.0),
+                                        orientation=Quaternion(z=math.sin(h), w=math.cos(h))))
+            for f in range(nf):
+                e, ed, th = log.e_m[i, f], log.e_dot_m_s[i, f], log.theta[i, f]
+                self._write(f"/rovers/{names[f + 1]}/tracking", Tracking(
+                    ex=e[0], ey=e[1], ex_dot=ed[0], ey_dot=ed[1], mu_hat_x=th[0, 0],
+                    mu_hat_y=th[0, 1], mu0_hat_x=th[1, 0], mu0_hat_y=th[1, 1],
+                    beta_hat_x=th[2, 0], beta_hat_y=th[2, 1], beta0_hat_x=th[3, 0],
+                    beta0_hat_y=th[3, 1], estimating=bool(log.estimating[i, f]),
+                    lyapunov=log.lyapunov[i, f], lyapunov_rate=log.lyapunov_rate[i, f],
+                    in_formation=bool(log.in_formation[i, f]), q_n=log.q_n_m[i, f],
+                    q_s=log.q_s_m[i, f]), t)
+            lam = float(log.speed_factor[i])
+            self._write("/leader/command", LeaderCommand(
+                v_desired=log.v_cmd_m_s[i], omega_desired=log.omega_cmd_rad_s[i],
+                heading_desired=log.psi_cmd_rad[i], v_mission=log.v_mission_m_s[i],
+                omega_mission=log.omega_mission_rad_s[i], speed_adapted=lam < 1.0,
+                speed_factor=lam, phase=self._phase_name(log, i),
+                phase_index=int(log.phase[i])), t)
+            self._write("/fleet/formation_error", FormationError(value=log.formation_error[i]), t)
+            self._write("/rovers/poses", poses, t)
+        t_end = float(log.t_s[stop - 1]) if stop > 0 else 0.0
+        self.write_events(log.events, t_end)
+        self._w.flush()  # a chunk per block: a killed run loses at most this block
+        os.fsync(self._fh.fileno())
+
+    def _phase_name(self, log: Any, i: int) -> str:
+        return getattr(log, "phase_kinds", {}).get(int(log.phase[i]), str(int(log.phase[i])))
+
+    def write_events(self, events: list, t_until: float = math.inf) -> None:
+        """Write the events not yet written with t <= t_until (exact times)."""
+        k = self._events_written
+        while k < len(events) and events[k].t_s <= t_until:
+            e = events[k]
+            self._write("/fleet/events", FleetEvent(kind=e.kind, rover=e.rover, value=e.value,
+                                                    text=e.text), e.t_s)
+            k += 1
+        self._events_written = k
+
+    def close(self, events: list | None = None) -> Path:
+        """Write the remaining events, finish the file (index, footer) and rename it."""
+        if self._fh.closed:
+            return self.path
+        if events is not None:
+            self.write_events(events)
+        self._w.finish()
+        self._fh.close()
+        self.part.replace(self.path)
+        return self.path
+
+
+# -- reading back -------------------------------------------------------------------------
+@dataclass
+class Archive:
+    """An MCAP archive read back: metadata, attachments and decoded messages per topic."""
+
+    metadata: dict[str, str]
+    attachments: dict[str, bytes]
+    topics: dict[str, list[tuple[int, Any]]] = field(default_factory=dict)  # (log_time ns, msg)
+
+    def scenario_dict(self) -> dict:
+        """The fully resolved scenario as archived."""
+        return json.loads(self.metadata["scenario_json"])
+
+    def terrain_dict(self) -> dict:
+        return json.loads(self.metadata["terrain_json"])
+
+
+def read_archive(path: str | Path) -> Archive:
+    """Read an MCAP archive with the mcap reader and the protobuf decoder."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        meta: dict[str, str] = {}
+        for m in reader.iter_metadata():
+            if m.name == METADATA_NAME:
+                meta = dict(m.metadata)
+        att = {a.name: a.data for a in reader.iter_attachments()}
+        arch = Archive(meta, att)
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            arch.topics.setdefault(channel.topic, []).append((message.log_time, decoded))
+    return arch
+
+
+def recover(broken: str | Path, fixed: str | Path) -> int:
+    """Copy every complete record of a truncated MCAP file into a valid, indexed one.
+
+    Returns the number of messages recovered.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    fixed = Path(fixed)
+    part = fixed.with_name(fixed.name + ".part")
+    count = 0
+    with open(broken, "rb") as src, open(part, "wb") as out:
+        w = Writer(out, compression=CompressionType.ZSTD)
+        w.start(profile="", library="rover_mj recover")
+        schema_map: dict[int, int] = {}
+        channel_map: dict[int, int] = {}
+
+        def handle(rec: Any) -> None:
+            nonlocal count
+            if isinstance(rec, Schema):
+                if rec.id not in schema_map:
+                    schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel):
+                if rec.id not in channel_map and rec.schema_id in schema_map:
+                    channel_map[rec.id] = w.register_channel(
+                        rec.topic, rec.message_encoding, schema_map[rec.schema_id], rec.metadata)
+            elif isinstance(rec, Message):
+                if rec.channel_id in channel_map:
+                    w.add_message(channel_map[rec.channel_id], rec.log_time, rec.data,
+                                  rec.publish_time, rec.sequence)
+                    count += 1
+            elif isinstance(rec, Metadata):
+                w.add_metadata(rec.name, rec.metadata)
+            elif isinstance(rec, Attachment):
+                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+
+        try:
+            for rec in StreamReader(src, skip_magic=False).records:
+                if isinstance(rec, Chunk):
+                    try:
+                        for sub in breakup_chunk(rec, validate_crc=True):
+                            handle(sub)
+                    except Exception:  # noqa: BLE001 - a damaged last chunk: stop here
+                        break
+                else:
+                    handle(rec)
+        except (McapError, EOFError, ValueError, OSError, Exception):  # noqa: BLE001
+            pass  # truncated: everything complete so far is kept
+        w.finish()
+    part.replace(fixed)
+    return count

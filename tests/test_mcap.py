@@ -1,0 +1,179 @@
+"""The MCAP archive: complete, decodable, equal to the in-memory run, self-contained, crash-safe."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from rover_mj.paths import experiments_dir
+from rover_mj.scenario import load_scenario, scenario_from_dict
+from rover_mj.sim import Simulation
+from rover_mj.sinks.mcap_sink import McapSink, read_archive, recover
+from rover_mj.terrain import terrain_from_dict
+
+DEMO = experiments_dir() / "demo" / "scenario.toml"
+TOPICS = ["/rovers/{}/state", "/rovers/{}/control"]
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mcap") / "run.mcap"
+    sc = load_scenario(DEMO)
+    sim = Simulation(sc)
+    sink = McapSink(out, sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
+                    sc.physics.dt_s, seed=sc.seed)
+    res = sim.run(25.0, sinks=(sink,), block_s=1.0)
+    return sc, res, out, sink
+
+
+def test_every_topic_present_and_equal_to_the_run(demo_run):
+    sc, res, out, sink = demo_run
+    assert out.exists() and not Path(str(out) + ".part").exists()
+    arch = read_archive(out)
+    names = res.names
+    expected = {t.format(n) for t in TOPICS for n in names}
+    expected |= {f"/rovers/{n}/tracking" for n in names[1:]}
+    expected |= {"/leader/command", "/fleet/formation_error", "/fleet/events", "/rovers/poses",
+                 "/terrain/map"}
+    assert expected <= set(arch.topics)
+    rows = sink.rows(res, 0, res.t_s.size)
+    assert len(arch.topics["/rovers/leader/state"]) == rows.size
+    # log time = simulation time in ns from 0
+    t_log = np.array([t for t, _ in arch.topics["/rovers/follower1/state"]])
+    assert np.array_equal(t_log, np.round(res.t_s[rows] * 1e9).astype(np.int64))
+    st = arch.topics["/rovers/follower1/state"]
+    x = np.array([m.x for _, m in st])
+    speed = np.array([m.speed for _, m in st])
+    assert np.array_equal(x, res.xy_m[rows, 1, 0])
+    assert np.array_equal(speed, res.speed_m_s()[rows, 1])
+    assert {m.zone for _, m in st} <= set(res.zone_names)
+    tr = arch.topics["/rovers/follower2/tracking"]
+    assert np.array_equal([m.mu_hat_y for _, m in tr], res.theta[rows, 1, 0, 1])
+    assert np.array_equal([m.lyapunov for _, m in tr], res.lyapunov[rows, 1])
+    fe = arch.topics["/fleet/formation_error"]
+    assert np.array_equal([m.value for _, m in fe], res.formation_error[rows])
+    ctl = arch.topics["/rovers/leader/control"]
+    assert np.array_equal([m.fx for _, m in ctl], res.f_applied_n[rows, 0, 0])
+    cmd = arch.topics["/leader/command"]
+    assert np.array_equal([m.v_desired for _, m in cmd], res.v_cmd_m_s[rows])
+    ev = arch.topics["/fleet/events"]
+    assert [m.kind for _, m in ev] == [e.kind for e in res.events]
+    assert [t for t, _ in ev] == [round(e.t_s * 1e9) for e in res.events]
+    poses = arch.topics["/rovers/poses"][10][1]
+    assert len(poses.poses) == len(names) and poses.frame_id == "world"
+    scene = arch.topics["/terrain/map"][0][1]
+    assert {e.id for e in scene.entities} == {f"zone/{z.name}" for z in sim_terrain(sc).zones}
+
+
+def sim_terrain(sc):
+    from rover_mj.sim import terrain_of
+
+    return terrain_of(sc)
+
+
+def test_default_rate_is_100_hz_plus_exact_decisions():
+    # a follower that saturates: every saturation flip is written at its own step
+    tm = terrain_from_dict({
+        "default": {"name": "easy", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07},
+        "zones": [{"name": "sat", "kind": "saturating", "mu": 0.3, "beta_s_per_m": 0.28,
+                   "shape": "rectangle", "center_m": [2.5, 6.0], "size_m": [2.0, 3.0]}]})
+    sc = scenario_from_dict({"rovers": [
+        {"name": "leader", "mass_kg": 45, "f_max_n": 90},
+        {"name": "f1", "mass_kg": 30, "f_max_n": 45, "k_s2": 36, "c_s1": 24, "p_s1": 2.25,
+         "start_xy_m": [2.5, 0.0]}],
+        "phases": [{"kind": "straight", "duration_s": 25, "speed_m_s": 1.0}]})
+    res = Simulation(sc, terrain=tm).run()
+    sink = McapSink.__new__(McapSink)
+    sink.decim = 10
+    rows = sink.rows(res, 0, res.t_s.size)
+    flips = np.flatnonzero((res.saturated[1:] != res.saturated[:-1]).any(axis=1)) + 1
+    assert flips.size >= 2
+    assert set(flips) <= set(rows)
+    gaps = np.diff(res.t_s[rows])
+    assert gaps.max() <= 0.010 + 1e-9  # >= 100 Hz
+
+
+def test_metadata_and_attachments_rebuild_the_run(demo_run, tmp_path):
+    sc, res, out, _ = demo_run
+    arch = read_archive(out)
+    meta = arch.metadata
+    import mujoco
+
+    import rover_mj
+    assert meta["version"] == rover_mj.__version__ and meta["mujoco_version"] == mujoco.__version__
+    assert meta["seed"] == str(sc.seed)
+    scen = arch.scenario_dict()
+    assert scen["physics"]["dt_s"] == sc.physics.dt_s and len(scen["rovers"]) == 3
+    assert scen["rovers"][1]["k_s2"] == 36.0 and scen["rovers"][0]["f_max_n"] == 90.0
+    assert {"model.xml", "scenario.toml", "terrain.toml"} <= set(arch.attachments)
+    m = mujoco.MjModel.from_xml_string(arch.attachments["model.xml"].decode())
+    assert m.nu == 6
+    # rebuild from the archive alone: the resolved scenario and terrain give the same run
+    scen["terrain_map"] = ""
+    tm = terrain_from_dict(arch.terrain_dict())
+    again = Simulation(scenario_from_dict(scen), terrain=tm).run(25.0)
+    assert np.array_equal(again.xy_m, res.xy_m)
+
+
+def _child(tmp_path: Path, duration: float) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "rover_mj", "run", str(DEMO), "--out", str(tmp_path / "out"),
+         "--duration", str(duration), "--progress", "lines"],
+        stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=tmp_path)
+
+
+def _wait_for_lines(proc: subprocess.Popen, n: int, timeout: float = 120.0) -> list[str]:
+    lines, t0 = [], time.time()
+    while len(lines) < n and time.time() - t0 < timeout:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        if "written" in line:
+            lines.append(line)
+    return lines
+
+
+def test_sigkill_then_recover_loses_at_most_one_second(tmp_path):
+    proc = _child(tmp_path, 40.0)
+    lines = _wait_for_lines(proc, 4)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    part = tmp_path / "out" / "run.mcap.part"
+    assert part.exists() and not (tmp_path / "out" / "run.mcap").exists()
+    t_written = float(lines[-1].split("t = ")[1].split(" s")[0])
+    fixed = tmp_path / "fixed.mcap"
+    n = recover(part, fixed)
+    assert n > 0
+    with open(fixed, "rb") as fh:
+        summary = make_reader(fh).get_summary()  # the standard reader indexes it
+    assert summary is not None and summary.statistics.message_count == n
+    arch = read_archive(fixed)
+    t_last = max(t for t, _ in arch.topics["/rovers/leader/state"]) / 1e9
+    # every block reported written before the kill is there; the kill came < 1 s of sim
+    # time after the last report (blocks are 1 s), so at most the last second is lost
+    assert t_last >= t_written - 0.011
+    assert json.loads(arch.metadata["scenario_json"])["name"] == "demo"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupt_finishes_a_valid_file(tmp_path, sig):
+    proc = _child(tmp_path, 40.0)
+    _wait_for_lines(proc, 3)
+    os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    final = tmp_path / "out" / "run.mcap"
+    assert final.exists() and not Path(str(final) + ".part").exists()
+    with open(final, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and summary.statistics.message_count > 1000
+    assert "Traceback" not in err
