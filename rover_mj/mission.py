@@ -44,6 +44,7 @@ class Segment:
     formation: Formation  # formation in force (the target one during a switch)
     transition: str  # "step" or "ladder" (switch phases)
     timeout_s: float  # rendezvous timeout (s)
+    turn_to_rad: float = math.inf  # turn: the angle to turn before the phase ends (rad)
 
     @property
     def adapt(self) -> bool:
@@ -67,6 +68,8 @@ class Mission:
         self.aborted = ""
         self.events: list[tuple[float, str, str]] = []  # (t, kind, text) since the last drain
         self._k = -1
+        self._psi = 0.0
+        self._psi_start = 0.0
 
     def _start(self, k: int, t_s: float) -> None:
         self._k = k
@@ -84,12 +87,27 @@ class Mission:
             t1 = math.inf
         else:
             t1 = t_s + ph.duration_s
+        turn_to = math.inf
+        if ph.until_heading_deg is not None:
+            target = math.radians(ph.until_heading_deg)
+            d = (target - self._psi) if rate > 0 else (self._psi - target)
+            turn_to = d % (2.0 * math.pi)  # the way the turn goes, less than a full circle
+            if ph.duration_s <= 0:
+                t1 = math.inf
+        self._psi_start = self._psi
         self.segment = Segment(k, ph.kind, t_s, t1, speed, rate, self.formation, ph.transition,
-                               ph.timeout_s)
+                               ph.timeout_s, turn_to)
         self.events.append((t_s, "phase_start", f"phase {k}: {ph.kind}"))
 
-    def advance(self, t_s: float, all_in_formation: bool) -> Segment | None:
-        """The segment in force at ``t_s`` (None once the mission is over)."""
+    def advance(self, t_s: float, all_in_formation: bool, psi_cmd: float = 0.0,
+                omega_cmd: float = 0.0, ramp_s: float = 0.0) -> Segment | None:
+        """The segment in force at ``t_s`` (None once the mission is over).
+
+        ``psi_cmd`` (the commanded heading, unwrapped), ``omega_cmd`` and the turn ramp
+        time end a turn on its heading: the phase ends when the heading still to come
+        while the turn rate ramps down (|omega| ramp / 2) completes the turn.
+        """
+        self._psi = psi_cmd
         if self._k < 0:
             if not self.phases:
                 return None
@@ -106,7 +124,8 @@ class Mission:
                     self.events.append((t_s, "mission_aborted", self.aborted))
                     self.segment, self.finished = None, True
                 break
-            if t_s >= seg.t1_s:
+            turned = abs(psi_cmd - self._psi_start)
+            if t_s >= seg.t1_s or turned + abs(omega_cmd) * ramp_s / 2.0 >= seg.turn_to_rad:
                 self._start(seg.index + 1, t_s)
                 continue
             break

@@ -77,6 +77,7 @@ class Phase:
     turn_rate_rad_s: float | None = None  # turn: omega_0d (rad/s), < 0 clockwise
     turn_radius_m: float | None = None  # turn: radius (m) instead of a rate ...
     turn_direction: Literal["left", "right"] = "left"  # ... turning this way
+    until_heading_deg: float | None = None  # turn/convoy: end when psi_0d reaches this heading
     formation: Formation | None = None  # the formation from this phase on (step change)
     transition: Literal["step", "ladder"] = "step"  # switch: how the followers change slots
     timeout_s: float = 60.0  # rendezvous: give up (and say why) after this long (s)
@@ -274,6 +275,10 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
             raise InputError(f, f"{key}.turn_radius_m", f"must be > 0, got {ph.turn_radius_m}")
     elif ph.turn_rate_rad_s is not None or ph.turn_radius_m is not None:
         raise InputError(f, key, f"a {ph.kind!r} phase takes no turn rate or radius")
+    if ph.until_heading_deg is not None and ph.kind not in ("turn", "convoy"):
+        raise InputError(f, f"{key}.until_heading_deg", "only a turn or convoy phase ends on a heading")
+    if ph.until_heading_deg is not None and turn_rate(ph, 1.0) == 0.0:
+        raise InputError(f, f"{key}.until_heading_deg", "a heading is reached only while turning")
     if ph.kind == "rendezvous" and ph.speed_m_s not in (None, 0.0):
         raise InputError(f, f"{key}.speed_m_s", "the leader waits at rest during a rendezvous")
     _positive(f, f"{key}.timeout_s", ph.timeout_s)

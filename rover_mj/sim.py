@@ -320,7 +320,8 @@ class Simulation:
         # leader's own signal is local (Sec. VI.B)
         self._lv_sat[0], self._lv_speed[0] = self.signal_on[0], self._report_speed[0]
         # mission timeline
-        seg = self.mission.advance(t, bool(self._lv_inform.all()))
+        seg = self.mission.advance(t, bool(self._lv_inform.all()), self.shaper.psi_cmd,
+                                   self.shaper.w_cmd, self.shaper.ramp)
         if self.mission.events:
             for te, kind, text in self.mission.drain_events():
                 self._event(te, kind, "", -1 if seg is None else seg.index, text)

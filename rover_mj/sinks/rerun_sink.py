@@ -1,0 +1,492 @@
+"""Rerun recording of a run (.rrd file and/or a live viewer), written in blocks of rows.
+
+:class:`RerunSink` consumes blocks of rows of a :class:`~rover_mj.sim.Result` with
+``rr.send_columns`` (one call per entity and block, never ``rr.log`` per step) on its
+own :class:`rerun.RecordingStream`, so several sinks can coexist in one process.
+The default blueprint travels with the recording (in an .rrd it is a separate
+``blueprint`` store next to the ``recording`` store, same application id).
+
+Timeline: ``sim_time``, a duration (seconds of simulated time from 0).
+
+Entity paths (``<rover>`` and ``<follower>`` are rover names, ``<zone>`` is
+``<index>_<zone name>`` with the zone index of :mod:`rover_mj.terrain`; names are
+escaped with :func:`rerun.escape_entity_path_part`):
+
+Map, world frame X east, Y north (metres):
+
+* ``/map`` - static ``Transform3D`` flipping Y, so that north is up on screen (the 2D
+  view draws +Y downwards); everything below it is logged in world coordinates.
+* ``/map/terrain/zones/<zone>/fill`` - static ``LineStrips2D``: the zone filled with
+  overlapping horizontal scan-line strips (Rerun 0.41 has no filled 2D polygon),
+  coloured by kind (:data:`rover_mj.world.KIND_RGBA`); circles as 48-gons.
+* ``/map/terrain/zones/<zone>/outline`` - static ``LineStrips2D``: the zone's boundary,
+  labelled with the zone name.
+* ``/map/terrain/obstacles/<zone>/fill`` and ``.../outline`` - the same for obstacles,
+  darker and drawn above the zones. The default zone is the map view's background.
+* ``/map/rovers/<rover>/marker`` - ``Points2D`` at the rover's position; the radius is
+  proportional to the rover's mass (the heaviest rover, the paper's leader, gets
+  :data:`MARKER_SCALE` times the largest hull radius), labelled with the name.
+* ``/map/rovers/<rover>/heading`` - ``Arrows2D`` from the rover along its heading.
+* ``/map/rovers/<rover>/trace`` - ``LineStrips2D``, one 2-point segment per logged
+  sample (from the previous sample; the first is degenerate). The blueprint shows it
+  over a trailing window of ``trail_s`` seconds before the time cursor.
+
+Time series (``Scalars``, with static ``SeriesLines`` names and colours):
+
+* Fig. 3, leader speed commands: ``/plots/commands/speed/{v_cmd,v_mission,speed_factor}``
+  (m/s, and lambda, -) and ``/plots/commands/turn_rate/{omega_cmd,omega_mission}`` (rad/s).
+* Fig. 4: ``/plots/formation_error/percent`` (100 x Eq. 36).
+* Fig. 5: ``/plots/force/<rover>`` (|F| delivered, N) and ``/plots/speed/<rover>`` (m/s).
+* Fig. 6, estimates against true values per follower:
+  ``/plots/estimates/<follower>/mu/{mu_n_x,mu_n_y,mu_0n_x,mu_0n_y,true_mu_n,true_mu_0}``
+  and ``/plots/estimates/<follower>/beta/{beta_n_x,beta_n_y,beta_0n_x,beta_0n_y,``
+  ``true_beta_n,true_beta_0}`` (``true_*_n``: terrain under the follower, ``true_*_0``:
+  under the leader, row 0 of the Result).
+* Flags, 0/1: ``/plots/flags/saturated/<rover>`` and ``/plots/flags/signal/<rover>``.
+
+Events: ``/events`` - ``TextLog`` at each :class:`~rover_mj.sim.Event`'s time. An
+event is sent with the block whose time range ``[t_start, t_end)`` holds it (the
+first block also takes earlier ones), the rest at :meth:`RerunSink.close`.
+
+Decimation: when the Result's rows are closer than ``1 / max_rate_hz`` (100 Hz by
+default), only every ``stride``-th row (by global row index) is sent, plus every
+row where a saturation or signal flag changes and the row before it (within the
+block), so that the flags stay exact. All entities share the same rows.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from ..world import KIND_RGBA
+
+if TYPE_CHECKING:
+    from ..scenario import Scenario
+    from ..sim import Result
+    from ..terrain import TerrainMap, Zone
+
+TIMELINE = "sim_time"
+MAP = "map"
+PLOTS = "plots"
+EVENTS = "events"
+LABEL_RGBA = (255, 255, 255, 255)
+#: the heaviest rover's marker radius is this many times the largest hull radius
+MARKER_SCALE = 2.0
+#: vertices of the polygon drawn for a circular zone
+CIRCLE_VERTICES = 48
+#: default upper bound on the rate of the sent rows (Hz)
+MAX_RATE_HZ = 100.0
+
+LEADER_RGB = (220, 40, 40)
+FOLLOWER_RGB = ((30, 110, 220), (30, 160, 70), (150, 70, 200), (230, 140, 0), (0, 170, 170),
+                (200, 60, 140), (110, 110, 20), (90, 90, 90))
+_EST_RGB = {"x": (30, 110, 220), "y": (230, 120, 0), "0x": (120, 170, 240), "0y": (240, 190, 110),
+            "true_n": (20, 20, 20), "true_0": (150, 150, 150)}
+_LEVEL = {"saturation_reported": "WARN", "impassable": "ERROR", "rendezvous_stalled": "WARN",
+          "rendezvous_timeout": "ERROR", "aborted": "ERROR"}
+
+
+def _part(name: str) -> str:
+    return rr.escape_entity_path_part(name)
+
+
+def rover_color(i: int) -> tuple[int, int, int]:
+    """Display colour of rover ``i`` (0 = leader)."""
+    return LEADER_RGB if i == 0 else FOLLOWER_RGB[(i - 1) % len(FOLLOWER_RGB)]
+
+
+def _rgba8(rgba, scale: float = 1.0) -> list[int]:
+    r, g, b, a = rgba
+    return [round(255 * min(1.0, c * scale)) for c in (r, g, b)] + [round(255 * a)]
+
+
+def zone_ring(zone: Zone) -> np.ndarray:
+    """(K, 2) boundary vertices of a zone (circles as :data:`CIRCLE_VERTICES`-gons)."""
+    if zone.shape == "circle":
+        a = np.linspace(0.0, 2.0 * math.pi, CIRCLE_VERTICES, endpoint=False)
+        cx, cy = zone.center_m
+        return np.c_[cx + zone.radius_m * np.cos(a), cy + zone.radius_m * np.sin(a)]
+    return np.asarray(zone.vertices_m, dtype=float)
+
+
+def scanline_fill(ring: np.ndarray, spacing: float) -> tuple[np.ndarray, float]:
+    """Horizontal strips covering a simple polygon: ((S, 2, 2) segments, strip radius).
+
+    Scan lines every ``spacing`` metres; each crossing pair (even-odd rule) gives a
+    segment. The radius (0.75 spacing) makes neighbouring strips overlap, so the
+    polygon reads as filled; segment ends are pulled in by the radius (round caps).
+    """
+    y0, y1 = float(ring[:, 1].min()), float(ring[:, 1].max())
+    n = max(1, int(math.ceil((y1 - y0) / spacing)))
+    step = (y1 - y0) / n
+    radius = 0.75 * step
+    ys = y0 + step * (np.arange(n) + 0.5)
+    a, b = ring, np.roll(ring, -1, axis=0)
+    segs = []
+    for y in ys:
+        cross = (a[:, 1] <= y) != (b[:, 1] <= y)
+        if not cross.any():
+            continue
+        aa, bb = a[cross], b[cross]
+        xs = np.sort(aa[:, 0] + (y - aa[:, 1]) * (bb[:, 0] - aa[:, 0]) / (bb[:, 1] - aa[:, 1]))
+        for xl, xr in zip(xs[0::2], xs[1::2], strict=False):
+            inset = min(radius, 0.5 * (xr - xl))
+            segs.append(((xl + inset, y), (xr - inset, y)))
+    return np.asarray(segs, dtype=float).reshape(-1, 2, 2), radius
+
+
+def nominal_path(sc: Scenario, step_s: float = 0.5) -> np.ndarray:
+    """(K, 2) leader path the mission asks for: each phase's (v_0d, omega_0d) integrated
+    from the leader's start (no shaping, no speed adaptation, rendezvous at rest)."""
+    from ..mission import phase_motion  # pure Python
+
+    lead = sc.rovers[0]
+    x, y = lead.start_xy_m
+    psi = math.radians(lead.start_heading_deg)
+    pts = [(x, y)]
+    for ph, (v, w) in zip(sc.phases, phase_motion(sc), strict=True):
+        duration = 0.0 if ph.kind == "rendezvous" else ph.duration_s
+        n = max(1, int(math.ceil(duration / step_s)))
+        h = duration / n
+        for _ in range(n if v > 0 else 0):
+            x += v * h * math.cos(psi + 0.5 * w * h)
+            y += v * h * math.sin(psi + 0.5 * w * h)
+            psi += w * h
+            pts.append((x, y))
+        if v <= 0:
+            psi += w * duration
+    return np.asarray(pts, dtype=float)
+
+
+def map_bounds(sc: Scenario, terrain: TerrainMap, pad_m: float = 1.0) -> tuple[float, float, float, float]:
+    """(xmin, ymin, xmax, ymax) framing the map: the zones, the rovers' starts and the
+    nominal leader path widened by the largest formation, plus ``pad_m``."""
+    from ..formations import slots  # pure numpy
+
+    pts = [np.array([r.start_xy_m for r in sc.rovers], dtype=float)]
+    if terrain.zones:
+        xmin, ymin, xmax, ymax = terrain.bounds_m()
+        pts.append(np.array([[xmin, ymin], [xmax, ymax]]))
+    size = 0.0
+    nf = len(sc.rovers) - 1
+    if nf:
+        for form in [sc.formation] + [ph.formation for ph in sc.phases if ph.formation is not None]:
+            q_n, q_s = slots(form, nf)
+            size = max(size, float(np.max(np.hypot(q_n, q_s))))
+    path = nominal_path(sc)
+    pts.append(path - size)
+    pts.append(path + size)
+    allp = np.vstack(pts)
+    lo, hi = allp.min(axis=0) - pad_m, allp.max(axis=0) + pad_m
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def _time_column(t_s: np.ndarray) -> rr.TimeColumn:
+    ns = np.round(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
+    return rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))
+
+
+def _series(name: str, rgb, width: float = 1.5) -> rr.SeriesLines:
+    return rr.SeriesLines(names=name, colors=[rgb], widths=width)
+
+
+class RerunSink:
+    """Writes a run to a Rerun recording (.rrd file and/or a spawned live viewer), in blocks.
+
+    Args:
+        scenario: the run's scenario (rover masses and hull radii size the markers).
+        terrain: the run's terrain map (drawn once, static).
+        names: rover names in fleet order (index 0 = leader), as in ``Result.names``.
+        path: write an .rrd file here (complete and readable once :meth:`close` returns).
+        spawn: also spawn a Rerun viewer and stream to it live.
+        application_id: Rerun application id (the blueprint applies to it).
+        trail_s: trailing window of the traces on the map (s); None = the whole past.
+        max_rate_hz: send rows at most this often (see the module docstring).
+
+    With neither ``path`` nor ``spawn`` the data stay buffered in the stream.
+    """
+
+    def __init__(self, scenario: Scenario, terrain: TerrainMap, names: tuple[str, ...],
+                 path: str | Path | None = None, spawn: bool = False,
+                 application_id: str = "rover_mj", *, trail_s: float | None = 20.0,
+                 max_rate_hz: float = MAX_RATE_HZ) -> None:
+        self.names = tuple(names)
+        n = len(self.names)
+        if n != len(scenario.rovers):
+            raise ValueError(f"{n} names for {len(scenario.rovers)} rovers")
+        self.path = Path(path) if path is not None else None
+        self.trail_s = trail_s
+        self.min_period_s = 1.0 / max_rate_hz
+        self.stride: int | None = None  # decided at the first block with two rows
+        self.rows_sent = 0  # rows sent so far (the same for every time series)
+        self._closed = False
+        self._last_xy: np.ndarray | None = None  # last sent position per rover (traces)
+        self._events_sent: set[int] = set()
+        self._log: Result | None = None
+        self._dt_row: float | None = None
+        self._first_block = True
+        self.rover_paths = [f"{MAP}/rovers/{_part(nm)}" for nm in self.names]
+        self.follower_names = self.names[1:]
+        masses = np.array([r.mass_kg for r in scenario.rovers], dtype=float)
+        self.marker_radius_m = MARKER_SCALE * max(r.radius_m for r in scenario.rovers) * masses / masses.max()
+        self.arrow_length_m = 2.0 * float(self.marker_radius_m.max())
+        self.map_bounds_m = map_bounds(scenario, terrain, pad_m=2.0 * self.arrow_length_m)
+        self.blueprint = self._blueprint(terrain)
+
+        self.rec = rec = rr.RecordingStream(application_id)
+        if spawn and self.path is not None:
+            rec.spawn(connect=False)
+            rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(),
+                          default_blueprint=self.blueprint)
+        elif spawn:
+            rec.spawn(default_blueprint=self.blueprint)
+        elif self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            rec.save(self.path, default_blueprint=self.blueprint)
+        rec.send_recording_name(scenario.name)
+        self._log_static(scenario, terrain)
+
+    # -- static content ------------------------------------------------------------------
+    def _log_static(self, sc: Scenario, terrain: TerrainMap) -> None:
+        rec = self.rec
+        # world frame X east, Y north; the 2D view draws +Y down, so flip Y below /map
+        rec.log(MAP, rr.Transform3D(mat3x3=[[1, 0, 0], [0, -1, 0], [0, 0, 1]]), static=True)
+        xmin, ymin, xmax, ymax = terrain.bounds_m()
+        starts = np.array([r.start_xy_m for r in sc.rovers], dtype=float)
+        extent = max(xmax - xmin, ymax - ymin, float(np.ptp(starts, axis=0).max()), 1.0)
+        spacing = extent / 600.0
+        for i, zone in enumerate(terrain.zones):
+            obstacle = zone.kind == "obstacle"
+            group = "obstacles" if obstacle else "zones"
+            base = f"{MAP}/terrain/{group}/{_part(f'{i + 1}_{zone.name}')}"
+            ring = zone_ring(zone)
+            rgba = KIND_RGBA.get(zone.kind, (0.5, 0.5, 0.5, 1.0))
+            fill = _rgba8(rgba, 0.8 if obstacle else 1.0)
+            edge = _rgba8(rgba, 0.45 if obstacle else 0.7)
+            order = (8.0 if obstacle else 2.0) + 0.001 * i  # painter's rule: later zones on top
+            height = float(np.ptp(ring[:, 1]))
+            segs, radius = scanline_fill(ring, min(spacing, height / 20.0) if height > 0 else 1.0)
+            if len(segs):
+                rec.log(f"{base}/fill", rr.LineStrips2D(segs, radii=radius, colors=[fill],
+                                                        draw_order=order), static=True)
+            closed = np.vstack([ring, ring[:1]])
+            rec.log(f"{base}/outline", rr.LineStrips2D([closed], radii=1.5 * spacing, colors=[edge],
+                                                       draw_order=order + 1.0), static=True)
+            # the label on an invisible point, in white (a label takes its entity's colour)
+            rec.log(f"{base}/label", rr.Points2D([ring.mean(axis=0)], radii=0.0, colors=[LABEL_RGBA],
+                                                 labels=[zone.name], show_labels=True,
+                                                 draw_order=50.0), static=True)
+        r_max = float(self.marker_radius_m.max())
+        for i, base in enumerate(self.rover_paths):
+            rgb = rover_color(i)
+            rec.log(f"{base}/marker", rr.Points2D.from_fields(
+                radii=[float(self.marker_radius_m[i])], colors=[rgb], labels=[self.names[i]],
+                show_labels=True, draw_order=40.0), static=True)
+            rec.log(f"{base}/heading", rr.Arrows2D.from_fields(
+                colors=[rgb], radii=[0.08 * r_max], draw_order=41.0), static=True)
+            rec.log(f"{base}/trace", rr.LineStrips2D.from_fields(
+                colors=[rgb], radii=[0.06 * r_max], draw_order=30.0), static=True)
+        # series names and colours
+        p = PLOTS
+        for key, label, rgb in (("v_cmd", "v_0d command (m/s)", (220, 40, 40)),
+                                ("v_mission", "mission speed (m/s)", (120, 120, 120)),
+                                ("speed_factor", "speed factor lambda (-)", (30, 110, 220))):
+            rec.log(f"{p}/commands/speed/{key}", _series(label, rgb), static=True)
+        for key, label, rgb in (("omega_cmd", "omega_0d command (rad/s)", (220, 40, 40)),
+                                ("omega_mission", "mission turn rate (rad/s)", (120, 120, 120))):
+            rec.log(f"{p}/commands/turn_rate/{key}", _series(label, rgb), static=True)
+        rec.log(f"{p}/formation_error/percent", _series("formation error (%)", (220, 40, 40)),
+                static=True)
+        for i, nm in enumerate(self.names):
+            rgb = rover_color(i)
+            rec.log(f"{p}/force/{_part(nm)}", _series(f"|F| {nm} (N)", rgb), static=True)
+            rec.log(f"{p}/speed/{_part(nm)}", _series(f"speed {nm} (m/s)", rgb), static=True)
+            rec.log(f"{p}/flags/saturated/{_part(nm)}", _series(f"saturated {nm}", rgb), static=True)
+            rec.log(f"{p}/flags/signal/{_part(nm)}", _series(f"signal {nm}", rgb, 3.0), static=True)
+        for nm in self.follower_names:
+            for q, unit in (("mu", "-"), ("beta", "s/m")):
+                base = f"{p}/estimates/{_part(nm)}/{q}"
+                for key, label, rgb in ((f"{q}_n_x", f"{q}_n estimate X", _EST_RGB["x"]),
+                                        (f"{q}_n_y", f"{q}_n estimate Y", _EST_RGB["y"]),
+                                        (f"{q}_0n_x", f"{q}_0n estimate X", _EST_RGB["0x"]),
+                                        (f"{q}_0n_y", f"{q}_0n estimate Y", _EST_RGB["0y"]),
+                                        (f"true_{q}_n", f"true {q} under {nm}", _EST_RGB["true_n"]),
+                                        (f"true_{q}_0", f"true {q} under leader", _EST_RGB["true_0"])):
+                    rec.log(f"{base}/{key}", _series(f"{label} ({unit})", rgb), static=True)
+
+    def _blueprint(self, terrain: TerrainMap) -> rrb.Blueprint:
+        """Map (left, with the event log below), time series for Figs. 3-6 in tabs (right)."""
+        overrides = {}
+        start = (rrb.TimeRangeBoundary.infinite() if self.trail_s is None
+                 else rrb.TimeRangeBoundary.cursor_relative(seconds=-float(self.trail_s)))
+        trail = rrb.VisibleTimeRanges(timeline=TIMELINE, start=start,
+                                      end=rrb.TimeRangeBoundary.cursor_relative())
+        for base in self.rover_paths:
+            overrides[f"/{base}/trace"] = trail
+        background = _rgba8(KIND_RGBA.get(terrain.default.kind, (0.5, 0.5, 0.5, 1.0)))[:3]
+        x0, y0, x1, y1 = self.map_bounds_m
+        map_view = rrb.Spatial2DView(origin="/", contents=f"/{MAP}/**",
+                                     name=f"Map (X east, Y north, m; ground: {terrain.default.name})",
+                                     background=background, overrides=overrides,
+                                     # view coordinates: Y flipped below /map
+                                     visual_bounds=rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0]))
+        events = rrb.TextLogView(origin=f"/{EVENTS}", name="Events")
+        p = f"/{PLOTS}"
+
+        def ts(origin: str, name: str) -> rrb.TimeSeriesView:
+            return rrb.TimeSeriesView(origin=origin, name=name,
+                                      plot_legend=rrb.PlotLegend(corner="RightBottom"))
+
+        figs = rrb.Grid(
+            ts(f"{p}/commands/speed", "Fig. 3 leader speed command"),
+            ts(f"{p}/commands/turn_rate", "Fig. 3 leader turn-rate command"),
+            ts(f"{p}/formation_error", "Fig. 4 formation error (%)"),
+            ts(f"{p}/force", "Fig. 5 control force |F| (N)"),
+            ts(f"{p}/speed", "Fig. 5 speed (m/s)"),
+            ts(f"{p}/flags", "Saturation flags (0/1)"),
+            grid_columns=2, name="Figs. 3-5")
+        est = []
+        for nm in self.follower_names:
+            base = f"{p}/estimates/{_part(nm)}"
+            est += [ts(f"{base}/mu", f"Fig. 6 {nm}: Coulomb mu"),
+                    ts(f"{base}/beta", f"Fig. 6 {nm}: viscous beta (s/m)")]
+        tabs = [figs]
+        if est:
+            tabs.append(rrb.Grid(*est, grid_columns=2, name="Fig. 6 estimates"))
+        right = rrb.Tabs(*tabs, active_tab=0)
+        left = rrb.Vertical(map_view, events, row_shares=[5, 1])
+        return rrb.Blueprint(
+            rrb.Horizontal(left, right, column_shares=[1, 1]),
+            rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+            rrb.TimePanel(timeline=TIMELINE, state="collapsed", play_state="following"),
+        )
+
+    # -- blocks ------------------------------------------------------------------------------
+    def _rows(self, log: Result, start: int, stop: int) -> np.ndarray:
+        """Global indices of the rows of [start, stop) to send (see the module docstring)."""
+        t = log.t_s
+        if self.stride is None and len(t) >= 2:
+            self._dt_row = float(t[1] - t[0])
+            if self._dt_row > 0:
+                self.stride = max(1, math.ceil(self.min_period_s / self._dt_row - 1e-6))
+            else:
+                self.stride = 1
+        stride = self.stride or 1
+        idx = np.arange(start, stop)
+        if stride == 1:
+            return idx
+        keep = idx % stride == 0
+        lo = max(start - 1, 0)
+        flags = np.concatenate([log.saturated[lo:stop], log.signal[lo:stop]], axis=1)
+        changed = lo + 1 + np.flatnonzero((flags[1:] != flags[:-1]).any(axis=1))  # row where it flips
+        for rows in (changed, changed - 1):
+            rows = rows[(rows >= start) & (rows < stop)]
+            keep[rows - start] = True
+        return idx[keep]
+
+    def write_block(self, log: Result, start: int, stop: int) -> None:
+        """Send rows ``[start, stop)`` of ``log`` (and the events of their time range)."""
+        if self._closed:
+            raise RuntimeError("RerunSink is closed")
+        if not 0 <= start <= stop <= len(log.t_s):
+            raise ValueError(f"rows [{start}, {stop}) outside the Result's {len(log.t_s)} rows")
+        self._log = log
+        if stop > start:
+            rows = self._rows(log, start, stop)
+            if rows.size:
+                self._send_rows(log, rows)
+            t_start = -math.inf if self._first_block else float(log.t_s[start])
+            if stop < len(log.t_s):
+                t_end = float(log.t_s[stop])
+            else:
+                t_end = float(log.t_s[stop - 1]) + (self._dt_row or 0.0) * 0.5 + 1e-12
+            self._send_events(log, t_start, t_end)
+            self._first_block = False
+
+    def _send_rows(self, log: Result, rows: np.ndarray) -> None:
+        rec = self.rec
+        time = [_time_column(log.t_s[rows])]
+        k = rows.size
+
+        def scalars(path: str, values: np.ndarray) -> None:
+            rec.send_columns(path, time, rr.Scalars.columns(scalars=np.asarray(values, dtype=float)))
+
+        xy = log.xy_m[rows]  # (k, N, 2)
+        psi = log.heading_rad[rows]
+        prev = xy[0] if self._last_xy is None else self._last_xy
+        seg_start = np.concatenate([prev[None], xy[:-1]], axis=0)  # (k, N, 2)
+        for i, base in enumerate(self.rover_paths):
+            rec.send_columns(f"{base}/marker", time, rr.Points2D.columns(positions=xy[:, i]))
+            vec = self.arrow_length_m * np.c_[np.cos(psi[:, i]), np.sin(psi[:, i])]
+            rec.send_columns(f"{base}/heading", time,
+                             rr.Arrows2D.columns(origins=xy[:, i], vectors=vec))
+            strips = np.stack([seg_start[:, i], xy[:, i]], axis=1)  # (k, 2, 2)
+            rec.send_columns(f"{base}/trace", time, rr.LineStrips2D.columns(strips=strips))
+        self._last_xy = xy[-1].copy()
+        p = PLOTS
+        scalars(f"{p}/commands/speed/v_cmd", log.v_cmd_m_s[rows])
+        scalars(f"{p}/commands/speed/v_mission", log.v_mission_m_s[rows])
+        scalars(f"{p}/commands/speed/speed_factor", log.speed_factor[rows])
+        scalars(f"{p}/commands/turn_rate/omega_cmd", log.omega_cmd_rad_s[rows])
+        scalars(f"{p}/commands/turn_rate/omega_mission", log.omega_mission_rad_s[rows])
+        scalars(f"{p}/formation_error/percent", 100.0 * log.formation_error[rows])
+        force = np.hypot(log.f_applied_n[rows, :, 0], log.f_applied_n[rows, :, 1])
+        speed = np.hypot(log.v_m_s[rows, :, 0], log.v_m_s[rows, :, 1])
+        for i, nm in enumerate(self.names):
+            part = _part(nm)
+            scalars(f"{p}/force/{part}", force[:, i])
+            scalars(f"{p}/speed/{part}", speed[:, i])
+            scalars(f"{p}/flags/saturated/{part}", log.saturated[rows, i])
+            scalars(f"{p}/flags/signal/{part}", log.signal[rows, i])
+        theta = log.theta[rows]  # (k, F, 4, 2)
+        for f, nm in enumerate(self.follower_names):
+            for q, (kn, k0), truth in (("mu", (0, 1), log.mu), ("beta", (2, 3), log.beta_s_per_m)):
+                base = f"{p}/estimates/{_part(nm)}/{q}"
+                scalars(f"{base}/{q}_n_x", theta[:, f, kn, 0])
+                scalars(f"{base}/{q}_n_y", theta[:, f, kn, 1])
+                scalars(f"{base}/{q}_0n_x", theta[:, f, k0, 0])
+                scalars(f"{base}/{q}_0n_y", theta[:, f, k0, 1])
+                scalars(f"{base}/true_{q}_n", truth[rows, f + 1])
+                scalars(f"{base}/true_{q}_0", truth[rows, 0])
+        self.rows_sent += k
+
+    def _send_events(self, log: Result, t_start: float, t_end: float | None) -> None:
+        """Send the unsent events with t in [t_start, t_end) (all of them if t_end is None)."""
+        picked = [(j, e) for j, e in enumerate(log.events) if j not in self._events_sent
+                  and (t_end is None or t_start <= e.t_s < t_end)]
+        if not picked:
+            return
+        self._events_sent.update(j for j, _ in picked)
+        evs = [e for _, e in picked]
+        text = [f"{e.kind}: {e.text}" if e.text else f"{e.kind} {e.rover} {e.value:g}" for e in evs]
+        level = [_LEVEL.get(e.kind, "INFO") for e in evs]
+        self.rec.send_columns(EVENTS, [_time_column(np.array([e.t_s for e in evs]))],
+                              rr.TextLog.columns(text=text, level=level))
+
+    def close(self) -> None:
+        """Send the events not sent yet, flush, and finalise the file (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        log = self._log
+        if log is not None:
+            self._send_events(log, -math.inf, None)
+            if log.aborted:
+                t_end = float(log.t_s[-1]) if len(log.t_s) else 0.0
+                self.rec.send_columns(EVENTS, [_time_column(np.array([t_end]))],
+                                      rr.TextLog.columns(text=[f"aborted: {log.aborted}"],
+                                                         level=["ERROR"]))
+        self.rec.flush()
+        self.rec.disconnect()  # drops the sinks: the file sink writes its footer and closes
+
+    def __enter__(self) -> RerunSink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
