@@ -21,8 +21,8 @@ from . import __version__
 from .errors import InputError
 from .paths import experiments_dir
 
-#: the main job until the paper mission lands: the demo scenario
-DEFAULT_SCENARIO = experiments_dir() / "demo" / "scenario.toml"
+#: the main job: the paper's Sec. VII mission
+DEFAULT_SCENARIO = experiments_dir() / "paper_mission" / "scenario.toml"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,7 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     run = sub.add_parser("run", help="run a scenario and write its outputs")
     run.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
-                     help="scenario TOML file (default: the demo mission)")
+                     help="scenario TOML file (default: the paper mission)")
     run.add_argument("--out", help="output folder (default: runs/<scenario>-<time>/)")
     run.add_argument("--duration", type=float, help="simulated time (s), overrides the scenario's")
     run.add_argument("--progress", choices=("auto", "bar", "lines", "off"), default="auto",
@@ -109,10 +109,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - t0
-    summary = summarize(res, sc) | {"wall_time_s": wall}
-    tmp = out / "results.json.part"
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    tmp.replace(out / "results.json")
+    summary = write_outputs(res, sc, sim, out, wall)
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
           f"max formation error {100 * summary['max_formation_error']:.3f} %; output in {out}")
     return 0
@@ -139,6 +136,37 @@ class Progress:
     def close(self, events=None) -> None:  # noqa: ARG002 - sink interface
         if self.bar:
             sys.stderr.write("\n")
+
+
+def write_outputs(res, sc, sim, out: Path, wall_s: float) -> dict:
+    """Figures (PNG), results.json and results.md of a finished run."""
+    from .metrics import paper_metrics, rows_json, table_markdown
+    from .report import save_figures
+
+    save_figures(res, sim.terrain, list(sim.mass), list(sim.fmax), out)
+    summary = summarize(res, sc) | {"wall_time_s": wall_s}
+    md = [f"# {sc.name}", "", f"{summary['duration_s']:.1f} s simulated in {wall_s:.1f} s wall.", ""]
+    if is_paper_timeline(sc):
+        rows = paper_metrics(res)
+        summary["paper_table"] = rows_json(rows)
+        md.append(table_markdown(rows, "The paper's numbers and ours"))
+    md.append("Events:\n")
+    md += [f"- {e.t_s:.3f} s {e.kind} {e.rover} {e.text}" for e in res.events]
+    _write(out / "results.json", json.dumps(summary, indent=2) + "\n")
+    _write(out / "results.md", "\n".join(md) + "\n")
+    return summary
+
+
+def is_paper_timeline(sc) -> bool:
+    """The paper mission and its variants (the table's windows follow its phases)."""
+    kinds = [p.kind for p in sc.phases]
+    return kinds[:5] == ["rendezvous", "turn", "straight", "straight", "switch"] and len(kinds) >= 11
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def _sigterm(signum, frame) -> None:  # noqa: ARG001 - signal handler signature

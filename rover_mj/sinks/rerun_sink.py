@@ -25,7 +25,9 @@ Map, world frame X east, Y north (metres):
   darker and drawn above the zones. The default zone is the map view's background.
 * ``/map/rovers/<rover>/marker`` - ``Points2D`` at the rover's position; the radius is
   proportional to the rover's mass (the heaviest rover, the paper's leader, gets
-  :data:`MARKER_SCALE` times the largest hull radius), labelled with the name.
+  :data:`MARKER_SCALE` times the largest hull radius).
+* ``/map/rovers/<rover>/label`` - ``Points2D`` (invisible) just south of the marker,
+  carrying the rover's name.
 * ``/map/rovers/<rover>/heading`` - ``Arrows2D`` from the rover along its heading.
 * ``/map/rovers/<rover>/trace`` - ``LineStrips2D``, one 2-point segment per logged
   sample (from the previous sample; the first is degenerate). The blueprint shows it
@@ -87,9 +89,9 @@ LEADER_RGB = (220, 40, 40)
 FOLLOWER_RGB = ((30, 110, 220), (30, 160, 70), (150, 70, 200), (230, 140, 0), (0, 170, 170),
                 (200, 60, 140), (110, 110, 20), (90, 90, 90))
 _EST_RGB = {"x": (30, 110, 220), "y": (230, 120, 0), "0x": (120, 170, 240), "0y": (240, 190, 110),
-            "true_n": (20, 20, 20), "true_0": (150, 150, 150)}
+            "true_n": (235, 235, 235), "true_0": (140, 140, 140)}
 _LEVEL = {"saturation_reported": "WARN", "impassable": "ERROR", "rendezvous_stalled": "WARN",
-          "rendezvous_timeout": "ERROR", "aborted": "ERROR"}
+          "mission_aborted": "ERROR"}
 
 
 def _part(name: str) -> str:
@@ -235,11 +237,14 @@ class RerunSink:
         self.follower_names = self.names[1:]
         masses = np.array([r.mass_kg for r in scenario.rovers], dtype=float)
         self.marker_radius_m = MARKER_SCALE * max(r.radius_m for r in scenario.rovers) * masses / masses.max()
-        self.arrow_length_m = 2.0 * float(self.marker_radius_m.max())
+        self.arrow_length_m = 3.0 * float(self.marker_radius_m.max())
+        self.label_offset_m = 0.5 * float(self.marker_radius_m.max())
         self.map_bounds_m = map_bounds(scenario, terrain, pad_m=2.0 * self.arrow_length_m)
         self.blueprint = self._blueprint(terrain)
 
         self.rec = rec = rr.RecordingStream(application_id)
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
         if spawn and self.path is not None:
             rec.spawn(connect=False)
             rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(),
@@ -247,7 +252,6 @@ class RerunSink:
         elif spawn:
             rec.spawn(default_blueprint=self.blueprint)
         elif self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
             rec.save(self.path, default_blueprint=self.blueprint)
         rec.send_recording_name(scenario.name)
         self._log_static(scenario, terrain)
@@ -286,10 +290,15 @@ class RerunSink:
         for i, base in enumerate(self.rover_paths):
             rgb = rover_color(i)
             rec.log(f"{base}/marker", rr.Points2D.from_fields(
-                radii=[float(self.marker_radius_m[i])], colors=[rgb], labels=[self.names[i]],
-                show_labels=True, draw_order=40.0), static=True)
+                radii=[float(self.marker_radius_m[i])], colors=[rgb], draw_order=40.0), static=True)
+            # the name on its own invisible point south of the marker, in white (a label
+            # takes its entity's colour, hard to read in the rover's colour)
+            rec.log(f"{base}/label", rr.Points2D.from_fields(
+                radii=[0.0], colors=[LABEL_RGBA], labels=[self.names[i]], show_labels=True,
+                draw_order=50.0), static=True)
+            dark = tuple(round(0.6 * c) for c in rgb)
             rec.log(f"{base}/heading", rr.Arrows2D.from_fields(
-                colors=[rgb], radii=[0.08 * r_max], draw_order=41.0), static=True)
+                colors=[dark], radii=[0.1 * r_max], draw_order=41.0), static=True)
             rec.log(f"{base}/trace", rr.LineStrips2D.from_fields(
                 colors=[rgb], radii=[0.06 * r_max], draw_order=30.0), static=True)
         # series names and colours
@@ -404,8 +413,8 @@ class RerunSink:
             t_start = -math.inf if self._first_block else float(log.t_s[start])
             if stop < len(log.t_s):
                 t_end = float(log.t_s[stop])
-            else:
-                t_end = float(log.t_s[stop - 1]) + (self._dt_row or 0.0) * 0.5 + 1e-12
+            else:  # the last row so far: up to where the next row would be
+                t_end = float(log.t_s[stop - 1]) + (self._dt_row or 1e-9)
             self._send_events(log, t_start, t_end)
             self._first_block = False
 
@@ -423,6 +432,8 @@ class RerunSink:
         seg_start = np.concatenate([prev[None], xy[:-1]], axis=0)  # (k, N, 2)
         for i, base in enumerate(self.rover_paths):
             rec.send_columns(f"{base}/marker", time, rr.Points2D.columns(positions=xy[:, i]))
+            below = xy[:, i] - [0.0, float(self.marker_radius_m[i]) + self.label_offset_m]
+            rec.send_columns(f"{base}/label", time, rr.Points2D.columns(positions=below))
             vec = self.arrow_length_m * np.c_[np.cos(psi[:, i]), np.sin(psi[:, i])]
             rec.send_columns(f"{base}/heading", time,
                              rr.Arrows2D.columns(origins=xy[:, i], vectors=vec))
@@ -477,11 +488,6 @@ class RerunSink:
         log = self._log
         if log is not None:
             self._send_events(log, -math.inf, None)
-            if log.aborted:
-                t_end = float(log.t_s[-1]) if len(log.t_s) else 0.0
-                self.rec.send_columns(EVENTS, [_time_column(np.array([t_end]))],
-                                      rr.TextLog.columns(text=[f"aborted: {log.aborted}"],
-                                                         level=["ERROR"]))
         self.rec.flush()
         self.rec.disconnect()  # drops the sinks: the file sink writes its footer and closes
 

@@ -1,0 +1,121 @@
+"""The paper mission's reported quantities, computed from a run (library: data only).
+
+``paper_metrics(result)`` returns one row per quantity the paper reports (Sec. VII),
+with the paper's value, ours and the difference; the windows are found from the
+run's own events (phase starts, saturation signals), not from fixed times.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+#: Eq. 68 for follower 1 on the saturating patch: (45 - 0.3 30 3.7) / (0.28 30 3.7)
+V_BAR_EQ68 = (45.0 - 0.3 * 30.0 * 3.7) / (0.28 * 30.0 * 3.7)
+
+
+@dataclass
+class Row:
+    """One quantity of the results table."""
+
+    key: str  # machine name
+    quantity: str  # what it is
+    unit: str
+    paper: float | None  # the paper's value (None: the paper gives none)
+    ours: float
+    note: str = ""
+
+    @property
+    def difference(self) -> float | None:
+        return None if self.paper is None else self.ours - self.paper
+
+
+def _phase_t(res, kind_index: int) -> float:
+    for e in res.events:
+        if e.kind == "phase_start" and e.text.startswith(f"phase {kind_index}:"):
+            return e.t_s
+    return math.nan
+
+
+def _window(res, t0: float, t1: float) -> np.ndarray:
+    return (res.t_s >= t0) & (res.t_s < t1)
+
+
+def paper_metrics(res, follower: str = "follower1") -> list[Row]:
+    """The paper's numbers against this run's (see docs/paper-mission.md for each window)."""
+    f = res.names.index(follower)
+    on = [e.t_s for e in res.events if e.kind == "saturation_reported" and e.rover == follower
+          and e.t_s > _phase_t(res, 1)]
+    off = [e.t_s for e in res.events if e.kind == "saturation_cleared" and e.rover == follower
+           and on and e.t_s > on[0]]
+    t_on = on[0] if on else math.nan
+    t_off = off[0] if off else math.nan
+    t_turn_end = _phase_t(res, 2)  # turn ends, straight cruise starts
+    t_ladder = _phase_t(res, 4)
+    t_convoy = _phase_t(res, 5)
+    t_switch = _phase_t(res, 9)
+    t_stop = _phase_t(res, 10)
+    speed = res.speed_m_s()
+    fe = res.formation_error
+    rows: list[Row] = []
+    # saturated straight cruise: the second half of [turn end, signal off - hold]
+    w_sat_straight = _window(res, t_turn_end + 0.5 * (t_off - 0.5 - t_turn_end), t_off - 0.5)
+    v_bar = float(np.median(speed[w_sat_straight, f])) if w_sat_straight.any() else math.nan
+    rows.append(Row("v_bar_follower1", "follower 1 saturation speed", "m/s", 0.375, v_bar,
+                    f"Eq. 68 gives {V_BAR_EQ68:.4f}"))
+    w_turn = _window(res, t_on + 2.0, t_turn_end)
+    rows.append(Row("omega_adapted", "leader's adapted turn rate after the signal", "rad/s",
+                    -0.05, float(np.median(res.omega_cmd_rad_s[w_turn])) if w_turn.any() else math.nan,
+                    "Eq. 70"))
+    rows.append(Row("v_adapted_turn", "leader's adapted speed in the turn", "m/s", 0.5,
+                    float(np.median(res.v_cmd_m_s[w_turn])) if w_turn.any() else math.nan, "Eq. 71"))
+    rows.append(Row("v_cmd_straight_saturated", "speed command on the straight while saturated",
+                    "m/s", 0.375, float(np.median(res.v_cmd_m_s[w_sat_straight]))
+                    if w_sat_straight.any() else math.nan, "Eq. 69"))
+    w_sat = _window(res, t_on + 2.0, t_off - 0.5)
+    rows.append(Row("error_saturated", "steady formation error while saturated (max)", "%",
+                    4.0, 100 * float(fe[w_sat].max()) if w_sat.any() else math.nan,
+                    "the paper's ~4 %; bound 8 %"))
+    half = _window(res, 0.5 * (t_on + t_off), t_off - 0.5)
+    growth = 100 * float(fe[half][-1] - fe[half][0]) if half.any() else math.nan
+    rows.append(Row("error_saturated_growth", "change of that error over the last half of the "
+                    "saturated interval", "%", None, growth, "bounded, not growing (<= 0)"))
+    w_diff = _window(res, t_off + 1.0, t_ladder)
+    rows.append(Row("error_difficult", "formation error across the difficult patch (max)", "%",
+                    0.0, 100 * float(fe[w_diff].max()), "~0 in the paper; bound 1 %"))
+    w_lad = _window(res, t_ladder, t_convoy)
+    rows.append(Row("error_ladder", "formation error during the ladder (max)", "%", None,
+                    100 * float(fe[w_lad].max()), "small transient in the paper"))
+    w_conv = _window(res, t_convoy, t_switch)
+    rows.append(Row("error_convoy", "formation error during the convoy (max)", "%", 0.0,
+                    100 * float(fe[w_conv].max()), "~0 in the paper; bound 1 %"))
+    after = _window(res, t_switch, t_stop)
+    above = np.flatnonzero(fe[after] >= 0.01)
+    decay = float(res.t_s[after][above[-1]] - t_switch) if above.size else 0.0
+    rows.append(Row("decay_after_switch", "time for the error to stay below 1 % after the 80 s switch",
+                    "s", 8.0, decay, "the paper: the manoeuvre takes ~8 s"))
+    rows.append(Row("t_switch", "time of the switch to a 1.5 m line", "s", 80.0, t_switch))
+    rows.append(Row("t_saturation", "follower 1 saturation signal on", "s", 10.0, t_on))
+    rows.append(Row("t_unsaturation", "follower 1 saturation signal off", "s", 30.0, t_off))
+    rows.append(Row("t_stop", "stop command", "s", 90.0, t_stop))
+    rows.append(Row("rest_speed_end", "largest rover speed at the end", "m/s", 0.0,
+                    float(speed[-1].max()), "at rest: < 0.01 m/s"))
+    return rows
+
+
+def table_markdown(rows: list[Row], title: str = "") -> str:
+    """The rows as a Markdown table."""
+    out = [f"## {title}", ""] if title else []
+    out += ["| quantity | unit | paper | ours | difference | note |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        paper = "" if r.paper is None else f"{r.paper:g}"
+        diff = "" if r.difference is None else f"{r.difference:+.4g}"
+        out.append(f"| {r.quantity} | {r.unit} | {paper} | {r.ours:.4g} | {diff} | {r.note} |")
+    return "\n".join(out) + "\n"
+
+
+def rows_json(rows: list[Row]) -> list[dict]:
+    """JSON-ready rows."""
+    return [asdict(r) | {"difference": r.difference} for r in rows]

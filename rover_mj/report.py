@@ -1,0 +1,148 @@
+"""Figures equivalent to the paper's Figs. 2-6, from a run (matplotlib, headless).
+
+Each function draws one figure from a :class:`~rover_mj.sim.Result` and returns the
+matplotlib Figure; :func:`save_figures` writes them all as PNG files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures are files
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Circle, Polygon  # noqa: E402
+
+KIND_COLOR = {"easy": "#c89f73", "difficult": "#d98c26", "saturating": "#bf4026",
+              "impassable": "#401a1a", "obstacle": "#595048"}
+ROVER_COLOR = ["#1f3b73", "#2a9d8f", "#e76f51", "#6a4c93", "#8ab17d", "#e9c46a", "#264653"]
+
+
+def _color(i: int) -> str:
+    return ROVER_COLOR[i % len(ROVER_COLOR)]
+
+
+def fig_map(res, terrain, masses, snapshots_s=(5, 15, 28, 45, 52, 70, 86, 95)):
+    """Fig. 2: terrain map, traces and snapshots (markers sized by mass)."""
+    from .sinks.mcap_sink import zone_polygon
+
+    fig, ax = plt.subplots(figsize=(8, 7))
+    for zone in terrain.zones:
+        poly = zone_polygon(zone)
+        ax.add_patch(Polygon(poly, closed=True, color=KIND_COLOR.get(zone.kind, "grey"),
+                             alpha=0.9 if zone.kind == "obstacle" else 0.55, lw=0))
+        cx, cy = poly.mean(axis=0)
+        ax.text(cx, cy, zone.name, ha="center", va="center", fontsize=7, color="black")
+    scale = 0.35 / max(masses)
+    for n, name in enumerate(res.names):
+        ax.plot(res.xy_m[:, n, 0], res.xy_m[:, n, 1], color=_color(n), lw=1.0, label=name)
+        for t in snapshots_s:
+            i = int(np.searchsorted(res.t_s, t))
+            if i >= res.t_s.size:
+                continue
+            x, y = res.xy_m[i, n]
+            ax.add_patch(Circle((x, y), 0.25 + masses[n] * scale, fc=_color(n), ec="k", lw=0.5))
+            h = res.heading_rad[i, n]
+            ax.arrow(x, y, 0.8 * np.cos(h), 0.8 * np.sin(h), width=0.05, color="k", lw=0)
+    for t in snapshots_s:
+        i = int(np.searchsorted(res.t_s, t))
+        if i < res.t_s.size:
+            ax.annotate(f"{t:g} s", res.xy_m[i, 0] + np.array([0.6, 0.6]), fontsize=7)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("X east (m)")
+    ax.set_ylabel("Y north (m)")
+    ax.set_title("Traces of the rovers over the terrain (cf. the paper's Fig. 2)")
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def fig_commands(res):
+    """Fig. 3: the leader's formation-speed commands."""
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    a.plot(res.t_s, res.v_mission_m_s, "--", color="grey", label="mission v0d")
+    a.plot(res.t_s, res.v_cmd_m_s, color=_color(0), label="command (shaped, adapted)")
+    a.set_ylabel("speed (m/s)")
+    a.legend(fontsize=8)
+    b.plot(res.t_s, res.omega_mission_rad_s, "--", color="grey", label="mission omega0d")
+    b.plot(res.t_s, res.omega_cmd_rad_s, color=_color(0), label="command")
+    b.set_ylabel("turn rate (rad/s)")
+    b.set_xlabel("time (s)")
+    b.legend(fontsize=8)
+    a.set_title("Leader's formation-speed commands (cf. Fig. 3)")
+    return fig
+
+
+def fig_error(res):
+    """Fig. 4: percent overall formation error (Eq. 36)."""
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.plot(res.t_s, 100 * res.formation_error, color="k", lw=1)
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("formation error (%)")
+    ax.set_title("Percent overall formation error (cf. Fig. 4)")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def fig_force_speed(res, f_max):
+    """Fig. 5: control force magnitude and speed per rover."""
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    force = np.hypot(res.f_applied_n[..., 0], res.f_applied_n[..., 1])
+    for n, name in enumerate(res.names):
+        a.plot(res.t_s, force[:, n], color=_color(n), lw=0.8, label=f"{name} (F_max {f_max[n]:g} N)")
+        a.axhline(f_max[n], color=_color(n), ls=":", lw=0.6)
+        b.plot(res.t_s, res.speed_m_s()[:, n], color=_color(n), lw=0.8, label=name)
+    a.set_ylabel("|F| (N)")
+    a.legend(fontsize=7)
+    b.set_ylabel("speed (m/s)")
+    b.set_xlabel("time (s)")
+    a.set_title("Control force magnitude and speed (cf. Fig. 5)")
+    return fig
+
+
+def fig_estimates(res):
+    """Fig. 6: estimated against true friction per follower (columns: followers)."""
+    nf = len(res.names) - 1
+    fig, axes = plt.subplots(2, nf, figsize=(4.5 * nf, 5.5), sharex=True, squeeze=False)
+    for f in range(nf):
+        a, b = axes[0, f], axes[1, f]
+        th = res.theta[:, f]
+        a.plot(res.t_s, res.mu[:, f + 1], "k", lw=1.2, label="true mu (own)")
+        a.plot(res.t_s, res.mu[:, 0], "k--", lw=0.8, label="true mu (leader)")
+        for k, lab in ((0, "mu_hat"), (1, "mu0_hat")):
+            for j, ax_name in enumerate("XY"):
+                a.plot(res.t_s, th[:, k, j], lw=0.7, label=f"{lab} {ax_name}")
+        b.plot(res.t_s, res.beta_s_per_m[:, f + 1], "k", lw=1.2, label="true beta (own)")
+        b.plot(res.t_s, res.beta_s_per_m[:, 0], "k--", lw=0.8, label="true beta (leader)")
+        for k, lab in ((2, "beta_hat"), (3, "beta0_hat")):
+            for j, ax_name in enumerate("XY"):
+                b.plot(res.t_s, th[:, k, j], lw=0.7, label=f"{lab} {ax_name}")
+        a.set_title(res.names[f + 1])
+        a.set_ylabel("Coulomb mu")
+        b.set_ylabel("viscous beta (s/m)")
+        b.set_xlabel("time (s)")
+        if f == 0:
+            a.legend(fontsize=6, ncol=2)
+            b.legend(fontsize=6, ncol=2)
+    fig.suptitle("Estimated and true friction (cf. Fig. 6)")
+    return fig
+
+
+def save_figures(res, terrain, masses, f_max, out: Path) -> list[Path]:
+    """Write fig2_map.png ... fig6_estimates.png into ``out``."""
+    out = Path(out)
+    made = []
+    for name, fig in (("fig2_map", fig_map(res, terrain, masses)), ("fig3_commands", fig_commands(res)),
+                      ("fig4_formation_error", fig_error(res)),
+                      ("fig5_force_speed", fig_force_speed(res, f_max)),
+                      ("fig6_estimates", fig_estimates(res))):
+        path = out / f"{name}.png"
+        fig.tight_layout()
+        fig.savefig(path.with_suffix(".png.part"), dpi=110, format="png")
+        path.with_suffix(".png.part").replace(path)
+        plt.close(fig)
+        made.append(path)
+    return made
