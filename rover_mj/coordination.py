@@ -10,9 +10,9 @@ Pure logic over fleet arrays (no mujoco). See docs/coordination.md for the rules
 * The **speed regulator** scales the mission's speed and turn rate by one factor
   lambda (Eqs. 69-71: the turn radius is kept), the most limiting of the active
   reports: lambda* = min_n v_bar_n / v_nd_n, capped at 1, where v_nd_n is the
-  slot's mission speed. Each report's ratio is latched at its minimum over the
-  report's episode (a rover that leaves a patch still saturated and speeds up to
-  catch up must not drag the leader faster). lambda drops to lambda* at once and
+  slot's mission speed. Each report's ratio follows a falling report at once and
+  a rising one only slowly (a rover that leaves a patch still saturated and speeds
+  up to catch up must not drag the leader faster). lambda drops to lambda* at once and
   rises towards it at ``restore_per_s``.
 """
 
@@ -27,18 +27,18 @@ from .laws._jit import njit
 
 
 @njit
-def signal_update(drive_limited: np.ndarray, speed: np.ndarray, tau_s: np.ndarray, hold_s: float,
-                  dt: float, sat_time: np.ndarray, free_time: np.ndarray, on: np.ndarray,
-                  report_speed: np.ndarray) -> None:
-    """Advance every rover's saturation signal by one step (all arrays (N,), in place)."""
+def signal_update(start_ok: np.ndarray, keep_ok: np.ndarray, speed: np.ndarray,
+                  tau_s: np.ndarray, hold_s: float, dt: float, sat_time: np.ndarray,
+                  free_time: np.ndarray, on: np.ndarray, report_speed: np.ndarray) -> None:
+    """Advance every rover's saturation signal by one step (all arrays (N,), in place).
+
+    ``start_ok``: drive-limited and steady (counts towards tau_n); ``keep_ok``:
+    drive-limited (keeps a signal that is on from clearing).
+    """
     for i in range(on.shape[0]):
-        if drive_limited[i]:
-            sat_time[i] += dt
-            free_time[i] = 0.0
-        else:
-            sat_time[i] = 0.0
-            free_time[i] += dt
-        if not on[i] and drive_limited[i] and sat_time[i] >= tau_s[i] - 1e-12:
+        sat_time[i] = sat_time[i] + dt if start_ok[i] else 0.0
+        free_time[i] = 0.0 if keep_ok[i] else free_time[i] + dt
+        if not on[i] and sat_time[i] >= tau_s[i] - 1e-12:
             on[i] = True  # saturation held for tau_n: report   (Sec. VI.B)
         elif on[i] and free_time[i] >= hold_s - 1e-12:
             on[i] = False  # free for the hold time: clear
@@ -48,6 +48,10 @@ def signal_update(drive_limited: np.ndarray, speed: np.ndarray, tau_s: np.ndarra
 def slot_mission_speed(v0: float, omega0: float, q_n: np.ndarray, q_s: np.ndarray) -> np.ndarray:
     """|v_nd| = sqrt((v0 + omega0 Q_N)^2 + (omega0 Q_S)^2) per slot (m/s)."""
     return np.hypot(v0 + omega0 * q_n, omega0 * q_s)
+
+
+#: rate at which a report's latched ratio may follow a rising report (1/s)
+LATCH_RISE_PER_S = 0.05
 
 
 @njit
@@ -63,7 +67,10 @@ def regulator_kernel(reports_on: np.ndarray, report_speed: np.ndarray, slot_spee
             if not active[i]:
                 latched[i] = ratio  # a new report episode
             else:
-                latched[i] = min(latched[i], ratio)  # latched at its minimum
+                # follows a falling report at once, a rising one only slowly: a rover that
+                # speeds up to catch up cannot drag the leader faster (the runaway trap),
+                # yet a report that began while its rover was still accelerating settles
+                latched[i] = min(ratio, latched[i] + LATCH_RISE_PER_S * dt)
             target = min(target, latched[i])
         else:
             latched[i] = np.inf
@@ -115,9 +122,14 @@ class SpeedRegulator:
         return int(np.argmin(self.latched)) if self.active.any() else -1
 
 
+#: a rover speeding up faster than this is in a start-up transient, not a report (m/s^2)
+STARTUP_ACCEL_M_S2 = 0.05
+
+
 @njit
 def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
-                 speed: np.ndarray, e: np.ndarray, e_dot: np.ndarray, v_cmd: float,
+                 speed: np.ndarray, speed_prev: np.ndarray, e: np.ndarray, e_dot: np.ndarray,
+                 v_cmd: float,
                  tau_s: np.ndarray, hold_s: float, dt: float, sat_time: np.ndarray,
                  free_time: np.ndarray, signal_on: np.ndarray, report_speed: np.ndarray,
                  tol_m: float, tol_m_s: float, inform_hold_s: float, inform_time: np.ndarray,
@@ -125,11 +137,15 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
     """Saturation signals of all N rovers and in-formation flags of the F followers, in place.
 
     Drive-limited: saturated, force forward (cos(F, s) > 0.5), behind the target
-    (followers: e_n . s_n > 0; the leader: slower than its command v_cmd).
-    Returns True when any signal or flag changed this step.
+    (followers: e_n . s_n > 0; the leader: slower than its command v_cmd). A signal
+    starts only from drive-limited saturation while not speeding up (a start-up
+    transient is not a report); once on, any drive-limited saturation keeps it.
+    ``speed_prev`` (N,) holds the previous step's speeds and is updated. Returns True
+    when any signal or flag changed.
     """
     n = saturated.shape[0]
     drive = np.zeros(n, dtype=np.bool_)
+    start = np.zeros(n, dtype=np.bool_)
     for i in range(n):
         c, s = math.cos(heading[i]), math.sin(heading[i])
         fx, fy = force[i, 0], force[i, 1]
@@ -138,9 +154,13 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
             behind = speed[0] < v_cmd
         else:
             behind = e[i - 1, 0] * c + e[i - 1, 1] * s > 0.0
+        steady = (speed[i] - speed_prev[i]) / dt < STARTUP_ACCEL_M_S2
+        speed_prev[i] = speed[i]
         drive[i] = saturated[i] and forward and behind
+        start[i] = drive[i] and steady
     before = signal_on.copy()
-    signal_update(drive, speed, tau_s, hold_s, dt, sat_time, free_time, signal_on, report_speed)
+    signal_update(start, drive, speed, tau_s, hold_s, dt, sat_time, free_time, signal_on,
+                  report_speed)
     changed = False
     for i in range(n):
         changed = changed or before[i] != signal_on[i]

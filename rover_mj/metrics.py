@@ -43,6 +43,11 @@ def _window(res, t0: float, t1: float) -> np.ndarray:
     return (res.t_s >= t0) & (res.t_s < t1)
 
 
+def _max(values: np.ndarray, mask: np.ndarray) -> float:
+    """Largest value inside the window, NaN for an empty window (a run cut short)."""
+    return float(values[mask].max()) if mask.any() else math.nan
+
+
 def paper_metrics(res, follower: str = "follower1") -> list[Row]:
     """The paper's numbers against this run's (see docs/paper-mission.md for each window)."""
     f = res.names.index(follower)
@@ -76,7 +81,7 @@ def paper_metrics(res, follower: str = "follower1") -> list[Row]:
                     if w_sat_straight.any() else math.nan, "Eq. 69"))
     w_sat = _window(res, t_on + 2.0, t_off - 0.5)
     rows.append(Row("error_saturated", "steady formation error while saturated (max)", "%",
-                    4.0, 100 * float(fe[w_sat].max()) if w_sat.any() else math.nan,
+                    4.0, 100 * _max(fe, w_sat),
                     "the paper's ~4 %; bound 8 %"))
     half = _window(res, 0.5 * (t_on + t_off), t_off - 0.5)
     growth = 100 * float(fe[half][-1] - fe[half][0]) if half.any() else math.nan
@@ -84,16 +89,18 @@ def paper_metrics(res, follower: str = "follower1") -> list[Row]:
                     "saturated interval", "%", None, growth, "bounded, not growing (<= 0)"))
     w_diff = _window(res, t_off + 1.0, t_ladder)
     rows.append(Row("error_difficult", "formation error across the difficult patch (max)", "%",
-                    0.0, 100 * float(fe[w_diff].max()), "~0 in the paper; bound 1 %"))
+                    0.0, 100 * _max(fe, w_diff), "~0 in the paper; bound 1 %"))
     w_lad = _window(res, t_ladder, t_convoy)
     rows.append(Row("error_ladder", "formation error during the ladder (max)", "%", None,
-                    100 * float(fe[w_lad].max()), "small transient in the paper"))
+                    100 * _max(fe, w_lad), "small transient in the paper"))
     w_conv = _window(res, t_convoy, t_switch)
     rows.append(Row("error_convoy", "formation error during the convoy (max)", "%", 0.0,
-                    100 * float(fe[w_conv].max()), "~0 in the paper; bound 1 %"))
+                    100 * _max(fe, w_conv), "~0 in the paper; bound 1 %"))
     after = _window(res, t_switch, t_stop)
     above = np.flatnonzero(fe[after] >= 0.01)
     decay = float(res.t_s[after][above[-1]] - t_switch) if above.size else 0.0
+    if not after.any():
+        decay = math.nan
     rows.append(Row("decay_after_switch", "time for the error to stay below 1 % after the 80 s switch",
                     "s", 8.0, decay, "the paper: the manoeuvre takes ~8 s"))
     rows.append(Row("t_switch", "time of the switch to a 1.5 m line", "s", 80.0, t_switch))

@@ -237,6 +237,7 @@ class Simulation:
         self._free_time = np.zeros(n)
         self.signal_on = np.zeros(n, dtype=bool)
         self._report_speed = np.zeros(n)
+        self._speed_prev = np.zeros(n)
         self._signal_prev = np.zeros(n, dtype=bool)
         # in-formation flags (followers)
         self.tol = (co.in_formation_tol_m, co.in_formation_tol_m_s, co.in_formation_hold_s)
@@ -375,8 +376,10 @@ class Simulation:
             sense[0:1].copy(), sense[1:2].copy(), self._a0.copy(), self.q_n, self.q_s, self.dq_n,
             self.dq_s, self.ddq_n, self.ddq_s, self.convoy), t)
         np.multiply(self._f0d, self.mass[:1, None], out=self.f_desired[:1])
-        if nf:
-            msg = self.to_followers.receive(t)  # followers see only the message
+        msg = self.to_followers.receive(t) if nf else None  # followers see only the message
+        if msg is None and nf:
+            self.f_desired[1:] = 0.0  # nothing received yet (delay, loss): followers wait
+        if msg is not None:
             q, q_d, q_dd = self._separation(msg)
             total = _follower_kernel(
                 msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, q, q_d, q_dd, self._xy_f,
@@ -388,7 +391,7 @@ class Simulation:
         sat = plant.step(self.f_desired)
         self.saturated = sat
         self._signals(t, obs, sat, v_cmd)
-        if nf:
+        if msg is not None:
             frozen = self._frozen
             if self.freeze:
                 np.logical_or(sat[1:], self.no_estimate, out=frozen)  # halted (Sec. VI.A)
@@ -420,7 +423,7 @@ class Simulation:
         nf, names = self.nf, self.plant.names
         tol_m, tol_v, hold = self.tol
         changed = flags_kernel(sat, self.plant.f_applied_n, obs.heading_rad, obs.speed_m_s,
-                               self.e, self.e_dot, v_cmd, self.tau, self.hold_s, self.dt,
+                               self._speed_prev, self.e, self.e_dot, v_cmd, self.tau, self.hold_s, self.dt,
                                self._sat_time, self._free_time, self.signal_on,
                                self._report_speed, tol_m, tol_v, hold, self._inform_time,
                                self.flags_in_formation)

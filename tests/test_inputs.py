@@ -103,7 +103,7 @@ def test_cli_world_writes_mjcf_that_loads(tmp_path):
     import mujoco
 
     out = tmp_path / "world.xml"
-    proc = _cli("world", "--xml", str(out), cwd=tmp_path)
+    proc = _cli("world", "--xml", str(out), cwd=tmp_path)  # the default: the paper mission
     assert proc.returncode == 0, proc.stderr
     m = mujoco.MjModel.from_xml_path(str(out))
-    assert m.nu == 6 and m.geom("zone/crater").id >= 0
+    assert m.nu == 6 and m.geom("zone/southern crater").id >= 0

@@ -33,6 +33,9 @@ from .base import RoverGroup, RoverModel
 
 #: speed below which a rover keeps its last heading (m/s)
 HEADING_HOLD_SPEED_M_S = 1e-3
+#: below this speed a velocity pointing backwards (a stopping rover creeping back) does
+#: not turn the heading round (m/s)
+REVERSE_HOLD_SPEED_M_S = 0.05
 
 
 def _contiguous(idx: np.ndarray, what: str) -> slice:
@@ -104,7 +107,9 @@ def _read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading
         xy_m[i, 0] = offset[i, 0] + qpos[i, 0]
         xy_m[i, 1] = offset[i, 1] + qpos[i, 1]
         v_m_s[i, 0], v_m_s[i, 1] = vx, vy
-        if math.hypot(vx, vy) > HEADING_HOLD_SPEED_M_S:
+        speed = math.hypot(vx, vy)
+        forward = vx * math.cos(heading[i]) + vy * math.sin(heading[i]) > 0.0
+        if speed > HEADING_HOLD_SPEED_M_S and (forward or speed > REVERSE_HOLD_SPEED_M_S):
             # psi = atan2(v_Y, v_X)   (Eq. 5, argument order as in the notes); held at rest
             heading[i] = math.atan2(vy, vx)
         heading_rad[i] = heading[i]

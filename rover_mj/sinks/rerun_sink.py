@@ -52,13 +52,16 @@ first block also takes earlier ones), the rest at :meth:`RerunSink.close`.
 
 Decimation: when the Result's rows are closer than ``1 / max_rate_hz`` (100 Hz by
 default), only every ``stride``-th row (by global row index) is sent, plus every
-row where a saturation or signal flag changes and the row before it (within the
-block), so that the flags stay exact. All entities share the same rows.
+row where a saturation or signal flag changes and the row before it, so that the
+flags stay exact (the rows sent do not depend on where the blocks are cut, as long
+as the row after a block exists when the block is written). All entities share the
+same rows.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -189,6 +192,12 @@ def map_bounds(sc: Scenario, terrain: TerrainMap, pad_m: float = 1.0) -> tuple[f
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
+def _viewer_executable() -> str | None:
+    """The ``rerun`` viewer next to this Python (a venv not on PATH), else None (PATH)."""
+    exe = Path(sys.executable).with_name("rerun")
+    return str(exe) if exe.is_file() else None
+
+
 def _time_column(t_s: np.ndarray) -> rr.TimeColumn:
     ns = np.round(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
     return rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))
@@ -246,11 +255,12 @@ class RerunSink:
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         if spawn and self.path is not None:
-            rec.spawn(connect=False)
+            rr.spawn(connect=False, executable_path=_viewer_executable(), recording=rec)
             rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(),
                           default_blueprint=self.blueprint)
         elif spawn:
-            rec.spawn(default_blueprint=self.blueprint)
+            rr.spawn(default_blueprint=self.blueprint, executable_path=_viewer_executable(),
+                     recording=rec)
         elif self.path is not None:
             rec.save(self.path, default_blueprint=self.blueprint)
         rec.send_recording_name(scenario.name)
@@ -391,8 +401,8 @@ class RerunSink:
         if stride == 1:
             return idx
         keep = idx % stride == 0
-        lo = max(start - 1, 0)
-        flags = np.concatenate([log.saturated[lo:stop], log.signal[lo:stop]], axis=1)
+        lo, hi = max(start - 1, 0), min(stop + 1, len(t))  # one row either side, if there
+        flags = np.concatenate([log.saturated[lo:hi], log.signal[lo:hi]], axis=1)
         changed = lo + 1 + np.flatnonzero((flags[1:] != flags[:-1]).any(axis=1))  # row where it flips
         for rows in (changed, changed - 1):
             rows = rows[(rows >= start) & (rows < stop)]
