@@ -3,6 +3,7 @@
     rover-mj run [SCENARIO.toml] [--out DIR] [--duration S]
     rover-mj world [SCENARIO.toml] --xml WORLD.xml
     rover-mj recover BROKEN.mcap FIXED.mcap
+    rover-mj view RUN.mcap [--rrd OUT.rrd]
 
 Bad input (scenario, terrain map, model, arguments) prints one line naming the
 file, the key and what is wrong, and exits with status 2 before anything runs.
@@ -40,9 +41,14 @@ def _parser() -> argparse.ArgumentParser:
                      help="scenario TOML file (default: the paper mission)")
     run.add_argument("--out", help="output folder (default: runs/<scenario>-<time>/)")
     run.add_argument("--duration", type=float, help="simulated time (s), overrides the scenario's")
+    run.add_argument("--spawn", action="store_true", help="also stream to a live Rerun viewer")
+    run.add_argument("--no-rrd", action="store_true", help="do not write the Rerun recording")
     run.add_argument("--progress", choices=("auto", "bar", "lines", "off"), default="auto",
                      help="progress on stderr: a bar (auto: only on a terminal), or one line "
                      "per second of simulated time")
+    view = sub.add_parser("view", help="open an MCAP archive in the Rerun viewer (same layout)")
+    view.add_argument("archive", help="a run.mcap")
+    view.add_argument("--rrd", help="write the recording here instead of opening a viewer")
     rec = sub.add_parser("recover", help="turn a truncated MCAP (a killed run) into a valid file")
     rec.add_argument("broken", help="the truncated file (e.g. run.mcap.part)")
     rec.add_argument("fixed", help="the valid, indexed file to write")
@@ -96,6 +102,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     sinks = [McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
                       sc.physics.dt_s, seed=sc.seed)]
+    if not args.no_rrd or args.spawn:
+        from .sinks.rerun_sink import RerunSink
+
+        sinks.append(RerunSink(sc, sim.terrain, sim.plant.names,
+                               path=None if args.no_rrd else out / "run.rrd", spawn=args.spawn))
     mode = args.progress
     if mode == "auto":
         mode = "bar" if sys.stderr.isatty() else "off"
@@ -173,6 +184,21 @@ def _sigterm(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
     raise KeyboardInterrupt  # the run's sinks finish their files on the way out
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    from .sinks.archive import result_from_archive
+    from .sinks.rerun_sink import RerunSink
+
+    src = Path(args.archive)
+    if not src.is_file():
+        raise InputError(str(src), "", "file not found")
+    sc, terrain, res = result_from_archive(src)
+    sink = RerunSink(sc, terrain, res.names, path=args.rrd, spawn=args.rrd is None)
+    sink.write_block(res, 0, res.t_s.size)
+    sink.close()
+    print(f"rover-mj: {src} -> {args.rrd or 'Rerun viewer'} ({res.t_s.size} rows)")
+    return 0
+
+
 def cmd_recover(args: argparse.Namespace) -> int:
     from .sinks.mcap_sink import recover
 
@@ -195,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_world(args)
         if args.command == "recover":
             return cmd_recover(args)
+        if args.command == "view":
+            return cmd_view(args)
     except InputError as exc:
         print(f"rover-mj: error: {exc}", file=sys.stderr)
         return 2

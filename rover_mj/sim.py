@@ -507,6 +507,7 @@ class Simulation:
             zone_names=self.terrain.zone_names(),
             phase_kinds={i: ph.kind for i, ph in enumerate(sc.phases)} | {-1: "done"},
         )
+        log.events = self.events  # the live list: sinks see events as they happen
         self._log, self._row, self._flushed = log, 0, 0
         block_rows = max(1, int(round(block_s / (self.dt * log_every))))
         try:

@@ -177,3 +177,24 @@ def test_interrupt_finishes_a_valid_file(tmp_path, sig):
         summary = make_reader(fh).get_summary()
     assert summary is not None and summary.statistics.message_count > 1000
     assert "Traceback" not in err
+
+
+def test_view_rebuilds_the_run_from_the_archive(demo_run, tmp_path):
+    # rover-mj view: the archive alone gives the same rows to the Rerun layout
+    from rerun.chunk import RrdReader  # noqa: F401 - the reader exists in this rerun version
+
+    from rover_mj.sinks.archive import result_from_archive
+
+    sc, res, out, sink = demo_run
+    sc2, terrain, res2 = result_from_archive(out)
+    rows = sink.rows(res, 0, res.t_s.size)
+    assert res2.names == res.names and len(sc2.rovers) == 3
+    assert np.array_equal(res2.xy_m, res.xy_m[rows])
+    assert np.array_equal(res2.theta, res.theta[rows])
+    assert np.array_equal(res2.formation_error, res.formation_error[rows])
+    assert [e.kind for e in res2.events] == [e.kind for e in res.events]
+    rrd = tmp_path / "view.rrd"
+    proc = subprocess.run([sys.executable, "-m", "rover_mj", "view", str(out), "--rrd", str(rrd)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert rrd.stat().st_size > 10000

@@ -490,7 +490,7 @@ class RerunSink:
         self.rec.send_columns(EVENTS, [_time_column(np.array([e.t_s for e in evs]))],
                               rr.TextLog.columns(text=text, level=level))
 
-    def close(self) -> None:
+    def close(self, events: list | None = None) -> None:  # noqa: ARG002 - the log's list is used
         """Send the events not sent yet, flush, and finalise the file (idempotent)."""
         if self._closed:
             return

@@ -1,0 +1,77 @@
+"""Rebuild a run from its MCAP archive alone: the scenario, the terrain and the logged rows.
+
+``result_from_archive(path)`` returns (Scenario, TerrainMap, Result) with the
+Result's arrays filled from the archived topics (at the archive's rows), so the
+same Rerun layout can be built from an archive (``rover-mj view``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..scenario import scenario_from_dict
+from ..sim import Event, Result
+from ..terrain import terrain_from_dict
+from .mcap_sink import read_archive
+
+
+def result_from_archive(path: str | Path):
+    """(Scenario, TerrainMap, Result) from an MCAP archive written by McapSink."""
+    arch = read_archive(path)
+    scen = arch.scenario_dict()
+    scen["terrain_map"] = ""  # the terrain comes from the archive itself
+    sc = scenario_from_dict(scen, source=str(path))
+    terrain = terrain_from_dict(arch.terrain_dict(), source=str(path))
+    names = tuple(r["name"] for r in scen["rovers"])
+    n, nf = len(names), len(names) - 1
+    st = [arch.topics[f"/rovers/{name}/state"] for name in names]
+    ctl = [arch.topics[f"/rovers/{name}/control"] for name in names]
+    trk = [arch.topics.get(f"/rovers/{name}/tracking", []) for name in names[1:]]
+    cmd = arch.topics["/leader/command"]
+    fe = arch.topics["/fleet/formation_error"]
+    rows = len(cmd)
+    z = np.zeros
+    zone_names = terrain.zone_names()
+    res = Result(
+        names=names, t_s=np.array([t for t, _ in cmd]) / 1e9, xy_m=z((rows, n, 2)),
+        v_m_s=z((rows, n, 2)), heading_rad=z((rows, n)), f_desired_n=z((rows, n, 2)),
+        f_applied_n=z((rows, n, 2)), saturated=z((rows, n), bool), signal=z((rows, n), bool),
+        mu=z((rows, n)), beta_s_per_m=z((rows, n)), zone=z((rows, n), np.int32),
+        e_m=z((rows, nf, 2)), e_dot_m_s=z((rows, nf, 2)), theta=z((rows, nf, 4, 2)),
+        estimating=z((rows, nf), bool), in_formation=z((rows, nf), bool),
+        lyapunov=z((rows, nf)), lyapunov_rate=z((rows, nf)), formation_error=z(rows),
+        v_cmd_m_s=z(rows), omega_cmd_rad_s=z(rows), psi_cmd_rad=z(rows), v_mission_m_s=z(rows),
+        omega_mission_rad_s=z(rows), speed_factor=z(rows), phase=z(rows, np.int32),
+        q_n_m=z((rows, nf)), q_s_m=z((rows, nf)), zone_names=zone_names,
+    )
+    for k in range(n):
+        for i, (_, m) in enumerate(st[k]):
+            res.xy_m[i, k] = (m.x, m.y)
+            res.v_m_s[i, k] = (m.vx, m.vy)
+            res.heading_rad[i, k] = m.heading
+            res.mu[i, k], res.beta_s_per_m[i, k] = m.mu, m.beta
+            res.zone[i, k] = zone_names.index(m.zone) if m.zone in zone_names else 0
+        for i, (_, m) in enumerate(ctl[k]):
+            res.f_desired_n[i, k] = (m.fx_desired, m.fy_desired)
+            res.f_applied_n[i, k] = (m.fx, m.fy)
+            res.saturated[i, k], res.signal[i, k] = m.saturated, m.signal
+    for f in range(nf):
+        for i, (_, m) in enumerate(trk[f]):
+            res.e_m[i, f] = (m.ex, m.ey)
+            res.e_dot_m_s[i, f] = (m.ex_dot, m.ey_dot)
+            res.theta[i, f] = [[m.mu_hat_x, m.mu_hat_y], [m.mu0_hat_x, m.mu0_hat_y],
+                               [m.beta_hat_x, m.beta_hat_y], [m.beta0_hat_x, m.beta0_hat_y]]
+            res.estimating[i, f], res.in_formation[i, f] = m.estimating, m.in_formation
+            res.lyapunov[i, f], res.lyapunov_rate[i, f] = m.lyapunov, m.lyapunov_rate
+            res.q_n_m[i, f], res.q_s_m[i, f] = m.q_n, m.q_s
+    for i, (_, m) in enumerate(cmd):
+        res.v_cmd_m_s[i], res.omega_cmd_rad_s[i] = m.v_desired, m.omega_desired
+        res.psi_cmd_rad[i] = m.heading_desired
+        res.v_mission_m_s[i], res.omega_mission_rad_s[i] = m.v_mission, m.omega_mission
+        res.speed_factor[i], res.phase[i] = m.speed_factor, m.phase_index
+    res.formation_error[:] = [m.value for _, m in fe]
+    res.events = [Event(t / 1e9, m.kind, m.rover, m.value, m.text)
+                  for t, m in arch.topics.get("/fleet/events", [])]
+    return sc, terrain, res
