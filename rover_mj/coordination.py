@@ -38,7 +38,7 @@ def signal_update(start_ok: np.ndarray, keep_ok: np.ndarray, speed: np.ndarray,
     for i in range(on.shape[0]):
         sat_time[i] = sat_time[i] + dt if start_ok[i] else 0.0
         free_time[i] = 0.0 if keep_ok[i] else free_time[i] + dt
-        if not on[i] and sat_time[i] >= tau_s[i] - 1e-12:
+        if not on[i] and start_ok[i] and sat_time[i] >= tau_s[i] - 1e-12:
             on[i] = True  # saturation held for tau_n: report   (Sec. VI.B)
         elif on[i] and free_time[i] >= hold_s - 1e-12:
             on[i] = False  # free for the hold time: clear

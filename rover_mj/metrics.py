@@ -51,10 +51,20 @@ def _max(values: np.ndarray, mask: np.ndarray) -> float:
 def paper_metrics(res, follower: str = "follower1") -> list[Row]:
     """The paper's numbers against this run's (see docs/paper-mission.md for each window)."""
     f = res.names.index(follower)
+    # reports while on rougher ground than the run's easiest (the saturating patch)
+    mu_easy = float(res.mu[:, f].min())
+
+    def rough(t: float) -> bool:
+        i = min(int(np.searchsorted(res.t_s, t)), res.t_s.size - 1)
+        return bool(res.mu[i, f] > mu_easy)
+
     on = [e.t_s for e in res.events if e.kind == "saturation_reported" and e.rover == follower
-          and e.t_s > _phase_t(res, 1)]
+          and e.t_s > _phase_t(res, 1) and rough(e.t_s)]
     off = [e.t_s for e in res.events if e.kind == "saturation_cleared" and e.rover == follower
            and on and e.t_s > on[0]]
+    if on and off and len(on) > 1:  # chatter: the signal off for good after the patch
+        exit_t = t_patch_exit(res, f, on[0])
+        off = [t for t in off if t >= exit_t] or off
     t_on = on[0] if on else math.nan
     t_off = off[0] if off else math.nan
     t_turn_end = _phase_t(res, 2)  # turn ends, straight cruise starts
@@ -109,7 +119,25 @@ def paper_metrics(res, follower: str = "follower1") -> list[Row]:
     rows.append(Row("t_stop", "stop command", "s", 90.0, t_stop))
     rows.append(Row("rest_speed_end", "largest rover speed at the end", "m/s", 0.0,
                     float(speed[-1].max()), "at rest: < 0.01 m/s"))
+    toggles = sum(1 for e in res.events if e.kind == "saturation_reported" and e.rover == follower
+                  and t_on - 1.0 <= e.t_s <= t_patch_exit(res, f, t_on))
+    rows.append(Row("signal_reports_patch", "follower 1 saturation reports on the patch", "",
+                    1.0, float(toggles), "1 = no chatter"))
+    w_exit = _window(res, t_off - 0.5, t_off + 5.0)
+    rows.append(Row("error_after_unsaturation", "formation error in the 5 s after follower 1 "
+                    "unsaturates (max)", "%", None, 100 * _max(fe, w_exit),
+                    "estimator windup shows here"))
     return rows
+
+
+def t_patch_exit(res, f: int, t_on: float) -> float:
+    """When rover f leaves the saturating zone it was on at t_on (end of the run if never)."""
+    if math.isnan(t_on):
+        return math.nan
+    i = int(np.searchsorted(res.t_s, t_on))
+    z = res.zone[i, f]
+    later = np.flatnonzero(res.zone[i:, f] != z)
+    return float(res.t_s[i + later[0]]) if later.size else float(res.t_s[-1])
 
 
 def table_markdown(rows: list[Row], title: str = "") -> str:
@@ -126,3 +154,31 @@ def table_markdown(rows: list[Row], title: str = "") -> str:
 def rows_json(rows: list[Row]) -> list[dict]:
     """JSON-ready rows."""
     return [asdict(r) | {"difference": r.difference} for r in rows]
+
+
+#: the ablations of the paper's mechanisms: name -> (scenario overrides, what it removes)
+ABLATIONS: dict[str, tuple[dict, str]] = {
+    "no_speed_adaptation": ({"coordination": {"speed_adaptation": False}},
+                            "the leader ignores saturation signals (Sec. VI.A)"),
+    "no_estimator_freeze": ({"coordination": {"freeze_estimates": False}},
+                            "estimates keep integrating while saturated (windup)"),
+    "pd_follower": ({"rovers[*]": {"estimate": False}},
+                    "followers keep the easy-terrain estimates: a PD law with feed-forward"),
+    "no_saturation_delay": ({"rovers[*]": {"saturation_delay_s": 0.0}},
+                            "tau = 0: saturation reported at once (chatter, Sec. VI.B)"),
+}
+
+#: the metrics of the ablation table
+ABLATION_KEYS = ("error_saturated", "error_saturated_growth", "error_after_unsaturation",
+                 "error_difficult", "error_convoy", "signal_reports_patch", "v_cmd_straight_saturated")
+
+
+def ablation_table(base: list[Row], variants: dict[str, list[Row]]) -> str:
+    """Markdown table: one row per variant, the ablation metrics as columns."""
+    names = {r.key: r for r in base}
+    head = "| variant | " + " | ".join(f"{names[k].quantity} ({names[k].unit})" for k in ABLATION_KEYS)
+    lines = ["## Ablations", "", head + " |", "|---" * (len(ABLATION_KEYS) + 1) + "|"]
+    for label, rows in [("paper mission", base)] + list(variants.items()):
+        by = {r.key: r.ours for r in rows}
+        lines.append(f"| {label} | " + " | ".join(f"{by[k]:.4g}" for k in ABLATION_KEYS) + " |")
+    return "\n".join(lines) + "\n"

@@ -171,9 +171,43 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     return sc
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read, type-check and validate a scenario TOML file."""
-    return scenario_from_dict(read_toml(path), str(path))
+def load_scenario(path: str | Path, overrides: dict | None = None) -> Scenario:
+    """Read, type-check and validate a scenario TOML file, with optional overrides.
+
+    ``overrides`` is merged into the file's tables before validation (see
+    :func:`merge_overrides`): ``{"coordination": {"speed_adaptation": False}}``, or a
+    value for every rover with the key ``"rovers[*]"``.
+    """
+    data = read_toml(path)
+    if overrides:
+        data = merge_overrides(data, overrides, str(path))
+    return scenario_from_dict(data, str(path))
+
+
+def merge_overrides(data: dict, overrides: dict, file: str = "<overrides>") -> dict:
+    """Deep-merge ``overrides`` into a scenario mapping (returns a new mapping).
+
+    Tables merge key by key; ``"rovers[*]"`` applies its table to every rover,
+    ``"rovers[N]"`` to rover N; any other value replaces. Unknown keys are caught
+    by the scenario's own validation afterwards.
+    """
+    import copy
+
+    out = copy.deepcopy(data)
+    for key, value in overrides.items():
+        if key.startswith("rovers[") and key.endswith("]"):
+            sel = key[len("rovers["):-1]
+            rovers = out.get("rovers", [])
+            idx = range(len(rovers)) if sel == "*" else [int(sel)]
+            for i in idx:
+                if not 0 <= i < len(rovers):
+                    raise InputError(file, key, f"no rover {i} (the scenario has {len(rovers)})")
+                rovers[i] = merge_overrides(rovers[i], value, file)
+        elif isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_overrides(out[key], value, file)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
 
 
 def _positive(file: str, key: str, value: float, strict: bool = True) -> None:

@@ -91,3 +91,30 @@ def test_time_step_convergence(mission):
         a, b = row.ours, m2[key].ours
         tol = max(0.01 * abs(a), absolute.get(key, 0.0))
         assert abs(a - b) <= tol, (key, a, b)
+
+
+@pytest.fixture(scope="module")
+def ablations():
+    from rover_mj.metrics import ABLATIONS
+
+    out = {}
+    for name, (overrides, _) in ABLATIONS.items():
+        res = Simulation(load_scenario(SCENARIO, overrides)).run(log_every=10)
+        out[name] = {r.key: r.ours for r in paper_metrics(res)}
+    return out
+
+
+def test_ablations_show_why_each_mechanism_is_there(mission, ablations):
+    _, _, m = mission
+    base = {k: r.ours for k, r in m.items()}
+    # without speed adaptation the saturated follower falls behind without bound
+    assert ablations["no_speed_adaptation"]["error_saturated"] > 10 * base["error_saturated"]
+    assert ablations["no_speed_adaptation"]["error_saturated"] > 8.0
+    # without the estimator freeze the estimates wind up: a larger error after unsaturation
+    assert (ablations["no_estimator_freeze"]["error_after_unsaturation"]
+            > 2 * base["error_after_unsaturation"])
+    # a PD follower (estimates fixed at the easy-terrain values) tracks worse off easy ground
+    assert ablations["pd_follower"]["error_difficult"] > 1.5 * base["error_difficult"]
+    # tau = 0: the signal chatters on the patch (the paper's reason for the delay)
+    assert base["signal_reports_patch"] == 1
+    assert ablations["no_saturation_delay"]["signal_reports_patch"] > 1  # toggles on the patch

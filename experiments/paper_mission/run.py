@@ -1,0 +1,66 @@
+"""The paper mission and its ablations: figures, archive, recording and two tables.
+
+    python experiments/paper_mission/run.py [--out DIR] [--no-ablations]
+
+The main run writes what `rover-mj run` writes (run.mcap, run.rrd, Figs. 2-6,
+results.md/json); each ablation (a scenario override, rover_mj.metrics.ABLATIONS)
+is run headless and becomes a row of the second table in results.md/json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from rover_mj.cli import write_outputs
+from rover_mj.metrics import ABLATIONS, ablation_table, paper_metrics, rows_json
+from rover_mj.scenario import load_scenario
+from rover_mj.sim import Simulation
+from rover_mj.sinks.mcap_sink import McapSink
+from rover_mj.sinks.rerun_sink import RerunSink
+
+HERE = Path(__file__).resolve().parent
+SCENARIO = HERE / "scenario.toml"
+
+
+def run_variant(overrides: dict | None = None):
+    """One headless run; returns (simulation, result)."""
+    sim = Simulation(load_scenario(SCENARIO, overrides))
+    return sim, sim.run()
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=f"runs/paper_mission-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--no-ablations", action="store_true")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = load_scenario(SCENARIO)
+    sim = Simulation(sc)
+    sinks = (McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
+                      sc.physics.dt_s, seed=sc.seed),
+             RerunSink(sc, sim.terrain, sim.plant.names, path=out / "run.rrd"))
+    t0 = time.perf_counter()
+    res = sim.run(sinks=sinks)
+    summary = write_outputs(res, sc, sim, out, time.perf_counter() - t0)
+    if not args.no_ablations:
+        base = paper_metrics(res)
+        variants = {}
+        for name, (overrides, what) in ABLATIONS.items():
+            _, r = run_variant(overrides)
+            variants[name] = paper_metrics(r)
+            print(f"ablation {name}: {what}")
+        summary["ablations"] = {k: rows_json(v) for k, v in variants.items()}
+        with (out / "results.md").open("a") as fh:
+            fh.write("\n" + ablation_table(base, variants))
+            fh.write("\n" + "\n".join(f"- {k}: {w}" for k, (_, w) in ABLATIONS.items()) + "\n")
+        (out / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"paper mission: outputs in {out}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
