@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=f"runs/paper_mission-{time.strftime('%Y%m%d-%H%M%S')}")
     ap.add_argument("--no-ablations", action="store_true")
+    ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -44,9 +45,9 @@ def main(argv: list[str] | None = None) -> dict:
                       sc.physics.dt_s, seed=sc.seed),
              RerunSink(sc, sim.terrain, sim.plant.names, path=out / "run.rrd"))
     t0 = time.perf_counter()
-    res = sim.run(sinks=sinks)
+    res = sim.run(args.duration, sinks=sinks)
     summary = write_outputs(res, sc, sim, out, time.perf_counter() - t0)
-    if not args.no_ablations:
+    if not args.no_ablations and args.duration is None:
         base = paper_metrics(res)
         variants = {}
         for name, (overrides, what) in ABLATIONS.items():

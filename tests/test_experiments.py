@@ -1,0 +1,46 @@
+"""Every experiment script runs headless (short), and the wedge on a random map start to stop."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+
+from rover_mj.paths import experiments_dir
+
+
+def load(name: str):
+    path = experiments_dir() / name / "run.py"
+    spec = importlib.util.spec_from_file_location(f"exp_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("name", ["paper_mission", "wedge_random"])
+def test_experiment_scripts_run_headless(name, tmp_path):
+    mod = load(name)
+    mod.main(["--out", str(tmp_path), "--duration", "6"])
+    for f in ("run.mcap", "run.rrd", "results.md", "results.json", "fig2_map.png",
+              "fig6_estimates.png"):
+        assert (tmp_path / f).stat().st_size > 0, f
+
+
+def test_random_maps_are_reproducible():
+    from rover_mj.terrain_gen import random_map
+
+    a, b, c = random_map(3), random_map(3), random_map(4)
+    assert a.to_dict() == b.to_dict() and a.to_dict() != c.to_dict()
+
+
+def test_wedge_of_five_on_a_random_map_start_to_stop(tmp_path):
+    mod = load("wedge_random")
+    res = mod.main(["--out", str(tmp_path)])
+    assert res.aborted == "" and res.events_of("mission_end")
+    after = res.phase >= 1  # after the rendezvous
+    # bounded error: the same bound as the paper mission's while saturated (8 %)
+    assert res.formation_error[after].max() < 0.08
+    assert res.saturated[after, 1:].any()  # the map does make followers saturate
+    assert np.all(np.isfinite(res.xy_m))
+    assert res.speed_m_s()[-1].max() < 0.01  # at rest at the end
