@@ -43,6 +43,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="simulated time (s), overrides the scenario's")
     run.add_argument("--spawn", action="store_true", help="also stream to a live Rerun viewer")
     run.add_argument("--no-rrd", action="store_true", help="do not write the Rerun recording")
+    run.add_argument("--viewer", action="store_true",
+                     help="watch in MuJoCo's passive viewer, in real time (needs a display)")
+    run.add_argument("--render", metavar="DIR",
+                     help="write offscreen PNG frames of the scene into DIR (MUJOCO_GL=egl)")
+    run.add_argument("--render-fps", type=float, default=10.0, help="frames per simulated second")
     run.add_argument("--progress", choices=("auto", "bar", "lines", "off"), default="auto",
                      help="progress on stderr: a bar (auto: only on a terminal), or one line "
                      "per second of simulated time")
@@ -98,6 +103,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise InputError("<cli>", "--duration", f"must be > 0, got {args.duration}")
     sim = Simulation(sc)
+    monitors = []
+    if args.viewer:
+        from .viewers import PassiveViewer
+
+        viewer = PassiveViewer(sim)  # checks for a display before anything runs
+        monitors.append((viewer, viewer.every))
+    if args.render:
+        from .viewers import FrameRenderer
+
+        if not args.render_fps > 0:
+            raise InputError("<cli>", "--render-fps", f"must be > 0, got {args.render_fps}")
+        frames = FrameRenderer(sim, args.render, fps=args.render_fps)
+        monitors.append((frames, frames.every))
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     sinks = [McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
@@ -116,7 +134,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _sigterm)
     t0 = time.perf_counter()
     try:
-        res = sim.run(args.duration, sinks=tuple(sinks))
+        res = sim.run(args.duration, sinks=tuple(sinks), monitors=tuple(monitors))
     finally:
         signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - t0

@@ -476,7 +476,7 @@ class Simulation:
 
     # -- a whole run ----------------------------------------------------------------------
     def run(self, duration_s: float | None = None, log_every: int = 1, sinks: tuple = (),
-            block_s: float = 1.0) -> Result:
+            block_s: float = 1.0, monitors: tuple = ()) -> Result:
         """Run for ``duration_s``; by default until the mission ends (or the scenario's
         ``duration_s`` when it sets one). A mission aborted (rendezvous timeout) ends the run.
 
@@ -484,7 +484,8 @@ class Simulation:
         it, and the estimates used in that step. Every ``block_s`` of simulated time the
         new rows are handed to each sink (``write_block(log, start, stop)``); at the end,
         also after Ctrl-C or an error, the sinks get the last rows and are closed
-        (``close(events)``), so their files are complete.
+        (``close(events)``), so their files are complete. ``monitors`` are
+        ``(callable(sim), every_steps)`` pairs called during the run (viewer, renderer).
         """
         sc, plant = self.sc, self.plant
         total = sc.total_duration_s() if duration_s is None else duration_s
@@ -511,7 +512,7 @@ class Simulation:
         self._log, self._row, self._flushed = log, 0, 0
         block_rows = max(1, int(round(block_s / (self.dt * log_every))))
         try:
-            self._loop(log, steps, log_every, until_end, sinks, block_rows)
+            self._loop(log, steps, log_every, until_end, sinks, block_rows, monitors)
         finally:
             row, flushed = self._row, self._flushed
             for sink in sinks:
@@ -526,7 +527,7 @@ class Simulation:
         return log
 
     def _loop(self, log: Result, steps: int, log_every: int, until_end: bool, sinks: tuple,
-              block_rows: int) -> None:
+              block_rows: int, monitors: tuple = ()) -> None:
         plant, nf = self.plant, self.nf
         row = 0
         flushed = 0
@@ -566,6 +567,9 @@ class Simulation:
                     for sink in sinks:
                         sink.write_block(log, flushed, row)
                     flushed = self._flushed = row
+            for fn, every in monitors:
+                if k % every == 0:
+                    fn(self)
             if self.mission.aborted or (until_end and self.finished):
                 break
 

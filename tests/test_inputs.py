@@ -107,3 +107,27 @@ def test_cli_world_writes_mjcf_that_loads(tmp_path):
     assert proc.returncode == 0, proc.stderr
     m = mujoco.MjModel.from_xml_path(str(out))
     assert m.nu == 6 and m.geom("zone/southern crater").id >= 0
+
+
+def test_cli_viewer_without_display_says_so_before_running(tmp_path):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "rover_mj", "run", "--viewer", "--duration", "1",
+                           "--out", str(out)], capture_output=True, text=True, env=env,
+                          cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2 and "no display" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_cli_render_writes_png_frames(tmp_path):
+    frames = tmp_path / "frames"
+    proc = _cli("run", "--duration", "1", "--render", str(frames), "--render-fps", "5",
+                "--no-rrd", "--out", str(tmp_path / "out"), cwd=tmp_path)
+    if proc.returncode == 2 and "offscreen rendering is unavailable" in proc.stderr:
+        pytest.skip("no offscreen GL on this machine")
+    assert proc.returncode == 0, proc.stderr
+    pngs = sorted(frames.glob("frame_*.png"))
+    assert len(pngs) == 5  # 1 s at 5 frames per simulated second
+    assert pngs[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
