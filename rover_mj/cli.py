@@ -42,6 +42,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default: runs/<scenario>-<time>/)")
     run.add_argument("--duration", type=float, help="simulated time (s), overrides the scenario's")
     run.add_argument("--spawn", action="store_true", help="also stream to a live Rerun viewer")
+    run.add_argument("--log-rate", type=float, default=100.0,
+                     help="rate of the continuous signals in the MCAP archive (Hz; decisions "
+                     "such as saturation flips are always written at their exact step)")
     run.add_argument("--no-rrd", action="store_true", help="do not write the Rerun recording")
     run.add_argument("--viewer", action="store_true",
                      help="watch in MuJoCo's passive viewer, in real time (needs a display)")
@@ -102,6 +105,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     if args.duration is not None and not args.duration > 0:
         raise InputError("<cli>", "--duration", f"must be > 0, got {args.duration}")
+    if not args.log_rate > 0:
+        raise InputError("<cli>", "--log-rate", f"must be > 0, got {args.log_rate}")
+    if args.render and not args.render_fps > 0:
+        raise InputError("<cli>", "--render-fps", f"must be > 0, got {args.render_fps}")
     sim = Simulation(sc)
     monitors = []
     if args.viewer:
@@ -112,14 +119,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.render:
         from .viewers import FrameRenderer
 
-        if not args.render_fps > 0:
-            raise InputError("<cli>", "--render-fps", f"must be > 0, got {args.render_fps}")
         frames = FrameRenderer(sim, args.render, fps=args.render_fps)
         monitors.append((frames, frames.every))
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     sinks = [McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
-                      sc.physics.dt_s, seed=sc.seed)]
+                      sc.physics.dt_s, seed=sc.seed, rate_hz=args.log_rate)]
     if not args.no_rrd or args.spawn:
         from .sinks.rerun_sink import RerunSink
 
