@@ -90,11 +90,19 @@ def summarize(res, sc) -> dict:
         "duration_s": float(res.t_s[-1]),
         "steps": int(res.t_s.size),
         "max_formation_error": float(res.formation_error.max()) if res.formation_error.size else 0.0,
+        "max_formation_error_after_rendezvous": _after_rendezvous_max(res, sc),
         "final_formation_error": float(res.formation_error[-1]),
         "final_speed_m_s": {n: float(s) for n, s in zip(res.names, speed[-1], strict=True)},
         "saturated_fraction": {n: float(s) for n, s in
                                zip(res.names, res.saturated.mean(axis=0), strict=True)},
     }
+
+
+def _after_rendezvous_max(res, sc) -> float:
+    """Largest formation error once the rendezvous (if any) is over."""
+    first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
+    mask = res.phase >= first
+    return float(res.formation_error[mask].max()) if mask.any() else 0.0
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -145,7 +153,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     summary = write_outputs(res, sc, sim, out, wall)
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
-          f"max formation error {100 * summary['max_formation_error']:.3f} %; output in {out}")
+          f"largest formation error after the rendezvous "
+          f"{100 * summary['max_formation_error_after_rendezvous']:.2f} % (Eq. 36); output in {out}")
     return 0
 
 
