@@ -22,7 +22,6 @@ import numpy as np
 from .scenario import Scenario
 from .terrain import TerrainMap
 from .world import World, build_world
-from .zone_lookup import ZoneLookup
 
 
 @dataclass
@@ -44,7 +43,6 @@ class Plant:
 
     def __init__(self, world: World, terrain: TerrainMap, g_m_s2: float) -> None:
         self.world, self.terrain = world, terrain
-        self._lookup = ZoneLookup(terrain)
         self.model, self.data = world.model, world.data
         self.names = world.rover_names
         self.n = n = len(self.names)
@@ -93,7 +91,7 @@ class Plant:
                 group.read_state(xy, v, h)
                 self.xy_m[sl], self.v_m_s[sl], self.heading_rad[sl] = xy, v, h
         np.hypot(self.v_m_s[:, 0], self.v_m_s[:, 1], out=self.speed_m_s)
-        self._lookup.lookup_into(self.xy_m, self.mu, self.beta_s_per_m, self.zone)
+        self.terrain.lookup_into(self.xy_m, self.mu, self.beta_s_per_m, self.zone)
         self._obs.t_s = float(self.data.time)
 
     def observe(self) -> Observation:

@@ -17,11 +17,9 @@ Conventions:
   rectangles and ``d**2 <= r**2`` for circles. Non-finite positions get the
   default zone.
 
-Speed: the lookup is vectorised over rovers. At construction the plane around
-the zones is rasterised into square cells; a cell that no zone boundary comes
-near (with a rigorous floating-point margin) stores its zone index, and only
-the points that fall in the other cells ("boundary cells") run the exact test.
-The result is bit-identical to running the exact test on every point.
+Speed: the lookup is one compiled loop over the rovers (numba): zones are tried
+from the last to the first behind a bounding-box test, so a rover on the default
+ground costs a few comparisons per zone.
 
 This module does not import MuJoCo.
 """
@@ -39,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from rover_mj.errors import InputError
+from rover_mj.laws._jit import njit
 
 KINDS: tuple[str, ...] = ("easy", "difficult", "saturating", "impassable", "obstacle")
 SHAPES: tuple[str, ...] = ("polygon", "rectangle", "circle")
@@ -59,17 +58,8 @@ _REQUIRED_SHAPE_KEYS = {
 }
 _ALL_ZONE_KEYS = _COMMON_ZONE_KEYS + ("vertices_m", "center_m", "size_m", "angle_deg", "radius_m")
 
-# Cells in the acceleration raster (about; int16 cells, so 8 MB) and its longest side.
-_GRID_CELLS = 2048 * 2048
-_GRID_MAX_SIDE = 16384
-# Elements per temporary array when rasterising (bounds memory).
-_CHUNK_ELEMENTS = 1 << 20
 # Largest accepted coordinate or length (m); keeps every geometric product finite.
 _MAX_COORD_M = 1e9
-# Bound on polygon edge slopes dx/dy in the exact test (see _Geometry._build_columns).
-_MAX_SLOPE = 1e290
-# Up to this many points the exact test uses cached (M, W) tiles instead of broadcasting.
-_TILE_MAX = 64
 
 
 # --------------------------------------------------------------------------------------------
@@ -175,11 +165,11 @@ class TerrainMap:
     source: str
     name: str = ""
     description: str = ""
-    _geom: _Geometry = field(init=False, repr=False, compare=False, default=None)
+    _packed: _Packed = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "zones", tuple(self.zones))
-        object.__setattr__(self, "_geom", _Geometry(self.default, self.zones))
+        object.__setattr__(self, "_packed", _Packed(self.default, self.zones))
 
     def zone_names(self) -> tuple[str, ...]:
         """Zone names by zone index (index 0 is the default zone)."""
@@ -218,39 +208,9 @@ class TerrainMap:
 
         Inputs are not validated (see :meth:`lookup` for a checked version).
         """
-        g = self._geom
-        if g.n_zones == 0:
-            zone_out.fill(0)
-            mu_out.fill(g.mu_table[0])
-            beta_out.fill(g.beta_table[0])
-            return
-        if g.grid is None:  # features too small for a raster
-            with np.errstate(invalid="ignore", over="ignore"):  # non-finite positions
-                ids = g.exact_index(xy_m)
-        else:
-            lo, hi, org = g.clamps(xy_m.shape[0])
-            # Interleaved x, y as one contiguous vector: scalar and same-shape operands are
-            # several times faster than broadcasting a (2,) row over (N, 2).
-            u = np.multiply(xy_m.reshape(-1), g.inv_h)
-            np.fmax(u, lo, out=u)  # NaN -> lo, a default border cell (like the exact test)
-            np.fmin(u, hi, out=u)
-            u -= org
-            cells = u.astype(np.intp)  # non-negative, so truncation is floor
-            ids = g.grid[cells[1::2], cells[::2]]
-            hard = np.flatnonzero(ids < 0)
-            if hard.size:  # finite and inside the raster, as non-finite ones were clamped
-                ids[hard] = g.exact_index(xy_m.take(hard, axis=0), finite=True)
-        zone_out[:] = ids
-        mu_out[:] = g.mu_table.take(ids)  # (np.take with out= is slower)
-        beta_out[:] = g.beta_table.take(ids)
-
-    def _lookup_exact(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Reference lookup that runs the exact test on every point (no raster)."""
-        xy = np.ascontiguousarray(xy_m, dtype=np.float64).reshape(-1, 2)
-        g = self._geom
-        with np.errstate(invalid="ignore", over="ignore"):  # non-finite positions
-            zone = g.exact_index(xy).astype(np.int32)
-        return g.mu_table[zone], g.beta_table[zone], zone
+        p = self._packed
+        _lookup_kernel(xy_m, p.shape, p.bbox, p.circle, p.edge_start, p.edges, p.mu, p.beta,
+                       mu_out, beta_out, zone_out)
 
     def obstacles(self) -> tuple[Zone, ...]:
         """The zones of kind ``"obstacle"``, in file order."""
@@ -282,287 +242,64 @@ class TerrainMap:
 
 
 # --------------------------------------------------------------------------------------------
-# Geometry: exact test and raster acceleration
+# The lookup: one compiled loop over the points (numba)
 # --------------------------------------------------------------------------------------------
 
 
-class _Geometry:
-    """Precomputed arrays for the point-in-zone tests of one map."""
+@njit
+def _lookup_kernel(xy: np.ndarray, shape: np.ndarray, bbox: np.ndarray, circle: np.ndarray,
+                   edge_start: np.ndarray, edges: np.ndarray, mu_z: np.ndarray,
+                   beta_z: np.ndarray, mu_out: np.ndarray, beta_out: np.ndarray,
+                   zone_out: np.ndarray) -> None:
+    nz = shape.shape[0]
+    for i in range(xy.shape[0]):
+        px, py = xy[i, 0], xy[i, 1]
+        hit = 0
+        for z in range(nz - 1, -1, -1):  # painter's rule: the last zone wins
+            if not (bbox[z, 0] <= px <= bbox[z, 2] and bbox[z, 1] <= py <= bbox[z, 3]):
+                continue  # also every non-finite position
+            if shape[z] == 1:  # circle: d^2 <= r^2
+                dx, dy = px - circle[z, 0], py - circle[z, 1]
+                inside = dx * dx + dy * dy <= circle[z, 2] * circle[z, 2]
+            else:  # polygon: half-open ray casting towards +x
+                inside = False
+                for k in range(edge_start[z], edge_start[z + 1]):
+                    x1, y1, x2, y2 = edges[k, 0], edges[k, 1], edges[k, 2], edges[k, 3]
+                    if (y1 > py) != (y2 > py):
+                        if px < x1 + (py - y1) * (x2 - x1) / (y2 - y1):
+                            inside = not inside
+            if inside:
+                hit = z + 1
+                break
+        zone_out[i] = hit
+        mu_out[i] = mu_z[hit]
+        beta_out[i] = beta_z[hit]
+
+
+class _Packed:
+    """A map's zones as flat arrays for the kernel (built once per map)."""
 
     def __init__(self, default: Zone, zones: tuple[Zone, ...]) -> None:
-        self.n_zones = len(zones)
-        self.mu_table = np.array([default.mu] + [z.mu for z in zones], dtype=np.float64)
-        self.beta_table = np.array([default.beta_s_per_m] + [z.beta_s_per_m for z in zones],
-                                   dtype=np.float64)
-        # Edge and circle arrays for rasterising (the exact test has its own layout).
-        x1, y1, x2, y2 = [], [], [], []
-        cx, cy, rad = [], [], []
-        n_edges = 0
-        for z in zones:
-            if z.vertices_m is not None:
-                v = np.asarray(z.vertices_m, dtype=np.float64)
-                w = np.roll(v, -1, axis=0)
-                x1.append(v[:, 0])
-                y1.append(v[:, 1])
-                x2.append(w[:, 0])
-                y2.append(w[:, 1])
-                n_edges += v.shape[0]
+        nz = len(zones)
+        self.shape = np.zeros(nz, dtype=np.int64)
+        self.bbox = np.zeros((nz, 4))
+        self.circle = np.zeros((nz, 3))
+        starts, edges = [0], []
+        for z, zone in enumerate(zones):
+            self.bbox[z] = zone.bounds_m()
+            if zone.shape == "circle":
+                self.shape[z] = 1
+                self.circle[z] = (*zone.center_m, zone.radius_m)
+                starts.append(starts[-1])
             else:
-                cx.append(z.center_m[0])
-                cy.append(z.center_m[1])
-                rad.append(z.radius_m)
-        cat = (lambda a: np.concatenate(a)[None, :]) if n_edges else (lambda a: np.empty((1, 0)))
-        self.ex1, self.ey1, self.ex2, self.ey2 = cat(x1), cat(y1), cat(x2), cat(y2)
-        self.cx = np.array(cx, dtype=np.float64)[None, :]
-        self.cy = np.array(cy, dtype=np.float64)[None, :]
-        self.rad = np.array(rad, dtype=np.float64)
-        self._build_columns(zones)
-        self.grid_flat = None
-        self.grid = None
-        self._clamp_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        if self.n_zones:
-            self._build_grid()
-
-    # -- exact test ------------------------------------------------------------------------
-
-    def _build_columns(self, zones: tuple[Zone, ...]) -> None:
-        """One column per polygon edge, per circle and for the default zone.
-
-        Zones are laid out in REVERSE order, each zone's columns contiguous, the default
-        zone's column last, so that one ``logical_xor.reduceat`` gives the containment of
-        every zone and ``argmax`` finds the last containing one. Every column runs both the
-        ray-crossing and the circle formula; the unused one is made always-false with
-        harmless finite data (no inf * 0 for finite points).
-        """
-        big = np.finfo(np.float64).max
-        cols: list[tuple] = []  # (y1, y2, x1, slope, cx, cy, r2) per column, as arrays
-        seg = []
-        width = 0
-        for z in reversed(zones):
-            seg.append(width)
-            if z.vertices_m is not None:
-                v = np.asarray(z.vertices_m, dtype=np.float64)
-                w = np.roll(v, -1, axis=0)
-                dx = w[:, 0] - v[:, 0]
-                dy = w[:, 1] - v[:, 1]
-                with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-                    slope = np.where(dy != 0.0, dx / np.where(dy != 0.0, dy, 1.0), 0.0)
-                # Clipping only affects edges with |dy| < |dx| * 1e-290 (x-intercept stays
-                # within the edge's x range, so far-away points are unaffected) and keeps
-                # (py - y1) * slope finite for every point inside the raster.
-                slope = np.clip(slope, -_MAX_SLOPE, _MAX_SLOPE)
-                k = v.shape[0]
-                cols.append((v[:, 1], w[:, 1], v[:, 0], slope, np.zeros(k), np.zeros(k),
-                             np.full(k, -1.0)))
-                width += k
-            else:
-                cols.append(([big], [big], [0.0], [0.0], [z.center_m[0]], [z.center_m[1]],
-                             [z.radius_m * z.radius_m]))
-                width += 1
-        seg.append(width)
-        # Default column: always crosses (y1 < py < y2, x-intercept +inf) for finite points.
-        cols.append(([-big], [np.inf], [np.inf], [0.0], [0.0], [0.0], [-1.0]))
-        width += 1
-        self._rows = tuple(np.concatenate([np.asarray(c[i], dtype=np.float64) for c in cols])
-                           [None, :] for i in range(7))
-        self._seg = np.array(seg, dtype=np.intp)
-        self._width = width
-        self._has_circles = self.rad.size > 0
-        self._tile_cache: dict[int, tuple[np.ndarray, ...]] = {}
-
-    def _columns(self, m: int) -> tuple[np.ndarray, ...]:
-        """Column data as (m, W) tiles for small m (same-shape ufuncs are fastest)."""
-        if m > _TILE_MAX:
-            return self._rows
-        c = self._tile_cache.get(m)
-        if c is None:
-            c = tuple(np.repeat(r, m, axis=0) for r in self._rows)
-            self._tile_cache[m] = c
-        return c
-
-    def exact_index(self, xy: np.ndarray, finite: bool = False) -> np.ndarray:
-        """(M, 2) positions -> (M,) zone index (intp) by the exact test, painter's rule.
-
-        Polygons: half-open ray casting towards +x (an edge counts if exactly one of its
-        end points is strictly above the point and the point is left of the crossing).
-        Circles: ``dx*dx + dy*dy <= r*r``. Pass ``finite=True`` only if every coordinate is
-        finite and below 1e290 in magnitude; otherwise non-finite positions get the default
-        zone, and the call should be wrapped in ``np.errstate`` to silence their warnings.
-        """
-        m = xy.shape[0]
-        if m == 0:
-            return np.zeros(0, dtype=np.intp)
-        y1, y2, x1, slope, cx, cy, r2 = self._columns(m)
-        if m <= _TILE_MAX:
-            px, py = np.repeat(xy.T, self._width, axis=1).reshape(2, m, self._width)
-        else:
-            px = xy[:, 0:1]
-            py = xy[:, 1:2]
-        straddle = y1 > py
-        straddle ^= y2 > py
-        t = py - y1
-        t *= slope
-        t += x1
-        hit = px < t
-        hit &= straddle
-        if self._has_circles:
-            dx = px - cx
-            dy = py - cy
-            dx *= dx
-            dy *= dy
-            dx += dy
-            hit |= dx <= r2
-        inside = np.logical_xor.reduceat(hit, self._seg, axis=1)
-        if not finite:
-            inside[:, -1] = True  # the default zone contains every point, even NaN ones
-        return self.n_zones - np.argmax(inside, axis=1)
-
-    # -- raster --------------------------------------------------------------------------
-
-    def _build_grid(self) -> None:
-        """Rasterise the zones; cells no boundary comes near get their zone index.
-
-        Why this is exact: the exact test evaluated in floating point differs
-        from the true geometric answer only for points within a few ulps of the
-        coordinates' magnitude (``err``) of a boundary. A cell is "clean" only
-        if its rectangle grown by ``pad`` (>> err) meets no boundary; then every
-        point that the lookup maps to that cell (index rounding is << pad) is
-        more than ``err`` from every boundary, so its exact-test answer equals
-        the true answer, which is constant over the grown cell (it is connected
-        and boundary-free). Adjacent clean cells in a row share one answer, so
-        one exact test per run of clean cells fills the raster. Points outside
-        the raster are far from every zone (default) and are clamped onto the
-        clean default border cells. Everything else runs the exact test.
-        """
-        bx = [self.ex1, self.ex2, (self.cx - self.rad), (self.cx + self.rad)]
-        by = [self.ey1, self.ey2, (self.cy - self.rad), (self.cy + self.rad)]
-        xs = np.concatenate([a.ravel() for a in bx])
-        ys = np.concatenate([a.ravel() for a in by])
-        xmin, xmax, ymin, ymax = xs.min(), xs.max(), ys.min(), ys.max()
-        scale = max(1.0, float(np.abs(xs).max()), float(np.abs(ys).max()))
-        pad = 1e-9 * scale
-        wx, wy = xmax - xmin, ymax - ymin
-        h = max(math.sqrt(wx * wy / _GRID_CELLS), max(wx, wy) / _GRID_MAX_SIDE)
-        if not h > 1e3 * pad:
-            return  # features too small for a raster at this coordinate magnitude
-        nx = math.ceil(wx / h) + 4
-        ny = math.ceil(wy / h) + 4
-        x0 = xmin - 2.0 * h
-        y0 = ymin - 2.0 * h
-        q = 2.0 * pad  # marking margin, strictly larger than pad
-        rows = np.arange(ny, dtype=np.float64)
-        band_lo = (y0 + rows * h - q)[None, :]
-        band_hi = (y0 + (rows + 1.0) * h + q)[None, :]
-        row_start = (np.arange(ny, dtype=np.int64) * nx)[None, :]
-        lo_parts: list[np.ndarray] = []
-        hi_parts: list[np.ndarray] = []
-
-        def mark(sel: np.ndarray, xl: np.ndarray, xr: np.ndarray) -> None:
-            """Mark cells [xl - q, xr + q] of the selected (item, row) entries as dirty."""
-            il = np.clip(np.floor((xl[sel] - q - x0) / h), 0, nx - 1).astype(np.int64)
-            ir = np.clip(np.floor((xr[sel] + q - x0) / h), 0, nx - 1).astype(np.int64)
-            base = np.broadcast_to(row_start, sel.shape)[sel]
-            lo_parts.append(base + il)
-            hi_parts.append(base + ir + 1)
-
-        chunk = max(1, _CHUNK_ELEMENTS // ny)  # items per pass, bounding temporary memory
-        for s in range(0, self.ex1.shape[1], chunk):
-            sl = slice(s, s + chunk)
-            x1 = self.ex1[0, sl][:, None]
-            y1 = self.ey1[0, sl][:, None]
-            x2 = self.ex2[0, sl][:, None]
-            y2 = self.ey2[0, sl][:, None]
-            # Part of each edge inside each padded row band, as an x interval.
-            sel = (np.maximum(y1, y2) >= band_lo) & (np.minimum(y1, y2) <= band_hi)
-            dx = x2 - x1
-            dy = y2 - y1
-            flat = dy == 0.0
-            safe = np.where(flat, 1.0, dy)
-            with np.errstate(over="ignore"):  # nearly horizontal edges: t clips to [0, 1]
-                ta = (band_lo - y1) / safe
-                tb = (band_hi - y1) / safe
-            tlo = np.where(flat, 0.0, np.clip(np.minimum(ta, tb), 0.0, 1.0))
-            thi = np.where(flat, 1.0, np.clip(np.maximum(ta, tb), 0.0, 1.0))
-            xa = x1 + tlo * dx
-            xb = x1 + thi * dx
-            mark(sel, np.minimum(xa, xb), np.maximum(xa, xb))
-
-        for s in range(0, self.rad.size, chunk):
-            sl = slice(s, s + chunk)
-            cx = self.cx[0, sl][:, None]
-            cy = self.cy[0, sl][:, None]
-            r = self.rad[sl, None]
-            r2 = r * r
-            dlo = band_lo - cy
-            dhi = band_hi - cy
-            sel = (dhi >= -r) & (dlo <= r)
-            dmin = np.where((dlo <= 0.0) & (dhi >= 0.0), 0.0,
-                            np.minimum(np.abs(dlo), np.abs(dhi)))
-            dmax = np.maximum(np.abs(dlo), np.abs(dhi))
-            # Half-widths of the circle over the band; sqrt amplifies rounding near the
-            # poles, so widen by sqrt(1e-12) * r.
-            wmax = np.sqrt(np.maximum(r2 - dmin * dmin, 0.0) + 1e-12 * r2)
-            wmin = np.sqrt(np.maximum(r2 - dmax * dmax - 1e-12 * r2, 0.0))
-            mark(sel, cx + wmin, cx + wmax)
-            mark(sel, cx - wmax, cx - wmin)
-
-        # Merge the dirty intervals (flat cell indices, half-open).
-        total = nx * ny
-        lo = np.concatenate(lo_parts)
-        hi = np.concatenate(hi_parts)
-        order = np.argsort(lo, kind="stable")
-        lo = lo[order]
-        hi_run = np.maximum.accumulate(hi[order])
-        first = np.ones(lo.size, dtype=bool)
-        first[1:] = lo[1:] > hi_run[:-1]
-        last = np.ones(lo.size, dtype=bool)
-        last[:-1] = first[1:]
-        d_lo = lo[first]
-        d_hi = hi_run[last]
-        # Segments: maximal pieces of rows that are entirely dirty or entirely clean.
-        cuts = np.concatenate([d_lo, d_hi, row_start[0], [total]])
-        cuts.sort()
-        keep = np.ones(cuts.size, dtype=bool)
-        keep[1:] = cuts[1:] != cuts[:-1]
-        cuts = cuts[keep]
-        seg_lo = cuts[:-1]
-        seg_len = np.diff(cuts)
-        k = np.searchsorted(d_lo, seg_lo, side="right") - 1
-        dirty = (k >= 0) & (seg_lo < d_hi[np.maximum(k, 0)])
-        clean = np.flatnonzero(~dirty)
-        centers = np.empty((clean.size, 2))
-        centers[:, 0] = x0 + ((seg_lo[clean] % nx) + 0.5) * h
-        centers[:, 1] = y0 + ((seg_lo[clean] // nx) + 0.5) * h
-        dtype = np.int16 if self.n_zones < np.iinfo(np.int16).max else np.int32
-        values = np.full(seg_lo.size, -1, dtype=dtype)
-        step = max(1, _CHUNK_ELEMENTS // self._width)
-        for i in range(0, clean.size, step):
-            values[clean[i:i + step]] = self.exact_index(centers[i:i + step], finite=True)
-        grid = np.repeat(values, seg_len)
-        border = grid.reshape(ny, nx)
-        if border[[0, -1], :].any() or border[:, [0, -1]].any():
-            return  # cannot happen (h >> pad); clamped far-away points rely on it
-        grid.flags.writeable = False
-        self.grid_flat = grid
-        self.grid = grid.reshape(ny, nx)
-        self.nx, self.ny = nx, ny
-        self.h = h
-        self.inv_h = 1.0 / h
-        self.origin_m = (x0, y0)
-        self._scaled = ((x0 * self.inv_h, y0 * self.inv_h),
-                        (x0 * self.inv_h + 0.5, y0 * self.inv_h + 0.5),
-                        (x0 * self.inv_h + (nx - 0.5), y0 * self.inv_h + (ny - 0.5)))
-
-    def clamps(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Interleaved (2n,) lower/upper clamp and origin, in cell units, for n points."""
-        c = self._clamp_cache.get(n)
-        if c is None:
-            org, lo, hi = self._scaled
-            c = (np.tile(lo, n), np.tile(hi, n), np.tile(org, n))
-            if len(self._clamp_cache) > 64:
-                self._clamp_cache.clear()
-            self._clamp_cache[n] = c
-        return c
+                v = np.asarray(zone.vertices_m, dtype=np.float64)
+                edges.append(np.c_[v, np.roll(v, -1, axis=0)])
+                starts.append(starts[-1] + len(v))
+        self.edge_start = np.asarray(starts, dtype=np.int64)
+        self.edges = np.concatenate(edges) if edges else np.zeros((0, 4))
+        self.mu = np.array([default.mu] + [z.mu for z in zones], dtype=np.float64)
+        self.beta = np.array([default.beta_s_per_m] + [z.beta_s_per_m for z in zones],
+                             dtype=np.float64)
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,13 +1,11 @@
-"""Tests for rover_mj.terrain: file validation, painter's-rule lookup and the raster."""
+"""Tests for rover_mj.terrain: file validation and the painter's-rule lookup against brute force."""
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import json
 import math
 import tomllib
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +13,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rover_mj import terrain
 from rover_mj.errors import InputError
 from rover_mj.terrain import (
     KINDS,
@@ -211,21 +208,6 @@ def map_spec(draw: st.DrawFn, max_zones: int = 8) -> dict:
     return {"default": default, "zones": [draw(zone_spec(f"z{i}")) for i in range(n)]}
 
 
-@contextlib.contextmanager
-def raster_cells(cells: int | None) -> Iterator[None]:
-    """Build maps with a raster of about ``cells`` cells (None: the production size).
-
-    The raster never changes results (test_raster_bit_identical_to_exact_test), so the
-    other property tests use small rasters to stay fast.
-    """
-    old = terrain._GRID_CELLS
-    terrain._GRID_CELLS = cells or old
-    try:
-        yield
-    finally:
-        terrain._GRID_CELLS = old
-
-
 def sample_points(data: dict, seed: int, n_random: int) -> np.ndarray:
     """Random points plus points on and around every zone boundary."""
     rng = np.random.default_rng(seed)
@@ -251,11 +233,9 @@ def sample_points(data: dict, seed: int, n_random: int) -> np.ndarray:
 
 @settings(SETTINGS, max_examples=150)
 @given(data=map_spec(), seed=st.integers(0, 2**32 - 1),
-       extra=st.lists(st.tuples(coord, coord), max_size=10),
-       cells=st.sampled_from([16, 1024, 65536]))
-def test_lookup_matches_bruteforce(data: dict, seed: int, extra: list, cells: int) -> None:
-    with raster_cells(cells):
-        tmap = terrain_from_dict(data)
+       extra=st.lists(st.tuples(coord, coord), max_size=10))
+def test_lookup_matches_bruteforce(data: dict, seed: int, extra: list) -> None:
+    tmap = terrain_from_dict(data)
     rng = np.random.default_rng(seed)
     xy = np.concatenate([rng.uniform(-70, 70, (25, 2)), np.array(extra).reshape(-1, 2)])
     mu, beta, idx = tmap.lookup(xy)
@@ -268,41 +248,24 @@ def test_lookup_matches_bruteforce(data: dict, seed: int, extra: list, cells: in
 
 
 @SETTINGS
-@given(data=map_spec(), seed=st.integers(0, 2**32 - 1),
-       cells=st.sampled_from([16, 400, 4096, 65536, None]))
-def test_raster_bit_identical_to_exact_test(data: dict, seed: int, cells: int | None) -> None:
-    """The raster shortcut never changes a result, even on boundaries and cell edges."""
-    with raster_cells(cells):
-        tmap = terrain_from_dict(data)
-    xy = sample_points(data, seed, 100)
-    g = tmap._geom
-    if g.grid_flat is not None:
-        rng = np.random.default_rng(seed)
-        x0, y0 = g.origin_m
-        k = rng.integers(0, max(g.nx, g.ny) + 1, (200, 2))
-        on_edges = np.c_[x0 + k[:, 0] * g.h, y0 + k[:, 1] * g.h]
-        xy = np.concatenate([xy, on_edges, on_edges + rng.normal(0, 1e-10, on_edges.shape)])
-    fast = tmap.lookup(xy)
-    exact = tmap._lookup_exact(xy)
-    for a, b in zip(fast, exact, strict=True):
-        assert a.dtype == b.dtype
-        assert np.array_equal(a, b)
-
-
-def test_raster_at_production_resolution() -> None:
-    data = terrain_from_dict(tomllib.loads(EXAMPLE_TOML)).to_dict()
+@given(data=map_spec(), seed=st.integers(0, 2**32 - 1))
+def test_lookup_on_and_near_borders_matches_bruteforce(data: dict, seed: int) -> None:
+    """Points on and within 1e-9 m of every border: off the measure-zero border itself,
+    the answer is the brute-force one."""
     tmap = terrain_from_dict(data)
-    assert tmap._geom.grid_flat is not None
-    xy = sample_points(data, 7, 20000)
-    for a, b in zip(tmap.lookup(xy), tmap._lookup_exact(xy), strict=True):
-        assert np.array_equal(a, b)
+    xy = sample_points(data, seed, 50)
+    mu, beta, idx = tmap.lookup(xy)
+    for k, (px, py) in enumerate(xy.tolist()):
+        rmu, rbeta, ridx, near = ref_lookup(data, px, py)
+        if near < 1e-12:
+            continue
+        assert (idx[k], mu[k], beta[k]) == (ridx, rmu, rbeta), (px, py)
 
 
 @FAST_SETTINGS
 @given(data=map_spec(), seed=st.integers(0, 2**32 - 1))
 def test_lookup_into_equals_lookup_and_round_trip(data: dict, seed: int) -> None:
-    with raster_cells(4096):
-        tmap = terrain_from_dict(data)
+    tmap = terrain_from_dict(data)
     xy = sample_points(data, seed, 50)
     mu, beta, idx = tmap.lookup(xy)
     mu2 = np.full(len(xy), -1.0)
@@ -310,8 +273,7 @@ def test_lookup_into_equals_lookup_and_round_trip(data: dict, seed: int) -> None
     idx2 = np.full(len(xy), -1, dtype=np.int32)
     tmap.lookup_into(xy, mu2, beta2, idx2)
     assert np.array_equal(mu, mu2) and np.array_equal(beta, beta2) and np.array_equal(idx, idx2)
-    with raster_cells(4096):
-        again = terrain_from_dict(json.loads(json.dumps(tmap.to_dict())))
+    again = terrain_from_dict(json.loads(json.dumps(tmap.to_dict())))
     assert again == tmap
     for a, b in zip(again.lookup(xy), (mu, beta, idx), strict=True):
         assert np.array_equal(a, b)
@@ -401,9 +363,8 @@ def test_lookup_edge_cases() -> None:
     tmap = terrain_from_dict(tomllib.loads(EXAMPLE_TOML))
     xy = np.array([[np.nan, 1.0], [1.0, np.nan], [np.inf, 1.0], [-np.inf, 1.0], [1.0, np.inf],
                    [1e300, 1e300]])
-    for a, b in zip(tmap.lookup(xy), tmap._lookup_exact(xy), strict=True):
-        assert np.array_equal(a, b)
     assert tmap.lookup(xy)[2].tolist() == [0] * 6
+    assert tmap.lookup(xy)[0].tolist() == [tmap.default.mu] * 6
     empty = tmap.lookup(np.zeros((0, 2)))
     assert [a.shape for a in empty] == [(0,), (0,), (0,)]
     with pytest.raises(ValueError, match="N, 2"):
@@ -624,8 +585,7 @@ def test_fuzzed_input_only_raises_input_error(data: dict, where: int, value: obj
     else:
         table[key] = value
     try:
-        with raster_cells(1024):
-            result = terrain_from_dict(data, source="fuzz.toml")
+        result = terrain_from_dict(data, source="fuzz.toml")
     except InputError as err:
         assert err.file == "fuzz.toml"
         assert str(err).startswith("fuzz.toml")
