@@ -191,24 +191,34 @@ class LeaderPath:
     def at(self, arc: np.ndarray, window_m: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position (F, 2), heading (F,) and curvature (F,) at arc lengths (F,)."""
         n = self.n
-        s, xy, psi = self.s[:n], self.xy[:n], self.psi[:n]
-        pos = np.empty((arc.size, 2))
-        head = np.empty(arc.size)
-        kappa = np.zeros(arc.size)
-        for f, a in enumerate(arc):
-            if n < 2 or a <= s[0]:  # before the record: straight back along the first heading
-                head[f] = psi[0]
-                pos[f] = xy[0] + (a - s[0]) * np.array([math.cos(psi[0]), math.sin(psi[0])])
-                continue
-            k = min(int(np.searchsorted(s, a)) - 1, n - 2)
-            u = (a - s[k]) / (s[k + 1] - s[k])
-            pos[f] = xy[k] + u * (xy[k + 1] - xy[k])
-            head[f] = psi[k] + u * (psi[k + 1] - psi[k])
-            lo = int(np.searchsorted(s, a - window_m))
-            hi = min(int(np.searchsorted(s, a + window_m)), n - 1)
-            if hi > lo:
-                kappa[f] = (psi[hi] - psi[lo]) / (s[hi] - s[lo])
-        return pos, head, kappa
+        return _path_at(self.s[:n], self.xy[:n], self.psi[:n], np.asarray(arc, dtype=float),
+                        window_m)
+
+
+@njit
+def _path_at(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, arc: np.ndarray,
+             window_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = s.shape[0]
+    pos = np.empty((arc.shape[0], 2))
+    head = np.empty(arc.shape[0])
+    kappa = np.zeros(arc.shape[0])
+    for f in range(arc.shape[0]):
+        a = arc[f]
+        if n < 2 or a <= s[0]:  # before the record: straight back along the first heading
+            head[f] = psi[0]
+            pos[f, 0] = xy[0, 0] + (a - s[0]) * math.cos(psi[0])
+            pos[f, 1] = xy[0, 1] + (a - s[0]) * math.sin(psi[0])
+            continue
+        k = min(np.searchsorted(s, a) - 1, n - 2)
+        u = (a - s[k]) / (s[k + 1] - s[k])
+        pos[f, 0] = xy[k, 0] + u * (xy[k + 1, 0] - xy[k, 0])
+        pos[f, 1] = xy[k, 1] + u * (xy[k + 1, 1] - xy[k, 1])
+        head[f] = psi[k] + u * (psi[k + 1] - psi[k])
+        lo = np.searchsorted(s, a - window_m)
+        hi = min(np.searchsorted(s, a + window_m), n - 1)
+        if hi > lo:
+            kappa[f] = (psi[hi] - psi[lo]) / (s[hi] - s[lo])  # kappa = d psi / d s
+    return pos, head, kappa
 
 
 def slot_velocity_path(q_n: np.ndarray, q_s: np.ndarray, v0: float, omega0: float

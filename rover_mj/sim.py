@@ -411,8 +411,8 @@ class Simulation:
         s0 = np.array([math.cos(msg.psi0_rad[0]), math.sin(msg.psi0_rad[0])])
         # tailgate point at arc distance Q_n behind the leader on its travelled path
         pos, head, kappa = self.path.at(self.path.head_arc(r0) - msg.q_s_m)
-        t_hat = np.c_[np.cos(head), np.sin(head)]
-        n_hat = np.c_[-t_hat[:, 1], t_hat[:, 0]]
+        t_hat = np.stack((np.cos(head), np.sin(head)), axis=1)
+        n_hat = np.stack((-t_hat[:, 1], t_hat[:, 0]), axis=1)
         v_nd = speed * t_hat  # moves along the path at the leader's path speed
         # a_nd = v0_dot t + kappa v0^2 n (the path's curvature in the feed-forward)
         a_nd = float(a0 @ s0) * t_hat + (kappa * speed * speed)[:, None] * n_hat

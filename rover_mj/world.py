@@ -62,34 +62,31 @@ def _check_names(spec: Any, model_name: str, required: dict[str, tuple[str, ...]
 
 def triangulate(poly: np.ndarray) -> list[tuple[int, int, int]]:
     """Ear-clipping triangulation of a simple CCW polygon (K, 2) -> K-2 index triangles."""
+    poly = np.asarray(poly, dtype=float)
     idx = list(range(len(poly)))
     tris: list[tuple[int, int, int]] = []
+    while len(idx) > 3:
+        p = poly[idx]
+        prev, nxt = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
+        # convex corners (CCW: positive cross product)
+        convex = ((p[:, 0] - prev[:, 0]) * (nxt[:, 1] - prev[:, 1])
+                  - (p[:, 1] - prev[:, 1]) * (nxt[:, 0] - prev[:, 0])) > 0
+        for k in np.flatnonzero(convex):
+            a, b, c = prev[k], p[k], nxt[k]
+            others = np.delete(p, [(k - 1) % len(p), k, (k + 1) % len(p)], axis=0)
 
-    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+            def side(o, d, q=others):
+                return (d[0] - o[0]) * (q[:, 1] - o[1]) - (d[1] - o[1]) * (q[:, 0] - o[0])
 
-    guard = 0
-    while len(idx) > 3 and guard < 10 * len(poly) ** 2:
-        guard += 1
-        for k in range(len(idx)):
-            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % len(idx)]
-            a, b, c = poly[i0], poly[i1], poly[i2]
-            if cross(a, b, c) <= 0:
-                continue  # reflex vertex
-            inside = False
-            for j in idx:
-                if j in (i0, i1, i2):
-                    continue
-                p = poly[j]
-                if cross(a, b, p) >= 0 and cross(b, c, p) >= 0 and cross(c, a, p) >= 0:
-                    inside = True
-                    break
-            if not inside:
-                tris.append((i0, i1, i2))
+            if not np.any((side(a, b) >= 0) & (side(b, c) >= 0) & (side(c, a) >= 0)):
+                n = len(idx)
+                tris.append((idx[(k - 1) % n], idx[k], idx[(k + 1) % n]))
                 idx.pop(k)
                 break
-    if len(idx) == 3:
-        tris.append((idx[0], idx[1], idx[2]))
+        else:  # numerically degenerate remainder: fan it
+            tris += [(idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1)]
+            return tris
+    tris.append((idx[0], idx[1], idx[2]))
     return tris
 
 

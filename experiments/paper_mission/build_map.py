@@ -47,6 +47,13 @@ def at(res, t: float) -> int:
     return int(np.searchsorted(res.t_s, t))
 
 
+def resample(track: np.ndarray, ds: float) -> np.ndarray:
+    """The polyline (K, 2) at points every ``ds`` metres of arc (both ends kept)."""
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(track, axis=0), axis=1))]
+    s = np.r_[np.arange(0.0, arc[-1], ds), arc[-1]]
+    return np.c_[np.interp(s, arc, track[:, 0]), np.interp(s, arc, track[:, 1])]
+
+
 def band(track: np.ndarray, half_width: float) -> list[list[float]]:
     """A closed polygon around a polyline (K, 2), ``half_width`` on each side."""
     d = np.gradient(track, axis=0)
@@ -72,7 +79,7 @@ def main() -> None:
     zones: list[dict] = []
     for _ in range(4):  # the band follows follower 1's track; iterate to a fixed point
         i0, i1 = at(res, T_ENTRY), at(res, T_EXIT)
-        track = res.xy_m[i0:i1 + 1:5, 1]
+        track = resample(res.xy_m[i0:i1 + 1, 1], 0.25)
         zones = [{"name": "saturating patch", **SAT, "shape": "polygon",
                   "vertices_m": band(track, 1.2)}]
         res = run(zones)
