@@ -69,8 +69,26 @@ class Plant:
         self.saturated = np.zeros(n, dtype=bool)
         self._obs = Observation(0.0, self.xy_m, self.v_m_s, self.heading_rad, self.speed_m_s,
                                 self.mu, self.beta_s_per_m, self.zone)
+        # which rover (fleet index) each geom belongs to, -1 for the world (obstacles)
+        names = {f"{name}/": i for i, name in enumerate(self.names)}
+        self.geom_rover = np.full(self.model.ngeom, -1, dtype=np.int64)
+        for g in range(self.model.ngeom):
+            body = self.model.body(self.model.geom_bodyid[g]).name
+            for prefix, i in names.items():
+                if body.startswith(prefix):
+                    self.geom_rover[g] = i
         mujoco.mj_step1(self.model, self.data)
         self._read()
+
+    def contacts(self) -> np.ndarray:
+        """(N,) bool: rovers touching an obstacle (or anything) now."""
+        touching = np.zeros(self.n, dtype=bool)
+        for c in range(self.data.ncon):
+            con = self.data.contact[c]
+            for g in (con.geom1, con.geom2):
+                if self.geom_rover[g] >= 0:
+                    touching[self.geom_rover[g]] = True
+        return touching
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, terrain: TerrainMap) -> Plant:

@@ -260,6 +260,7 @@ class Simulation:
         self._best_time = np.zeros(nf)
         self._stall_reported = np.zeros(nf, dtype=bool)
         self.events: list[Event] = []
+        self._touching = np.zeros(n, dtype=bool)
         o = self.plant.observe()  # persistent buffers: slice them once
         self._v_lead, self._xy_lead, self._psi_lead = o.v_m_s[:1], o.xy_m[:1], o.heading_rad[:1]
         self._xy_f, self._v_f, self._psi_f = o.xy_m[1:], o.v_m_s[1:], o.heading_rad[1:]
@@ -390,6 +391,12 @@ class Simulation:
             np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
         sat = plant.step(self.f_desired)
         self.saturated = sat
+        if plant.data.ncon or self._touching.any():  # contacts: rovers touch only obstacles
+            now = plant.contacts()
+            for i in np.flatnonzero(now & ~self._touching):
+                self._event(t, "collision", plant.names[i], float(obs.speed_m_s[i]),
+                            f"{plant.names[i]} touches an obstacle at {obs.speed_m_s[i]:.2f} m/s")
+            self._touching = now
         self._signals(t, obs, sat, v_cmd)
         if msg is not None:
             frozen = self._frozen

@@ -78,6 +78,7 @@ def test_no_rover_touches_an_obstacle(mission):
         gap = np.linalg.norm(res.xy_m - c, axis=2) - zone.radius_m - radii
         assert gap.min() > 0.2, zone.name  # 20 cm clearance at least
     assert not sim.plant.data.ncon  # no contact at the end either
+    assert not res.events_of("collision")
 
 
 def test_time_step_convergence(mission):

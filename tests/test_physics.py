@@ -173,6 +173,25 @@ def test_obstacle_blocks_a_rover():
     assert x < 2.7 + 0.01
     assert x > 2.5
     assert p.observe().speed_m_s[0] < 1e-3
+    assert p.contacts().tolist() == [True]
+
+
+def test_collision_is_an_event():
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sim import Simulation
+
+    tm = terrain_from_dict({
+        "default": {"name": "easy", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07},
+        "zones": [{"name": "rock", "kind": "obstacle", "shape": "circle",
+                   "center_m": [0.0, 6.0], "radius_m": 1.0}]})
+    sc = scenario_from_dict({"rovers": [{"name": "solo", "radius_m": 0.3}],
+                             "phases": [{"kind": "straight", "duration_s": 12, "speed_m_s": 1.0}]})
+    res = Simulation(sc, terrain=tm).run(log_every=10)
+    hits = res.events_of("collision")
+    assert len(hits) == 1 and hits[0].rover == "solo"
+    # it touches when its hull reaches the rock: y = 6 - 1 - 0.3 (within a step's travel)
+    i = int(np.searchsorted(res.t_s, hits[0].t_s))
+    assert res.xy_m[i, 0, 1] == pytest.approx(4.7, abs=0.02)
 
 
 def test_same_inputs_bit_identical():
