@@ -173,10 +173,5 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
     return changed
 
 
-def in_formation(e: np.ndarray, e_dot: np.ndarray, tol_m: float, tol_m_s: float) -> np.ndarray:
-    """(F,) True where |e_n| < tol_m and |e_n-dot| < tol_m_s."""
-    return (np.hypot(e[:, 0], e[:, 1]) < tol_m) & (np.hypot(e_dot[:, 0], e_dot[:, 1]) < tol_m_s)
-
-
-__all__ = ["SpeedRegulator", "flags_kernel", "in_formation", "regulator_kernel",
-           "signal_update", "slot_mission_speed"]
+__all__ = ["SpeedRegulator", "flags_kernel", "regulator_kernel", "signal_update",
+           "slot_mission_speed"]

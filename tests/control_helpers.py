@@ -1,7 +1,7 @@
 """Helpers for the control tests: fleets, slots, nominal tracks, patches along tracks.
 
 Nothing here asserts anything; the tests do. The nominal track of a scenario is
-computed from the mission commands alone (the same ``Timeline`` and
+computed from the mission commands alone (the same phase timing and
 ``CommandShaper`` the simulator uses, integrated with the same 1 ms step): the
 leader follows its shaped commands to within centimetres, so patches laid along
 these tracks are entered by the rover they are meant for, and the tests check
