@@ -150,6 +150,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         res = sim.run(args.duration, sinks=tuple(sinks), monitors=tuple(monitors))
     finally:
         signal.signal(signal.SIGTERM, previous)
+        for monitor, _ in monitors:
+            monitor.close()  # the viewer's window and thread, the renderer's GL context
     wall = time.perf_counter() - t0
     summary = write_outputs(res, sc, sim, out, wall)
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
