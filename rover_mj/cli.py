@@ -144,15 +144,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     if mode != "off":
         total = args.duration if args.duration else sc.total_duration_s()
         sinks.append(Progress(total, bar=mode == "bar"))
-    previous = signal.signal(signal.SIGTERM, _sigterm)
+    stop = {"requested": False}
+
+    def request_stop(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+        stop["requested"] = True  # the loop stops at its next safe point; files complete
+
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     t0 = time.perf_counter()
     try:
-        res = sim.run(args.duration, sinks=tuple(sinks), monitors=tuple(monitors))
+        res = sim.run(args.duration, sinks=tuple(sinks), monitors=tuple(monitors),
+                      should_stop=lambda: stop["requested"])
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
         for monitor, _ in monitors:
             monitor.close()  # the viewer's window and thread, the renderer's GL context
     wall = time.perf_counter() - t0
+    if res.aborted == "interrupted":
+        print(f"rover-mj: interrupted at t = {res.t_s[-1] if res.t_s.size else 0.0:.2f} s; "
+              f"the archive and recording in {out} are complete", file=sys.stderr)
+        return 130
     summary = write_outputs(res, sc, sim, out, wall)
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
           f"largest formation error after the rendezvous "
@@ -212,10 +223,6 @@ def _write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".part")
     tmp.write_text(text)
     tmp.replace(path)
-
-
-def _sigterm(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
-    raise KeyboardInterrupt  # the run's sinks finish their files on the way out
 
 
 def cmd_view(args: argparse.Namespace) -> int:

@@ -72,22 +72,27 @@ class Plant:
         # which rover (fleet index) each geom belongs to, -1 for the world (obstacles)
         names = {f"{name}/": i for i, name in enumerate(self.names)}
         self.geom_rover = np.full(self.model.ngeom, -1, dtype=np.int64)
+        self.geom_obstacle = np.zeros(self.model.ngeom, dtype=bool)
+        obstacles = {f"zone/{z.name}" for z in terrain.obstacles()}
         for g in range(self.model.ngeom):
             body = self.model.body(self.model.geom_bodyid[g]).name
             for prefix, i in names.items():
                 if body.startswith(prefix):
                     self.geom_rover[g] = i
+            self.geom_obstacle[g] = self.model.geom(g).name in obstacles
         mujoco.mj_step1(self.model, self.data)
         self._read()
 
     def contacts(self) -> np.ndarray:
-        """(N,) bool: rovers touching an obstacle (or anything) now."""
+        """(N,) bool: rovers touching an obstacle now (wheels on the ground do not count)."""
         touching = np.zeros(self.n, dtype=bool)
-        for c in range(self.data.ncon):
-            con = self.data.contact[c]
-            for g in (con.geom1, con.geom2):
-                if self.geom_rover[g] >= 0:
-                    touching[self.geom_rover[g]] = True
+        if not self.data.ncon:
+            return touching
+        g1, g2 = self.data.contact.geom1, self.data.contact.geom2
+        hit1 = self.geom_obstacle[g2] & (self.geom_rover[g1] >= 0)
+        hit2 = self.geom_obstacle[g1] & (self.geom_rover[g2] >= 0)
+        touching[self.geom_rover[g1[hit1]]] = True
+        touching[self.geom_rover[g2[hit2]]] = True
         return touching
 
     @classmethod

@@ -36,6 +36,11 @@ class Rover:
     start_xy_m: tuple[float, float] = (0.0, 0.0)  # initial position (m), at rest
     start_heading_deg: float = 90.0  # initial heading psi (deg from +X, CCW); north = 90
     saturation_delay_s: float = 0.5  # tau_n (s): saturation held this long is reported
+    # wheeled rovers only (model = "diff_drive"); the point mass ignores them
+    wheel_radius_m: float = 0.1  # r (m): drive wheel radius; wheel torque limit F_max r / 2
+    track_m: float = 0.5  # 2 b (m): distance between the two drive wheels
+    com_offset_m: float = 0.05  # c (m): centre of mass ahead of the axle (> 0: stable forward)
+    lookahead_m: float = 0.3  # d (m): the controlled point p = P + d s ahead of the axle
     # leader only: PI velocity controller (Eq. 29); reading of the paper's gains in docs/
     k_p_s1: float = 32.0  # k_P (1/s)
     k_i_s2: float = 64.0  # k_I (1/s^2)

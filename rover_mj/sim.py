@@ -285,6 +285,7 @@ class Simulation:
         self.commands = (0.0, 0.0, 0.0)  # (v_0d, omega_0d, psi_0d) the PI gets
         self.targets = (0.0, 0.0)  # mission (v_0d, omega_0d) before shaping and adaptation
         self.finished = False
+        self.interrupted = False
 
     # -- formations ---------------------------------------------------------------------
     def _set_formation(self, formation, t_s: float = 0.0, ladder_s: float = 0.0) -> None:
@@ -391,7 +392,7 @@ class Simulation:
             np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
         sat = plant.step(self.f_desired)
         self.saturated = sat
-        if plant.data.ncon or self._touching.any():  # contacts: rovers touch only obstacles
+        if plant.data.ncon or self._touching.any():  # a rover against an obstacle
             now = plant.contacts()
             for i in np.flatnonzero(now & ~self._touching):
                 self._event(t, "collision", plant.names[i], float(obs.speed_m_s[i]),
@@ -483,7 +484,7 @@ class Simulation:
 
     # -- a whole run ----------------------------------------------------------------------
     def run(self, duration_s: float | None = None, log_every: int = 1, sinks: tuple = (),
-            block_s: float = 1.0, monitors: tuple = ()) -> Result:
+            block_s: float = 1.0, monitors: tuple = (), should_stop=None) -> Result:
         """Run for ``duration_s``; by default until the mission ends (or the scenario's
         ``duration_s`` when it sets one). A mission aborted (rendezvous timeout) ends the run.
 
@@ -493,6 +494,9 @@ class Simulation:
         also after Ctrl-C or an error, the sinks get the last rows and are closed
         (``close(events)``), so their files are complete. ``monitors`` are
         ``(callable(sim), every_steps)`` pairs called during the run (viewer, renderer).
+        ``should_stop()`` is polled every 100 steps: when it returns True the run ends at
+        that safe point (signals set it; a sink is never interrupted mid-write) and
+        ``Result.aborted`` says "interrupted".
         """
         sc, plant = self.sc, self.plant
         total = sc.total_duration_s() if duration_s is None else duration_s
@@ -519,7 +523,8 @@ class Simulation:
         self._log, self._row, self._flushed = log, 0, 0
         block_rows = max(1, int(round(block_s / (self.dt * log_every))))
         try:
-            self._loop(log, steps, log_every, until_end, sinks, block_rows, monitors)
+            self._loop(log, steps, log_every, until_end, sinks, block_rows, monitors,
+                       should_stop)
         finally:
             row, flushed = self._row, self._flushed
             for sink in sinks:
@@ -530,11 +535,11 @@ class Simulation:
                 if isinstance(value, np.ndarray) and value.shape[:1] == (rows,) and row < rows:
                     setattr(log, name, value[:row])
             log.events = list(self.events)
-            log.aborted = self.mission.aborted
+            log.aborted = "interrupted" if self.interrupted else self.mission.aborted
         return log
 
     def _loop(self, log: Result, steps: int, log_every: int, until_end: bool, sinks: tuple,
-              block_rows: int, monitors: tuple = ()) -> None:
+              block_rows: int, monitors: tuple = (), should_stop=None) -> None:
         plant, nf = self.plant, self.nf
         row = 0
         flushed = 0
@@ -578,6 +583,9 @@ class Simulation:
                 if k % every == 0:
                     fn(self)
             if self.mission.aborted or (until_end and self.finished):
+                break
+            if should_stop is not None and k % 100 == 0 and should_stop():
+                self.interrupted = True
                 break
 
 

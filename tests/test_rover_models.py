@@ -23,9 +23,9 @@ BY_FILE = {m.mjcf_file: m for m in REGISTRY.values()}
 DT = 0.001
 
 
-def fleet(model_name: str, n: int = 3) -> dict:
+def fleet(model_name: str, n: int = 3, heading_deg: float = 0.0) -> dict:
     return {"rovers": [{"name": f"r{i}", "model": model_name, "mass_kg": 30.0, "f_max_n": 45.0,
-                        "start_xy_m": [4.0 * i, 0.0], "start_heading_deg": 0.0}
+                        "start_xy_m": [4.0 * i, 0.0], "start_heading_deg": heading_deg}
                        for i in range(n)]}
 
 
@@ -52,7 +52,9 @@ def test_state_force_saturation_rest_determinism(path):
     adapter = BY_FILE[path.name]
 
     def run():
-        p = make_plant(fleet(adapter.name, 2), mu=0.1, beta=0.07)
+        # heading along the push: a wheeled rover pushed sideways first turns (terrain acts
+        # along its heading), which is its physics, not a fault of the seam
+        p = make_plant(fleet(adapter.name, 2, heading_deg=30.0), mu=0.1, beta=0.07)
         x0 = p.observe().xy_m.copy()
         # rover 0 pushed along 30 deg below F_max, rover 1 far above it
         a = math.radians(30.0)

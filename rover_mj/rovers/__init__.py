@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from .base import RoverGroup, RoverModel
+from .diff_drive import DiffDrive
 from .point_mass import PointMass
 
 #: scenario ``model = "..."`` name -> adapter
-REGISTRY: dict[str, RoverModel] = {m.name: m for m in (PointMass(),)}
+REGISTRY: dict[str, RoverModel] = {m.name: m for m in (PointMass(), DiffDrive())}
 
 
 def rover_model(name: str) -> RoverModel:
