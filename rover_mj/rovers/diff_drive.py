@@ -63,18 +63,24 @@ _ULP_GUARD = 1.0 - 4.0 * np.finfo(np.float64).eps
 
 
 @njit
+def _yaw_and_rate(qpos: np.ndarray, qvel: np.ndarray, a: int, b: int) -> tuple[float, float]:
+    """Heading (the chassis +X axis on the ground plane) and yaw rate from the free joint."""
+    qw, qx, qy, qz = qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]
+    psi = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
+    # world z of the angular velocity (free-joint qvel[3:6] is in the body frame)
+    wz = (2.0 * (qx * qz - qw * qy) * qvel[b + 3] + 2.0 * (qy * qz + qw * qx) * qvel[b + 4]
+          + (1.0 - 2.0 * (qx * qx + qy * qy)) * qvel[b + 5])
+    return psi, wz
+
+
+@njit
 def _read_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np.ndarray,
                  d: np.ndarray, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray
                  ) -> None:
     """Planar state of the look-ahead point p = P + d s from the chassis free joint."""
     for i in range(qadr.shape[0]):
         a, b = qadr[i], dadr[i]
-        qw, qx, qy, qz = qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]
-        # heading: the chassis +X axis projected on the ground plane
-        psi = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
-        # yaw rate: world z of the angular velocity (free-joint qvel[3:6] is in the body frame)
-        wz = (2.0 * (qx * qz - qw * qy) * qvel[b + 3] + 2.0 * (qy * qz + qw * qx) * qvel[b + 4]
-              + (1.0 - 2.0 * (qx * qx + qy * qy)) * qvel[b + 5])
+        psi, wz = _yaw_and_rate(qpos, qvel, a, b)
         c, s = math.cos(psi), math.sin(psi)
         xy_m[i, 0] = qpos[a] + d[i] * c
         xy_m[i, 1] = qpos[a + 1] + d[i] * s
@@ -94,10 +100,7 @@ def _actuate_kernel(f_desired: np.ndarray, f_max: np.ndarray, qpos: np.ndarray,
     """Look-ahead feedback linearization with differential-first torque clipping."""
     for i in range(qadr.shape[0]):
         a, k = qadr[i], dadr[i]
-        qw, qx, qy, qz = qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]
-        psi = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
-        w = (2.0 * (qx * qz - qw * qy) * qvel[k + 3] + 2.0 * (qy * qz + qw * qx) * qvel[k + 4]
-             + (1.0 - 2.0 * (qx * qx + qy * qy)) * qvel[k + 5])
+        psi, w = _yaw_and_rate(qpos, qvel, a, k)
         c, s = math.cos(psi), math.sin(psi)
         v = qvel[k] * c + qvel[k + 1] * s  # forward speed of the axle midpoint P
         # F = sat{|F_d|, F_max} u   (Eqs. 9-10)
