@@ -96,6 +96,24 @@ class Result:
     zone_names: tuple[str, ...] = field(default=())
     aborted: str = ""  # why the mission stopped early ("" = it did not)
 
+    @classmethod
+    def empty(cls, names: tuple[str, ...], rows: int, zone_names: tuple[str, ...] = ()) -> Result:
+        """A log of ``rows`` zeroed rows for the rovers ``names`` (index 0 = leader)."""
+        n, nf, z = len(names), len(names) - 1, np.zeros
+        return cls(
+            names=tuple(names), t_s=z(rows), xy_m=z((rows, n, 2)), v_m_s=z((rows, n, 2)),
+            heading_rad=z((rows, n)), f_desired_n=z((rows, n, 2)), f_applied_n=z((rows, n, 2)),
+            saturated=z((rows, n), bool), signal=z((rows, n), bool), mu=z((rows, n)),
+            beta_s_per_m=z((rows, n)), zone=z((rows, n), np.int32), e_m=z((rows, nf, 2)),
+            e_dot_m_s=z((rows, nf, 2)), theta=z((rows, nf, 4, 2)),
+            estimating=z((rows, nf), bool), in_formation=z((rows, nf), bool),
+            lyapunov=z((rows, nf)), lyapunov_rate=z((rows, nf)), formation_error=z(rows),
+            v_cmd_m_s=z(rows), omega_cmd_rad_s=z(rows), psi_cmd_rad=z(rows),
+            v_mission_m_s=z(rows), omega_mission_rad_s=z(rows), speed_factor=z(rows),
+            phase=z(rows, np.int32), q_n_m=z((rows, nf)), q_s_m=z((rows, nf)),
+            zone_names=tuple(zone_names),
+        )
+
     def speed_m_s(self) -> np.ndarray:
         """(T, N) speeds."""
         return np.hypot(self.v_m_s[..., 0], self.v_m_s[..., 1])
@@ -503,22 +521,8 @@ class Simulation:
         until_end = duration_s is None and sc.duration_s <= 0
         steps = int(round(total / self.dt))
         rows = (steps - 1) // log_every + 1 if steps else 0
-        n, nf = self.n, self.nf
-        z = np.zeros
-        log = Result(
-            names=plant.names, t_s=z(rows), xy_m=z((rows, n, 2)), v_m_s=z((rows, n, 2)),
-            heading_rad=z((rows, n)), f_desired_n=z((rows, n, 2)), f_applied_n=z((rows, n, 2)),
-            saturated=z((rows, n), bool), signal=z((rows, n), bool), mu=z((rows, n)),
-            beta_s_per_m=z((rows, n)), zone=z((rows, n), np.int32), e_m=z((rows, nf, 2)),
-            e_dot_m_s=z((rows, nf, 2)), theta=z((rows, nf, 4, 2)),
-            estimating=z((rows, nf), bool), in_formation=z((rows, nf), bool),
-            lyapunov=z((rows, nf)), lyapunov_rate=z((rows, nf)), formation_error=z(rows),
-            v_cmd_m_s=z(rows), omega_cmd_rad_s=z(rows), psi_cmd_rad=z(rows),
-            v_mission_m_s=z(rows), omega_mission_rad_s=z(rows), speed_factor=z(rows),
-            phase=z(rows, np.int32), q_n_m=z((rows, nf)), q_s_m=z((rows, nf)),
-            zone_names=self.terrain.zone_names(),
-            phase_kinds={i: ph.kind for i, ph in enumerate(sc.phases)} | {-1: "done"},
-        )
+        log = Result.empty(plant.names, rows, self.terrain.zone_names())
+        log.phase_kinds = {i: ph.kind for i, ph in enumerate(sc.phases)} | {-1: "done"}
         log.events = self.events  # the live list: sinks see events as they happen
         self._log, self._row, self._flushed = log, 0, 0
         block_rows = max(1, int(round(block_s / (self.dt * log_every))))

@@ -374,15 +374,21 @@ def _string(value: Any, file: str, key: str, label: str, what: str) -> str:
     return value
 
 
+def _choice(table: dict, key: str, options: tuple[str, ...], file: str, path: str,
+            label: str) -> str:
+    """A required key whose value is one of ``options`` (``kind``, ``shape``)."""
+    if key not in table:
+        raise InputError(file, f"{path}.{key}", f"{label}missing required key '{key}' "
+                                                f"(one of: {', '.join(options)})")
+    value = table[key]
+    if not isinstance(value, str) or value not in options:
+        raise InputError(file, f"{path}.{key}", f"{label}unknown {key} {value!r}; "
+                                                f"allowed {key}s: {', '.join(options)}")
+    return value
+
+
 def _kind(table: dict, file: str, path: str, label: str) -> str:
-    if "kind" not in table:
-        raise InputError(file, f"{path}.kind", f"{label}missing required key 'kind' "
-                                               f"(one of: {', '.join(KINDS)})")
-    kind = table["kind"]
-    if not isinstance(kind, str) or kind not in KINDS:
-        raise InputError(file, f"{path}.kind", f"{label}unknown kind {kind!r}; "
-                                               f"allowed kinds: {', '.join(KINDS)}")
-    return kind
+    return _choice(table, "kind", KINDS, file, path, label)
 
 
 def _label(table: dict, what: str) -> str:
@@ -541,13 +547,7 @@ def _parse_zone(raw: Any, file: str, path: str, default: Zone) -> Zone:
     _check_unknown(raw, _ALL_ZONE_KEYS, file, path, label)
     name = _name(raw, file, path)
     kind = _kind(raw, file, path, label)
-    if "shape" not in raw:
-        raise InputError(file, f"{path}.shape", f"{label}missing required key 'shape' "
-                                                f"(one of: {', '.join(SHAPES)})")
-    shape = raw["shape"]
-    if not isinstance(shape, str) or shape not in SHAPES:
-        raise InputError(file, f"{path}.shape", f"{label}unknown shape {shape!r}; "
-                                                f"allowed shapes: {', '.join(SHAPES)}")
+    shape = _choice(raw, "shape", SHAPES, file, path, label)
     allowed = _COMMON_ZONE_KEYS + _SHAPE_KEYS[shape]
     for key in raw:
         if key not in allowed:

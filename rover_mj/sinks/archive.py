@@ -32,20 +32,9 @@ def result_from_archive(path: str | Path):
     cmd = arch.topics["/leader/command"]
     fe = arch.topics["/fleet/formation_error"]
     rows = len(cmd)
-    z = np.zeros
     zone_names = terrain.zone_names()
-    res = Result(
-        names=names, t_s=np.array([t for t, _ in cmd]) / 1e9, xy_m=z((rows, n, 2)),
-        v_m_s=z((rows, n, 2)), heading_rad=z((rows, n)), f_desired_n=z((rows, n, 2)),
-        f_applied_n=z((rows, n, 2)), saturated=z((rows, n), bool), signal=z((rows, n), bool),
-        mu=z((rows, n)), beta_s_per_m=z((rows, n)), zone=z((rows, n), np.int32),
-        e_m=z((rows, nf, 2)), e_dot_m_s=z((rows, nf, 2)), theta=z((rows, nf, 4, 2)),
-        estimating=z((rows, nf), bool), in_formation=z((rows, nf), bool),
-        lyapunov=z((rows, nf)), lyapunov_rate=z((rows, nf)), formation_error=z(rows),
-        v_cmd_m_s=z(rows), omega_cmd_rad_s=z(rows), psi_cmd_rad=z(rows), v_mission_m_s=z(rows),
-        omega_mission_rad_s=z(rows), speed_factor=z(rows), phase=z(rows, np.int32),
-        q_n_m=z((rows, nf)), q_s_m=z((rows, nf)), zone_names=zone_names,
-    )
+    res = Result.empty(names, rows, zone_names)
+    res.t_s[:] = np.array([t for t, _ in cmd]) / 1e9
     for k in range(n):
         for i, (_, m) in enumerate(st[k]):
             res.xy_m[i, k] = (m.x, m.y)
