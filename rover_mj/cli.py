@@ -75,9 +75,7 @@ def cmd_world(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     xml = build_world(sc, terrain_of(sc)).to_xml()
     out = Path(args.xml)
-    tmp = out.with_name(out.name + ".part")
-    tmp.write_text(xml)
-    tmp.replace(out)
+    _write(out, xml)
     print(f"rover-mj: wrote {out} ({len(sc.rovers)} rovers)")
     return 0
 
