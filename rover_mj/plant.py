@@ -55,7 +55,7 @@ class Plant:
             sl = slice(int(idx[0]), int(idx[-1]) + 1)
             if not np.array_equal(idx, np.arange(sl.start, sl.stop)):
                 sl = idx  # non-contiguous fleet indices (mixed fleets): fancy indexing
-            self._groups.append((group, sl))
+            self._groups.append((group, sl, self._probes(group)))
             self.mass_kg[sl] = group.mass_kg
             self.f_max_n[sl] = group.f_max_n
         self.xy_m = np.zeros((n, 2))
@@ -83,6 +83,16 @@ class Plant:
         mujoco.mj_step1(self.model, self.data)
         self._read()
 
+    @staticmethod
+    def _probes(group) -> tuple[np.ndarray, ...] | None:
+        """Buffers (xy, mu, beta, zone) for a group that samples terrain at its own points."""
+        k = int(getattr(group, "terrain_probes", 1))
+        if k <= 1:
+            return None
+        n = group.n
+        return (np.zeros((n, k, 2)), np.zeros((n, k)), np.zeros((n, k)),
+                np.zeros((n, k), dtype=np.int32))
+
     def contacts(self) -> np.ndarray:
         """(N,) bool: rovers touching an obstacle now (wheels on the ground do not count)."""
         touching = np.zeros(self.n, dtype=bool)
@@ -106,7 +116,7 @@ class Plant:
         return float(self.data.time)
 
     def _read(self) -> None:
-        for group, sl in self._groups:
+        for group, sl, _ in self._groups:
             if isinstance(sl, slice):
                 group.read_state(self.xy_m[sl], self.v_m_s[sl], self.heading_rad[sl])
             else:
@@ -127,17 +137,23 @@ class Plant:
         Returns the (N,) saturation flags; ``self.f_applied_n`` holds the force
         each rover's actuators actually deliver (|F| <= F_max).
         """
-        for group, sl in self._groups:
+        for group, sl, probes in self._groups:
             if isinstance(sl, slice):
                 self.saturated[sl] = group.actuate(f_desired_n[sl], self.f_applied_n[sl])
-                group.apply_terrain(self.mu[sl], self.beta_s_per_m[sl])
             else:
                 out = self.f_applied_n[sl]
                 self.saturated[sl] = group.actuate(f_desired_n[sl], out)
                 self.f_applied_n[sl] = out
+            if probes is None:
                 group.apply_terrain(self.mu[sl], self.beta_s_per_m[sl])
+            else:  # the terrain under each of the model's own probe points (e.g. wheels)
+                xy, mu, beta, zone = probes
+                group.probe_points(xy)
+                self.terrain.lookup_into(xy.reshape(-1, 2), mu.reshape(-1), beta.reshape(-1),
+                                         zone.reshape(-1))
+                group.apply_terrain(mu, beta)
         mujoco.mj_step2(self.model, self.data)
-        for group, _ in self._groups:
+        for group, _, _ in self._groups:
             group.after_step()
         mujoco.mj_step1(self.model, self.data)
         self._read()
@@ -146,7 +162,7 @@ class Plant:
     def terrain_force_n(self) -> np.ndarray:
         """(N, 2) terrain force applied in the last step (NaN where a model does not report it)."""
         out = np.full((self.n, 2), np.nan)
-        for group, sl in self._groups:
+        for group, sl, _ in self._groups:
             f = group.terrain_force_n()
             if f is not None:
                 out[sl] = f

@@ -20,6 +20,7 @@ from conftest import G, make_plant, patch_map
 from rover_mj.errors import InputError
 from rover_mj.scenario import scenario_from_dict
 from rover_mj.sim import Simulation
+from rover_mj.terrain import terrain_from_dict
 
 DT = 0.001
 
@@ -123,3 +124,42 @@ def test_bad_wheeled_parameters_are_refused(key, value):
         scenario_from_dict(wheeled(**{key: value}))
     assert err.value.key == f"rovers[0].{key}"
     assert "diff_drive" in err.value.message
+
+
+def test_terrain_is_taken_under_each_wheel():
+    """A rover astride a zone border: each wheel hinge gets the resistance of its own zone.
+
+    Heading +X, the border is y = 0 with the patch (mu 0.3, beta 0.28) on the right (y < 0):
+    the right wheel (y = -b) is on the patch, the left (y = +b) and the look-ahead point
+    (y = 0+) on easy ground. Driven open-loop with equal torques, the extra drag on the right
+    turns the rover right (clockwise), as a real vehicle would.
+    """
+    m, r = 30.0, 0.1
+    border = terrain_from_dict({
+        "default": {"name": "easy", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07},
+        "zones": [{"name": "patch", "kind": "saturating", "mu": 0.3, "beta_s_per_m": 0.28,
+                   "shape": "rectangle", "center_m": [0.0, -500.0], "size_m": [1000.0, 1000.0]}]})
+    p = make_plant(wheeled(start_xy_m=[0.0, 0.001]), border)
+    p.step(np.zeros((1, 2)))
+    g = group(p)
+    right, left = g._dofs[0]
+    assert p.observe().zone[0] == 0  # the controlled point is on easy ground
+    assert p.model.dof_frictionloss[right] == pytest.approx(0.3 * m * G * r / 2, rel=1e-12)
+    assert p.model.dof_frictionloss[left] == pytest.approx(0.1 * m * G * r / 2, rel=1e-12)
+    assert p.model.dof_damping[right] == pytest.approx(0.28 * m * G * r * r / 2, rel=1e-12)
+    assert p.model.dof_damping[left] == pytest.approx(0.07 * m * G * r * r / 2, rel=1e-12)
+    # open loop, equal torques 0.8 tau_max on both wheels: it yaws towards the draggier side
+    tau = 0.8 * 0.5 * 45.0 * r
+    for _ in range(2000):  # the plant's own step would overwrite ctrl: terrain by hand
+        p.data.ctrl[g._act[0]] = tau
+        mujoco.mj_step(p.model, p.data)
+        g.probe_points(p._groups[0][2][0])
+        xy, mu, beta, zone = p._groups[0][2]
+        p.terrain.lookup_into(xy.reshape(-1, 2), mu.reshape(-1), beta.reshape(-1), zone.reshape(-1))
+        g.apply_terrain(mu, beta)
+    mujoco.mj_forward(p.model, p.data)
+    p._read()
+    # turned clockwise; with one zone under both wheels it would go straight (symmetric).
+    # Measured -1.70 rad: the right wheel's friction (1.67 N m) nearly eats its 1.8 N m torque,
+    # so the rover pivots about it
+    assert p.observe().heading_rad[0] < -0.5

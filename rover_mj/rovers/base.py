@@ -42,6 +42,9 @@ class RoverGroup(ABC):
     n: int
     mass_kg: np.ndarray
     f_max_n: np.ndarray
+    #: points per rover where the plant samples the terrain map for ``apply_terrain``:
+    #: 1 = the controlled point (``xy_m`` of ``read_state``); k > 1 = ``probe_points``
+    terrain_probes: int = 1
 
     @abstractmethod
     def read_state(
@@ -62,9 +65,14 @@ class RoverGroup(ABC):
         returns an (n,) bool array: True where the actuators are saturated.
         """
 
+    def probe_points(self, out: np.ndarray) -> None:
+        """Write the (n, k, 2) world points where terrain acts (k = ``terrain_probes`` > 1)."""
+        raise NotImplementedError
+
     @abstractmethod
     def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
-        """Make the terrain (n,) Coulomb mu and viscous beta (s/m) act for the next step."""
+        """Make the terrain act for the next step: Coulomb mu and viscous beta (s/m), (n,)
+        at the controlled points, or (n, k) at the ``probe_points`` when k > 1."""
 
     def after_step(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Hook run right after ``mj_step`` (e.g. exact stops of the stiction law)."""

@@ -1,0 +1,393 @@
+"""Two-wheel differential-drive rovers of any MJCF, as one vectorized group.
+
+Shared by the rover_mj wheeled rover (:mod:`.diff_drive`) and the adapter of a user's own
+MJCF (:mod:`.external`). An adapter resolves its model's names into a :class:`WheelLayout`
+(index arrays, geometry and the actuator-to-wheel map) and gets a :class:`WheeledGroup`.
+
+**Controlled point.** The look-ahead point ``p = P + d s`` (P the axle midpoint, s the
+heading = the chassis +X axis, n its left normal): position from the chassis pose,
+velocity from MuJoCo's own free-joint velocity, ``p_dot = P_dot + d w n`` with
+``P_dot = O_dot + w z x (R a)`` (O the chassis origin, a the axle midpoint in the chassis
+frame; a = 0 for rover_mj's own model).
+
+**Actuation: look-ahead feedback linearization** (WHEELED-NOTES). The desired planar force
+F_d is limited on its norm to F_max (Eqs. 9-10), then ``a* = F / m`` and
+
+    v_dot* = a* . s + d w^2,         w_dot* = (a* . n - v w) / d
+    S = tau_R + tau_L = r (M_v v_dot* - M c w^2)
+    D = tau_R - tau_L = (r / b) (I_P w_dot* + M c v w)
+
+(tau_R, tau_L the wheel torques that drive forward; M_v, I_P the diagonal of J^T M J, MuJoCo's
+mass matrix reduced to (v, w) under rolling without slip, wheel spin included; c the CoM
+offset ahead of the axle). The torques reach the actuators through the 2 x 2 map of the
+model's own actuators (``ctrl = A^-1 tau``, measured from MuJoCo at bind time: direct
+wheel motors, or tendon "forward"/"turn" motors as in MuJoCo's car.xml). Clipping: the
+differential torque D first, then the common S, against every limit at once (wheel torque
+``|tau| <= F_max r / 2``, each actuator's ctrl/force range). Saturation is reported where
+|F_d| >= F_max or clipping changed the torques; ``f_out`` is the force the clipped torques
+realize at p.
+
+**Terrain** acts at the wheel hinges, rewritten every step from the zone under *each wheel*
+(the plant samples the map at the wheels' ground points, see :meth:`probe_points`):
+``dof_frictionloss = mu m g r / 2`` (rolling resistance, Coulomb) and
+``dof_damping = base + beta m g r^2 / 2`` (viscous; ``base`` is the model's own joint
+damping), so that straight ahead on one zone the total is ``mu m g + beta m g v`` (Eqs. 12-13).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ..errors import InputError
+from ..laws._jit import njit
+from .base import RoverGroup
+
+#: torques are kept this far inside their limits so that MuJoCo's own clamps never act
+_ULP_GUARD = 1.0 - 4.0 * np.finfo(np.float64).eps
+
+
+@njit
+def _yaw_and_rate(qpos: np.ndarray, qvel: np.ndarray, a: int, b: int) -> tuple[float, float]:
+    """Heading (the chassis +X axis on the ground plane) and yaw rate from the free joint."""
+    qw, qx, qy, qz = qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]
+    psi = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
+    # world z of the angular velocity (free-joint qvel[3:6] is in the body frame)
+    wz = (2.0 * (qx * qz - qw * qy) * qvel[b + 3] + 2.0 * (qy * qz + qw * qx) * qvel[b + 4]
+          + (1.0 - 2.0 * (qx * qx + qy * qy)) * qvel[b + 5])
+    return psi, wz
+
+
+@njit
+def _axle(qpos: np.ndarray, qvel: np.ndarray, a: int, b: int, ax: float, ay: float
+          ) -> tuple[float, float, float, float, float, float]:
+    """Axle midpoint P, its velocity, heading and yaw rate (chassis levelled)."""
+    psi, wz = _yaw_and_rate(qpos, qvel, a, b)
+    c, s = math.cos(psi), math.sin(psi)
+    rx, ry = c * ax - s * ay, s * ax + c * ay  # R a (planar)
+    return (qpos[a] + rx, qpos[a + 1] + ry, qvel[b] - wz * ry, qvel[b + 1] + wz * rx, psi, wz)
+
+
+@njit
+def _read_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np.ndarray,
+                 axle: np.ndarray, d: np.ndarray, xy_m: np.ndarray, v_m_s: np.ndarray,
+                 heading_rad: np.ndarray) -> None:
+    """Planar state of the look-ahead point p = P + d s."""
+    for i in range(qadr.shape[0]):
+        px, py, pvx, pvy, psi, wz = _axle(qpos, qvel, qadr[i], dadr[i], axle[i, 0], axle[i, 1])
+        c, s = math.cos(psi), math.sin(psi)
+        xy_m[i, 0] = px + d[i] * c
+        xy_m[i, 1] = py + d[i] * s
+        v_m_s[i, 0] = pvx - d[i] * wz * s  # p_dot = P_dot + d w n
+        v_m_s[i, 1] = pvy + d[i] * wz * c
+        heading_rad[i] = psi
+
+
+@njit
+def _probe_kernel(qpos: np.ndarray, qadr: np.ndarray, axle: np.ndarray, b: np.ndarray,
+                  out: np.ndarray) -> None:
+    """Ground points of the right (column 0) and left (column 1) wheels, (n, 2, 2)."""
+    for i in range(qadr.shape[0]):
+        a = qadr[i]
+        qw, qz = qpos[a + 3], qpos[a + 6]
+        qx, qy = qpos[a + 4], qpos[a + 5]
+        psi = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
+        c, s = math.cos(psi), math.sin(psi)
+        px = qpos[a] + c * axle[i, 0] - s * axle[i, 1]
+        py = qpos[a + 1] + s * axle[i, 0] + c * axle[i, 1]
+        out[i, 0, 0], out[i, 0, 1] = px + b[i] * s, py - b[i] * c  # right: P - b n
+        out[i, 1, 0], out[i, 1, 1] = px - b[i] * s, py + b[i] * c  # left:  P + b n
+
+
+@njit
+def _clip_sd(t_sum: float, t_diff: float, tau_w: float, alpha: np.ndarray, gamma: np.ndarray,
+             u_max: np.ndarray) -> tuple[float, float, bool]:
+    """Clip D first, then S, into |S +- D| <= 2 tau_w and |alpha_k S + gamma_k D| <= U_k."""
+    clipped = False
+    d_lim = 2.0 * tau_w * _ULP_GUARD
+    for k in range(2):
+        if gamma[k] != 0.0:
+            d_lim = min(d_lim, u_max[k] * _ULP_GUARD / abs(gamma[k]))
+    if t_diff > d_lim:
+        t_diff, clipped = d_lim, True
+    elif t_diff < -d_lim:
+        t_diff, clipped = -d_lim, True
+    hi = 2.0 * tau_w * _ULP_GUARD - abs(t_diff)
+    lo = -hi
+    for k in range(2):  # alpha_k S within [-U_k - gamma_k D, U_k - gamma_k D]
+        if alpha[k] != 0.0:
+            u = u_max[k] * _ULP_GUARD
+            e1 = (-u - gamma[k] * t_diff) / alpha[k]
+            e2 = (u - gamma[k] * t_diff) / alpha[k]
+            lo = max(lo, min(e1, e2))
+            hi = min(hi, max(e1, e2))
+    if t_sum > hi:
+        t_sum, clipped = hi, True
+    elif t_sum < lo:
+        t_sum, clipped = lo, True
+    return t_sum, t_diff, clipped
+
+
+@njit
+def _actuate_kernel(f_desired: np.ndarray, f_max: np.ndarray, qpos: np.ndarray,
+                    qvel: np.ndarray, qadr: np.ndarray, dadr: np.ndarray, axle: np.ndarray,
+                    mass: np.ndarray, m_v: np.ndarray, i_p: np.ndarray, m_c: np.ndarray,
+                    r: np.ndarray, b: np.ndarray, d: np.ndarray, tau_w: np.ndarray,
+                    act: np.ndarray, minv: np.ndarray, alpha: np.ndarray, gamma: np.ndarray,
+                    u_max: np.ndarray, ctrl: np.ndarray, f_out: np.ndarray,
+                    saturated: np.ndarray) -> None:
+    """Look-ahead feedback linearization with differential-first clipping, per rover."""
+    for i in range(qadr.shape[0]):
+        _, _, pvx, pvy, psi, w = _axle(qpos, qvel, qadr[i], dadr[i], axle[i, 0], axle[i, 1])
+        c, s = math.cos(psi), math.sin(psi)
+        v = pvx * c + pvy * s  # forward speed of the axle midpoint P
+        # F = sat{|F_d|, F_max} u   (Eqs. 9-10)
+        fx, fy = f_desired[i, 0], f_desired[i, 1]
+        norm = math.hypot(fx, fy)
+        sat = norm >= f_max[i]
+        if norm > 0.0:
+            scale = min(1.0, f_max[i] * _ULP_GUARD / norm)
+            fx, fy = fx * scale, fy * scale
+        a_s = (fx * c + fy * s) / mass[i]  # desired acceleration of p along s and n
+        a_n = (-fx * s + fy * c) / mass[i]
+        vdot = a_s + d[i] * w * w
+        wdot = (a_n - v * w) / d[i]
+        t_sum = r[i] * (m_v[i] * vdot - m_c[i] * w * w)
+        t_diff = r[i] / b[i] * (i_p[i] * wdot + m_c[i] * v * w)
+        t_sum, t_diff, clipped = _clip_sd(t_sum, t_diff, tau_w[i], alpha[i], gamma[i], u_max[i])
+        tau_r, tau_l = 0.5 * (t_sum + t_diff), 0.5 * (t_sum - t_diff)
+        ctrl[act[i, 0]] = minv[i, 0, 0] * tau_r + minv[i, 0, 1] * tau_l  # ctrl = A^-1 tau
+        ctrl[act[i, 1]] = minv[i, 1, 0] * tau_r + minv[i, 1, 1] * tau_l
+        saturated[i] = sat or clipped
+        if clipped:
+            # the force the clipped torques realize at p (achieved acceleration times m)
+            vdot_a = (t_sum / r[i] + m_c[i] * w * w) / m_v[i]
+            wdot_a = (b[i] / r[i] * t_diff - m_c[i] * v * w) / i_p[i]
+            acc_s = vdot_a - d[i] * w * w
+            acc_n = v * w + d[i] * wdot_a
+            f_out[i, 0] = mass[i] * (acc_s * c - acc_n * s)
+            f_out[i, 1] = mass[i] * (acc_s * s + acc_n * c)
+        else:
+            f_out[i, 0], f_out[i, 1] = fx, fy
+
+
+@njit
+def _terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, r: np.ndarray,
+                    dofs: np.ndarray, base_damping: np.ndarray, frictionloss: np.ndarray,
+                    damping: np.ndarray) -> None:
+    """Rolling resistance and viscous drag at each wheel hinge from the zone under it."""
+    for i in range(mu.shape[0]):
+        for w in range(2):
+            j = dofs[i, w]
+            frictionloss[j] = 0.5 * mu[i, w] * m_g[i] * r[i]  # mu m g r / 2   (Coulomb, Eq. 12)
+            damping[j] = base_damping[i, w] + 0.5 * beta[i, w] * m_g[i] * r[i] * r[i]  # (Eq. 13)
+
+
+@dataclass
+class WheelLayout:
+    """Where a group's rovers live in the compiled model. Shapes: n rovers.
+
+    ``dofs``/``act`` column 0 is the right wheel / first actuator, column 1 the left wheel /
+    second actuator; ``sign`` is +1 where a positive hinge angle rolls the wheel forward.
+    """
+
+    root_joint: np.ndarray  # (n,) free joint ids of the chassis
+    chassis: np.ndarray  # (n,) chassis body ids
+    dofs: np.ndarray  # (n, 2) wheel hinge dof addresses (right, left)
+    act: np.ndarray  # (n, 2) the two actuators that drive the wheels
+    r_m: np.ndarray  # (n,) wheel radius
+    b_m: np.ndarray  # (n,) half track
+    axle_m: np.ndarray  # (n, 2) axle midpoint P in the chassis frame (x forward, y left)
+    sign: np.ndarray  # (n, 2) hinge sign (right, left)
+
+
+def wheel_geometry(model: Any, data: Any, chassis: int, wheel_bodies: tuple[int, int],
+                   wheel_joints: tuple[int, int]) -> tuple[np.ndarray, float, np.ndarray]:
+    """Axle midpoint (chassis frame, (2,)), half track b, hinge signs (2,) from the compiled
+    model at ``data``'s pose (after ``mj_forward``); raises ValueError if the wheels' axes are
+    not along the chassis' lateral axis or the wheels not side by side."""
+    rot = data.xmat[chassis].reshape(3, 3)
+    o = data.xpos[chassis]
+    local = [rot.T @ (data.xpos[w] - o) for w in wheel_bodies]
+    axle = 0.5 * (local[0] + local[1])[:2]
+    b = 0.5 * float(local[1][1] - local[0][1])
+    if not b > 0:
+        raise ValueError(f"the left wheel must be to the left of the right one (y_left - y_right "
+                         f"= {2 * b:.4g} m in the chassis frame)")
+    if abs(local[1][0] - local[0][0]) > 1e-6 * max(1.0, b):
+        raise ValueError("the two drive wheels are not on one axle (different chassis x)")
+    sign = np.empty(2)
+    for k, j in enumerate(wheel_joints):
+        ax = rot.T @ data.xaxis[j]
+        if abs(abs(ax[1]) - 1.0) > 1e-6:
+            raise ValueError(f"wheel hinge {model.joint(j).name!r} does not turn about the "
+                             f"chassis' lateral (y) axis (axis in the chassis frame: {ax.round(4)})")
+        sign[k] = 1.0 if ax[1] > 0 else -1.0  # rotation about +y rolls forward
+    return axle, b, sign
+
+
+def actuator_map(model: Any, data: Any, act: Sequence[int], dofs: Sequence[int],
+                 sign: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """The 2 x 2 map A (forward wheel torques per unit ctrl) and the ctrl limits U (2,).
+
+    Measured from MuJoCo: each actuator is driven with a small ctrl alone and the torques it
+    puts on the two wheel dofs are read back. Only plain force/torque motors (fixed gain, no
+    bias, no dynamics) are linear in ctrl; anything else is refused (``where`` names it).
+    """
+    for a in act:
+        name = model.actuator(a).name
+        if (model.actuator_gaintype[a] != mujoco.mjtGain.mjGAIN_FIXED
+                or model.actuator_biastype[a] != mujoco.mjtBias.mjBIAS_NONE
+                or model.actuator_dyntype[a] != mujoco.mjtDyn.mjDYN_NONE):
+            raise InputError(where, f"actuator {name!r}", "must be a plain motor (torque or "
+                             "tendon force; fixed gain, no bias, no dynamics); position/velocity "
+                             "servos need an adapter of their own")
+    probe = 1e-6
+    a_map = np.zeros((2, 2))
+    saved = data.ctrl.copy()
+    for k, a in enumerate(act):
+        data.ctrl[:] = 0.0
+        data.ctrl[a] = probe
+        mujoco.mj_forward(model, data)
+        a_map[:, k] = sign * data.qfrc_actuator[list(dofs)] / probe
+    data.ctrl[:] = saved
+    mujoco.mj_forward(model, data)
+    if abs(np.linalg.det(a_map)) < 1e-12 * max(1.0, np.abs(a_map).max() ** 2):
+        raise InputError(where, "actuator", f"the actuators {[model.actuator(a).name for a in act]} "
+                         "cannot set the two wheel torques independently")
+    u_max = np.full(2, np.inf)
+    for k, a in enumerate(act):
+        if model.actuator_ctrllimited[a]:
+            u_max[k] = min(u_max[k], float(np.min(np.abs(model.actuator_ctrlrange[a]))))
+        if model.actuator_forcelimited[a]:
+            gain = abs(float(model.actuator_gainprm[a, 0])) or 1.0
+            u_max[k] = min(u_max[k], float(np.min(np.abs(model.actuator_forcerange[a]))) / gain)
+    return a_map, u_max
+
+
+class WheeledGroup(RoverGroup):
+    """All rovers of one two-wheel differential-drive model in a world, as arrays."""
+
+    #: terrain is sampled at two points per rover: the right and left wheels' ground points
+    terrain_probes = 2
+
+    def __init__(self, model: Any, data: Any, layout: WheelLayout, rovers: Sequence[Any],
+                 g_m_s2: float, mjcf: str, model_name: str, mass_kg: np.ndarray | None = None
+                 ) -> None:
+        lay = layout
+        self.n = n = len(rovers)
+        self.model, self.data = model, data
+        ids = np.int64
+        self._qadr = model.jnt_qposadr[lay.root_joint].astype(ids)
+        self._dadr = model.jnt_dofadr[lay.root_joint].astype(ids)
+        self._dofs = np.ascontiguousarray(lay.dofs, dtype=ids)
+        self._act = np.ascontiguousarray(lay.act, dtype=ids)
+        self._r = np.asarray(lay.r_m, dtype=float)
+        self._b = np.asarray(lay.b_m, dtype=float)
+        self._axle = np.ascontiguousarray(lay.axle_m, dtype=float)
+        self.f_max_n = np.array([float(rv.f_max_n) for rv in rovers])
+        self._d = np.array([float(rv.lookahead_m) for rv in rovers])
+        self.g = float(g_m_s2)
+        bid = lay.chassis
+        self.mass_kg = model.body_subtreemass[bid].copy() if mass_kg is None else mass_kg
+        self._m_g = self.mass_kg * self.g
+        self._base_damping = model.dof_damping[self._dofs].copy()
+        mujoco.mj_forward(model, data)
+        # actuators -> forward wheel torques; limits; the F_max rule tau_w = F_max r / 2
+        self._minv = np.empty((n, 2, 2))
+        self._alpha, self._gamma = np.empty((n, 2)), np.empty((n, 2))
+        self._u_max = np.empty((n, 2))
+        self._tau_w = 0.5 * self.f_max_n * self._r
+        for i in range(n):
+            who = f"rover model {model_name!r} ({rovers[i].name!r})"
+            a_map, u_max = actuator_map(model, data, self._act[i], self._dofs[i], lay.sign[i], mjcf)
+            minv = np.linalg.inv(a_map)
+            minv[np.abs(minv) < 1e-12 * np.abs(minv).max()] = 0.0  # exact zeros off a diagonal map
+            self._minv[i] = minv
+            self._alpha[i] = 0.5 * (minv[:, 0] + minv[:, 1])  # u_k = alpha_k S + gamma_k D
+            self._gamma[i] = 0.5 * (minv[:, 0] - minv[:, 1])
+            self._u_max[i] = u_max
+            need = self._tau_w[i]
+            names = " / ".join(model.actuator(a).name for a in self._act[i])
+            reach = np.inf  # largest S with D = 0 the actuators allow (straight ahead: F = S / r)
+            for k in range(2):
+                if self._alpha[i, k] != 0.0:
+                    reach = min(reach, u_max[k] / abs(self._alpha[i, k]))
+            for j in self._dofs[i]:
+                jnt = model.dof_jntid[j]
+                if model.jnt_actfrclimited[jnt]:
+                    reach = min(reach, 2.0 * float(np.min(np.abs(model.jnt_actfrcrange[jnt]))))
+            if not reach >= 2.0 * need * (1.0 - 1e-9):
+                raise InputError(mjcf, f"actuator {names}",
+                                 f"{who}: the torque limits deliver at most {reach / self._r[i]:.4g} N "
+                                 f"straight ahead, less than F_max = {self.f_max_n[i]:g} N (needs "
+                                 f"F_max r / 2 = {need:.4g} N m per wheel at r = {self._r[i]:g} m)")
+        # M_v, I_P, M c from MuJoCo's mass matrix and CoM at the initial pose
+        full = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, full)
+        self._m_v, self._i_p, self._m_c = np.empty(n), np.empty(n), np.empty(n)
+        for i in range(n):
+            idx = np.r_[np.arange(self._dadr[i], self._dadr[i] + 6), self._dofs[i]]
+            q = data.qpos[self._qadr[i] + 3:self._qadr[i] + 7]
+            psi = math.atan2(2 * (q[1] * q[2] + q[0] * q[3]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+            cs, sn = math.cos(psi), math.sin(psi)
+            ax, ay = self._axle[i]
+            rx, ry = cs * ax - sn * ay, sn * ax + cs * ay
+            r, b = self._r[i], self._b[i]
+            jac = np.zeros((8, 2))
+            jac[0] = (cs, ry)  # O_dot = v s - w z x (R a)
+            jac[1] = (sn, -rx)
+            jac[5, 1] = 1.0  # yaw rate (body frame, chassis level)
+            jac[6] = lay.sign[i, 0] * np.array([1.0 / r, b / r])  # right wheel
+            jac[7] = lay.sign[i, 1] * np.array([1.0 / r, -b / r])  # left wheel
+            red = jac.T @ full[np.ix_(idx, idx)] @ jac
+            self._m_v[i], self._i_p[i] = red[0, 0], red[1, 1]
+            s = np.array([cs, sn])
+            p_axle = data.xpos[bid[i], :2] + np.array([rx, ry])
+            c = float((data.subtree_com[bid[i], :2] - p_axle) @ s)
+            if not c > 0.0:
+                raise InputError(mjcf, f"body {model.body(bid[i]).name}",
+                                 f"{who}: the centre of mass is {c:.4g} m ahead of the axle; it must "
+                                 "be ahead (> 0) or the rover is yaw-unstable driving forward")
+            self._m_c[i] = self.mass_kg[i] * c
+        self._saturated = np.zeros(n, dtype=bool)
+
+    @property
+    def effective_mass_kg(self) -> np.ndarray:
+        """(n,) M_v: the mass the rover accelerates with along its heading (wheels included)."""
+        return self._m_v
+
+    @property
+    def yaw_inertia_kg_m2(self) -> np.ndarray:
+        """(n,) I_P: yaw inertia about the axle midpoint, wheel spin included."""
+        return self._i_p
+
+    def read_state(self, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
+        _read_kernel(self.data.qpos, self.data.qvel, self._qadr, self._dadr, self._axle, self._d,
+                     xy_m, v_m_s, heading_rad)
+
+    def probe_points(self, out: np.ndarray) -> None:
+        """Write the (n, 2, 2) ground points of the right and left wheels (world xy, m)."""
+        _probe_kernel(self.data.qpos, self._qadr, self._axle, self._b, out)
+
+    def actuate(self, f_desired_n: np.ndarray, f_out_n: np.ndarray) -> np.ndarray:
+        _actuate_kernel(np.ascontiguousarray(f_desired_n, dtype=np.float64), self.f_max_n,
+                        self.data.qpos, self.data.qvel, self._qadr, self._dadr, self._axle,
+                        self.mass_kg, self._m_v, self._i_p, self._m_c, self._r, self._b, self._d,
+                        self._tau_w, self._act, self._minv, self._alpha, self._gamma,
+                        self._u_max, self.data.ctrl, f_out_n, self._saturated)
+        return self._saturated
+
+    def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
+        """``mu``, ``beta_s_per_m``: (n, 2) under the (right, left) wheels, or (n,) for both."""
+        mu = np.ascontiguousarray(mu, dtype=np.float64)
+        beta = np.ascontiguousarray(beta_s_per_m, dtype=np.float64)
+        if mu.ndim == 1:
+            mu, beta = np.repeat(mu[:, None], 2, axis=1), np.repeat(beta[:, None], 2, axis=1)
+        _terrain_kernel(mu, beta, self._m_g, self._r, self._dofs, self._base_damping,
+                        self.model.dof_frictionloss, self.model.dof_damping)
