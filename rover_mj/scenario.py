@@ -25,6 +25,21 @@ class Physics:
 
 
 @dataclass(frozen=True)
+class ExternalModel:
+    """A user's own two-wheel differential-drive MJCF (``model = "external_diff_drive"``).
+
+    The names default to MuJoCo's ``model/car/car.xml``. The file is used as it is: mass,
+    wheel radius, track and CoM come from it (see docs/rover-models.md).
+    """
+
+    file: str = ""  # path of the MJCF file (relative paths: to the scenario file)
+    body: str = "car"  # chassis body: the root of the rover, with a free joint; +X is forward
+    right_joint: str = "right"  # hinge of the right drive wheel
+    left_joint: str = "left"  # hinge of the left drive wheel
+    actuators: tuple[str, str] = ("forward", "turn")  # the two motors that drive the wheels
+
+
+@dataclass(frozen=True)
 class Rover:
     """One rover. The first rover of a scenario is the leader (n = 0)."""
 
@@ -41,6 +56,7 @@ class Rover:
     track_m: float = 0.5  # 2 b (m): distance between the two drive wheels
     com_offset_m: float = 0.05  # c (m): centre of mass ahead of the axle (> 0: stable forward)
     lookahead_m: float = 0.3  # d (m): the controlled point p = P + d s ahead of the axle
+    external: ExternalModel = field(default_factory=ExternalModel)  # model = "external_diff_drive"
     # leader only: PI velocity controller (Eq. 29); reading of the paper's gains in docs/
     k_p_s1: float = 32.0  # k_P (1/s)
     k_i_s2: float = 64.0  # k_I (1/s^2)

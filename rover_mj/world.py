@@ -50,16 +50,6 @@ class World:
         return self.spec.to_xml()
 
 
-def _check_names(spec: Any, model_name: str, required: dict[str, tuple[str, ...]], path: str) -> None:
-    lookup = {"body": spec.body, "joint": spec.joint, "actuator": spec.actuator,
-              "geom": spec.geom, "site": spec.site}
-    for kind, names in required.items():
-        for name in names:
-            if lookup[kind](name) is None:
-                raise InputError(path, f"{kind} {name!r}",
-                                 f"rover model {model_name!r} needs a {kind} named {name!r}")
-
-
 def triangulate(poly: np.ndarray) -> list[tuple[int, int, int]]:
     """Ear-clipping triangulation of a simple CCW polygon (K, 2) -> K-2 index triangles."""
     poly = np.asarray(poly, dtype=float)
@@ -145,24 +135,25 @@ def build_world(scenario: Scenario, terrain: TerrainMap) -> World:
     for i, zone in enumerate(terrain.zones):
         _add_zone_geom(world, zone, i + 1, collide=zone.kind == "obstacle")
 
-    # one spec per rover model file; rovers attached grouped by model
-    by_model: dict[str, list[int]] = {}
+    # one spec per rover model file; rovers attached grouped by (model, file)
+    by_model: dict[tuple[str, str], list[int]] = {}
     for i, r in enumerate(scenario.rovers):
-        by_model.setdefault(r.model, []).append(i)
-    for model_name, members in by_model.items():
+        path = str(REGISTRY[r.model].mjcf_path(r, scenario.base_dir))
+        by_model.setdefault((r.model, path), []).append(i)
+    for (model_name, path), members in by_model.items():
         adapter = REGISTRY[model_name]
-        path = adapter.mjcf_path()
         try:
-            child = mujoco.MjSpec.from_file(str(path))
+            child = mujoco.MjSpec.from_file(path)
         except Exception as exc:  # noqa: BLE001 - MuJoCo raises ValueError with its message
-            raise InputError(str(path), "", f"rover model does not load: {exc}") from None
-        _check_names(child, model_name, adapter.required_names, str(path))
+            raise InputError(path, "", f"rover model does not load: {exc}") from None
+        first = scenario.rovers[members[0]]
+        adapter.check_names(child, first, path)
         world.copy_during_attach = True  # attach deep copies: one child spec, N rovers
-        root = [b for b in child.worldbody.bodies][0]
+        root = adapter.root_body(child, first)
         for i in members:
             r = scenario.rovers[i]
             frame = world.worldbody.add_frame(pos=[r.start_xy_m[0], r.start_xy_m[1], 0.0])
-            frame.attach_body(child.body(root.name), f"{r.name}/", "")
+            frame.attach_body(root, f"{r.name}/", "")
             adapter.configure(world, f"{r.name}/", r)
     try:
         model = world.compile()
@@ -170,7 +161,7 @@ def build_world(scenario: Scenario, terrain: TerrainMap) -> World:
         raise InputError(scenario.source, "", f"the world does not compile: {exc}") from None
     data = mujoco.MjData(model)
     groups = []
-    for model_name, members in by_model.items():
+    for (model_name, _), members in by_model.items():
         rovers = [scenario.rovers[i] for i in members]
         group = REGISTRY[model_name].bind(
             model, data, [f"{r.name}/" for r in rovers], rovers, scenario.physics.g_m_s2

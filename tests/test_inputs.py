@@ -59,7 +59,7 @@ def test_rover_model_missing_required_names(tmp_path, monkeypatch):
     bad.write_text('<mujoco><worldbody><body name="base"><joint name="x" type="slide"/>'
                    '<geom name="hull" size="0.3"/></body></worldbody></mujoco>')
     pm = REGISTRY["point_mass"]
-    monkeypatch.setattr(type(pm), "mjcf_path", lambda self: bad)
+    monkeypatch.setattr(type(pm), "mjcf_path", lambda self, *args: bad)
     from rover_mj.sim import Simulation
     with pytest.raises(InputError) as info:
         Simulation(scenario_from_dict({"rovers": [{"name": "a"}]}))

@@ -9,6 +9,7 @@ way, saturation is reported, it stops and stays at rest on terrain, deterministi
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -17,15 +18,22 @@ from conftest import make_plant
 
 from rover_mj.paths import models_dir
 from rover_mj.rovers import REGISTRY
+from rover_mj.scenario import scenario_from_dict
 
 MODEL_FILES = sorted((models_dir() / "rovers").glob("*.xml"))
-BY_FILE = {m.mjcf_file: m for m in REGISTRY.values()}
+BY_FILE = {m.mjcf_file: m for m in REGISTRY.values() if m.mjcf_file}
+#: a user's own MJCF in the style of MuJoCo's car.xml (tendon motors), through the adapter
+#: "external_diff_drive": held to the same conformance as rover_mj's own models
+TENDON_CAR = Path(__file__).parent / "fixtures" / "tendon_car.xml"
+CASES = [(p, BY_FILE.get(p.name), {}) for p in MODEL_FILES] + [
+    (TENDON_CAR, REGISTRY["external_diff_drive"], {"external": {"file": str(TENDON_CAR)}})]
+IDS = [p.stem for p in MODEL_FILES] + ["tendon_car(external)"]
 DT = 0.001
 
 
-def fleet(model_name: str, n: int = 3, heading_deg: float = 0.0) -> dict:
+def fleet(model_name: str, n: int = 3, heading_deg: float = 0.0, **extra) -> dict:
     return {"rovers": [{"name": f"r{i}", "model": model_name, "mass_kg": 30.0, "f_max_n": 45.0,
-                        "start_xy_m": [4.0 * i, 0.0], "start_heading_deg": heading_deg}
+                        "start_xy_m": [4.0 * i, 0.0], "start_heading_deg": heading_deg, **extra}
                        for i in range(n)]}
 
 
@@ -35,26 +43,25 @@ def test_every_model_file_has_an_adapter():
         assert path.name in BY_FILE, f"{path.name} has no adapter in rover_mj.rovers.REGISTRY"
 
 
-@pytest.mark.parametrize("path", MODEL_FILES, ids=lambda p: p.stem)
-def test_compiles_alone_and_attached(path):
-    adapter = BY_FILE[path.name]
+@pytest.mark.parametrize("path,adapter,extra", CASES, ids=IDS)
+def test_compiles_alone_and_attached(path, adapter, extra):
     model = mujoco.MjModel.from_xml_path(str(path))  # alone
     assert model.nu >= 1
-    p = make_plant(fleet(adapter.name, 3))
+    p = make_plant(fleet(adapter.name, 3, **extra))
+    names_needed = adapter.names(scenario_from_dict(fleet(adapter.name, 1, **extra)).rovers[0])
+    assert names_needed
     for i in range(3):  # every name the adapter needs resolves with the prefix
-        for kind, names in adapter.required_names.items():
+        for kind, names in names_needed.items():
             for name in names:
                 assert getattr(p.model, kind)(f"r{i}/{name}").id >= 0
 
 
-@pytest.mark.parametrize("path", MODEL_FILES, ids=lambda p: p.stem)
-def test_state_force_saturation_rest_determinism(path):
-    adapter = BY_FILE[path.name]
-
+@pytest.mark.parametrize("path,adapter,extra", CASES, ids=IDS)
+def test_state_force_saturation_rest_determinism(path, adapter, extra):
     def run():
         # heading along the push: a wheeled rover pushed sideways first turns (terrain acts
         # along its heading), which is its physics, not a fault of the seam
-        p = make_plant(fleet(adapter.name, 2, heading_deg=30.0), mu=0.1, beta=0.07)
+        p = make_plant(fleet(adapter.name, 2, heading_deg=30.0, **extra), mu=0.1, beta=0.07)
         x0 = p.observe().xy_m.copy()
         # rover 0 pushed along 30 deg below F_max, rover 1 far above it
         a = math.radians(30.0)

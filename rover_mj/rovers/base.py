@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..errors import InputError
 from ..paths import models_dir
 
 
@@ -92,9 +93,29 @@ class RoverModel(ABC):
     #: names the MJCF must define (checked when the world is built)
     required_names: ClassVar[dict[str, tuple[str, ...]]]
 
-    def mjcf_path(self) -> Path:
-        """Path of this model's MJCF file."""
+    def mjcf_path(self, rover: Any = None, base_dir: Path | None = None) -> Path:  # noqa: ARG002
+        """Path of this model's MJCF file (a model may take it from the scenario's ``rover``,
+        relative to ``base_dir``)."""
         return models_dir() / "rovers" / self.mjcf_file
+
+    def names(self, rover: Any) -> dict[str, tuple[str, ...]]:  # noqa: ARG002
+        """Names (unprefixed) the model file must define for ``rover`` (``required_names``)."""
+        return self.required_names
+
+    def check_names(self, spec: Any, rover: Any, path: str) -> None:
+        """Raise InputError if ``spec`` (the model file, before attaching) lacks a name the
+        adapter needs for ``rover``."""
+        lookup = {"body": spec.body, "joint": spec.joint, "actuator": spec.actuator,
+                  "geom": spec.geom, "site": spec.site}
+        for kind, names in self.names(rover).items():
+            for name in names:
+                if lookup[kind](name) is None:
+                    raise InputError(path, f"{kind} {name!r}",
+                                     f"rover model {self.name!r} needs a {kind} named {name!r}")
+
+    def root_body(self, spec: Any, rover: Any) -> Any:  # noqa: ARG002
+        """The body of the model file that is attached once per rover (default: the first)."""
+        return next(iter(spec.worldbody.bodies))
 
     @abstractmethod
     def validate(self, rover: Any, file: str, key: str) -> None:
