@@ -4,6 +4,7 @@
     rover-mj world [SCENARIO.toml] --xml WORLD.xml
     rover-mj recover BROKEN.mcap FIXED.mcap
     rover-mj view RUN.mcap [--rrd OUT.rrd]
+    rover-mj sweep SPEC.toml --out DIR [--engine process|dask|serial] [--workers N] ...
 
 Bad input (scenario, terrain map, model, arguments) prints one line naming the
 file, the key and what is wrong, and exits with status 2 before anything runs.
@@ -64,7 +65,62 @@ def _parser() -> argparse.ArgumentParser:
     world.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO), help="scenario TOML file")
     world.add_argument("--xml", required=True, help="output MJCF file (open it with "
                        "`python -m mujoco.viewer --mjcf=FILE` or MuJoCo's simulate)")
+    sw = sub.add_parser("sweep", help="run a sweep / Monte Carlo over a scenario (docs/sweeps.md)")
+    sw.add_argument("spec", help="sweep spec TOML file")
+    sw.add_argument("--out", required=True, help="results folder; the same command again resumes it")
+    sw.add_argument("--engine", choices=("process", "dask", "serial"), default="process",
+                    help="where missions run: a local process pool (default), a dask cluster, "
+                    "or this process")
+    sw.add_argument("--workers", type=int, help="worker processes (default: the CPU count)")
+    sw.add_argument("--address", help="dask scheduler address, tcp://HOST:8786 (default: a local "
+                    "dask cluster)")
+    sw.add_argument("--batch-size", type=int, default=8, help="missions per batch (default 8)")
+    sw.add_argument("--limit", type=int, help="only the first N missions (smoke tests)")
+    sw.add_argument("--progress", action="store_true",
+                    help="progress on stderr also when it is not a terminal")
     return ap
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep.driver import Progress, run_sweep
+    from .sweep.engine import make_engine
+    from .sweep.spec import expand, load_sweep
+
+    for name, value in (("--batch-size", args.batch_size), ("--limit", args.limit),
+                        ("--workers", args.workers)):
+        if value is not None and value < 1:
+            raise InputError("<cli>", name, f"must be >= 1, got {value}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError("<cli>", "--out", f"{out} exists and is not a folder")
+    spec = load_sweep(args.spec)
+    missions = expand(spec, limit=args.limit)  # every mission's scenario checked before any runs
+    engine = make_engine(args.engine, args.workers, args.address)
+    tty = sys.stderr.isatty()
+    progress = Progress(len(missions), bar=tty) if tty or args.progress else None
+    stop = {"requested": False}
+
+    def request_stop(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+        stop["requested"] = True  # no new batch; finished batches are written
+
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rep = run_sweep(spec, missions, out, engine, args.batch_size, progress,
+                        should_stop=lambda: stop["requested"])
+    except RuntimeError as exc:
+        print(f"rover-mj: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    done = rep.skipped + rep.ran
+    if rep.interrupted:
+        print(f"rover-mj: sweep {spec.name} interrupted: {done} of {rep.total} missions have a row "
+              f"in {out}; the same command resumes it", file=sys.stderr)
+        return 130 if stop["requested"] else 1
+    print(f"rover-mj: sweep {spec.name}: {rep.ran} missions run ({rep.failed} failed), {rep.skipped} "
+          f"already done, in {rep.wall_s:.1f} s with {engine.describe()}; {out / 'summary.md'}")
+    return 0
 
 
 def cmd_world(args: argparse.Namespace) -> int:
@@ -262,6 +318,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_recover(args)
         if args.command == "view":
             return cmd_view(args)
+        if args.command == "sweep":
+            return cmd_sweep(args)
     except InputError as exc:
         print(f"rover-mj: error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,119 @@
+"""The sweep driver: missions -> batches -> an engine -> Parquet parts -> summary."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+from .engine import Engine
+from .results import PartWriter, read_results, schema_for, write_manifest
+from .runner import failed_row, run_batch
+from .spec import Mission, SweepSpec
+from .summary import write_summary
+
+
+@dataclass
+class SweepReport:
+    """What one invocation did.
+
+    Attributes:
+        total: missions in the (possibly --limit-ed) list.
+        skipped: missions already done in ``out`` (an ok row), not run again.
+        ran: missions run now (ok + failed).
+        ok: missions run now that succeeded.
+        failed: missions run now that failed.
+        interrupted: stopped before every mission had a row.
+        wall_s: wall time of the run phase (s).
+        parts: Parquet parts written now.
+        summary: files of the summary (empty unless the sweep is complete).
+    """
+
+    total: int
+    skipped: int
+    ran: int = 0
+    ok: int = 0
+    failed: int = 0
+    interrupted: bool = False
+    wall_s: float = 0.0
+    parts: int = 0
+    summary: tuple[Path, ...] = ()
+
+
+class Progress:
+    """Missions done on stderr: a bar on a terminal, else one line per part."""
+
+    def __init__(self, total: int, bar: bool, stream: TextIO | None = None) -> None:
+        self.total, self.bar, self.t0 = max(total, 1), bar, time.perf_counter()
+        self.stream = stream or sys.stderr
+
+    def update(self, done: int, failed: int) -> None:
+        el = time.perf_counter() - self.t0
+        rate = 60.0 * done / el if el > 0 else 0.0
+        eta = (self.total - done) / (rate / 60.0) if rate > 0 else float("nan")
+        text = (f"{done} / {self.total} missions, {failed} failed, {rate:.1f}/min, "
+                f"{el:.0f} s elapsed" + (f", ~{eta:.0f} s left" if eta == eta else ""))
+        if self.bar:
+            k = int(30 * min(1.0, done / self.total))
+            self.stream.write(f"\r[{'#' * k}{'.' * (30 - k)}] {text}   ")
+        else:
+            self.stream.write(f"rover-mj sweep: {text}\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.bar:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def batches_of(missions: Sequence[Mission], size: int) -> list[list[Mission]]:
+    """Consecutive batches of ``size`` missions (the last may be shorter)."""
+    return [list(missions[i:i + size]) for i in range(0, len(missions), size)]
+
+
+def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path, engine: Engine,
+              batch_size: int = 8, progress: Progress | None = None,
+              should_stop: Callable[[], bool] | None = None,
+              batch_fn: Callable[[Sequence[Mission]], list[dict[str, Any]]] = run_batch) -> SweepReport:
+    """Run the missions not yet done in ``out_dir``, a part per finished batch; write the
+    summary once every mission has a row. ``should_stop()`` ends it early (resumable)."""
+    schema = schema_for(spec)
+    writer = PartWriter(out_dir, schema)  # refuses another sweep's folder before writing anything
+    write_manifest(out_dir, spec, schema)
+    done = writer.finished_ids()
+    todo = [m for m in missions if m.id not in done]
+    rep = SweepReport(total=len(missions), skipped=len(missions) - len(todo))
+    batches = batches_of(todo, batch_size)
+    t0 = time.perf_counter()
+    if progress is not None:
+        progress.total = max(len(todo), 1)
+    try:
+        for i, outcome in engine.map_batches(batch_fn, batches, should_stop):
+            if isinstance(outcome, BaseException):
+                rows = [failed_row(m, outcome) for m in batches[i]]
+            else:
+                rows = outcome
+            writer.write(rows)
+            rep.parts += 1
+            rep.ran += len(rows)
+            n_ok = sum(1 for r in rows if r["ok"])
+            rep.ok += n_ok
+            rep.failed += len(rows) - n_ok
+            if progress is not None:
+                progress.update(rep.ran, rep.failed)
+    finally:
+        rep.wall_s = time.perf_counter() - t0
+        if progress is not None:
+            progress.close()
+    have = rep.skipped + rep.ran
+    rep.interrupted = have < len(missions)
+    if not rep.interrupted and missions:
+        table = read_results(out_dir, ids=[m.id for m in missions])
+        rep.summary = tuple(write_summary(out_dir, spec, table, rep.wall_s, rep.ran))
+    return rep
+
+
+__all__ = ["Progress", "SweepReport", "batches_of", "run_sweep"]

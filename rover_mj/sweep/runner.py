@@ -1,0 +1,200 @@
+"""Run missions and turn each into one result row (plain data in, plain data out).
+
+``run_batch(missions)`` is what an engine ships to a worker: a list of
+:class:`~rover_mj.sweep.spec.Mission` in, a list of row dicts out, one per mission, in
+the same order. A mission that raises becomes a failed row (``ok = False``, ``error`` =
+the exception's type and message); it never takes the batch down.
+
+Today each mission is one ``Simulation(scenario, terrain).run()``; :func:`simulate` is
+the one place that turns a batch of built missions into results, where a batched
+simulation (K fleets in one MuJoCo world) plugs in.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .spec import DISTRIBUTION_METRICS, SUMMARY_METRICS, Mission, build
+
+#: test-only fault injection: JSON {"raise": [mission index, ...],
+#: "kill": {"index": i, "marker": "file"}} (kill the worker once, the marker remembers)
+FAULT_ENV = "ROVER_MJ_SWEEP_FAULT"
+
+
+def run_batch(missions: Sequence[Mission]) -> list[dict[str, Any]]:
+    """One row per mission (same order): identity, parameters, metrics, ok/error, timings.
+
+    Rows have: ``id``, ``index``, ``draw``, ``grid_point``, ``seed``, one column per
+    parameter, one float per metric (NaN when the mission did not produce it), ``ok``,
+    ``error`` ("" if ok), ``aborted`` (why the mission stopped early, "" if it did not),
+    ``wall_s`` (wall time of the mission, s) and ``sim_s`` (simulated time, s).
+    """
+    jobs: list[tuple[Mission, Any, Any, float]] = []  # (mission, scenario, terrain, build wall s)
+    rows: list[dict[str, Any] | None] = []
+    for m in missions:
+        t0 = time.perf_counter()
+        try:
+            _fault_hook(m)
+            sc, terrain = build(m)
+        except Exception as exc:  # noqa: BLE001 - a bad mission is a failed row, never a crash
+            rows.append(failed_row(m, exc, time.perf_counter() - t0))
+            continue
+        jobs.append((m, sc, terrain, time.perf_counter() - t0))
+        rows.append(None)
+    results = simulate([(sc, terrain) for _, sc, terrain, _ in jobs])
+    done = iter(zip(jobs, results, strict=True))
+    for k, row in enumerate(rows):
+        if row is not None:
+            continue
+        (m, sc, _, build_s), (res, sim_wall_s) = next(done)
+        t0 = time.perf_counter()
+        if isinstance(res, BaseException):
+            rows[k] = failed_row(m, res, build_s + sim_wall_s)
+            continue
+        try:
+            values = mission_metrics(res, sc)
+        except Exception as exc:  # noqa: BLE001
+            rows[k] = failed_row(m, exc, build_s + sim_wall_s + time.perf_counter() - t0)
+            continue
+        row_dt = float(res.t_s[1] - res.t_s[0]) if res.t_s.size > 1 else sc.physics.dt_s
+        rows[k] = _row(m, values, ok=True, error="", aborted=res.aborted,
+                       wall_s=build_s + sim_wall_s + time.perf_counter() - t0,
+                       sim_s=res.t_s.size * row_dt)
+    return rows  # type: ignore[return-value]
+
+
+def simulate(jobs: Sequence[tuple[Any, Any]]) -> list[tuple[Any, float]]:
+    """Run built missions: ``[(Scenario, TerrainMap | None)] -> [(Result | exception, wall s)]``.
+
+    One ``Simulation(...).run()`` per mission, until its mission ends; ``wall s`` is the
+    time that run took. This is the seam for a batched simulation: one world holding the
+    K fleets of ``jobs``, returning per job, in order, its ``Result`` (or the exception
+    that ended that fleet) and its share of the wall time (the batch's time / K).
+    """
+    from ..sim import Simulation
+
+    out: list[tuple[Any, float]] = []
+    for sc, terrain in jobs:
+        t0 = time.perf_counter()
+        try:
+            res: Any = Simulation(sc, terrain).run()
+        except Exception as exc:  # noqa: BLE001
+            res = exc
+        out.append((res, time.perf_counter() - t0))
+    return out
+
+
+def failed_row(m: Mission, exc: BaseException, wall_s: float = math.nan) -> dict[str, Any]:
+    """The row of a mission that raised ``exc`` (metrics NaN)."""
+    text = f"{type(exc).__name__}: {exc}".strip()
+    return _row(m, {}, ok=False, error=text, aborted="", wall_s=wall_s, sim_s=math.nan)
+
+
+def _row(m: Mission, values: dict[str, float], ok: bool, error: str, aborted: str,
+         wall_s: float, sim_s: float) -> dict[str, Any]:
+    row: dict[str, Any] = {"id": m.id, "index": m.index, "draw": m.draw, "grid_point": m.grid_point,
+                           "seed": m.seed}
+    for col, path in m.base.columns.items():
+        row[col] = m.params[path]
+    for key in m.base.metrics:
+        v = values.get(key, math.nan)
+        row[key] = float(v) if v is not None else math.nan
+    row.update(ok=ok, error=error, aborted=aborted, wall_s=float(wall_s), sim_s=float(sim_s))
+    return row
+
+
+def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
+    """Every metric of one finished mission (floats; NaN when undefined).
+
+    * the paper table's rows (``metrics.paper_metrics``, keyed by row key), when the
+      scenario follows the paper mission's timeline (``cli.is_paper_timeline``);
+    * ``summarize()``'s ``max_formation_error``, ``max_formation_error_after_rendezvous``
+      and ``final_formation_error`` (fractions, Eq. 36);
+    * after the rendezvous (if the mission starts with one): ``peak_error_saturated`` /
+      ``peak_error_unsaturated``, the largest formation error (fraction) over the steps
+      where at least one follower's actuator is saturated / none is (NaN if there is no
+      such step); ``saturation_time_s``, the time (s) with at least one follower saturated;
+      (times are logged rows x the row interval, exact multiples of the time step)
+    * ``mission_time_s``: simulated time (s) until the run ended, NaN if the mission was
+      aborted (rendezvous timeout, interrupted).
+    """
+    from ..cli import is_paper_timeline, summarize
+
+    res, sc = result, scenario
+    out: dict[str, float] = {k: math.nan for k in SUMMARY_METRICS + DISTRIBUTION_METRICS}
+    if res.t_s.size == 0:
+        return out
+    dt = sc.physics.dt_s
+    s = summarize(res, sc)
+    for k in SUMMARY_METRICS:
+        out[k] = float(s[k])
+    fe = res.formation_error
+    after = np.ones(fe.shape, dtype=bool)
+    if sc.phases and sc.phases[0].kind == "rendezvous":
+        after = res.phase != 0
+    sat_any = res.saturated[:, 1:].any(axis=1) if res.saturated.shape[1] > 1 else np.zeros(fe.shape, bool)
+    sat, free = after & sat_any, after & ~sat_any
+    out["peak_error_saturated"] = float(fe[sat].max()) if sat.any() else math.nan
+    out["peak_error_unsaturated"] = float(fe[free].max()) if free.any() else math.nan
+    row_dt = float(res.t_s[1] - res.t_s[0]) if res.t_s.size > 1 else dt
+    out["saturation_time_s"] = float(sat.sum() * row_dt)
+    out["mission_time_s"] = math.nan if res.aborted else res.t_s.size * row_dt
+    if is_paper_timeline(sc):
+        from ..metrics import paper_metrics
+
+        with np.errstate(all="ignore"):
+            for row in paper_metrics(res):
+                out[row.key] = float(row.ours)
+    return out
+
+
+def warm_up() -> None:
+    """Run a 50-step mission of two rovers on a map with every shape kind (loads MuJoCo,
+    compiles or loads the numba kernels); never raises."""
+    try:
+        from ..scenario import scenario_from_dict
+        from ..sim import Simulation
+        from ..terrain import terrain_from_dict
+
+        sc = scenario_from_dict({
+            "rovers": [{"name": "a"}, {"name": "b", "start_xy_m": [2.5, 0.0]}],
+            "phases": [{"kind": "straight", "duration_s": 0.05, "speed_m_s": 1.0}]})
+        zone = {"kind": "saturating", "mu": 0.3, "beta_s_per_m": 0.28}
+        terrain = terrain_from_dict({
+            "default": {"name": "e", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07},
+            "zones": [zone | {"name": "r", "shape": "rectangle", "center_m": [0, 5], "size_m": [1, 1]},
+                      zone | {"name": "p", "shape": "polygon",
+                              "vertices_m": [[9, 0], [10, 0], [10, 1], [9, 0]]},
+                      {"name": "c", "kind": "obstacle", "shape": "circle", "center_m": [-5, 0],
+                       "radius_m": 1.0}]})
+        Simulation(sc, terrain).run()
+    except Exception:  # noqa: BLE001, S110 - a cold worker is slower, not wrong
+        pass
+
+
+def _fault_hook(m: Mission) -> None:
+    """Test-only faults (environment variable :data:`FAULT_ENV`); nothing when unset."""
+    spec = os.environ.get(FAULT_ENV)
+    if not spec:
+        return
+    faults = json.loads(spec)
+    if m.index in faults.get("raise", []):
+        raise RuntimeError(f"injected failure of mission {m.index}")
+    kill = faults.get("kill")
+    if kill and kill["index"] == m.index:
+        marker = Path(kill["marker"])
+        if not marker.exists():
+            marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), signal.SIGKILL)
+
+
+__all__ = ["FAULT_ENV", "failed_row", "mission_metrics", "run_batch", "simulate", "warm_up"]
