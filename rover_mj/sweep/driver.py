@@ -77,9 +77,11 @@ def batches_of(missions: Sequence[Mission], size: int) -> list[list[Mission]]:
 def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path, engine: Engine,
               batch_size: int = 8, progress: Progress | None = None,
               should_stop: Callable[[], bool] | None = None,
-              batch_fn: Callable[[Sequence[Mission]], list[dict[str, Any]]] = run_batch) -> SweepReport:
+              batch_fn: Callable[[Sequence[Mission]], list[dict[str, Any]]] = run_batch,
+              summary: bool = True) -> SweepReport:
     """Run the missions not yet done in ``out_dir``, a part per finished batch; write the
-    summary once every mission has a row. ``should_stop()`` ends it early (resumable)."""
+    summary (``summary.md``, plots) once every mission has a row, unless ``summary`` is
+    False. ``should_stop()`` ends it early (resumable: the same call again runs the rest)."""
     schema = schema_for(spec)
     writer = PartWriter(out_dir, schema)  # refuses another sweep's folder before writing anything
     write_manifest(out_dir, spec, schema)
@@ -110,7 +112,7 @@ def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path,
             progress.close()
     have = rep.skipped + rep.ran
     rep.interrupted = have < len(missions)
-    if not rep.interrupted and missions:
+    if summary and not rep.interrupted and missions:
         table = read_results(out_dir, ids=[m.id for m in missions])
         rep.summary = tuple(write_summary(out_dir, spec, table, rep.wall_s, rep.ran))
     return rep

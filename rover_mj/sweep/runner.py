@@ -26,7 +26,8 @@ import numpy as np
 from .spec import DISTRIBUTION_METRICS, SUMMARY_METRICS, Mission, build
 
 #: test-only fault injection: JSON {"raise": [mission index, ...],
-#: "kill": {"index": i, "marker": "file"}} (kill the worker once, the marker remembers)
+#: "kill": {"index": i, "marker": "file"}} (SIGKILL the worker at mission i once, the marker
+#: file remembers; an empty marker: every time)
 FAULT_ENV = "ROVER_MJ_SWEEP_FAULT"
 
 
@@ -191,9 +192,10 @@ def _fault_hook(m: Mission) -> None:
         raise RuntimeError(f"injected failure of mission {m.index}")
     kill = faults.get("kill")
     if kill and kill["index"] == m.index:
-        marker = Path(kill["marker"])
-        if not marker.exists():
-            marker.write_text(str(os.getpid()))
+        marker = Path(kill["marker"]) if kill.get("marker") else None  # no marker: every time
+        if marker is None or not marker.exists():
+            if marker is not None:
+                marker.write_text(str(os.getpid()))
             os.kill(os.getpid(), signal.SIGKILL)
 
 

@@ -322,7 +322,10 @@ def _flatten(table: Any, file: str, key: str, random: bool) -> list[tuple[str, A
     def walk(prefix: str, t: dict) -> None:
         for k, v in t.items():
             p = f"{prefix}.{k}" if prefix else str(k)
-            if isinstance(v, dict) and not (random and any(d in v for d in _DIST_KEYS)):
+            # a nesting level holds only tables; a distribution holds values (or its keys)
+            is_dist = random and isinstance(v, dict) and (
+                any(d in v for d in _DIST_KEYS) or any(not isinstance(x, dict) for x in v.values()))
+            if isinstance(v, dict) and v and not is_dist:
                 walk(p, v)
             else:
                 out.append((p, v))
@@ -337,7 +340,10 @@ def _flatten(table: Any, file: str, key: str, random: bool) -> list[tuple[str, A
 
 
 def _suggest(name: str, options: typing.Iterable[str]) -> str:
-    close = difflib.get_close_matches(name, list(options), n=1, cutoff=0.6)
+    options = list(options)
+    close = difflib.get_close_matches(name, options, n=1, cutoff=0.6)
+    if not close:
+        close = [o for o in options if o.startswith(name) or name.startswith(o)][:1]
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
