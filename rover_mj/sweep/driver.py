@@ -84,7 +84,6 @@ def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path,
     False. ``should_stop()`` ends it early (resumable: the same call again runs the rest)."""
     schema = schema_for(spec)
     writer = PartWriter(out_dir, schema)  # refuses another sweep's folder before writing anything
-    write_manifest(out_dir, spec, schema)
     done = writer.finished_ids()
     todo = [m for m in missions if m.id not in done]
     rep = SweepReport(total=len(missions), skipped=len(missions) - len(todo))
@@ -99,6 +98,8 @@ def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path,
             else:
                 rows = outcome
             writer.write(rows)
+            if rep.parts == 0:  # the folder exists now (an engine that cannot start leaves none)
+                write_manifest(out_dir, spec, schema)
             rep.parts += 1
             rep.ran += len(rows)
             n_ok = sum(1 for r in rows if r["ok"])
@@ -112,6 +113,8 @@ def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path,
             progress.close()
     have = rep.skipped + rep.ran
     rep.interrupted = have < len(missions)
+    if rep.parts == 0 and Path(out_dir).is_dir():
+        write_manifest(out_dir, spec, schema)
     if summary and not rep.interrupted and missions:
         table = read_results(out_dir, ids=[m.id for m in missions])
         rep.summary = tuple(write_summary(out_dir, spec, table, rep.wall_s, rep.ran))

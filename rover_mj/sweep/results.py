@@ -67,7 +67,7 @@ def part_files(out_dir: str | Path) -> list[Path]:
 
 
 class PartWriter:
-    """Writes rows as numbered Parquet parts into ``out_dir`` (created if missing).
+    """Writes rows as numbered Parquet parts into ``out_dir`` (created by the first part).
 
     Opening removes ``.tmp`` leftovers of a killed driver and refuses a folder whose
     parts have other columns (another sweep): an InputError naming the folder.
@@ -82,9 +82,9 @@ class PartWriter:
             if not other.equals(schema, check_metadata=False):
                 raise InputError(str(self.out), "", f"holds results of another sweep ({p.name} has "
                                  f"other columns: {_diff(other, schema)}); use another --out")
-        self.out.mkdir(parents=True, exist_ok=True)
-        for tmp in self.out.glob("part-*.parquet.tmp"):
-            tmp.unlink()
+        if self.out.is_dir():
+            for tmp in self.out.glob("part-*.parquet.tmp"):
+                tmp.unlink()
         self.next = int(PART_RE.match(parts[-1].name).group(1)) + 1 if parts else 0
         self.written: list[Path] = []
 
@@ -102,6 +102,7 @@ class PartWriter:
         if not rows:
             return None
         table = pa.Table.from_pylist(list(rows), schema=self.schema)
+        self.out.mkdir(parents=True, exist_ok=True)
         final = self.out / f"part-{self.next:05d}.parquet"
         tmp = final.with_name(final.name + ".tmp")
         with open(tmp, "wb") as fh:

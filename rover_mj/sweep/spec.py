@@ -401,8 +401,8 @@ def _resolve_scenario(path: str, sc: Scenario, file: str, key: str) -> tuple[Tar
         fields = [f.name for f in dataclasses.fields(cls) if f.init and f.name != "source"]
         where = f"{done}." if done else ""
         if name not in fields:
-            raise InputError(file, key, f"unknown field {where}{name!r}{_suggest(name, fields)}; "
-                             f"fields{' of ' + done if done else ''}: {', '.join(fields)}"
+            raise InputError(file, key, f"unknown field {name!r}{' of ' + done if done else ''}"
+                             f"{_suggest(name, fields)}; fields: {', '.join(fields)}"
                              + ("; terrain zones: terrain.kind.<kind>.mu, terrain.zone.<name>.mu"
                                 if not done else ""))
         if depth == 0 and name in _FORBIDDEN:
