@@ -159,6 +159,15 @@ class Plant:
         self._read()
         return self.saturated
 
+    def tilt_rad(self) -> np.ndarray:
+        """(N,) chassis tilt from the vertical (rad); 0 for models that cannot tip."""
+        out = np.zeros(self.n)
+        for group, sl, _ in self._groups:
+            t = group.tilt_rad()
+            if t is not None:
+                out[sl] = t
+        return out
+
     def terrain_force_n(self) -> np.ndarray:
         """(N, 2) terrain force applied in the last step (NaN where a model does not report it)."""
         out = np.full((self.n, 2), np.nan)

@@ -199,10 +199,49 @@ def load_scenario(path: str | Path, overrides: dict | None = None) -> Scenario:
     :func:`merge_overrides`): ``{"coordination": {"speed_adaptation": False}}``, or a
     value for every rover with the key ``"rovers[*]"``.
     """
-    data = read_toml(path)
+    data = read_scenario_tables(path)
     if overrides:
         data = merge_overrides(data, overrides, str(path))
     return scenario_from_dict(data, str(path))
+
+
+def read_scenario_tables(path: str | Path, _seen: tuple[str, ...] = ()) -> dict:
+    """The scenario file's mapping, with ``extends`` resolved.
+
+    ``extends = "../other/scenario.toml"`` (relative to this file) starts from that
+    scenario's tables and merges this file's over them (:func:`merge_overrides`: tables
+    key by key, ``["rovers[*]"]`` / ``["rovers[N]"]`` into the base's rovers, lists and
+    values replaced). The base's relative file paths (``terrain_map``, rovers' external
+    model files) stay relative to the base file. Chains are allowed, cycles are an error.
+    """
+    import os
+
+    path = Path(path)
+    data = read_toml(path)
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise InputError(str(path), "extends", f"must be a path to a scenario file, got {base!r}")
+    base_path = (path.parent / base) if not Path(base).is_absolute() else Path(base)
+    if str(base_path.resolve()) in _seen + (str(path.resolve()),):
+        raise InputError(str(path), "extends", f"scenario files extend each other in a cycle: {base}")
+    if not base_path.is_file():
+        raise InputError(str(path), "extends", f"no such scenario file: {base_path}")
+    tables = read_scenario_tables(base_path, _seen + (str(path.resolve()),))
+
+    def rebase(p: str) -> str:  # a path relative to the base file, made relative to this one
+        if not p or Path(p).is_absolute():
+            return p
+        return os.path.relpath(base_path.parent / p, path.parent)
+
+    if "terrain_map" in tables:
+        tables["terrain_map"] = rebase(tables["terrain_map"])
+    for rover in tables.get("rovers", []):
+        ext = rover.get("external") if isinstance(rover, dict) else None
+        if isinstance(ext, dict) and isinstance(ext.get("file"), str):
+            ext["file"] = rebase(ext["file"])
+    return merge_overrides(tables, data, str(path))
 
 
 def merge_overrides(data: dict, overrides: dict, file: str = "<overrides>") -> dict:

@@ -18,7 +18,7 @@ def load(name: str):
     return mod
 
 
-@pytest.mark.parametrize("name", ["paper_mission", "wedge_random"])
+@pytest.mark.parametrize("name", ["paper_mission", "wedge_random", "paper_mission_wheeled"])
 def test_experiment_scripts_run_headless(name, tmp_path):
     mod = load(name)
     mod.main(["--out", str(tmp_path), "--duration", "6"])
@@ -44,3 +44,19 @@ def test_wedge_of_five_on_a_random_map_start_to_stop(tmp_path):
     assert res.saturated[after, 1:].any()  # the map does make followers saturate
     assert np.all(np.isfinite(res.xy_m))
     assert res.speed_m_s()[-1].max() < 0.01  # at rest at the end
+
+
+def test_mixed_fleet_wedge_start_to_stop(tmp_path):
+    """Point-mass leader, four wheeled followers (non-contiguous groups in the plant: rover 0
+    point mass, 1-4 diff_drive), the same map and timeline: the same checks as above
+    (measured: 4.1 % peak error after the rendezvous, point-mass fleet 3.4 %)."""
+    mod = load("wedge_random")
+    res = mod.main(["--out", str(tmp_path), "--fleet", "mixed"])
+    sc, _ = mod.build(None, "mixed")
+    assert [r.model for r in sc.rovers] == ["point_mass"] + ["diff_drive"] * 4
+    assert res.aborted == "" and res.events_of("mission_end")
+    after = res.phase >= 1
+    assert res.formation_error[after].max() < 0.08
+    assert res.saturated[after, 1:].any()
+    assert not res.events_of("collision")
+    assert res.speed_m_s()[-1].max() < 0.01

@@ -16,6 +16,8 @@ with pilot runs of the mission itself (deterministic, so the result is fixed):
 * northern crater: at the centre of the 180 deg, 5 m radius convoy turn.
 
     python experiments/paper_mission/build_map.py      # rewrites terrain.toml
+    python experiments/paper_mission/build_map.py --variant experiments/paper_mission_wheeled
+        # the same rules, pilot runs of that folder's scenario.toml, writes its terrain.toml
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ from rover_mj.sim import Simulation
 from rover_mj.terrain import terrain_from_dict
 
 HERE = Path(__file__).resolve().parent
+#: the folder whose scenario.toml is piloted and whose terrain.toml is written (--variant)
+TARGET = HERE
 EASY = {"name": "easy ground", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07}
 SAT = {"kind": "saturating", "mu": 0.3, "beta_s_per_m": 0.28}
 DIFF = {"kind": "difficult", "mu": 0.2, "beta_s_per_m": 0.14}
@@ -37,7 +41,7 @@ T_ENTRY, T_EXIT = 9.5, 30.0
 
 
 def run(zones: list[dict]):
-    sc = load_scenario(HERE / "scenario.toml")
+    sc = load_scenario(TARGET / "scenario.toml", {"terrain_map": ""})
     tm = terrain_from_dict({"name": "paper mission (Fig. 2 reconstruction)", "default": EASY,
                             "zones": zones})
     return Simulation(sc, terrain=tm).run(log_every=10)
@@ -74,7 +78,13 @@ def circle(name: str, kind: str, c: np.ndarray, r: float, **extra) -> dict:
             "radius_m": r, **extra}
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    global TARGET
+    ap = argparse.ArgumentParser(description="Rebuild the paper mission's terrain.toml")
+    ap.add_argument("--variant", type=Path, help="folder of a variant scenario.toml")
+    TARGET = ap.parse_args(argv).variant or HERE
     res = run([])
     zones: list[dict] = []
     for _ in range(4):  # the band follows follower 1's track; iterate to a fixed point
@@ -134,12 +144,13 @@ def check(res, zones) -> None:
 
 def write(zones: list[dict]) -> None:
     lines = ["# The paper mission's terrain: a reconstruction of Fig. 2 (Ganji, Joshi, Bayard 2006).",
-             "# Written by build_map.py from pilot runs of scenario.toml; see its docstring.",
+             "# Written by paper_mission/build_map.py from pilot runs of scenario.toml beside this",
+             "# file; see its docstring.",
              'name = "paper mission (Fig. 2 reconstruction)"', "", "[default]"]
     lines += [f"{k} = {_toml(v)}" for k, v in EASY.items()]
     for z in zones:
         lines += ["", "[[zones]]"] + [f"{k} = {_toml(v)}" for k, v in z.items()]
-    (HERE / "terrain.toml").write_text("\n".join(lines) + "\n")
+    (TARGET / "terrain.toml").write_text("\n".join(lines) + "\n")
 
 
 def _toml(v) -> str:

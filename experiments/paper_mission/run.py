@@ -14,12 +14,10 @@ import json
 import time
 from pathlib import Path
 
-from rover_mj.cli import write_outputs
+from rover_mj.experiment import run_recorded
 from rover_mj.metrics import ABLATIONS, ablation_table, paper_metrics, rows_json
 from rover_mj.scenario import load_scenario
 from rover_mj.sim import Simulation
-from rover_mj.sinks.mcap_sink import McapSink
-from rover_mj.sinks.rerun_sink import RerunSink
 
 HERE = Path(__file__).resolve().parent
 SCENARIO = HERE / "scenario.toml"
@@ -38,15 +36,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    sc = load_scenario(SCENARIO)
-    sim = Simulation(sc)
-    sinks = (McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
-                      sc.physics.dt_s, seed=sc.seed),
-             RerunSink(sc, sim.terrain, sim.plant.names, path=out / "run.rrd"))
-    t0 = time.perf_counter()
-    res = sim.run(args.duration, sinks=sinks)
-    summary = write_outputs(res, sc, sim, out, time.perf_counter() - t0)
+    _, res, summary = run_recorded(load_scenario(SCENARIO), out, args.duration)
     if not args.no_ablations and args.duration is None:
         base = paper_metrics(res)
         variants = {}

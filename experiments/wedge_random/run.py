@@ -1,9 +1,10 @@
 """Five rovers in a wedge on a random zone map: start to stop, with figures and archive.
 
-    python experiments/wedge_random/run.py [--seed N] [--out DIR]
+    python experiments/wedge_random/run.py [--seed N] [--out DIR] [--fleet mixed]
 
 The map comes from rover_mj.terrain_gen.random_map(seed), kept clear of obstacles
 along the fleet's nominal route; everything else is the same code as the paper mission.
+``--fleet mixed``: the point-mass leader with four wheeled followers (model "diff_drive").
 """
 
 from __future__ import annotations
@@ -15,19 +16,22 @@ from pathlib import Path
 
 import numpy as np
 
-from rover_mj.cli import write_outputs
+from rover_mj.experiment import run_recorded
 from rover_mj.scenario import load_scenario
-from rover_mj.sim import Simulation
-from rover_mj.sinks.mcap_sink import McapSink
-from rover_mj.sinks.rerun_sink import RerunSink, nominal_path
+from rover_mj.sinks.rerun_sink import nominal_path
 from rover_mj.terrain_gen import random_map
 
 HERE = Path(__file__).resolve().parent
 
 
-def build(seed: int | None = None):
-    """(scenario, terrain) for a seed (default: the scenario's)."""
-    sc = load_scenario(HERE / "scenario.toml")
+#: --fleet: scenario overrides per fleet
+FLEETS = {"point_mass": {},
+          "mixed": {f"rovers[{i}]": {"model": "diff_drive"} for i in range(1, 5)}}
+
+
+def build(seed: int | None = None, fleet: str = "point_mass"):
+    """(scenario, terrain) for a seed (default: the scenario's) and a fleet (FLEETS)."""
+    sc = load_scenario(HERE / "scenario.toml", FLEETS[fleet])
     if seed is not None:
         sc = dataclasses.replace(sc, seed=seed)
     route = np.asarray(nominal_path(sc))
@@ -42,21 +46,15 @@ def main(argv: list[str] | None = None):
     ap.add_argument("--seed", type=int)
     ap.add_argument("--out", default=f"runs/wedge_random-{time.strftime('%Y%m%d-%H%M%S')}")
     ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
+    ap.add_argument("--fleet", choices=sorted(FLEETS), default="point_mass")
     args = ap.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    sc, terrain = build(args.seed)
-    sim = Simulation(sc, terrain=terrain)
-    sinks = (McapSink(out / "run.mcap", sc, terrain, sim.plant.names, sim.plant.world.to_xml(),
-                      sc.physics.dt_s, seed=sc.seed),
-             RerunSink(sc, terrain, sim.plant.names, path=out / "run.rrd"))
-    t0 = time.perf_counter()
-    res = sim.run(args.duration, sinks=sinks)
-    write_outputs(res, sc, sim, out, time.perf_counter() - t0)
+    sc, terrain = build(args.seed, args.fleet)
+    _, res, _ = run_recorded(sc, Path(args.out), args.duration, terrain=terrain)
     after = res.phase >= 1
     peak = 100 * float(res.formation_error[after].max()) if after.any() else float("nan")
-    print(f"wedge_random (seed {sc.seed}): max formation error after the rendezvous "
-          f"{peak:.2f} %; outputs in {out}")
+    print(f"wedge_random (seed {sc.seed}, {args.fleet} fleet): max formation error after the "
+          f"rendezvous "
+          f"{peak:.2f} %; outputs in {args.out}")
     return res
 
 

@@ -78,6 +78,10 @@ class RoverGroup(ABC):
     def after_step(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Hook run right after ``mj_step`` (e.g. exact stops of the stiction law)."""
 
+    def tilt_rad(self) -> np.ndarray | None:
+        """(n,) angle between each chassis' up axis and the vertical, if the model can tip."""
+        return None
+
     def terrain_force_n(self) -> np.ndarray | None:
         """(n, 2) planar terrain force applied in the last step, if the model knows it."""
         return None

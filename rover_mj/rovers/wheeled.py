@@ -371,6 +371,12 @@ class WheeledGroup(RoverGroup):
         _read_kernel(self.data.qpos, self.data.qvel, self._qadr, self._dadr, self._axle, self._d,
                      xy_m, v_m_s, heading_rad)
 
+    def tilt_rad(self) -> np.ndarray:
+        """(n,) chassis tilt from the vertical (rad): 0 level, pi/2 on its side."""
+        q = self.data.qpos
+        qx, qy = q[self._qadr + 4], q[self._qadr + 5]
+        return np.arccos(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0))
+
     def probe_points(self, out: np.ndarray) -> None:
         """Write the (n, 2, 2) ground points of the right and left wheels (world xy, m)."""
         _probe_kernel(self.data.qpos, self._qadr, self._axle, self._b, out)

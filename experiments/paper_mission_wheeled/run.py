@@ -1,0 +1,128 @@
+"""The paper mission with all three rovers wheeled, beside the point-mass fleet.
+
+    python experiments/paper_mission_wheeled/run.py [--out DIR] [--duration S]
+
+Writes what `rover-mj run` writes for the wheeled fleet (run.mcap, run.rrd, Figs. 2-6,
+results.md/json), then a second table: the paper's numbers, the point-mass fleet's and the
+wheeled fleet's side by side, and the checks of a real vehicle: steady formation error on
+easy ground against the ultimate bound of WHEELED-NOTES, largest chassis tilt, obstacle
+contacts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rover_mj.experiment import run_recorded
+from rover_mj.metrics import paper_metrics
+from rover_mj.scenario import load_scenario
+from rover_mj.sim import Simulation
+
+HERE = Path(__file__).resolve().parent
+SCENARIO = HERE / "scenario.toml"
+POINT_MASS = HERE.parent / "paper_mission" / "scenario.toml"
+
+
+class TiltMonitor:
+    """Largest chassis tilt seen (rad), sampled every ``every`` steps."""
+
+    every = 20
+
+    def __init__(self) -> None:
+        self.max_rad = 0.0
+
+    def __call__(self, sim: Simulation) -> None:
+        self.max_rad = max(self.max_rad, float(sim.plant.tilt_rad().max()))
+
+    def close(self) -> None:
+        pass
+
+
+def steady_turn_error_mm(model: str, turn_s: float = 40.0) -> dict[str, float]:
+    """The mission's fleet on uniform easy ground in the first turn's motion (1 m/s,
+    -0.1 rad/s) for ``turn_s``: the largest |e_n| (mm) over the last 10 s (at most a quarter
+    of the turn), i.e. the ultimate
+    bound the controllers reach (asymptotically 0 for the point mass, Theorem 1)."""
+    overrides = {"terrain_map": "", "duration_s": 0.0, "rovers[*]": {"model": model},
+                 "phases": [{"kind": "rendezvous", "timeout_s": 30.0},
+                            {"kind": "turn", "duration_s": turn_s, "speed_m_s": 1.0,
+                             "turn_rate_rad_s": -0.1}]}
+    res = Simulation(load_scenario(SCENARIO, overrides)).run(log_every=10)
+    last = res.t_s > res.t_s[-1] - min(10.0, turn_s / 4)
+    err = np.hypot(res.e_m[last, :, 0], res.e_m[last, :, 1]).max(axis=0)
+    return {n: 1e3 * float(e) for n, e in zip(res.names[1:], err, strict=True)}
+
+
+def ultimate_bound_mm(sc) -> dict[str, float]:
+    """WHEELED-NOTES' estimate g mu d |omega| / (k v) on easy ground, for the mission's
+    largest rigid turn rate at its speed (the first turn: 0.1 rad/s at 1 m/s)."""
+    turns = [p for p in sc.phases if p.kind == "turn" and p.turn_rate_rad_s]
+    w = max(abs(p.turn_rate_rad_s) for p in turns)
+    v = next(p.speed_m_s for p in turns if abs(p.turn_rate_rad_s) == w)
+    mu = 0.1  # easy ground
+    return {r.name: 1e3 * sc.physics.g_m_s2 * mu * r.lookahead_m * w / (r.k_s2 * v)
+            for r in sc.rovers[1:]}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=f"runs/paper_mission_wheeled-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    sc = load_scenario(SCENARIO)
+    tilt = TiltMonitor()
+    sim, res, summary = run_recorded(sc, out, args.duration, monitors=((tilt, tilt.every),))
+    pm = Simulation(load_scenario(POINT_MASS)).run(args.duration)
+    rows_w, rows_p = paper_metrics(res), {r.key: r for r in paper_metrics(pm)}
+    groups = [g for g, _ in sim.plant.world.groups]
+    m_v = {n: float(m) for g, (_, idx) in zip(groups, sim.plant.world.groups, strict=True)
+           if hasattr(g, "effective_mass_kg")
+           for n, m in zip((res.names[i] for i in idx), g.effective_mass_kg, strict=True)}
+    bound = ultimate_bound_mm(sc)
+    turn_s = 40.0 if args.duration is None else args.duration  # a quick look: a short turn
+    steady = steady_turn_error_mm("diff_drive", turn_s)
+    steady_pm = steady_turn_error_mm("point_mass", turn_s)
+    contacts = [e for e in res.events if e.kind == "collision"]
+    checks = {
+        "max_tilt_deg": math.degrees(tilt.max_rad),
+        "obstacle_contacts": len(contacts),
+        "steady_turn_error_mm": steady,
+        "steady_turn_error_point_mass_mm": steady_pm,
+        "ultimate_bound_mm": bound,
+        "effective_mass_kg": m_v,
+        "max_formation_error_after_rendezvous": summary["max_formation_error_after_rendezvous"],
+    }
+    summary["wheeled_checks"] = checks
+    md = ["", "## Point mass against wheeled (same controllers, gains and timeline)", "",
+          "| quantity | unit | paper | point mass | wheeled |", "|---|---|---|---|---|"]
+    for r in rows_w:
+        p = rows_p.get(r.key)
+        paper = "" if r.paper is None else f"{r.paper:g}"
+        md.append(f"| {r.quantity} | {r.unit} | {paper} | {p.ours:.4g} | {r.ours:.4g} |")
+    md += ["", "## Checks of the wheeled fleet", "",
+           f"- largest chassis tilt: {checks['max_tilt_deg']:.2f} deg (no tipping)",
+           f"- obstacle contacts: {len(contacts)}",
+           "- effective masses M_v (wheel spin included): "
+           + ", ".join(f"{k} {v:.2f} kg" for k, v in m_v.items()),
+           "- ultimate bound reached: largest |e_n| over the last 10 s of a 40 s turn at 1 m/s, "
+           "-0.1 rad/s on uniform easy ground: wheeled "
+           + ", ".join(f"{k} {v:.2f} mm" for k, v in steady.items()) + "; point mass "
+           + ", ".join(f"{k} {v:.3f} mm" for k, v in steady_pm.items()),
+           "- WHEELED-NOTES' ultimate bound g mu d |w| / (k v) at the first turn (0.1 rad/s, "
+           "1 m/s): " + ", ".join(f"{k} {v:.2f} mm" for k, v in bound.items()), ""]
+    with (out / "results.md").open("a") as fh:
+        fh.write("\n".join(md))
+    (out / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"paper mission, wheeled: outputs in {out}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,37 @@
+"""Run a scenario with its archive and recording and write its outputs (for experiment scripts).
+
+The ``rover-mj run`` command does the same with signals, viewers and a progress bar; the
+experiment scripts in ``experiments/`` call :func:`run_recorded` and add their own tables.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from .cli import write_outputs
+from .scenario import Scenario
+from .sim import Result, Simulation
+from .sinks.mcap_sink import McapSink
+from .sinks.rerun_sink import RerunSink
+from .terrain import TerrainMap
+
+
+def run_recorded(sc: Scenario, out: Path, duration_s: float | None = None,
+                 monitors: tuple = (), terrain: TerrainMap | None = None
+                 ) -> tuple[Simulation, Result, dict]:
+    """Run ``sc`` (on ``terrain``, default: its own map) writing out/run.mcap, out/run.rrd,
+    Figs. 2-6 and results.md/json.
+
+    Returns the simulation (its final state), the result and the summary (results.json).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sim = Simulation(sc, terrain=terrain)
+    sinks = (McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
+                      sc.physics.dt_s, seed=sc.seed),
+             RerunSink(sc, sim.terrain, sim.plant.names, path=out / "run.rrd"))
+    t0 = time.perf_counter()
+    res = sim.run(duration_s, sinks=sinks, monitors=monitors)
+    summary = write_outputs(res, sc, sim, out, time.perf_counter() - t0)
+    return sim, res, summary

@@ -1,0 +1,70 @@
+"""The paper mission with all three rovers wheeled (experiments/paper_mission_wheeled).
+
+The same timeline, gains and map-building rules as the point-mass mission; the rovers are
+the diff_drive model under the same formation controllers. What must hold: the same
+events in the same order, bounded formation error, no tipping, no obstacle touched.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rover_mj.metrics import V_BAR_EQ68, paper_metrics
+from rover_mj.paths import experiments_dir
+from rover_mj.scenario import load_scenario
+from rover_mj.sim import Simulation
+
+SCENARIO = experiments_dir() / "paper_mission_wheeled" / "scenario.toml"
+
+
+class Tilt:
+    def __init__(self) -> None:
+        self.max_rad = 0.0
+
+    def __call__(self, sim) -> None:
+        self.max_rad = max(self.max_rad, float(sim.plant.tilt_rad().max()))
+
+
+@pytest.fixture(scope="module")
+def mission():
+    sc = load_scenario(SCENARIO)
+    assert {r.model for r in sc.rovers} == {"diff_drive"}
+    tilt = Tilt()
+    res = Simulation(sc).run(log_every=10, monitors=((tilt, 20),))
+    return sc, res, {r.key: r for r in paper_metrics(res)}, tilt
+
+
+def test_same_events_as_the_point_mass_mission(mission):
+    sc, res, m, _ = mission
+    assert not res.aborted
+    kinds = [e.kind for e in res.events]
+    assert "rendezvous_done" in kinds
+    starts = [int(e.value) for e in res.events if e.kind == "phase_start"]
+    assert starts == list(range(len(sc.phases)))  # every phase, in order: ladder, convoy, switch, stop
+    on = [e.t_s for e in res.events_of("saturation_reported") if e.rover == "follower1"]
+    off = [e.t_s for e in res.events_of("saturation_cleared") if e.rover == "follower1"]
+    assert on and off and on[0] == pytest.approx(10.0, abs=1.0) and off[-1] == pytest.approx(30.0, abs=2.5)
+    assert not res.events_of("impassable") and not res.events_of("rendezvous_stalled")
+    # speed adaptation: follower 1 saturates at Eq. 68's speed and the leader slows to it
+    # (2 %: the wheeled rover's effective mass and torque box; measured -1.5 %)
+    assert m["v_bar_follower1"].ours == pytest.approx(V_BAR_EQ68, rel=0.02)
+    assert m["v_cmd_straight_saturated"].ours == pytest.approx(V_BAR_EQ68, rel=0.02)
+    # at rest after the stop
+    assert res.speed_m_s()[-1].max() < 0.01
+
+
+def test_bounded_error_no_tipping_no_contact(mission):
+    _, res, m, tilt = mission
+    # from the end of the rendezvous to the 80 s step switch (which restarts the error by
+    # design) the paper's bound while saturated (8 %, PAPER-NOTES) holds throughout
+    window = (res.phase >= 1) & (res.phase < 9)
+    assert res.formation_error[window].max() < 0.08
+    # after the switch the error decays to < 1 % in about the paper's 8 s (point mass 7.2 s)
+    assert m["decay_after_switch"].ours < 10.0  # s (measured 7.3)
+    assert m["error_difficult"].ours < 1.0  # % (measured 0.52)
+    assert not res.events_of("collision")
+    assert math.degrees(tilt.max_rad) < 2.0  # measured 0.07 deg
+    assert np.all(np.isfinite(res.xy_m))
