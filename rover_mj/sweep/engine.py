@@ -31,7 +31,7 @@ from ..errors import InputError
 STOP_GRACE_S = 2.0
 #: how often the engines poll ``should_stop`` (s)
 POLL_S = 0.1
-#: a process pool that breaks this many times in a row without finishing a batch ends the sweep
+#: a process pool that breaks this many times before any batch finished ends the sweep
 MAX_DEAD_POOLS = 3
 #: environment variables of the driver handed to the process pool's workers
 ENV_PREFIX = "ROVER_MJ_"
@@ -137,25 +137,32 @@ class ProcessEngine:
 
     def map_batches(self, fn: Callable[[Any], Any], batches: Sequence[Any],
                     should_stop: Callable[[], bool] | None = None) -> Iterator[Outcome]:
-        """See :class:`Engine`."""
+        """See :class:`Engine`. Raises RuntimeError if the workers keep dying before any
+        batch has finished (they cannot start: run with ``--engine serial`` to see why)."""
         stop = should_stop or _never
         todo: deque[int] = deque(range(len(batches)))
-        retry: deque[int] = deque()
+        retry: deque[int] = deque()  # batches that were running when a worker died
         breaks: Counter[int] = Counter()
         running: dict[Future, int] = {}
         pool = self._pool()
         stopped = False
-        dead_pools = 0  # pools that broke in a row without finishing a batch
+        dead_pools = 0  # pools broken so far
+        finished_any = False
 
         def settle(fut: Future, i: int) -> Outcome | None:
-            """The outcome of a finished future, or None when its batch goes back in the queue."""
+            """A finished future's outcome; None when its batch is queued again (or dropped
+            because the sweep is stopping: it has no row and runs on resume)."""
+            nonlocal finished_any
             exc = fut.exception()
             if isinstance(exc, BrokenProcessPool):
+                if stop():
+                    return None
                 breaks[i] += 1
-                if breaks[i] > self.retries or stop():
+                if breaks[i] > self.retries:
                     return i, exc
                 retry.append(i)
                 return None
+            finished_any = True
             return (i, exc) if exc is not None else (i, fut.result())
 
         try:
@@ -164,40 +171,34 @@ class ProcessEngine:
                     stopped = True
                     break
                 try:
-                    if retry:  # after a worker died: one suspect at a time
+                    if retry:  # after a worker died: one suspect at a time, alone
                         if not running:
-                            i = retry.popleft()
-                            running[pool.submit(fn, batches[i])] = i
+                            running[pool.submit(fn, batches[retry[0]])] = retry[0]
+                            retry.popleft()
                     else:
                         while todo and len(running) < self.max_in_flight:
-                            i = todo[0]
-                            running[pool.submit(fn, batches[i])] = i
+                            running[pool.submit(fn, batches[todo[0]])] = todo[0]
                             todo.popleft()
-                except BrokenProcessPool:  # died between two waits: rebuilt below
+                except BrokenProcessPool:  # it died between two waits: handled below
                     pass
                 if not running:
                     if not todo and not retry:
                         break
-                    pool = self._rebuild(pool)
+                    pool = self._rebuild(pool)  # submit found it broken
                     continue
                 done, _ = wait(running, timeout=POLL_S, return_when=FIRST_COMPLETED)
-                broken = False
+                broken = any(isinstance(f.exception(), BrokenProcessPool) for f in done)
+                if broken:  # every other running batch fails with it: collect them all
+                    done = set(done) | wait(running).done
                 for fut in done:
-                    i = running.pop(fut)
-                    broken |= isinstance(fut.exception(), BrokenProcessPool)
-                    dead_pools = 0 if fut.exception() is None else dead_pools
-                    out = settle(fut, i)
+                    out = settle(fut, running.pop(fut))
                     if out is not None:
                         yield out
-                if broken:  # every other running batch fails with it: collect, rebuild
-                    for fut in wait(running).done:
-                        out = settle(fut, running.pop(fut))
-                        if out is not None:
-                            yield out
+                if broken:
                     dead_pools += 1
-                    if dead_pools >= MAX_DEAD_POOLS:
-                        raise RuntimeError(f"the process pool's workers died {dead_pools} times in a "
-                                           "row without finishing a batch; run with --engine serial "
+                    if not finished_any and dead_pools >= MAX_DEAD_POOLS:
+                        raise RuntimeError(f"the process pool's workers died {dead_pools} times "
+                                           "before finishing any batch; run with --engine serial "
                                            "to see why")
                     pool = self._rebuild(pool)
             if stopped and running:
@@ -205,7 +206,8 @@ class ProcessEngine:
                 for fut in done:
                     i = running.pop(fut)
                     exc = fut.exception()
-                    yield (i, exc) if exc is not None else (i, fut.result())
+                    if not isinstance(exc, BrokenProcessPool):  # killed with us: runs on resume
+                        yield (i, exc) if exc is not None else (i, fut.result())
         finally:
             if running or stopped:
                 _terminate(pool)

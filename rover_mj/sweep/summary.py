@@ -67,7 +67,8 @@ def write_summary(out_dir: str | Path, spec: SweepSpec, table: pa.Table, wall_s:
               + (f", terrain `{Path(spec.base.terrain_file).name}`" if spec.base.terrain_file else "")
               + f"; seed {spec.seed}; {spec.missions} draws x {len(points)} grid points.", "",
               f"- missions: {n}, ok: {int(ok.sum())}, failed: {int((~ok).sum())}, aborted: "
-              f"{int((cols['aborted'] != '').sum())} (ran to a stop before the timeline's end)",
+              f"{int((cols['aborted'] != '').sum())} (stopped before the timeline's end, e.g. a rendezvous "
+              "timeout)",
               f"- this run: {ran} missions in {wall_s:.1f} s wall"
               + (f", {60.0 * ran / wall_s:.1f} missions per minute" if wall_s > 0 and ran else ""),
               f"- mission wall time (sum over all rows, s): {np.nansum(cols['wall_s']):.1f}; "
