@@ -40,13 +40,16 @@ import typing
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+from typing import TYPE_CHECKING, Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
 
 from ..config import from_dict, read_toml
 from ..errors import InputError
 from ..scenario import Scenario, merge_overrides, scenario_from_dict
+
+if TYPE_CHECKING:
+    from ..terrain import TerrainMap
 
 try:  # a scenario file may extend another (``extends = "..."``)
     from ..scenario import read_scenario_tables as _read_tables
@@ -821,7 +824,7 @@ def terrain_data(m: Mission) -> dict | None:
     return td if td is not None else m.base.terrain_data
 
 
-def build(m: Mission):
+def build(m: Mission) -> tuple[Scenario, TerrainMap | None]:
     """The mission's validated (Scenario, TerrainMap | None); an InputError if it is invalid."""
     from ..terrain import terrain_from_dict
 
