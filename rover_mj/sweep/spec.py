@@ -46,15 +46,10 @@ import numpy as np
 
 from ..config import from_dict, read_toml
 from ..errors import InputError
-from ..scenario import Scenario, merge_overrides, scenario_from_dict
+from ..scenario import Scenario, merge_overrides, read_scenario_tables, scenario_from_dict
 
 if TYPE_CHECKING:
     from ..terrain import TerrainMap
-
-try:  # a scenario file may extend another (``extends = "..."``)
-    from ..scenario import read_scenario_tables as _read_tables
-except ImportError:  # pragma: no cover - a scenario loader without ``extends``
-    _read_tables = read_toml
 
 #: the distributions of ``[random]`` entries
 DISTRIBUTIONS: tuple[str, ...] = ("perturb_pct", "jitter_m", "uniform", "normal", "choice")
@@ -302,7 +297,7 @@ def _base(scen_path: Path) -> tuple[Scenario, Base]:
     from ..terrain import load_terrain_map
 
     sc = load_scenario(scen_path)  # the base must be valid on its own
-    data = _read_tables(scen_path)
+    data = read_scenario_tables(scen_path)  # ``extends`` resolved
     tpath = sc.terrain_path()
     tdata = None if tpath is None else load_terrain_map(tpath).to_dict()
     # the contents, not the bytes: comments and layout do not change the missions' ids
