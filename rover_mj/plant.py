@@ -80,7 +80,28 @@ class Plant:
                 if body.startswith(prefix):
                     self.geom_rover[g] = i
             self.geom_obstacle[g] = self.model.geom(g).name in obstacles
+        self._zone_tables = None  # batched fleets: per-fleet (mu, beta) per zone, see below
+        self._contacts_t, self._contacts = -1.0, np.zeros(n, dtype=bool)
         mujoco.mj_step1(self.model, self.data)
+        self._read()
+
+    def set_zone_tables(self, fleet_of_rover: np.ndarray, mu: np.ndarray, beta: np.ndarray) -> None:
+        """Give each rover its own fleet's friction: K fleets on maps of one geometry.
+
+        ``fleet_of_rover`` (N,) int, ``mu``/``beta`` (K, Z) per fleet and zone index. The
+        zone is looked up in the shared map; mu and beta then come from the rover's fleet's
+        row (the same floats its own map holds, so a fleet sees exactly its own terrain).
+        """
+        fleet = np.asarray(fleet_of_rover, dtype=np.int64)
+        probes = []
+        for _, sl, pr in self._groups:
+            if pr is not None:
+                k = pr[1].shape[1]
+                probes.append(np.repeat(fleet[sl], k).reshape(-1, k))
+            else:
+                probes.append(None)
+        self._zone_tables = (fleet, np.ascontiguousarray(mu, dtype=float),
+                             np.ascontiguousarray(beta, dtype=float), probes)
         self._read()
 
     @staticmethod
@@ -94,8 +115,14 @@ class Plant:
                 np.zeros((n, k), dtype=np.int32))
 
     def contacts(self) -> np.ndarray:
-        """(N,) bool: rovers touching an obstacle now (wheels on the ground do not count)."""
-        touching = np.zeros(self.n, dtype=bool)
+        """(N,) bool: rovers touching an obstacle now (wheels on the ground do not count).
+
+        Computed once per time step (fleets sharing the world ask for it each); do not modify.
+        """
+        if self._contacts_t == self.data.time:
+            return self._contacts
+        self._contacts_t = float(self.data.time)
+        self._contacts = touching = np.zeros(self.n, dtype=bool)
         if not self.data.ncon:
             return touching
         g1, g2 = self.data.contact.geom1, self.data.contact.geom2
@@ -125,6 +152,10 @@ class Plant:
                 self.xy_m[sl], self.v_m_s[sl], self.heading_rad[sl] = xy, v, h
         np.hypot(self.v_m_s[:, 0], self.v_m_s[:, 1], out=self.speed_m_s)
         self.terrain.lookup_into(self.xy_m, self.mu, self.beta_s_per_m, self.zone)
+        if self._zone_tables is not None:
+            fleet, mu_tab, beta_tab, _ = self._zone_tables
+            self.mu[:] = mu_tab[fleet, self.zone]
+            self.beta_s_per_m[:] = beta_tab[fleet, self.zone]
         self._obs.t_s = float(self.data.time)
 
     def observe(self) -> Observation:
@@ -137,7 +168,7 @@ class Plant:
         Returns the (N,) saturation flags; ``self.f_applied_n`` holds the force
         each rover's actuators actually deliver (|F| <= F_max).
         """
-        for group, sl, probes in self._groups:
+        for gi, (group, sl, probes) in enumerate(self._groups):
             if isinstance(sl, slice):
                 self.saturated[sl] = group.actuate(f_desired_n[sl], self.f_applied_n[sl])
             else:
@@ -151,6 +182,10 @@ class Plant:
                 group.probe_points(xy)
                 self.terrain.lookup_into(xy.reshape(-1, 2), mu.reshape(-1), beta.reshape(-1),
                                          zone.reshape(-1))
+                if self._zone_tables is not None:
+                    _, mu_tab, beta_tab, fleets = self._zone_tables
+                    mu[:] = mu_tab[fleets[gi], zone]
+                    beta[:] = beta_tab[fleets[gi], zone]
                 group.apply_terrain(mu, beta)
         mujoco.mj_step2(self.model, self.data)
         for group, _, _ in self._groups:

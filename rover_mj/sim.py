@@ -201,10 +201,12 @@ class Simulation:
     ``signal_on`` (N,), ``flags_in_formation`` (F,), ``lam`` (speed factor).
     """
 
-    def __init__(self, scenario: Scenario, terrain: TerrainMap | None = None) -> None:
+    def __init__(self, scenario: Scenario, terrain: TerrainMap | None = None,
+                 plant: Plant | None = None) -> None:
         self.sc = sc = scenario
         self.terrain = terrain if terrain is not None else terrain_of(sc)
-        self.plant = Plant.from_scenario(sc, self.terrain)
+        # ``plant``: this fleet's window onto a world shared with other fleets (rover_mj.batch)
+        self.plant = plant if plant is not None else Plant.from_scenario(sc, self.terrain)
         n = self.plant.n
         self.n, self.nf = n, nf = n, n - 1
         self.dt = sc.physics.dt_s
@@ -324,6 +326,12 @@ class Simulation:
     # -- one step -------------------------------------------------------------------------
     def step(self) -> None:
         """One control step: observe, coordinate, command, control, actuate, integrate, monitor."""
+        self.control()
+        self.after_physics(self.plant.step(self.f_desired))
+
+    def control(self) -> None:
+        """The part of a step before the physics: observe, coordinate, command, control
+        (writes ``f_desired``)."""
         plant, dt, nf = self.plant, self.dt, self.nf
         obs = plant.observe()
         t = obs.t_s
@@ -408,7 +416,13 @@ class Simulation:
                 self.V_dot, self._rates)
             self.e_formation = total / self.size_m  # Eq. 36
             np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
-        sat = plant.step(self.f_desired)
+        self._t, self._obs, self._msg, self._v_cmd = t, obs, msg, v_cmd
+
+    def after_physics(self, sat: np.ndarray) -> None:
+        """The part of a step after the physics (``sat``: (N,) saturation flags of this
+        fleet): collisions, signals and reports, estimators."""
+        plant, dt = self.plant, self.dt
+        t, obs, msg, v_cmd = self._t, self._obs, self._msg, self._v_cmd
         self.saturated = sat
         if plant.data.ncon or self._touching.any():  # a rover against an obstacle
             now = plant.contacts()
@@ -516,81 +530,97 @@ class Simulation:
         that safe point (signals set it; a sink is never interrupted mid-write) and
         ``Result.aborted`` says "interrupted".
         """
+        steps = self.begin(duration_s, log_every, sinks, block_s)
+        try:
+            for k in range(steps):
+                self.log_before(k)
+                self.step()
+                if self.log_after(k, monitors, should_stop):
+                    break
+        finally:
+            log = self.end()
+        return log
+
+    # -- the run's pieces (also driven by rover_mj.batch for K fleets in one world) -----
+    def begin(self, duration_s: float | None = None, log_every: int = 1, sinks: tuple = (),
+              block_s: float = 1.0) -> int:
+        """Allocate the log of a run; returns its number of steps (see :meth:`run`)."""
         sc, plant = self.sc, self.plant
         total = sc.total_duration_s() if duration_s is None else duration_s
-        until_end = duration_s is None and sc.duration_s <= 0
+        self._until_end = duration_s is None and sc.duration_s <= 0
         steps = int(round(total / self.dt))
         rows = (steps - 1) // log_every + 1 if steps else 0
         log = Result.empty(plant.names, rows, self.terrain.zone_names())
         log.phase_kinds = {i: ph.kind for i, ph in enumerate(sc.phases)} | {-1: "done"}
         log.events = self.events  # the live list: sinks see events as they happen
-        self._log, self._row, self._flushed = log, 0, 0
-        block_rows = max(1, int(round(block_s / (self.dt * log_every))))
-        try:
-            self._loop(log, steps, log_every, until_end, sinks, block_rows, monitors,
-                       should_stop)
-        finally:
-            row, flushed = self._row, self._flushed
-            for sink in sinks:
-                sink.write_block(log, flushed, row)
-                sink.close(self.events)
-            for name in vars(log):
-                value = getattr(log, name)
-                if isinstance(value, np.ndarray) and value.shape[:1] == (rows,) and row < rows:
-                    setattr(log, name, value[:row])
-            log.events = list(self.events)
-            log.aborted = "interrupted" if self.interrupted else self.mission.aborted
-        return log
+        self._log, self._row, self._flushed, self._rows = log, 0, 0, rows
+        self._log_every, self._sinks = log_every, sinks
+        self._block_rows = max(1, int(round(block_s / (self.dt * log_every))))
+        return steps
 
-    def _loop(self, log: Result, steps: int, log_every: int, until_end: bool, sinks: tuple,
-              block_rows: int, monitors: tuple = (), should_stop=None) -> None:
-        plant, nf = self.plant, self.nf
-        row = 0
-        flushed = 0
-        for k in range(steps):
-            logging = k % log_every == 0
-            if logging:  # the observation this step acts on
-                obs = plant.observe()
-                log.t_s[row] = obs.t_s
-                log.xy_m[row] = obs.xy_m
-                log.v_m_s[row] = obs.v_m_s
-                log.heading_rad[row] = obs.heading_rad
-                log.mu[row] = obs.mu
-                log.beta_s_per_m[row] = obs.beta_s_per_m
-                log.zone[row] = obs.zone
-                theta_used = self.theta.copy()
-            self.step()
-            if logging:
-                log.f_desired_n[row] = self.f_desired
-                log.f_applied_n[row] = plant.f_applied_n
-                log.saturated[row] = self.saturated
-                log.signal[row] = self.signal_on
-                log.v_cmd_m_s[row], log.omega_cmd_rad_s[row], log.psi_cmd_rad[row] = self.commands
-                log.v_mission_m_s[row], log.omega_mission_rad_s[row] = self.targets
-                log.speed_factor[row] = self.lam
-                log.phase[row] = self.segment.index if self.segment is not None else -1
-                if nf:
-                    log.e_m[row], log.e_dot_m_s[row] = self.e, self.e_dot
-                    log.theta[row] = theta_used
-                    log.estimating[row] = self.estimating
-                    log.in_formation[row] = self.flags_in_formation
-                    log.formation_error[row] = self.e_formation
-                    log.lyapunov[row], log.lyapunov_rate[row] = self.V, self.V_dot
-                    log.q_n_m[row], log.q_s_m[row] = self.q_n, self.q_s
-                row += 1
-                self._row = row
-                if sinks and row - flushed >= block_rows:
-                    for sink in sinks:
-                        sink.write_block(log, flushed, row)
-                    flushed = self._flushed = row
-            for fn, every in monitors:
-                if k % every == 0:
-                    fn(self)
-            if self.mission.aborted or (until_end and self.finished):
-                break
-            if should_stop is not None and k % 100 == 0 and should_stop():
-                self.interrupted = True
-                break
+    def log_before(self, k: int) -> None:
+        """Step ``k`` is about to run: log the observation it acts on (logged steps)."""
+        if k % self._log_every:
+            return
+        log, row, obs = self._log, self._row, self.plant.observe()
+        log.t_s[row] = obs.t_s
+        log.xy_m[row] = obs.xy_m
+        log.v_m_s[row] = obs.v_m_s
+        log.heading_rad[row] = obs.heading_rad
+        log.mu[row] = obs.mu
+        log.beta_s_per_m[row] = obs.beta_s_per_m
+        log.zone[row] = obs.zone
+        self._theta_used = self.theta.copy()
+
+    def log_after(self, k: int, monitors: tuple = (), should_stop=None) -> bool:
+        """Step ``k`` ran: log what it computed, feed sinks and monitors; True = the run ends."""
+        if k % self._log_every == 0:
+            log, row = self._log, self._row
+            log.f_desired_n[row] = self.f_desired
+            log.f_applied_n[row] = self.plant.f_applied_n
+            log.saturated[row] = self.saturated
+            log.signal[row] = self.signal_on
+            log.v_cmd_m_s[row], log.omega_cmd_rad_s[row], log.psi_cmd_rad[row] = self.commands
+            log.v_mission_m_s[row], log.omega_mission_rad_s[row] = self.targets
+            log.speed_factor[row] = self.lam
+            log.phase[row] = self.segment.index if self.segment is not None else -1
+            if self.nf:
+                log.e_m[row], log.e_dot_m_s[row] = self.e, self.e_dot
+                log.theta[row] = self._theta_used
+                log.estimating[row] = self.estimating
+                log.in_formation[row] = self.flags_in_formation
+                log.formation_error[row] = self.e_formation
+                log.lyapunov[row], log.lyapunov_rate[row] = self.V, self.V_dot
+                log.q_n_m[row], log.q_s_m[row] = self.q_n, self.q_s
+            row += 1
+            self._row = row
+            if self._sinks and row - self._flushed >= self._block_rows:
+                for sink in self._sinks:
+                    sink.write_block(log, self._flushed, row)
+                self._flushed = row
+        for fn, every in monitors:
+            if k % every == 0:
+                fn(self)
+        if self.mission.aborted or (self._until_end and self.finished):
+            return True
+        if should_stop is not None and k % 100 == 0 and should_stop():
+            self.interrupted = True
+            return True
+        return False
+
+    def end(self) -> Result:
+        """Close the sinks (last rows, events) and return the log trimmed to the rows run."""
+        log, row, flushed, rows = self._log, self._row, self._flushed, self._rows
+        for sink in self._sinks:
+            sink.write_block(log, flushed, row)
+            sink.close(self.events)
+        for name in vars(log):
+            value = getattr(log, name)
+            if isinstance(value, np.ndarray) and value.shape[:1] == (rows,) and row < rows:
+                setattr(log, name, value[:row])
+        log.events = list(self.events)
+        log.aborted = "interrupted" if self.interrupted else self.mission.aborted
+        return log
 
 
 def _seed(seed: int, stream: int) -> int:

@@ -1,0 +1,185 @@
+"""K independent fleets in one compiled MuJoCo world, stepped together.
+
+Each fleet keeps its own scenario (gains, start positions, timeline, channels, seed) and
+its own terrain friction; the fleets share one world: one model, one ``mj_step`` per time
+step for all rovers of all fleets. Fleets never interact: rovers never touch each other
+(collision bits, world.xml) and the fleets' maps must have the same geometry (same zones,
+same shapes, same obstacles; only ``mu`` and ``beta_s_per_m`` may differ), so one set of
+obstacles serves all. :func:`batch_groups` splits a list of missions into such groups.
+
+A fleet in a batch follows the same trajectory as alone, bit for bit: MuJoCo integrates
+independent kinematic trees independently (the mass matrix is block diagonal, contacts and
+friction constraints are per island), and each fleet's controller sees exactly its own
+rovers (tests/test_batch.py checks identity on the paper mission's features).
+
+The controllers run per fleet (:class:`rover_mj.sim.Simulation` on a :class:`PlantView`);
+the physics, the adapters and the terrain lookup run once for the whole batch. See
+docs/sweeps.md for the measured cost.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .plant import Observation, Plant
+from .scenario import Scenario
+from .sim import Result, Simulation, terrain_of
+from .terrain import TerrainMap
+from .world import build_world
+
+
+class PlantView:
+    """One fleet's window onto a shared :class:`Plant`: rovers ``sl`` (a slice), in that
+    fleet's order, under that fleet's own names. Same interface as a plant, but ``step``
+    belongs to the batch."""
+
+    def __init__(self, plant: Plant, sl: slice, names: tuple[str, ...]) -> None:
+        self._plant, self.sl, self.names = plant, sl, tuple(names)
+        self.n = len(self.names)
+        self.model, self.data, self.world, self.dt = plant.model, plant.data, plant.world, plant.dt
+        self.mass_kg, self.f_max_n = plant.mass_kg[sl], plant.f_max_n[sl]
+        self.f_applied_n = plant.f_applied_n[sl]
+        o = plant.observe()
+        self._obs = Observation(o.t_s, o.xy_m[sl], o.v_m_s[sl], o.heading_rad[sl],
+                                o.speed_m_s[sl], o.mu[sl], o.beta_s_per_m[sl], o.zone[sl])
+
+    @property
+    def t_s(self) -> float:
+        return self._plant.t_s
+
+    def observe(self) -> Observation:
+        self._obs.t_s = self._plant.observe().t_s
+        return self._obs
+
+    def contacts(self) -> np.ndarray:
+        return self._plant.contacts()[self.sl]
+
+    def tilt_rad(self) -> np.ndarray:
+        return self._plant.tilt_rad()[self.sl]
+
+    def step(self, f_desired_n: np.ndarray) -> np.ndarray:  # noqa: ARG002
+        raise RuntimeError("a fleet in a batch is stepped by its BatchSimulation")
+
+
+def _geometry(tm: TerrainMap) -> dict:
+    """The map without its friction values (what fleets of one world must share)."""
+    d = tm.to_dict()
+    d.pop("name", None)
+    d.pop("description", None)
+    for z in [d["default"], *d["zones"]]:
+        z.pop("mu", None)
+        z.pop("beta_s_per_m", None)
+    return d
+
+
+def _world_key(sc: Scenario, tm: TerrainMap) -> str:
+    import json
+
+    return json.dumps([sc.physics.dt_s, sc.physics.g_m_s2, _geometry(tm)], sort_keys=True)
+
+
+def batch_groups(jobs: Sequence[tuple[Scenario, TerrainMap | None]], max_fleets: int = 64
+                 ) -> list[list[int]]:
+    """Indices of ``jobs`` grouped so that each group can share one world (same dt, g and
+    map geometry), at most ``max_fleets`` per group, in the jobs' order."""
+    groups: dict[str, list[list[int]]] = {}
+    order: list[list[int]] = []
+    for i, (sc, tm) in enumerate(jobs):
+        key = _world_key(sc, tm if tm is not None else terrain_of(sc))
+        lst = groups.setdefault(key, [])
+        if not lst or len(lst[-1]) >= max_fleets:
+            lst.append([])
+            order.append(lst[-1])
+        lst[-1].append(i)
+    return order
+
+
+class BatchSimulation:
+    """K fleets (scenario, terrain) in one world; ``run()`` returns one Result per fleet."""
+
+    def __init__(self, jobs: Sequence[tuple[Scenario, TerrainMap | None]]) -> None:
+        if not jobs:
+            raise ValueError("BatchSimulation needs at least one fleet")
+        scs = [sc for sc, _ in jobs]
+        tms = [tm if tm is not None else terrain_of(sc) for sc, tm in jobs]
+        keys = {_world_key(sc, tm) for sc, tm in zip(scs, tms, strict=True)}
+        if len(keys) > 1:
+            raise InputError(scs[0].source, "", "fleets of one batch must share dt, g and the "
+                             "terrain map's geometry (only zone friction may differ); "
+                             "use batch_groups()")
+        rovers, slices, fleet_of = [], [], []
+        for k, sc in enumerate(scs):
+            a = len(rovers)
+            for r in sc.rovers:
+                r2 = dataclasses.replace(r, name=f"fleet{k}.{r.name}")
+                if r.model == "external_diff_drive" and not Path(r.external.file).is_absolute():
+                    ext = dataclasses.replace(r.external, file=str(sc.base_dir / r.external.file))
+                    r2 = dataclasses.replace(r2, external=ext)
+                rovers.append(r2)
+            slices.append(slice(a, len(rovers)))
+            fleet_of += [k] * len(sc.rovers)
+        combined = dataclasses.replace(scs[0], rovers=tuple(rovers))
+        self.plant = Plant(build_world(combined, tms[0]), tms[0], combined.physics.g_m_s2)
+        n_zones = len(tms[0].zone_names())
+        mu = np.array([[z.mu for z in (tm.default, *tm.zones)] for tm in tms], dtype=float)
+        beta = np.array([[z.beta_s_per_m for z in (tm.default, *tm.zones)] for tm in tms],
+                        dtype=float)
+        assert mu.shape == (len(tms), n_zones)
+        self.plant.set_zone_tables(np.array(fleet_of), mu, beta)
+        self.f_desired = np.zeros((self.plant.n, 2))
+        self.fleets: list[Simulation] = []
+        for sc, tm, sl in zip(scs, tms, slices, strict=True):
+            view = PlantView(self.plant, sl, tuple(r.name for r in sc.rovers))
+            sim = Simulation(sc, terrain=tm, plant=view)
+            sim.f_desired = self.f_desired[sl]  # the fleet writes its commands in place
+            self.fleets.append(sim)
+        self.slices = slices
+
+    @property
+    def k(self) -> int:
+        """Number of fleets."""
+        return len(self.fleets)
+
+    def step(self) -> None:
+        """One control step of every fleet, one physics step of the world."""
+        for sim in self.fleets:
+            sim.control()
+        sat = self.plant.step(self.f_desired)
+        for sim, sl in zip(self.fleets, self.slices, strict=True):
+            sim.after_physics(sat[sl])
+
+    def run(self, duration_s: float | None = None, log_every: int = 1) -> list[Result]:
+        """Run every fleet as :meth:`Simulation.run` would alone (until its mission ends, or
+        ``duration_s``); a fleet that is done holds still (zero force) while the others go on.
+        """
+        steps = [sim.begin(duration_s, log_every) for sim in self.fleets]
+        active = [i for i in range(self.k) if steps[i] > 0]
+        results: list[Result | None] = [None] * self.k
+        try:
+            k = 0
+            while active:
+                for i in active:
+                    self.fleets[i].log_before(k)
+                    self.fleets[i].control()
+                sat = self.plant.step(self.f_desired)
+                still = []
+                for i in active:
+                    sim = self.fleets[i]
+                    sim.after_physics(sat[self.slices[i]])
+                    if sim.log_after(k) or k + 1 >= steps[i]:
+                        self.f_desired[self.slices[i]] = 0.0  # done: hold still
+                        results[i] = sim.end()
+                    else:
+                        still.append(i)
+                active = still
+                k += 1
+        finally:
+            for i, sim in enumerate(self.fleets):
+                if results[i] is None:
+                    results[i] = sim.end()
+        return results  # type: ignore[return-value]
