@@ -13,6 +13,7 @@ file, the key and what is wrong, and exits with status 2 before anything runs.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import signal
 import sys
@@ -75,6 +76,9 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--address", help="dask scheduler address, tcp://HOST:8786 (default: a local "
                     "dask cluster)")
     sw.add_argument("--batch-size", type=int, default=8, help="missions per batch (default 8)")
+    sw.add_argument("--fleets-per-world", type=int, default=8,
+                    help="missions of a batch simulated together as fleets of one MuJoCo world "
+                    "(default 8; 1 = one world per mission)")
     sw.add_argument("--limit", type=int, help="only the first N missions (smoke tests)")
     sw.add_argument("--progress", action="store_true",
                     help="progress on stderr also when it is not a terminal")
@@ -84,10 +88,11 @@ def _parser() -> argparse.ArgumentParser:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from .sweep.driver import Progress, run_sweep
     from .sweep.engine import make_engine
+    from .sweep.runner import run_batch
     from .sweep.spec import expand, load_sweep
 
     for name, value in (("--batch-size", args.batch_size), ("--limit", args.limit),
-                        ("--workers", args.workers)):
+                        ("--workers", args.workers), ("--fleets-per-world", args.fleets_per_world)):
         if value is not None and value < 1:
             raise InputError("<cli>", name, f"must be >= 1, got {value}")
     out = Path(args.out)
@@ -105,8 +110,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        batch_fn = functools.partial(run_batch, fleets_per_world=args.fleets_per_world)
         rep = run_sweep(spec, missions, out, engine, args.batch_size, progress,
-                        should_stop=lambda: stop["requested"])
+                        should_stop=lambda: stop["requested"], batch_fn=batch_fn)
     except RuntimeError as exc:
         print(f"rover-mj: error: {exc}", file=sys.stderr)
         return 1

@@ -31,7 +31,7 @@ from .spec import DISTRIBUTION_METRICS, SUMMARY_METRICS, Mission, build
 FAULT_ENV = "ROVER_MJ_SWEEP_FAULT"
 
 
-def run_batch(missions: Sequence[Mission]) -> list[dict[str, Any]]:
+def run_batch(missions: Sequence[Mission], fleets_per_world: int = 8) -> list[dict[str, Any]]:
     """One row per mission (same order): identity, parameters, metrics, ok/error, timings.
 
     Rows have: ``id``, ``index``, ``draw``, ``grid_point``, ``seed``, one column per
@@ -51,7 +51,7 @@ def run_batch(missions: Sequence[Mission]) -> list[dict[str, Any]]:
             continue
         jobs.append((m, sc, terrain, time.perf_counter() - t0))
         rows.append(None)
-    results = simulate([(sc, terrain) for _, sc, terrain, _ in jobs])
+    results = simulate([(sc, terrain) for _, sc, terrain, _ in jobs], fleets_per_world)
     done = iter(zip(jobs, results, strict=True))
     for k, row in enumerate(rows):
         if row is not None:
@@ -73,25 +73,41 @@ def run_batch(missions: Sequence[Mission]) -> list[dict[str, Any]]:
     return rows  # type: ignore[return-value]
 
 
-def simulate(jobs: Sequence[tuple[Any, Any]]) -> list[tuple[Any, float]]:
+def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list[tuple[Any, float]]:
     """Run built missions: ``[(Scenario, TerrainMap | None)] -> [(Result | exception, wall s)]``.
 
-    One ``Simulation(...).run()`` per mission, until its mission ends; ``wall s`` is the
-    time that run took. This is the seam for a batched simulation: one world holding the
-    K fleets of ``jobs``, returning per job, in order, its ``Result`` (or the exception
-    that ended that fleet) and its share of the wall time (the batch's time / K).
+    Missions that can share a world (same dt, g and map geometry, :func:`rover_mj.batch.
+    batch_groups`) run as fleets of one :class:`~rover_mj.batch.BatchSimulation`, at most
+    ``fleets_per_world`` at a time (1 = each mission in its own world), each until its own
+    mission ends; the results are those of each mission run alone (bit for bit). ``wall s``
+    is the group's time / its number of fleets. If a group raises, its missions are rerun
+    one by one, so that one bad mission becomes one failed row.
     """
+    from ..batch import BatchSimulation, batch_groups
     from ..sim import Simulation
 
-    out: list[tuple[Any, float]] = []
-    for sc, terrain in jobs:
+    out: list[tuple[Any, float] | None] = [None] * len(jobs)
+    for group in batch_groups(jobs, max_fleets=max(1, fleets_per_world)):
         t0 = time.perf_counter()
-        try:
-            res: Any = Simulation(sc, terrain).run()
-        except Exception as exc:  # noqa: BLE001
-            res = exc
-        out.append((res, time.perf_counter() - t0))
-    return out
+        if len(group) > 1:
+            try:
+                results = BatchSimulation([jobs[i] for i in group]).run()
+            except Exception:  # noqa: BLE001 - fall back to one world per mission
+                results = None
+            if results is not None:
+                share = (time.perf_counter() - t0) / len(group)
+                for i, res in zip(group, results, strict=True):
+                    out[i] = (res, share)
+                continue
+        for i in group:
+            t0 = time.perf_counter()
+            sc, terrain = jobs[i]
+            try:
+                res: Any = Simulation(sc, terrain).run()
+            except Exception as exc:  # noqa: BLE001
+                res = exc
+            out[i] = (res, time.perf_counter() - t0)
+    return out  # type: ignore[return-value]
 
 
 def failed_row(m: Mission, exc: BaseException, wall_s: float = math.nan) -> dict[str, Any]:
