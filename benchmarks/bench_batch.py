@@ -1,0 +1,79 @@
+"""Benchmark: K fleets of 3 rovers in one world (rover_mj.batch) against bare mj_step.
+
+Part 1, per rover-step: the closed loop of K = 1, 10, 100 fleets (the bench_loop fleet of 3
+on a terrain map with zones, a straight mission) against bare ``mj_step`` of the same
+batched world, printed as ratios (targets, issue 8: <= 2.5x at 100 fleets, stretch 1.5x).
+
+Part 2, throughput (``--missions N``, default 0 = skip): the paper mission, N missions with
+the sweep's process engine on 2 workers, batched 8 fleets per world against one world per
+mission (missions per minute).
+
+    python benchmarks/bench_batch.py [--steps 600] [--missions 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import mujoco
+from bench_loop import fleet
+from bench_physics import bench_terrain, interleaved, timed
+
+from rover_mj.batch import BatchSimulation
+from rover_mj.scenario import scenario_from_dict
+
+
+def per_rover_step(steps: int) -> None:
+    tm = bench_terrain()
+    print(f"{'fleets':>6} {'rovers':>6} {'bare mj_step':>13} {'closed loop':>12} {'ratio':>6} "
+          f"{'loop us/rover-step':>19}")
+    for k in (1, 10, 100):
+        jobs = [(scenario_from_dict(fleet(3) | {"seed": i}), tm) for i in range(k)]
+        batch = BatchSimulation(jobs)
+        for sim in batch.fleets:
+            sim.begin(None, 1)
+        m, d = batch.plant.model, batch.plant.data
+        timed(batch.step, 200)  # warm-up, the fleets get moving
+        bare, full = interleaved(lambda: mujoco.mj_step(m, d), batch.step, max(steps // 5, 20),
+                                 rounds=5)
+        n = 3 * k
+        print(f"{k:>6} {n:>6} {bare * 1e6:>11.1f}us {full * 1e6:>10.1f}us {full / bare:>6.1f} "
+              f"{full / n * 1e6:>19.2f}")
+
+
+def throughput(missions: int) -> None:
+    import functools
+    import tempfile
+
+    from rover_mj.paths import experiments_dir
+    from rover_mj.sweep.driver import run_sweep
+    from rover_mj.sweep.engine import ProcessEngine
+    from rover_mj.sweep.runner import run_batch
+    from rover_mj.sweep.spec import expand, load_sweep
+
+    spec = load_sweep(experiments_dir() / "monte_carlo" / "spec.toml")
+    todo = expand(spec, limit=missions)
+    for fleets in (1, 8):
+        with tempfile.TemporaryDirectory() as out:
+            t0 = time.perf_counter()
+            run_sweep(spec, todo, out, ProcessEngine(2), batch_size=max(1, missions // 2),
+                      batch_fn=functools.partial(run_batch, fleets_per_world=fleets),
+                      summary=False)
+            wall = time.perf_counter() - t0
+        print(f"paper mission, {missions} missions on 2 workers, {fleets} fleet(s) per world: "
+              f"{wall:.1f} s, {60 * missions / wall:.2f} missions per minute")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--missions", type=int, default=0)
+    args = ap.parse_args()
+    per_rover_step(args.steps)
+    if args.missions:
+        throughput(args.missions)
+
+
+if __name__ == "__main__":
+    main()
