@@ -60,3 +60,20 @@ def test_mixed_fleet_wedge_start_to_stop(tmp_path):
     assert res.saturated[after, 1:].any()
     assert not res.events_of("collision")
     assert res.speed_m_s()[-1].max() < 0.01
+
+
+def test_monte_carlo_runs_headless(tmp_path):
+    """The Monte Carlo script on its own spec, cut short: 4 missions of 3 s (2 draws x with
+    and without speed adaptation), the comparison figure, one row per mission."""
+    from rover_mj.sweep.results import read_results
+
+    mod = load("monte_carlo")
+    rep = mod.main(["--out", str(tmp_path), "--engine", "serial", "--limit", "4",
+                    "--duration", "3"])
+    assert rep["ran"] == 4 and rep["failed"] == 0
+    table = read_results(tmp_path)
+    assert table.num_rows == 4 and len(set(table.column("id").to_pylist())) == 4
+    assert sorted(table.column("coordination.speed_adaptation").to_pylist()) == [False, False,
+                                                                                 True, True]
+    assert (tmp_path / "comparison.png").stat().st_size > 0
+    assert (tmp_path / "summary.md").stat().st_size > 0

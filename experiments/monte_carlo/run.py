@@ -1,0 +1,110 @@
+"""Monte Carlo of the paper mission: 1000 missions, with and without speed adaptation.
+
+    python experiments/monte_carlo/run.py [--out DIR] [--workers N] [--limit N] [--duration S]
+
+The same as ``rover-mj sweep experiments/monte_carlo/spec.toml --out DIR`` (Parquet parts,
+summary.md, histograms; resumable), plus ``comparison.png``: the distributions with and
+without speed adaptation side by side on common random numbers (draw i is the same terrain
+and start at both grid points). ``--duration S`` (a quick look, e.g. in the tests) ends each
+mission after S simulated seconds; ``--limit N`` runs only the first N missions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from rover_mj.sweep.driver import run_sweep
+from rover_mj.sweep.engine import make_engine
+from rover_mj.sweep.results import read_results, to_numpy
+from rover_mj.sweep.spec import expand, load_sweep
+
+HERE = Path(__file__).resolve().parent
+SPEC = HERE / "spec.toml"
+#: metric -> (label, unit, scale)
+PANELS = {"peak_error_saturated": ("peak formation error while saturated", "%", 1.0),
+          "peak_error_unsaturated": ("peak formation error while not saturated", "%", 1.0),
+          "saturation_time_s": ("followers' saturated time", "s", 1.0),
+          "mission_time_s": ("mission time", "s", 1.0)}
+
+
+def quick_spec(out: Path, duration_s: float) -> Path:
+    """The spec with every mission cut to ``duration_s`` (written into ``out``)."""
+    import json
+
+    data = tomllib.loads(SPEC.read_text())
+    data["scenario"] = str((SPEC.parent / data["scenario"]).resolve())
+    data.setdefault("grid", {})["duration_s"] = [float(duration_s)]
+    lines = []
+    for k, v in data.items():
+        if not isinstance(v, dict):
+            lines.append(f"{k} = {json.dumps(v)}")
+    for table in ("grid", "random"):
+        lines.append(f"[{table}]")
+        lines += [f"{json.dumps(k)} = {_toml(v)}" for k, v in data.get(table, {}).items()]
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "spec-quick.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _toml(v) -> str:
+    import json
+
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + " }"
+    return json.dumps(v)
+
+
+def comparison(out: Path) -> Path:
+    """comparison.png: each panel metric's distribution with vs without speed adaptation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = to_numpy(read_results(out))
+    ok = np.asarray(cols["ok"], dtype=bool)
+    adapt = np.asarray(cols["coordination.speed_adaptation"], dtype=bool)
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.4))
+    for ax, (key, (label, unit, scale)) in zip(axes, PANELS.items(), strict=True):
+        v = np.asarray(cols[key], dtype=float) * scale
+        data = [v[ok & adapt & np.isfinite(v)], v[ok & ~adapt & np.isfinite(v)]]
+        if any(d.size for d in data):
+            ax.violinplot([d if d.size else np.array([np.nan]) for d in data], showmedians=True)
+        ax.set_xticks([1, 2], ["with adaptation", "without"])
+        ax.set_title(label, fontsize=9)
+        ax.set_ylabel(unit)
+    fig.suptitle(f"paper mission, {int(ok.sum())} missions: friction +-30 %, starts jittered")
+    fig.tight_layout()
+    path = out / "comparison.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=f"runs/monte_carlo-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--engine", default="process", choices=("process", "serial", "dask"))
+    ap.add_argument("--limit", type=int)
+    ap.add_argument("--duration", type=float, help="simulated seconds per mission (a quick look)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    spec_path = quick_spec(out, args.duration) if args.duration else SPEC
+    spec = load_sweep(spec_path)
+    missions = expand(spec, limit=args.limit)
+    rep = run_sweep(spec, missions, out, make_engine(args.engine, args.workers, None))
+    fig = comparison(out)
+    print(f"monte carlo: {rep.ran} missions run ({rep.failed} failed) in {rep.wall_s:.0f} s; "
+          f"{out / 'summary.md'}, {fig}")
+    return {"ran": rep.ran, "failed": rep.failed, "wall_s": rep.wall_s, "out": str(out)}
+
+
+if __name__ == "__main__":
+    main()
