@@ -17,7 +17,7 @@ import numpy as np
 
 from .channels import Channel, FollowerReports, LeaderState, LinkBank
 from .coordination import SpeedRegulator, flags_kernel, slot_mission_speed
-from .formations import Ladder, LeaderPath, slot_q, slots
+from .formations import Ladder, LeaderPath, _path_at, slot_q, slots
 from .laws._jit import njit
 from .laws.follower import (
     estimator_rates,
@@ -183,6 +183,32 @@ def _follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.nd
     for f in range(e.shape[0]):
         total += math.hypot(e[f, 0], e[f, 1])
     return total
+
+
+@njit
+def _convoy_kernel(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarray,
+                   v0: np.ndarray, a0: np.ndarray, psi0: float, q_s: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Convoy separation q, q_dot, q_ddot (F, 2): the tailgate point at arc distance Q_n
+    behind the leader on its travelled path (recorded in ``s``, ``xy``, ``psi``)."""
+    n = s.shape[0] - 1
+    head_arc = s[n] + math.hypot(r0[0, 0] - xy[n, 0], r0[0, 1] - xy[n, 1])
+    pos, head, kappa = _path_at(s, xy, psi, head_arc - q_s, 0.05)
+    speed = math.hypot(v0[0, 0], v0[0, 1])
+    s0x, s0y = math.cos(psi0), math.sin(psi0)
+    a_s = a0[0, 0] * s0x + a0[0, 1] * s0y  # the leader's acceleration along its heading
+    nf = q_s.shape[0]
+    q, q_d, q_dd = np.empty((nf, 2)), np.empty((nf, 2)), np.empty((nf, 2))
+    for f in range(nf):
+        tx, ty = math.cos(head[f]), math.sin(head[f])
+        c = kappa[f] * speed * speed
+        q[f, 0], q[f, 1] = pos[f, 0] - r0[0, 0], pos[f, 1] - r0[0, 1]
+        # v_nd: along the path at the leader's path speed
+        q_d[f, 0], q_d[f, 1] = speed * tx - v0[0, 0], speed * ty - v0[0, 1]
+        # a_nd = v0_dot t + kappa v0^2 n (the path's curvature in the feed-forward)
+        q_dd[f, 0] = a_s * tx + c * -ty - a0[0, 0]
+        q_dd[f, 1] = a_s * ty + c * tx - a0[0, 1]
+    return q, q_d, q_dd
 
 
 @njit
@@ -445,18 +471,12 @@ class Simulation:
         if not msg.convoy:
             return slot_q(msg.q_n_m, msg.q_s_m, msg.dq_n_m_s, msg.dq_s_m_s, msg.ddq_n_m_s2,
                           msg.ddq_s_m_s2, msg.psi0_rad, msg.omega0_rad_s, msg.omega0_dot_rad_s2)
-        r0, v0, a0 = msg.r0_m[0], msg.v0_m_s[0], msg.a0_m_s2[0]
-        self.path.add(r0, float(msg.psi0_rad[0]))
-        speed = math.hypot(v0[0], v0[1])
-        s0 = np.array([math.cos(msg.psi0_rad[0]), math.sin(msg.psi0_rad[0])])
-        # tailgate point at arc distance Q_n behind the leader on its travelled path
-        pos, head, kappa = self.path.at(self.path.head_arc(r0) - msg.q_s_m)
-        t_hat = np.stack((np.cos(head), np.sin(head)), axis=1)
-        n_hat = np.stack((-t_hat[:, 1], t_hat[:, 0]), axis=1)
-        v_nd = speed * t_hat  # moves along the path at the leader's path speed
-        # a_nd = v0_dot t + kappa v0^2 n (the path's curvature in the feed-forward)
-        a_nd = float(a0 @ s0) * t_hat + (kappa * speed * speed)[:, None] * n_hat
-        return pos - r0, v_nd - v0, a_nd - a0
+        r0 = msg.r0_m[0]
+        path = self.path
+        path.add(r0, float(msg.psi0_rad[0]))
+        n = path.n
+        return _convoy_kernel(path.s[:n], path.xy[:n], path.psi[:n], msg.r0_m, msg.v0_m_s,
+                              msg.a0_m_s2, float(msg.psi0_rad[0]), msg.q_s_m)
 
     def _signals(self, t: float, obs, sat: np.ndarray, v_cmd: float) -> None:
         """Saturation signals, in-formation flags, and the followers' reports to the leader."""
