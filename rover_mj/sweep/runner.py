@@ -5,9 +5,11 @@
 the same order. A mission that raises becomes a failed row (``ok = False``, ``error`` =
 the exception's type and message); it never takes the batch down.
 
-Today each mission is one ``Simulation(scenario, terrain).run()``; :func:`simulate` is
-the one place that turns a batch of built missions into results, where a batched
-simulation (K fleets in one MuJoCo world) plugs in.
+:func:`simulate` is the one place that turns a batch of built missions into results:
+missions that can share a world run as fleets of one :class:`~rover_mj.batch.BatchSimulation`.
+Runs are logged every ``LOG_EVERY_S`` (10 ms) of simulated time, not every 1 ms step as
+``rover-mj run`` does: the metrics' windows and peaks are then sampled at 10 ms (peaks can
+read up to ~1 % lower than from a 1 ms log), for a tenth of the memory and ~15 % less time.
 """
 
 from __future__ import annotations
@@ -73,6 +75,14 @@ def run_batch(missions: Sequence[Mission], fleets_per_world: int = 8) -> list[di
     return rows  # type: ignore[return-value]
 
 
+#: simulated time between logged rows in sweeps (s)
+LOG_EVERY_S = 0.01
+
+
+def _log_every(sc: Any) -> int:
+    return max(1, int(round(LOG_EVERY_S / sc.physics.dt_s)))
+
+
 def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list[tuple[Any, float]]:
     """Run built missions: ``[(Scenario, TerrainMap | None)] -> [(Result | exception, wall s)]``.
 
@@ -91,7 +101,8 @@ def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list
         t0 = time.perf_counter()
         if len(group) > 1:
             try:
-                results = BatchSimulation([jobs[i] for i in group]).run()
+                results = BatchSimulation([jobs[i] for i in group]).run(
+                    log_every=_log_every(jobs[group[0]][0]))
             except Exception:  # noqa: BLE001 - fall back to one world per mission
                 results = None
             if results is not None:
@@ -103,7 +114,7 @@ def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list
             t0 = time.perf_counter()
             sc, terrain = jobs[i]
             try:
-                res: Any = Simulation(sc, terrain).run()
+                res: Any = Simulation(sc, terrain).run(log_every=_log_every(sc))
             except Exception as exc:  # noqa: BLE001
                 res = exc
             out[i] = (res, time.perf_counter() - t0)
