@@ -301,6 +301,16 @@ def test_same_results_from_every_engine(tmp_path, spec, missions, serial_rows):
         assert same_bits(metric_values(rows, spec.metrics), ref), name
 
 
+def test_same_results_however_many_fleets_share_a_world(spec, missions, serial_rows):
+    """run_batch with every mission in its own world, and with all four as fleets of one
+    world (rover_mj.batch): the same metric bits as the serial reference."""
+    ref = metric_values(serial_rows, spec.metrics)
+    for fleets in (1, 4):
+        rows = run_batch(missions, fleets_per_world=fleets)
+        assert all(r["ok"] for r in rows)
+        assert same_bits(metric_values(rows, spec.metrics), ref), fleets
+
+
 def test_same_results_on_dask(spec, missions, serial_rows):
     pytest.importorskip("distributed", reason="dask[distributed] is not installed "
                         "(pip install 'rover_mj[dask]')")
