@@ -44,6 +44,7 @@ class PlantView:
         self.model, self.data, self.world, self.dt = plant.model, plant.data, plant.world, plant.dt
         self.mass_kg, self.f_max_n = plant.mass_kg[sl], plant.f_max_n[sl]
         self.f_applied_n = plant.f_applied_n[sl]
+        self.yaw_rate_rad_s = plant.yaw_rate_rad_s[sl]
         o = plant.observe()
         self._obs = Observation(o.t_s, o.xy_m[sl], o.v_m_s[sl], o.heading_rad[sl],
                                 o.speed_m_s[sl], o.mu[sl], o.beta_s_per_m[sl], o.zone[sl])

@@ -66,6 +66,9 @@ class Plant:
         self.beta_s_per_m = np.zeros(n)
         self.zone = np.zeros(n, dtype=np.int32)
         self.f_applied_n = np.zeros((n, 2))
+        #: (N,) measured yaw rate of rovers whose heading is a body's (wheeled), NaN otherwise
+        self.yaw_rate_rad_s = np.full(n, np.nan)
+        self._yaw_groups = [(g, idx) for g, idx in world.groups if hasattr(g, "yaw_rate")]
         self.saturated = np.zeros(n, dtype=bool)
         self._obs = Observation(0.0, self.xy_m, self.v_m_s, self.heading_rad, self.speed_m_s,
                                 self.mu, self.beta_s_per_m, self.zone)
@@ -150,6 +153,8 @@ class Plant:
                 xy, v, h = self.xy_m[sl], self.v_m_s[sl], self.heading_rad[sl]
                 group.read_state(xy, v, h)
                 self.xy_m[sl], self.v_m_s[sl], self.heading_rad[sl] = xy, v, h
+        for group, idx in self._yaw_groups:
+            self.yaw_rate_rad_s[idx] = group.yaw_rate()
         np.hypot(self.v_m_s[:, 0], self.v_m_s[:, 1], out=self.speed_m_s)
         self.terrain.lookup_into(self.xy_m, self.mu, self.beta_s_per_m, self.zone)
         if self._zone_tables is not None:

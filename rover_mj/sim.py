@@ -127,7 +127,8 @@ class Result:
 def _leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
                    integral: np.ndarray, k_p: np.ndarray, k_i: np.ndarray,
                    f_max_per_kg: np.ndarray, dt: float, sense: np.ndarray,
-                   f0d_out: np.ndarray, f0_out: np.ndarray, a0_out: np.ndarray) -> bool:
+                   f0d_out: np.ndarray, f0_out: np.ndarray, a0_out: np.ndarray,
+                   yaw_rate: float) -> bool:
     """Leader PI (Eqs. 26-30) and the leader's sensing of its own motion.
 
     Writes f_0d and f_0 (after saturation) per unit mass and the measured
@@ -144,6 +145,10 @@ def _leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
     speed = max(math.hypot(v0[0, 0], v0[0, 1]), OMEGA_SPEED_GUARD_M_S)
     # omega_0 = f_0 . n_0 / v_0: lateral acceleration over speed (lateral force dropped)
     omega0 = (-f0_out[0, 0] * math.sin(psi0) + f0_out[0, 1] * math.cos(psi0)) / speed
+    if not math.isnan(yaw_rate):
+        # a rover whose heading is a body's (wheeled): its measured yaw rate (a gyro) is
+        # d psi_0 / dt exactly; the formula above assumes the heading is the velocity's
+        omega0 = yaw_rate
     sense[1] = (omega0 - sense[0]) / dt  # omega_0_dot: backward difference
     sense[0] = omega0
     a0_out[0, 0] = (v0[0, 0] - sense[2]) / dt
@@ -423,7 +428,7 @@ class Simulation:
         sense = self._sense
         _leader_kernel(v_cmd, psi_cmd, self._v_lead, float(obs.heading_rad[0]), self.integral,
                        self.k_p, self.k_i, self.fmax_per_kg0, dt, sense, self._f0d, self._f0,
-                       self._a0)
+                       self._a0, float(plant.yaw_rate_rad_s[0]))
         # the slot arrays are replaced, never mutated, so the message may share them
         self.to_followers.send(LeaderState(
             t, self._xy_lead.copy(), self._v_lead.copy(), self._f0.copy(), self._psi_lead.copy(),

@@ -49,7 +49,7 @@ def test_same_events_as_the_point_mass_mission(mission):
     assert on and off and on[0] == pytest.approx(10.0, abs=1.0) and off[-1] == pytest.approx(30.0, abs=2.5)
     assert not res.events_of("impassable") and not res.events_of("rendezvous_stalled")
     # speed adaptation: follower 1 saturates at Eq. 68's speed and the leader slows to it
-    # (2 %: the wheeled rover's effective mass and torque box; measured -1.5 %)
+    # (2 %: the wheeled rover's effective mass and torque box; measured -0.1 %)
     assert m["v_bar_follower1"].ours == pytest.approx(V_BAR_EQ68, rel=0.02)
     assert m["v_cmd_straight_saturated"].ours == pytest.approx(V_BAR_EQ68, rel=0.02)
     # at rest after the stop
@@ -60,6 +60,7 @@ def test_bounded_error_no_tipping_no_contact(mission):
     _, res, m, tilt = mission
     # from the end of the rendezvous to the 80 s step switch (which restarts the error by
     # design) the paper's bound while saturated (8 %, PAPER-NOTES) holds throughout
+    # (measured 2.1 %, the point mass 2.1 % too)
     window = (res.phase >= 1) & (res.phase < 9)
     assert res.formation_error[window].max() < 0.08
     # after the switch the error decays to < 1 % in about the paper's 8 s (point mass 7.2 s)
@@ -68,3 +69,19 @@ def test_bounded_error_no_tipping_no_contact(mission):
     assert not res.events_of("collision")
     assert math.degrees(tilt.max_rad) < 2.0  # measured 0.07 deg
     assert np.all(np.isfinite(res.xy_m))
+
+
+def test_ultimate_bound_within_the_notes_estimate():
+    """Uniform easy ground, the first turn's motion (1 m/s, -0.1 rad/s) for 40 s: the error
+    settles to an ultimate bound (Theorem 1 no longer gives 0 for a wheeled rover). It must
+    stay below WHEELED-NOTES' estimate for d = 0.3 m, ~1.3 mm (measured 0.09 mm / 0.51 mm;
+    the point mass 0.04 / 0.19 mm). Before the leader took omega_0 from its yaw rate it was
+    6.4 / 29 mm: this test catches that regression."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "pmw_run", experiments_dir() / "paper_mission_wheeled" / "run.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    err = mod.steady_turn_error_mm("diff_drive", 40.0)
+    assert max(err.values()) < 1.3, err

@@ -78,6 +78,9 @@ class RoverGroup(ABC):
     def after_step(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Hook run right after ``mj_step`` (e.g. exact stops of the stiction law)."""
 
+    # optional: ``yaw_rate() -> (n,)`` rad/s, for a model whose heading is a body's (not the
+    # controlled point's velocity direction); the leader then sends it as omega_0
+
     def tilt_rad(self) -> np.ndarray | None:
         """(n,) angle between each chassis' up axis and the vertical, if the model can tip."""
         return None

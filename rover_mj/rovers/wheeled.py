@@ -89,6 +89,13 @@ def _read_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np.
 
 
 @njit
+def _yaw_rate_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np.ndarray,
+                     out: np.ndarray) -> None:
+    for i in range(qadr.shape[0]):
+        out[i] = _yaw_and_rate(qpos, qvel, qadr[i], dadr[i])[1]
+
+
+@njit
 def _probe_kernel(qpos: np.ndarray, qadr: np.ndarray, axle: np.ndarray, b: np.ndarray,
                   out: np.ndarray) -> None:
     """Ground points of the right (column 0) and left (column 1) wheels, (n, 2, 2)."""
@@ -356,6 +363,7 @@ class WheeledGroup(RoverGroup):
                                  "be ahead (> 0) or the rover is yaw-unstable driving forward")
             self._m_c[i] = self.mass_kg[i] * c
         self._saturated = np.zeros(n, dtype=bool)
+        self._wz = np.zeros(n)
 
     @property
     def effective_mass_kg(self) -> np.ndarray:
@@ -370,6 +378,11 @@ class WheeledGroup(RoverGroup):
     def read_state(self, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
         _read_kernel(self.data.qpos, self.data.qvel, self._qadr, self._dadr, self._axle, self._d,
                      xy_m, v_m_s, heading_rad)
+
+    def yaw_rate(self) -> np.ndarray:
+        """(n,) chassis yaw rate about the world vertical (rad/s), as a gyro measures it."""
+        _yaw_rate_kernel(self.data.qpos, self.data.qvel, self._qadr, self._dadr, self._wz)
+        return self._wz
 
     def tilt_rad(self) -> np.ndarray:
         """(n,) chassis tilt from the vertical (rad): 0 level, pi/2 on its side."""
