@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from . import __version__
 from .errors import InputError
 from .paths import experiments_dir
@@ -151,6 +153,7 @@ def summarize(res, sc) -> dict:
         "steps": int(res.t_s.size),
         "max_formation_error": float(res.formation_error.max()) if res.formation_error.size else 0.0,
         "max_formation_error_after_rendezvous": _after_rendezvous_max(res, sc),
+        "max_formation_error_outside_step_switches": _outside_step_switches_max(res, sc),
         "final_formation_error": float(res.formation_error[-1]),
         "final_speed_m_s": {n: float(s) for n, s in zip(res.names, speed[-1], strict=True)},
         "saturated_fraction": {n: float(s) for n, s in
@@ -162,6 +165,15 @@ def _after_rendezvous_max(res, sc) -> float:
     """Largest formation error once the rendezvous (if any) is over."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
     mask = res.phase >= first
+    return float(res.formation_error[mask].max()) if mask.any() else 0.0
+
+
+def _outside_step_switches_max(res, sc) -> float:
+    """Largest formation error after the rendezvous, leaving out the phases that start with a
+    step switch of formation (the error restarts there by design: the slots jump)."""
+    first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
+    step = [i for i, ph in enumerate(sc.phases) if ph.kind == "switch" and ph.transition == "step"]
+    mask = (res.phase >= first) & ~np.isin(res.phase, step)
     return float(res.formation_error[mask].max()) if mask.any() else 0.0
 
 
@@ -227,7 +239,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     summary = write_outputs(res, sc, sim, out, wall)
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
           f"largest formation error after the rendezvous "
-          f"{100 * summary['max_formation_error_after_rendezvous']:.2f} % (Eq. 36); output in {out}")
+          f"{100 * summary['max_formation_error_outside_step_switches']:.2f} % (Eq. 36; outside "
+          f"step switches of formation, where it restarts by design); output in {out}")
     return 0
 
 

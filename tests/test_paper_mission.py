@@ -119,3 +119,15 @@ def test_ablations_show_why_each_mechanism_is_there(mission, ablations):
     # tau = 0: the signal chatters on the patch (the paper's reason for the delay)
     assert base["signal_reports_patch"] == 1
     assert ablations["no_saturation_delay"]["signal_reports_patch"] > 1  # toggles on the patch
+
+
+def test_headline_error_leaves_out_the_step_switch(mission):
+    """`rover-mj run` prints the largest error outside step switches: the 80 s switch to a
+    1.5 m line makes the slots jump (the error restarts at ~290 % of the new size by design),
+    elsewhere the paper's bound while saturated (8 %) holds (measured 2.1 %)."""
+    from rover_mj.cli import summarize
+
+    sim, res, _ = mission
+    summary = summarize(res, sim.sc)
+    assert summary["max_formation_error_after_rendezvous"] > 1.0
+    assert summary["max_formation_error_outside_step_switches"] < 0.08
