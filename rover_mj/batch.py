@@ -5,7 +5,9 @@ its own terrain friction; the fleets share one world: one model, one ``mj_step``
 step for all rovers of all fleets. Fleets never interact: rovers never touch each other
 (collision bits, world.xml) and the fleets' maps must have the same geometry (same zones,
 same shapes, same obstacles; only ``mu`` and ``beta_s_per_m`` may differ), so one set of
-obstacles serves all. :func:`batch_groups` splits a list of missions into such groups.
+obstacles serves all, and the same MuJoCo Jacobian mode alone (dense below 60 dofs, sparse
+from 60: the batch's world is forced to that mode, whatever its own size).
+:func:`batch_groups` splits a list of missions into such groups.
 
 A fleet in a batch follows the same trajectory as alone, bit for bit: MuJoCo integrates
 independent kinematic trees independently (the mass matrix is block diagonal, contacts and
@@ -78,10 +80,42 @@ def _geometry(tm: TerrainMap) -> dict:
     return d
 
 
+#: MuJoCo's jacobian "auto" is sparse from this many dofs on (mj_isSparse, MuJoCo 4.0.1)
+SPARSE_FROM_NV = 60
+_NV_CACHE: dict[str, int] = {}
+
+
+def _rover_nv(rover, base_dir: Path) -> int:
+    """Degrees of freedom of one rover of this model (its MJCF compiled alone, cached)."""
+    import mujoco
+
+    from .rovers import REGISTRY
+
+    adapter = REGISTRY[rover.model]
+    path = str(adapter.mjcf_path(rover, base_dir))
+    if path not in _NV_CACHE:
+        spec = mujoco.MjSpec.from_file(path)
+        root = adapter.root_body(spec, rover)
+        world = mujoco.MjSpec()
+        world.worldbody.add_frame().attach_body(root, "r/", "")
+        _NV_CACHE[path] = int(world.compile().nv)
+    return _NV_CACHE[path]
+
+
+def solo_sparse(sc: Scenario) -> bool:
+    """Whether the fleet's own world (alone) uses MuJoCo's sparse Jacobian (auto: nv >= 60).
+
+    Sparse and dense solve the same equations with different rounding, so a batch forces
+    the mode its fleets have alone: that keeps each fleet bit-identical to its solo run.
+    """
+    return sum(_rover_nv(r, sc.base_dir) for r in sc.rovers) >= SPARSE_FROM_NV
+
+
 def _world_key(sc: Scenario, tm: TerrainMap) -> str:
     import json
 
-    return json.dumps([sc.physics.dt_s, sc.physics.g_m_s2, _geometry(tm)], sort_keys=True)
+    return json.dumps([sc.physics.dt_s, sc.physics.g_m_s2, solo_sparse(sc), _geometry(tm)],
+                      sort_keys=True)
 
 
 def batch_groups(jobs: Sequence[tuple[Scenario, TerrainMap | None]], max_fleets: int = 64
@@ -110,22 +144,28 @@ class BatchSimulation:
         tms = [tm if tm is not None else terrain_of(sc) for sc, tm in jobs]
         keys = {_world_key(sc, tm) for sc, tm in zip(scs, tms, strict=True)}
         if len(keys) > 1:
-            raise InputError(scs[0].source, "", "fleets of one batch must share dt, g and the "
-                             "terrain map's geometry (only zone friction may differ); "
-                             "use batch_groups()")
+            raise InputError(scs[0].source, "", "fleets of one batch must share dt, g, the "
+                             "terrain map's geometry (only zone friction may differ) and their "
+                             "solver mode alone (fewer or more than 60 dofs); use batch_groups()")
+        from .rovers import REGISTRY
+
         rovers, slices, fleet_of = [], [], []
         for k, sc in enumerate(scs):
             a = len(rovers)
             for r in sc.rovers:
                 r2 = dataclasses.replace(r, name=f"fleet{k}.{r.name}")
-                if r.model == "external_diff_drive" and not Path(r.external.file).is_absolute():
-                    ext = dataclasses.replace(r.external, file=str(sc.base_dir / r.external.file))
-                    r2 = dataclasses.replace(r2, external=ext)
+                if r.model == "external_diff_drive":  # its file, resolved as alone
+                    path = str(REGISTRY[r.model].mjcf_path(r, sc.base_dir))
+                    r2 = dataclasses.replace(r2, external=dataclasses.replace(r.external, file=path))
                 rovers.append(r2)
             slices.append(slice(a, len(rovers)))
             fleet_of += [k] * len(sc.rovers)
         combined = dataclasses.replace(scs[0], rovers=tuple(rovers))
-        self.plant = Plant(build_world(combined, tms[0]), tms[0], combined.physics.g_m_s2)
+        import mujoco
+
+        mode = mujoco.mjtJacobian.mjJAC_SPARSE if solo_sparse(scs[0]) else mujoco.mjtJacobian.mjJAC_DENSE
+        self.plant = Plant(build_world(combined, tms[0], jacobian=mode), tms[0],
+                           combined.physics.g_m_s2)
         n_zones = len(tms[0].zone_names())
         mu = np.array([[z.mu for z in (tm.default, *tm.zones)] for tm in tms], dtype=float)
         beta = np.array([[z.beta_s_per_m for z in (tm.default, *tm.zones)] for tm in tms],

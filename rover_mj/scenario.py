@@ -214,6 +214,7 @@ def read_scenario_tables(path: str | Path, _seen: tuple[str, ...] = ()) -> dict:
     values replaced). The base's relative file paths (``terrain_map``, rovers' external
     model files) stay relative to the base file. Chains are allowed, cycles are an error.
     """
+    import copy
     import os
 
     path = Path(path)
@@ -229,6 +230,9 @@ def read_scenario_tables(path: str | Path, _seen: tuple[str, ...] = ()) -> dict:
     if not base_path.is_file():
         raise InputError(str(path), "extends", f"no such scenario file: {base_path}")
     tables = read_scenario_tables(base_path, _seen + (str(path.resolve()),))
+    # the base must be a valid scenario on its own: its errors name its own file, and the
+    # values below have the types the rebasing expects
+    scenario_from_dict(copy.deepcopy(tables), str(base_path))
 
     def rebase(p: str) -> str:  # a path relative to the base file, made relative to this one
         if not p or Path(p).is_absolute():

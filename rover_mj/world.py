@@ -115,10 +115,16 @@ def _add_zone_geom(spec: Any, zone: Zone, i: int, collide: bool) -> None:
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh, pos=[0, 0, z0], condim=1, **common)
 
 
-def build_world(scenario: Scenario, terrain: TerrainMap) -> World:
-    """Compose, compile and bind the world of ``scenario`` on ``terrain``."""
+def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -> World:
+    """Compose, compile and bind the world of ``scenario`` on ``terrain``.
+
+    ``jacobian``: a ``mujoco.mjtJacobian`` to force (default: MuJoCo's auto, dense below 60
+    dofs); a batch of fleets forces the mode each fleet would get alone (rover_mj.batch).
+    """
     world = mujoco.MjSpec.from_file(str(models_dir() / "world.xml"))
     world.option.timestep = scenario.physics.dt_s
+    if jacobian is not None:
+        world.option.jacobian = jacobian
     world.option.gravity = [0.0, 0.0, -scenario.physics.g_m_s2]
     xmin, ymin, xmax, ymax = terrain.bounds_m()
     for r in scenario.rovers:

@@ -59,9 +59,13 @@ def test_batched_fleets_follow_their_lone_trajectories_exactly():
 
 
 def test_batched_wheeled_fleets_with_contacts_are_exact_too():
+    """Three wheeled fleets: 72 dofs together, 24 alone. MuJoCo's jacobian "auto" would make
+    the shared world sparse (>= 60 dofs) and each fleet alone dense (different rounding:
+    ~1e-15 m after 0.3 s); the batch forces the mode each fleet has alone."""
     sc0 = load_scenario(WHEELED)
     sc1 = load_scenario(WHEELED, {"rovers[2]": {"start_xy_m": [3.5, -1.9]}})
-    jobs = [(sc0, None), (sc1, None)]
+    sc2 = load_scenario(WHEELED, {"rovers[1]": {"start_xy_m": [1.1, -1.3]}})
+    jobs = [(sc0, None), (sc1, None), (sc2, None)]
     alone = [Simulation(sc).run(5.0, log_every=10) for sc, _ in jobs]
     batch = BatchSimulation(jobs).run(5.0, log_every=10)
     for a, b in zip(alone, batch, strict=True):

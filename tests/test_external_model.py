@@ -152,3 +152,14 @@ def test_cli_refuses_a_bad_model_before_running(tmp_path):
     assert "Traceback" not in proc.stderr
     assert Path(bad).name in proc.stderr and "F_max" in proc.stderr
     assert not out.exists()
+
+
+def test_wheel_joints_outside_the_chassis_are_refused(tmp_path):
+    """A file whose named wheel hinge belongs to another body tree (only the chassis subtree
+    is attached): refused naming the joint, not an AttributeError while building."""
+    path = variant(tmp_path, '</worldbody>', '<body name="spare"><joint name="spare_hinge"/>'
+                   '<geom size="0.05"/></body></worldbody>')
+    with pytest.raises(InputError) as info:
+        scenario_from_dict({"rovers": [car_rover(external={"file": path,
+                                                           "right_joint": "spare_hinge"})]})
+    assert "joint 'spare_hinge'" in str(info.value) and "not inside" in str(info.value)

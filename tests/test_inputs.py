@@ -131,3 +131,37 @@ def test_cli_render_writes_png_frames(tmp_path):
     pngs = sorted(frames.glob("frame_*.png"))
     assert len(pngs) == 5  # 1 s at 5 frames per simulated second
     assert pngs[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("base,words,in_base", [
+    ('[[rovers]]\nname = "l"\nk_p_s1 = -1.0\n', "rovers[0].k_p_s1: must be > 0", True),
+    ('terrain_map = 5\n[[rovers]]\nname = "l"\n', "terrain_map: must be a string", True),
+    ('extends = "../child/c.toml"\n[[rovers]]\nname = "l"\n', "cycle", True),
+    (None, "no such scenario file", False),
+])
+def test_extends_errors_name_the_file_they_are_in(tmp_path, base, words, in_base):
+    (tmp_path / "base").mkdir()
+    (tmp_path / "child").mkdir()
+    if base is not None:
+        (tmp_path / "base" / "s.toml").write_text(base)
+    child = tmp_path / "child" / "c.toml"
+    child.write_text('extends = "../base/s.toml"\nname = "c"\n')
+    with pytest.raises(InputError) as info:
+        load_scenario(child)
+    assert words in str(info.value)
+    assert (info.value.file.endswith("s.toml") if in_base else info.value.file == str(child))
+
+
+def test_extends_merges_over_the_base_and_keeps_its_relative_paths(tmp_path):
+    (tmp_path / "base").mkdir()
+    (tmp_path / "child").mkdir()
+    (tmp_path / "base" / "t.toml").write_text(
+        '[default]\nname = "e"\nkind = "easy"\nmu = 0.2\nbeta_s_per_m = 0.1\n')
+    (tmp_path / "base" / "s.toml").write_text(
+        'terrain_map = "t.toml"\nseed = 3\n[[rovers]]\nname = "l"\n[[rovers]]\nname = "f"\n'
+        'mass_kg = 20.0\n')
+    child = tmp_path / "child" / "c.toml"
+    child.write_text('extends = "../base/s.toml"\nseed = 4\n["rovers[1]"]\nmass_kg = 25.0\n')
+    sc = load_scenario(child)
+    assert sc.seed == 4 and [r.mass_kg for r in sc.rovers] == [30.0, 25.0]
+    assert sc.terrain_path().resolve() == (tmp_path / "base" / "t.toml").resolve()

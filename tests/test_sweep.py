@@ -304,11 +304,30 @@ def test_same_results_from_every_engine(tmp_path, spec, missions, serial_rows):
 def test_same_results_however_many_fleets_share_a_world(spec, missions, serial_rows):
     """run_batch with every mission in its own world, and with all four as fleets of one
     world (rover_mj.batch): the same metric bits as the serial reference."""
+    import warnings
+
+    import rover_mj.batch as batch
+
     ref = metric_values(serial_rows, spec.metrics)
-    for fleets in (1, 4):
-        rows = run_batch(missions, fleets_per_world=fleets)
-        assert all(r["ok"] for r in rows)
-        assert same_bits(metric_values(rows, spec.metrics), ref), fleets
+    worlds = []
+    real = batch.BatchSimulation.__init__
+
+    def counting(self, jobs):
+        worlds.append(len(jobs))
+        real(self, jobs)
+
+    batch.BatchSimulation.__init__ = counting
+    try:
+        for fleets in (1, 4):
+            worlds.clear()
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")  # a batch falling back would warn: fail
+                rows = run_batch(missions, fleets_per_world=fleets)
+            assert worlds == ([] if fleets == 1 else [4])  # the batch really ran
+            assert all(r["ok"] for r in rows)
+            assert same_bits(metric_values(rows, spec.metrics), ref), fleets
+    finally:
+        batch.BatchSimulation.__init__ = real
 
 
 def test_same_results_on_dask(spec, missions, serial_rows):

@@ -25,9 +25,9 @@ from rover_mj.sweep.spec import expand, load_sweep
 
 HERE = Path(__file__).resolve().parent
 SPEC = HERE / "spec.toml"
-#: metric -> (label, unit, scale)
-PANELS = {"peak_error_saturated": ("peak formation error while saturated", "%", 1.0),
-          "peak_error_unsaturated": ("peak formation error while not saturated", "%", 1.0),
+#: metric -> (label, unit, scale); the peak errors are fractions (Eq. 36), shown in %
+PANELS = {"peak_error_saturated": ("peak formation error while saturated", "%", 100.0),
+          "peak_error_unsaturated": ("peak formation error while not saturated", "%", 100.0),
           "saturation_time_s": ("followers' saturated time", "s", 1.0),
           "mission_time_s": ("mission time", "s", 1.0)}
 

@@ -97,7 +97,8 @@ def main(argv: list[str] | None = None) -> dict:
         "steady_turn_error_point_mass_mm": steady_pm,
         "ultimate_bound_mm": bound,
         "effective_mass_kg": m_v,
-        "max_formation_error_after_rendezvous": summary["max_formation_error_after_rendezvous"],
+        "max_formation_error_outside_step_switches":
+            summary["max_formation_error_outside_step_switches"],
     }
     summary["wheeled_checks"] = checks
     md = ["", "## Point mass against wheeled (same controllers, gains and timeline)", "",
@@ -111,8 +112,8 @@ def main(argv: list[str] | None = None) -> dict:
            f"- obstacle contacts: {len(contacts)}",
            "- effective masses M_v (wheel spin included): "
            + ", ".join(f"{k} {v:.2f} kg" for k, v in m_v.items()),
-           "- ultimate bound reached: largest |e_n| over the last 10 s of a 40 s turn at 1 m/s, "
-           "-0.1 rad/s on uniform easy ground: wheeled "
+           f"- ultimate bound reached: largest |e_n| over the last {min(10.0, turn_s / 4):g} s of a "
+           f"{turn_s:g} s turn at 1 m/s, -0.1 rad/s on uniform easy ground: wheeled "
            + ", ".join(f"{k} {v:.2f} mm" for k, v in steady.items()) + "; point mass "
            + ", ".join(f"{k} {v:.3f} mm" for k, v in steady_pm.items()),
            "- WHEELED-NOTES' ultimate bound g mu d |w| / (k v) at the first turn (0.1 rad/s, "

@@ -8,6 +8,7 @@ style (direct wheel motors or tendon "forward"/"turn" motors, any plain motor) c
 the scenario's ``mass_kg`` must agree with the file's (rover_mj does not rescale someone
 else's model) and its ``f_max_n`` must be within what the actuators deliver.
 
+Terrain adds to the file's own wheel-joint friction loss and damping (kept as a base).
 What the adapter changes in its attached copy, and nothing else: the pose (start position
 and heading), the collision bits (every colliding geom touches the ground and obstacles, never
 another rover: contype 4, conaffinity 0, as rover_mj's own wheels) and the friction-loss
@@ -104,6 +105,12 @@ class ExternalDiffDrive(RoverModel):
         except InputError as exc:
             raise InputError(exc.file, exc.key, f"{exc.message} (set it in [rovers.external])") from None
         body = spec.body(rover.external.body)
+        inside = {j.name for j in body.find_all(mujoco.mjtObj.mjOBJ_JOINT)}
+        for name in (rover.external.right_joint, rover.external.left_joint):
+            if name not in inside:
+                raise InputError(path, f"joint {name!r}",
+                                 f"rover model 'external_diff_drive': the wheel joint {name!r} is "
+                                 f"not inside the chassis body {rover.external.body!r}")
         joint = body.first_joint()
         if joint is None or joint.type != mujoco.mjtJoint.mjJNT_FREE:
             raise InputError(path, f"body {rover.external.body!r}",

@@ -30,8 +30,11 @@ realize at p.
 **Terrain** acts at the wheel hinges, rewritten every step from the zone under *each wheel*
 (the plant samples the map at the wheels' ground points, see :meth:`probe_points`):
 ``dof_frictionloss = mu m g r / 2`` (rolling resistance, Coulomb) and
-``dof_damping = base + beta m g r^2 / 2`` (viscous; ``base`` is the model's own joint
-damping), so that straight ahead on one zone the total is ``mu m g + beta m g v`` (Eqs. 12-13).
+``dof_damping = base + beta m g r^2 / 2`` (viscous), each on top of the model's own joint
+friction loss and damping (``base``; 0 in rover_mj's model), so that straight ahead on one
+zone the terrain's total is ``mu m g + beta m g v`` (Eqs. 12-13). They are written before
+``mj_step2`` and act from the next step's constraint solve (``mj_step1`` of the plant's
+loop): a one-step (1 ms) lag, like any sensor-to-actuator delay of a real rover.
 """
 
 from __future__ import annotations
@@ -185,13 +188,14 @@ def _actuate_kernel(f_desired: np.ndarray, f_max: np.ndarray, qpos: np.ndarray,
 
 @njit
 def _terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, r: np.ndarray,
-                    dofs: np.ndarray, base_damping: np.ndarray, frictionloss: np.ndarray,
-                    damping: np.ndarray) -> None:
+                    dofs: np.ndarray, base_friction: np.ndarray, base_damping: np.ndarray,
+                    frictionloss: np.ndarray, damping: np.ndarray) -> None:
     """Rolling resistance and viscous drag at each wheel hinge from the zone under it."""
     for i in range(mu.shape[0]):
         for w in range(2):
             j = dofs[i, w]
-            frictionloss[j] = 0.5 * mu[i, w] * m_g[i] * r[i]  # mu m g r / 2   (Coulomb, Eq. 12)
+            # mu m g r / 2   (Coulomb, Eq. 12)
+            frictionloss[j] = base_friction[i, w] + 0.5 * mu[i, w] * m_g[i] * r[i]
             damping[j] = base_damping[i, w] + 0.5 * beta[i, w] * m_g[i] * r[i] * r[i]  # (Eq. 13)
 
 
@@ -304,6 +308,7 @@ class WheeledGroup(RoverGroup):
         self.mass_kg = model.body_subtreemass[bid].copy() if mass_kg is None else mass_kg
         self._m_g = self.mass_kg * self.g
         self._base_damping = model.dof_damping[self._dofs].copy()
+        self._base_friction = model.dof_frictionloss[self._dofs].copy()
         mujoco.mj_forward(model, data)
         # actuators -> forward wheel torques; limits; the F_max rule tau_w = F_max r / 2
         self._minv = np.empty((n, 2, 2))
@@ -408,5 +413,5 @@ class WheeledGroup(RoverGroup):
         beta = np.ascontiguousarray(beta_s_per_m, dtype=np.float64)
         if mu.ndim == 1:
             mu, beta = np.repeat(mu[:, None], 2, axis=1), np.repeat(beta[:, None], 2, axis=1)
-        _terrain_kernel(mu, beta, self._m_g, self._r, self._dofs, self._base_damping,
-                        self.model.dof_frictionloss, self.model.dof_damping)
+        _terrain_kernel(mu, beta, self._m_g, self._r, self._dofs, self._base_friction,
+                        self._base_damping, self.model.dof_frictionloss, self.model.dof_damping)

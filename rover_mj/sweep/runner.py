@@ -103,7 +103,12 @@ def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list
             try:
                 results = BatchSimulation([jobs[i] for i in group]).run(
                     log_every=_log_every(jobs[group[0]][0]))
-            except Exception:  # noqa: BLE001 - fall back to one world per mission
+            except Exception as exc:  # noqa: BLE001 - fall back to one world per mission
+                import warnings
+
+                warnings.warn(f"rover_mj sweep: a batch of {len(group)} fleets failed "
+                              f"({type(exc).__name__}: {exc}); running its missions one world "
+                              "each", RuntimeWarning, stacklevel=2)
                 results = None
             if results is not None:
                 share = (time.perf_counter() - t0) / len(group)
