@@ -150,9 +150,11 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
 
     * the paper table's rows (``metrics.paper_metrics``, keyed by row key), when the
       scenario follows the paper mission's timeline (``cli.is_paper_timeline``);
-    * ``summarize()``'s ``max_formation_error``, ``max_formation_error_after_rendezvous``
-      and ``final_formation_error`` (fractions, Eq. 36);
-    * after the rendezvous (if the mission starts with one): ``peak_error_saturated`` /
+    * ``summarize()``'s ``max_formation_error``, ``max_formation_error_after_rendezvous``,
+      ``max_formation_error_outside_step_switches`` and ``final_formation_error`` (fractions,
+      Eq. 36);
+    * after the rendezvous (if the mission starts with one) and outside phases that begin with
+      a step switch of formation (where the error restarts by design): ``peak_error_saturated`` /
       ``peak_error_unsaturated``, the largest formation error (fraction) over the steps
       where at least one follower's actuator is saturated / none is (NaN if there is no
       such step); ``saturation_time_s``, the time (s) with at least one follower saturated;
@@ -174,6 +176,11 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
     after = np.ones(fe.shape, dtype=bool)
     if sc.phases and sc.phases[0].kind == "rendezvous":
         after = res.phase != 0
+    # leave out the phases that begin with a step switch of formation: the slots jump there
+    # and the error restarts by design (the paper mission's 80 s switch: ~290 % of the size)
+    step = [i for i, ph in enumerate(sc.phases) if ph.kind == "switch" and ph.transition == "step"]
+    if step:
+        after &= ~np.isin(res.phase, step)
     sat_any = res.saturated[:, 1:].any(axis=1) if res.saturated.shape[1] > 1 else np.zeros(fe.shape, bool)
     sat, free = after & sat_any, after & ~sat_any
     out["peak_error_saturated"] = float(fe[sat].max()) if sat.any() else math.nan

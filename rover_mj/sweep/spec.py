@@ -56,6 +56,7 @@ DISTRIBUTIONS: tuple[str, ...] = ("perturb_pct", "jitter_m", "uniform", "normal"
 _DIST_KEYS: tuple[str, ...] = DISTRIBUTIONS + ("min", "max")
 #: summarize() scalars every mission reports
 SUMMARY_METRICS: tuple[str, ...] = ("max_formation_error", "max_formation_error_after_rendezvous",
+                                    "max_formation_error_outside_step_switches",
                                     "final_formation_error")
 #: distribution metrics every mission reports (see runner.mission_metrics)
 DISTRIBUTION_METRICS: tuple[str, ...] = ("peak_error_saturated", "peak_error_unsaturated",
