@@ -99,17 +99,12 @@ def _yaw_rate_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr:
 
 
 @njit
-def _probe_kernel(qpos: np.ndarray, qadr: np.ndarray, axle: np.ndarray, b: np.ndarray,
-                  out: np.ndarray) -> None:
+def _probe_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np.ndarray,
+                  axle: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """Ground points of the right (column 0) and left (column 1) wheels, (n, 2, 2)."""
     for i in range(qadr.shape[0]):
-        a = qadr[i]
-        qw, qz = qpos[a + 3], qpos[a + 6]
-        qx, qy = qpos[a + 4], qpos[a + 5]
-        psi = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
+        px, py, _, _, psi, _ = _axle(qpos, qvel, qadr[i], dadr[i], axle[i, 0], axle[i, 1])
         c, s = math.cos(psi), math.sin(psi)
-        px = qpos[a] + c * axle[i, 0] - s * axle[i, 1]
-        py = qpos[a + 1] + s * axle[i, 0] + c * axle[i, 1]
         out[i, 0, 0], out[i, 0, 1] = px + b[i] * s, py - b[i] * c  # right: P - b n
         out[i, 1, 0], out[i, 1, 1] = px - b[i] * s, py + b[i] * c  # left:  P + b n
 
@@ -345,8 +340,7 @@ class WheeledGroup(RoverGroup):
         self._m_v, self._i_p, self._m_c = np.empty(n), np.empty(n), np.empty(n)
         for i in range(n):
             idx = np.r_[np.arange(self._dadr[i], self._dadr[i] + 6), self._dofs[i]]
-            q = data.qpos[self._qadr[i] + 3:self._qadr[i] + 7]
-            psi = math.atan2(2 * (q[1] * q[2] + q[0] * q[3]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+            psi = _yaw_and_rate(data.qpos, data.qvel, self._qadr[i], self._dadr[i])[0]
             cs, sn = math.cos(psi), math.sin(psi)
             ax, ay = self._axle[i]
             rx, ry = cs * ax - sn * ay, sn * ax + cs * ay
@@ -397,7 +391,8 @@ class WheeledGroup(RoverGroup):
 
     def probe_points(self, out: np.ndarray) -> None:
         """Write the (n, 2, 2) ground points of the right and left wheels (world xy, m)."""
-        _probe_kernel(self.data.qpos, self._qadr, self._axle, self._b, out)
+        _probe_kernel(self.data.qpos, self.data.qvel, self._qadr, self._dadr, self._axle, self._b,
+                      out)
 
     def actuate(self, f_desired_n: np.ndarray, f_out_n: np.ndarray) -> np.ndarray:
         _actuate_kernel(np.ascontiguousarray(f_desired_n, dtype=np.float64), self.f_max_n,
