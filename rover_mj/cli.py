@@ -180,7 +180,6 @@ def _outside_step_switches_max(res, sc) -> float:
 def cmd_run(args: argparse.Namespace) -> int:
     from .scenario import load_scenario
     from .sim import Simulation
-    from .sinks.mcap_sink import McapSink
 
     sc = load_scenario(args.scenario)
     if args.duration is not None and not args.duration > 0:
@@ -203,13 +202,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         monitors.append((frames, frames.every))
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
-    sinks = [McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
-                      sc.physics.dt_s, seed=sc.seed, rate_hz=args.log_rate)]
-    if not args.no_rrd or args.spawn:
-        from .sinks.rerun_sink import RerunSink
+    from .experiment import recording_sinks
 
-        sinks.append(RerunSink(sc, sim.terrain, sim.plant.names,
-                               path=None if args.no_rrd else out / "run.rrd", spawn=args.spawn))
+    sinks = recording_sinks(sc, sim, out, args.log_rate, rrd=not args.no_rrd, spawn=args.spawn)
     mode = args.progress
     if mode == "auto":
         mode = "bar" if sys.stderr.isatty() else "off"

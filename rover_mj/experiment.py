@@ -13,7 +13,6 @@ from .cli import write_outputs
 from .scenario import Scenario
 from .sim import Result, Simulation
 from .sinks.mcap_sink import McapSink
-from .sinks.rerun_sink import RerunSink
 from .terrain import TerrainMap
 
 
@@ -28,10 +27,23 @@ def run_recorded(sc: Scenario, out: Path, duration_s: float | None = None,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulation(sc, terrain=terrain)
-    sinks = (McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names, sim.plant.world.to_xml(),
-                      sc.physics.dt_s, seed=sc.seed),
-             RerunSink(sc, sim.terrain, sim.plant.names, path=out / "run.rrd"))
+    sinks = recording_sinks(sc, sim, out)
     t0 = time.perf_counter()
     res = sim.run(duration_s, sinks=sinks, monitors=monitors)
     summary = write_outputs(res, sc, sim, out, time.perf_counter() - t0)
     return sim, res, summary
+
+
+def recording_sinks(sc: Scenario, sim: Simulation, out: Path, rate_hz: float = 100.0,
+                    rrd: bool = True, spawn: bool = False) -> list:
+    """The archive sink (out/run.mcap at ``rate_hz``) and, when ``rrd`` or ``spawn``, the Rerun
+    sink (out/run.rrd, and/or a spawned viewer) for a run of ``sim``."""
+    sinks: list = [McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names,
+                            sim.plant.world.to_xml(), sc.physics.dt_s, seed=sc.seed,
+                            rate_hz=rate_hz)]
+    if rrd or spawn:
+        from .sinks.rerun_sink import RerunSink  # imported only when recording
+
+        sinks.append(RerunSink(sc, sim.terrain, sim.plant.names,
+                               path=out / "run.rrd" if rrd else None, spawn=spawn))
+    return sinks
