@@ -14,9 +14,10 @@ independent kinematic trees independently (the mass matrix is block diagonal, co
 friction constraints are per island), and each fleet's controller sees exactly its own
 rovers (tests/test_batch.py checks identity on the paper mission's features).
 
-The controllers run per fleet (:class:`rover_mj.sim.Simulation` on a :class:`PlantView`);
-the physics, the adapters and the terrain lookup run once for the whole batch. See
-docs/sweeps.md for the measured cost.
+The controllers of all fleets run as arrays over every rover of every fleet
+(:class:`rover_mj.fleet_loop.FleetLoop`: compiled calls per step, Python only where
+something happens); the physics, the adapters and the terrain lookup run once for the
+whole batch. See docs/sweeps.md for the measured cost.
 """
 
 from __future__ import annotations
@@ -28,45 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .plant import Observation, Plant
+from .fleet_loop import FleetLoop
+from .plant import Plant
 from .scenario import Scenario
-from .sim import Result, Simulation, terrain_of
+from .sim import Result, terrain_of
 from .terrain import TerrainMap
 from .world import build_world
-
-
-class PlantView:
-    """One fleet's window onto a shared :class:`Plant`: rovers ``sl`` (a slice), in that
-    fleet's order, under that fleet's own names. Same interface as a plant, but ``step``
-    belongs to the batch."""
-
-    def __init__(self, plant: Plant, sl: slice, names: tuple[str, ...]) -> None:
-        self._plant, self.sl, self.names = plant, sl, tuple(names)
-        self.n = len(self.names)
-        self.model, self.data, self.world, self.dt = plant.model, plant.data, plant.world, plant.dt
-        self.mass_kg, self.f_max_n = plant.mass_kg[sl], plant.f_max_n[sl]
-        self.f_applied_n = plant.f_applied_n[sl]
-        self.yaw_rate_rad_s = plant.yaw_rate_rad_s[sl]
-        o = plant.observe()
-        self._obs = Observation(o.t_s, o.xy_m[sl], o.v_m_s[sl], o.heading_rad[sl],
-                                o.speed_m_s[sl], o.mu[sl], o.beta_s_per_m[sl], o.zone[sl])
-
-    @property
-    def t_s(self) -> float:
-        return self._plant.t_s
-
-    def observe(self) -> Observation:
-        self._obs.t_s = self._plant.observe().t_s
-        return self._obs
-
-    def contacts(self) -> np.ndarray:
-        return self._plant.contacts()[self.sl]
-
-    def tilt_rad(self) -> np.ndarray:
-        return self._plant.tilt_rad()[self.sl]
-
-    def step(self, f_desired_n: np.ndarray) -> np.ndarray:  # noqa: ARG002
-        raise RuntimeError("a fleet in a batch is stepped by its BatchSimulation")
 
 
 def _geometry(tm: TerrainMap) -> dict:
@@ -172,55 +140,20 @@ class BatchSimulation:
                         dtype=float)
         assert mu.shape == (len(tms), n_zones)
         self.plant.set_zone_tables(np.array(fleet_of), mu, beta)
-        self.f_desired = np.zeros((self.plant.n, 2))
-        self.fleets: list[Simulation] = []
-        for sc, tm, sl in zip(scs, tms, slices, strict=True):
-            view = PlantView(self.plant, sl, tuple(r.name for r in sc.rovers))
-            sim = Simulation(sc, terrain=tm, plant=view)
-            sim.f_desired = self.f_desired[sl]  # the fleet writes its commands in place
-            self.fleets.append(sim)
-        self.slices = slices
+        self.scenarios, self.terrains, self.slices = scs, tms, slices
+        self.names = [tuple(r.name for r in sc.rovers) for sc in scs]
 
     @property
     def k(self) -> int:
         """Number of fleets."""
-        return len(self.fleets)
-
-    def step(self) -> None:
-        """One control step of every fleet, one physics step of the world."""
-        for sim in self.fleets:
-            sim.control()
-        sat = self.plant.step(self.f_desired)
-        for sim, sl in zip(self.fleets, self.slices, strict=True):
-            sim.after_physics(sat[sl])
+        return len(self.scenarios)
 
     def run(self, duration_s: float | None = None, log_every: int = 1) -> list[Result]:
         """Run every fleet as :meth:`Simulation.run` would alone (until its mission ends, or
         ``duration_s``); a fleet that is done holds still (zero force) while the others go on.
+
+        The controllers of all fleets run as arrays (:class:`rover_mj.fleet_loop.FleetLoop`);
+        a BatchSimulation runs once.
         """
-        steps = [sim.begin(duration_s, log_every) for sim in self.fleets]
-        active = [i for i in range(self.k) if steps[i] > 0]
-        results: list[Result | None] = [None] * self.k
-        try:
-            k = 0
-            while active:
-                for i in active:
-                    self.fleets[i].log_before(k)
-                    self.fleets[i].control()
-                sat = self.plant.step(self.f_desired)
-                still = []
-                for i in active:
-                    sim = self.fleets[i]
-                    sim.after_physics(sat[self.slices[i]])
-                    if sim.log_after(k) or k + 1 >= steps[i]:
-                        self.f_desired[self.slices[i]] = 0.0  # done: hold still
-                        results[i] = sim.end()
-                    else:
-                        still.append(i)
-                active = still
-                k += 1
-        finally:
-            for i, sim in enumerate(self.fleets):
-                if results[i] is None:
-                    results[i] = sim.end()
-        return results  # type: ignore[return-value]
+        return FleetLoop(self.plant, self.scenarios, self.terrains, self.slices).run(
+            duration_s, log_every)

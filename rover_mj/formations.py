@@ -166,22 +166,12 @@ class LeaderPath:
 
     def add(self, r0: np.ndarray, psi0: float) -> None:
         """Record the leader's position (2,) and heading (rad)."""
-        n = self.n
-        if n == 0:
-            self.xy[0], self.psi[0], self.s[0], self.n = r0, psi0, 0.0, 1
-            return
-        d = math.hypot(r0[0] - self.xy[n - 1, 0], r0[1] - self.xy[n - 1, 1])
-        if d < self.ds:
-            return
-        if n == self.xy.shape[0]:
+        if self.n == self.xy.shape[0]:
             self.xy = np.concatenate([self.xy, np.zeros_like(self.xy)])
             self.psi = np.concatenate([self.psi, np.zeros_like(self.psi)])
             self.s = np.concatenate([self.s, np.zeros_like(self.s)])
-        prev = self.psi[n - 1]
-        self.psi[n] = prev + math.remainder(psi0 - prev, 2.0 * math.pi)
-        self.xy[n] = r0
-        self.s[n] = self.s[n - 1] + d
-        self.n = n + 1
+        self.n = path_add(self.xy, self.psi, self.s, self.n, float(r0[0]), float(r0[1]),
+                          float(psi0), self.ds)
 
     def head_arc(self, r0: np.ndarray) -> float:
         """Arc length of the leader's current position r0 (beyond the last sample)."""
@@ -193,6 +183,40 @@ class LeaderPath:
         n = self.n
         return _path_at(self.s[:n], self.xy[:n], self.psi[:n], np.asarray(arc, dtype=float),
                         window_m)
+
+
+@njit
+def _remainder(x: float, y: float) -> float:
+    """IEEE 754 remainder of x by y > 0: CPython's math.remainder, step for step."""
+    absx, absy = abs(x), abs(y)
+    m = np.fmod(absx, absy)
+    c = absy - m
+    if m < c:
+        r = m
+    elif m > c:
+        r = -c
+    else:  # half-way: the even multiple
+        r = m - 2.0 * np.fmod(0.5 * (absx - m), absy)
+    return math.copysign(1.0, x) * r
+
+
+@njit
+def path_add(xy: np.ndarray, psi: np.ndarray, s: np.ndarray, n: int, x_m: float, y_m: float,
+             psi0: float, ds_m: float) -> int:
+    """Record the leader's position (x_m, y_m) and heading psi0 after the ``n`` samples of
+    ``xy`` (cap, 2), ``psi``, ``s`` (cap,) when it has moved ``ds_m`` of arc since the last;
+    returns the new count. The caller keeps n < cap."""
+    if n == 0:
+        xy[0, 0], xy[0, 1], psi[0], s[0] = x_m, y_m, psi0, 0.0
+        return 1
+    d = math.hypot(x_m - xy[n - 1, 0], y_m - xy[n - 1, 1])
+    if d < ds_m:
+        return n
+    prev = psi[n - 1]
+    psi[n] = prev + _remainder(psi0 - prev, 2.0 * math.pi)  # unwrapped heading
+    xy[n, 0], xy[n, 1] = x_m, y_m
+    s[n] = s[n - 1] + d
+    return n + 1
 
 
 @njit

@@ -131,6 +131,11 @@ class Mission:
             break
         return self.segment
 
+    @property
+    def psi_start(self) -> float:
+        """Commanded heading when the segment in force began (rad): a turn ends on it."""
+        return self._psi_start
+
     def drain_events(self) -> list[tuple[float, str, str]]:
         """Events since the last call."""
         ev, self.events = self.events, []
