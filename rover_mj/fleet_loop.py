@@ -37,7 +37,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .coordination import flags_kernel, regulator_kernel
-from .formations import Ladder, path_add, slot_q, slots
+from .formations import Ladder, ladder_slots, path_add, slot_q, slots
 from .laws._jit import njit
 from .mission import Mission
 from .scenario import Scenario
@@ -267,36 +267,6 @@ def _pre(t: float, fl: FleetArrays, rv: RoverArrays, fo: FollowerArrays,
 
 
 @njit
-def _smootherstep(tau: float) -> tuple[float, float, float]:
-    """formations.smootherstep, compiled (the same arithmetic)."""
-    tau = min(1.0, max(0.0, tau))
-    x = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
-    xd = 30.0 * tau * tau * (1.0 - tau) ** 2
-    xdd = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
-    return x, xd, xdd
-
-
-@njit
-def _ladder_slots(t: float, t0: float, T: float, lad: np.ndarray, slot: np.ndarray) -> None:
-    """formations.Ladder.slots for one fleet's followers, written into ``slot`` (F, 6)."""
-    x, xd, xdd = _smootherstep((t - t0) / T)
-    xd, xdd = xd / T, xdd / T ** 2
-    for f in range(lad.shape[0]):
-        r0, r1, a0, a1 = lad[f, 0], lad[f, 1], lad[f, 2], lad[f, 3]
-        r = r0 + (r1 - r0) * x
-        rd, rdd = (r1 - r0) * xd, (r1 - r0) * xdd
-        ang = a0 + (a1 - a0) * x
-        ad, add = (a1 - a0) * xd, (a1 - a0) * xdd
-        e = np.exp(1j * ang)
-        z = r * e
-        zd = (rd + 1j * r * ad) * e
-        zdd = (rdd - r * ad * ad + 1j * (2.0 * rd * ad + r * add)) * e
-        slot[f, 0], slot[f, 1] = z.imag, z.real
-        slot[f, 2], slot[f, 3] = zd.imag, zd.real
-        slot[f, 4], slot[f, 5] = zdd.imag, zdd.real
-
-
-@njit
 def _post(t: float, dt: float, g: float, fl: FleetArrays, rv: RoverArrays, fo: FollowerArrays,
           cm: CommsArrays, path: PathArrays, xy: np.ndarray, v: np.ndarray,
           heading: np.ndarray, yaw_rate: np.ndarray, mu: np.ndarray, beta: np.ndarray,
@@ -313,7 +283,7 @@ def _post(t: float, dt: float, g: float, fl: FleetArrays, rv: RoverArrays, fo: F
         slot = fo.slot[a:b]
         # a ladder moves the slots (Sec. VII)
         if fl.lad_on[k]:
-            _ladder_slots(t, fl.lad_t0[k], fl.lad_len_s[k], fo.lad[a:b], slot)
+            ladder_slots(t, fl.lad_t0[k], fl.lad_len_s[k], fo.lad[a:b], slot)
             if t >= fl.lad_t0[k] + fl.lad_len_s[k]:
                 fl.lad_on[k] = False
                 slot[:, 2:6] = 0.0
@@ -646,8 +616,7 @@ class FleetLoop:
         q_n, q_s = slots(formation, nf)
         if ladder_s > 0 and nf:
             lad = Ladder(fo.slot[a:b, 0].copy(), fo.slot[a:b, 1].copy(), q_n, q_s, t_s, ladder_s)
-            fo.lad[a:b, 0], fo.lad[a:b, 1], fo.lad[a:b, 2], fo.lad[a:b, 3] = (lad.r0, lad.r1,
-                                                                              lad.a0, lad.a1)
+            fo.lad[a:b] = lad.table()
             fl.lad_on[k], fl.lad_t0[k], fl.lad_len_s[k] = True, lad.t0, lad.T
         else:
             fl.lad_on[k] = False

@@ -109,6 +109,7 @@ def rigid_q(q_n: np.ndarray, q_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarr
     return slot_q(q_n, q_s, zero, zero, zero, zero, psi0, omega0, omega0_dot)
 
 
+@njit
 def smootherstep(tau: float) -> tuple[float, float, float]:
     """C2 profile x(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1] and its first two derivatives."""
     tau = min(1.0, max(0.0, tau))
@@ -116,6 +117,29 @@ def smootherstep(tau: float) -> tuple[float, float, float]:
     xd = 30.0 * tau * tau * (1.0 - tau) ** 2
     xdd = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
     return x, xd, xdd
+
+
+@njit
+def ladder_slots(t_s: float, t0_s: float, duration_s: float, lad: np.ndarray,
+                 slot: np.ndarray) -> None:
+    """A ladder's slots at ``t_s`` into ``slot`` (F, 6) = (Q_N, Q_S, dQ_N, dQ_S, ddQ_N, ddQ_S)
+    from ``lad`` (F, 4) = (r0, r1, a0, a1): distance and bearing of Z = Q_S + i Q_N at the
+    start and the end, swung with a C2 profile over ``duration_s`` from ``t0_s``."""
+    x, xd, xdd = smootherstep((t_s - t0_s) / duration_s)
+    xd, xdd = xd / duration_s, xdd / duration_s ** 2
+    for f in range(lad.shape[0]):
+        r0, r1, a0, a1 = lad[f, 0], lad[f, 1], lad[f, 2], lad[f, 3]
+        r = r0 + (r1 - r0) * x
+        rd, rdd = (r1 - r0) * xd, (r1 - r0) * xdd
+        a = a0 + (a1 - a0) * x
+        ad, add = (a1 - a0) * xd, (a1 - a0) * xdd
+        c, s = math.cos(a), math.sin(a)  # e^{i a}
+        # Z = r e^{ia}, Z' = (r' + i r a') e^{ia}, Z'' = (r'' - r a'^2 + i (2 r' a' + r a'')) e^{ia}
+        slot[f, 0], slot[f, 1] = r * s, r * c
+        u, w = rd, r * ad
+        slot[f, 2], slot[f, 3] = u * s + w * c, u * c - w * s
+        u, w = rdd - r * ad * ad, 2.0 * rd * ad + r * add
+        slot[f, 4], slot[f, 5] = u * s + w * c, u * c - w * s
 
 
 class Ladder:
@@ -134,17 +158,13 @@ class Ladder:
 
     def slots(self, t_s: float) -> tuple[np.ndarray, ...]:
         """(Q_N, Q_S, dQ_N, dQ_S, ddQ_N, ddQ_S) at t_s, each (F,)."""
-        x, xd, xdd = smootherstep((t_s - self.t0) / self.T)
-        xd, xdd = xd / self.T, xdd / self.T ** 2
-        r = self.r0 + (self.r1 - self.r0) * x
-        rd, rdd = (self.r1 - self.r0) * xd, (self.r1 - self.r0) * xdd
-        a = self.a0 + (self.a1 - self.a0) * x
-        ad, add = (self.a1 - self.a0) * xd, (self.a1 - self.a0) * xdd
-        e = np.exp(1j * a)
-        z = r * e
-        zd = (rd + 1j * r * ad) * e
-        zdd = (rdd - r * ad * ad + 1j * (2.0 * rd * ad + r * add)) * e
-        return z.imag, z.real, zd.imag, zd.real, zdd.imag, zdd.real
+        out = np.empty((self.r0.shape[0], 6))
+        ladder_slots(t_s, self.t0, self.T, self.table(), out)
+        return tuple(out[:, i].copy() for i in range(6))
+
+    def table(self) -> np.ndarray:
+        """(F, 4): r0, r1, a0, a1 (the form :func:`ladder_slots` takes)."""
+        return np.stack([self.r0, self.r1, self.a0, self.a1], axis=1)
 
     def done(self, t_s: float) -> bool:
         return t_s >= self.t0 + self.T

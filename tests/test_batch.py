@@ -1,5 +1,8 @@
 """K fleets in one MuJoCo world (rover_mj.batch): each fleet's trajectory equals its run alone.
 
+The batch runs its controllers as arrays over all fleets (rover_mj.fleet_loop), the lone run
+as rover_mj.sim.Simulation: these tests are the oracle that the two loops are one behaviour.
+
 Identity is exact (np.array_equal on every logged array, events equal): the fleets' kinematic
 trees are independent in MuJoCo (block-diagonal mass matrix, constraints per island) and each
 fleet's controller sees only its own rovers, so no tolerance is needed.
@@ -13,7 +16,7 @@ import pytest
 from rover_mj.batch import BatchSimulation, batch_groups
 from rover_mj.errors import InputError
 from rover_mj.paths import experiments_dir
-from rover_mj.scenario import load_scenario
+from rover_mj.scenario import load_scenario, scenario_from_dict
 from rover_mj.sim import Simulation, terrain_of
 from rover_mj.terrain import terrain_from_dict
 
@@ -34,9 +37,10 @@ def assert_same(a, b) -> None:
     for name, value in vars(a).items():
         if isinstance(value, np.ndarray):
             assert np.array_equal(value, getattr(b, name)), name
-    assert [(e.t_s, e.kind, e.rover, e.value) for e in a.events] == \
-        [(e.t_s, e.kind, e.rover, e.value) for e in b.events]
+    assert [(e.t_s, e.kind, e.rover, e.value, e.text) for e in a.events] == \
+        [(e.t_s, e.kind, e.rover, e.value, e.text) for e in b.events]
     assert a.aborted == b.aborted
+    assert (a.names, a.zone_names, a.phase_kinds) == (b.names, b.zone_names, b.phase_kinds)
 
 
 def test_batched_fleets_follow_their_lone_trajectories_exactly():
@@ -97,3 +101,74 @@ def test_groups_and_refusal_of_a_different_geometry():
     assert batch_groups(jobs, max_fleets=2) == [[0, 2], [1], [3]]
     with pytest.raises(InputError, match="geometry"):
         BatchSimulation(jobs[:2])
+
+
+FEATURE_MAP = {"default": {"name": "easy", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07},
+           "zones": [{"name": "rock", "kind": "obstacle", "shape": "circle",
+                      "center_m": [5.0, -3.0], "radius_m": 1.0},
+                     {"name": "mud", "kind": "impassable", "mu": 0.6, "beta_s_per_m": 0.3,
+                      "shape": "rectangle", "center_m": [-20.0, 2.5], "size_m": [6.0, 6.0],
+                      "angle_deg": 0.0}]}
+
+
+def _rover(name, xy, **kw):
+    return {"name": name, "start_xy_m": list(xy), "start_heading_deg": 90.0, **kw}
+
+
+LINE = {"shape": "line", "spacing_m": 2.5}
+
+
+def feature_scenarios():
+    """Five fleets that between them take every branch of the loop."""
+    # a: follower2 blocked by the rock during the rendezvous: stall, contact, timeout (abort)
+    a = {"rovers": [_rover("l", (0, 0)), _rover("f1", (-3, -4)), _rover("f2", (5, -6))],
+         "formation": LINE, "coordination": {"stall_s": 3.0},
+         "phases": [{"kind": "rendezvous", "timeout_s": 8.0},
+                    {"kind": "straight", "duration_s": 3.0, "speed_m_s": 1.0}]}
+    # b: every phase kind; lossy, delayed links both ways
+    b = {"rovers": [_rover("l", (10, 0)), _rover("f1", (12.3, -0.2)), _rover("f2", (14.9, 0.1),
+                    estimate=False)],
+         "formation": LINE, "seed": 3,
+         "comms": {"leader_to_followers": {"delay_s": 0.02, "drop_probability": 0.2},
+                   "followers_to_leader": {"delay_s": 0.1, "drop_probability": 0.3}},
+         "phases": [{"kind": "rendezvous", "timeout_s": 10.0},
+                    {"kind": "turn", "speed_m_s": 0.8, "turn_rate_rad_s": 0.2,
+                     "until_heading_deg": 120.0},
+                    {"kind": "switch", "transition": "ladder", "duration_s": 2.0,
+                     "formation": {"shape": "column", "spacing_m": 2.5}},
+                    {"kind": "switch", "transition": "step", "duration_s": 1.0,
+                     "formation": {"shape": "wedge", "spacing_m": 2.5, "wedge_half_angle_deg": 45}},
+                    {"kind": "convoy", "duration_s": 3.0, "turn_rate_rad_s": -0.3,
+                     "formation": {"shape": "convoy", "spacing_m": 2.5}},
+                    {"kind": "straight", "duration_s": 1.0},
+                    {"kind": "stop", "duration_s": 0.5}]}
+    # c: a leader alone
+    c = {"rovers": [_rover("solo", (-10, 0))],
+         "phases": [{"kind": "straight", "duration_s": 4.0, "speed_m_s": 0.5}]}
+    # d: follower1 starts in mud it cannot leave: its report makes the fleet stop
+    d = {"rovers": [_rover("l", (-22.5, 0)), _rover("f1", (-20, 1), f_max_n=20.0)],
+         "formation": {"shape": "line", "spacing_m": 2.5},
+         "coordination": {"freeze_estimates": False},
+         "phases": [{"kind": "straight", "duration_s": 20.0, "speed_m_s": 0.5}]}
+    # e: b without speed adaptation, its links ideal
+    e = dict(b, comms={}, coordination={"speed_adaptation": False}, seed=1)
+    return [scenario_from_dict(x) for x in (a, b, c, d, e)], terrain_from_dict(FEATURE_MAP)
+
+
+def test_every_branch_of_the_loop_is_exact_in_a_batch():
+    """Rendezvous done and timed out (stall, contact, abort), a turn ended on its heading,
+    ladder and step switches, a convoy, a final stop, lossy delayed links both ways, a
+    follower that does not estimate, unfrozen estimates, impassable terrain, a leader alone,
+    adaptation off; fleets ending at different times. Every logged array and event equal."""
+    scs, tm = feature_scenarios()
+    alone = [Simulation(sc, terrain=tm).run(log_every=10) for sc in scs]
+    kinds = [{e.kind for e in r.events} for r in alone]
+    # the features happen (else the identity below would prove less than it says)
+    assert {"collision", "rendezvous_stalled", "mission_aborted"} <= kinds[0]
+    assert {"rendezvous_done", "mission_end"} <= kinds[1] and "impassable" in kinds[3]
+    assert set(alone[1].phase_kinds.values()) >= {"turn", "switch", "convoy", "stop"}
+    assert np.any(alone[1].phase == 4) and alone[1].phase[-1] == 6, "convoy, then the stop"
+    assert len({r.t_s.size for r in alone}) == len(alone), "each ends at its own time"
+    batch = BatchSimulation([(sc, tm) for sc in scs]).run(log_every=10)
+    for a, b in zip(alone, batch, strict=True):
+        assert_same(a, b)
