@@ -1,8 +1,8 @@
 """Benchmark: K fleets of 3 rovers in one world (rover_mj.batch) against bare mj_step.
 
 Part 1, per rover-step: the closed loop of K = 1, 10, 100 fleets (the bench_loop fleet of 3
-on a terrain map with zones, a straight mission) against bare ``mj_step`` of the same
-batched world, printed as ratios (targets, issue 8: <= 2.5x at 100 fleets, stretch 1.5x).
+on a terrain map with zones, a straight mission; logged every 10 steps, as sweeps log)
+against bare ``mj_step`` of the same batched world, printed as ratios (targets, issue 8: <= 2.5x at 100 fleets, stretch 1.5x).
 
 Part 2, throughput (``--missions N``, default 0 = skip): the paper mission, N missions with
 the sweep's process engine on 2 workers, batched 8 fleets per world against one world per
@@ -31,12 +31,13 @@ def per_rover_step(steps: int) -> None:
     for k in (1, 10, 100):
         jobs = [(scenario_from_dict(fleet(3) | {"seed": i}), tm) for i in range(k)]
         batch = BatchSimulation(jobs)
-        for sim in batch.fleets:
-            sim.begin(None, 1)
+        block, rounds = max(steps // 5, 20), 5
+        # logged every 10 steps, as sweeps log; long enough for warm-up and every round
+        batch.loop.begin((200 + rounds * block + 10) * batch.plant.dt, log_every=10)
         m, d = batch.plant.model, batch.plant.data
-        timed(batch.step, 200)  # warm-up, the fleets get moving
-        bare, full = interleaved(lambda: mujoco.mj_step(m, d), batch.step, max(steps // 5, 20),
-                                 rounds=5)
+        timed(batch.loop.step, 200)  # warm-up (and compilation), the fleets get moving
+        bare, full = interleaved(lambda: mujoco.mj_step(m, d), batch.loop.step, block,
+                                 rounds=rounds)
         n = 3 * k
         print(f"{k:>6} {n:>6} {bare * 1e6:>11.1f}us {full * 1e6:>10.1f}us {full / bare:>6.1f} "
               f"{full / n * 1e6:>19.2f}")

@@ -142,6 +142,8 @@ class BatchSimulation:
         self.plant.set_zone_tables(np.array(fleet_of), mu, beta)
         self.scenarios, self.terrains, self.slices = scs, tms, slices
         self.names = [tuple(r.name for r in sc.rovers) for sc in scs]
+        #: the controllers of every fleet, as arrays (rover_mj.fleet_loop)
+        self.loop = FleetLoop(self.plant, scs, tms, slices)
 
     @property
     def k(self) -> int:
@@ -151,9 +153,7 @@ class BatchSimulation:
     def run(self, duration_s: float | None = None, log_every: int = 1) -> list[Result]:
         """Run every fleet as :meth:`Simulation.run` would alone (until its mission ends, or
         ``duration_s``); a fleet that is done holds still (zero force) while the others go on.
-
-        The controllers of all fleets run as arrays (:class:`rover_mj.fleet_loop.FleetLoop`);
-        a BatchSimulation runs once.
+        A BatchSimulation runs once (``loop`` holds its state: ``loop.begin``/``loop.step``/
+        ``loop.results`` step it by hand).
         """
-        return FleetLoop(self.plant, self.scenarios, self.terrains, self.slices).run(
-            duration_s, log_every)
+        return self.loop.run(duration_s, log_every)

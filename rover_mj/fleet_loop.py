@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
 
 import numpy as np
 
@@ -68,329 +67,461 @@ MIN_SLOT_SPEED_M_S = 0.05
 IMPASSABLE_LAMBDA = 0.02
 
 
-class FleetArrays(NamedTuple):
-    """Per-fleet state, each (K, ...). Index ranges: rovers rs:re, followers fs:fe."""
+# -- the packed state --------------------------------------------------------------------
+# Each kind of state is one 2-D array per dtype, a row per fleet (K), rover (N) or follower
+# (F), a column (or a run of columns) per quantity: a compiled call then unpacks a dozen
+# arrays, not a hundred (numba pays ~0.3 us per array argument). The schemas name the
+# columns; :class:`Columns` gives Python named views of them.
 
-    rs: np.ndarray  # (K,) int first rover (the leader)
-    re: np.ndarray  # (K,) int one past the last rover
-    fs: np.ndarray  # (K,) int first follower
-    fe: np.ndarray  # (K,) int one past the last follower
-    active: np.ndarray  # (K,) bool: the fleet is still running
-    # leader PI (Eqs. 26-30) and its sensing
-    k_p: np.ndarray  # (K,) 1/s
-    k_i: np.ndarray  # (K,) 1/s^2
-    fmax_per_kg: np.ndarray  # (K,) leader F_max / m (N/kg)
-    integral: np.ndarray  # (K, 2) PI integral (m)
-    sense: np.ndarray  # (K, 4) omega_0, omega_0_dot, previous v_0 (x, y)
-    a0: np.ndarray  # (K, 2) measured leader acceleration (m/s^2)
-    f0d: np.ndarray  # (K, 2) leader's desired force per kg before saturation
-    f0: np.ndarray  # (K, 2) after saturation
-    # command shaper (mission.CommandShaper)
-    accel: np.ndarray  # (K,) m/s^2
-    ramp: np.ndarray  # (K,) turn ramp (s)
-    v_shaped: np.ndarray  # (K,)
-    w_shaped: np.ndarray  # (K,)
-    v_cmd: np.ndarray  # (K,) v_0d the PI gets (m/s)
-    w_cmd: np.ndarray  # (K,) omega_0d (rad/s)
-    psi_cmd: np.ndarray  # (K,) psi_0d (rad)
-    w_from: np.ndarray  # (K,)
-    w_to: np.ndarray  # (K,)
-    w_t0: np.ndarray  # (K,)
-    # mission segment in force (refreshed by Python after Mission.advance)
-    m_state: np.ndarray  # (K,) int M_NEW / M_MOVING / M_RENDEZVOUS / M_DONE
-    m_t0: np.ndarray  # (K,) s
-    m_t1: np.ndarray  # (K,) s
-    m_timeout: np.ndarray  # (K,) s
-    m_turn_to: np.ndarray  # (K,) rad
-    m_psi_start: np.ndarray  # (K,) rad
-    seg_adapt: np.ndarray  # (K,) bool: the segment allows speed adaptation
-    v_t: np.ndarray  # (K,) mission target speed (m/s)
-    w_t: np.ndarray  # (K,) mission target turn rate (rad/s)
-    all_inform: np.ndarray  # (K,) bool out: every follower in formation (leader's view)
-    due: np.ndarray  # (K,) bool out: Mission.advance must run
-    # ladder transition (formations.Ladder)
-    lad_on: np.ndarray  # (K,) bool
-    lad_t0: np.ndarray  # (K,) s
-    lad_len_s: np.ndarray  # (K,) s
-    convoy: np.ndarray  # (K,) bool: the formation in force is a convoy
-    size_m: np.ndarray  # (K,) L = max slot distance (Eq. 36)
-    e_formation: np.ndarray  # (K,) Eq. 36, fraction
-    # speed regulator (Eqs. 68-71)
-    adapt: np.ndarray  # (K,) bool: speed adaptation on (scenario)
-    reg_lam: np.ndarray  # (K,) the regulator's lambda
-    restore: np.ndarray  # (K,) 1/s
-    lam: np.ndarray  # (K,) commanded speed factor
-    impassable: np.ndarray  # (K,) bool
-    impassable_new: np.ndarray  # (K,) bool out: became impassable this step
-    # signals, flags, reports
-    hold_s: np.ndarray  # (K,)
-    tol: np.ndarray  # (K, 3) in-formation tolerances (m, m/s, hold s)
-    freeze: np.ndarray  # (K,) bool
-    rendezvous: np.ndarray  # (K,) bool: the segment in force is a rendezvous
-    stall_s: np.ndarray  # (K,)
-    resend_s: np.ndarray  # (K,)
-    expiry_s: np.ndarray  # (K,)
-    last_sent: np.ndarray  # (K,) the oldest of the followers' last sends (s)
-    changed: np.ndarray  # (K,) bool out: a signal or flag changed this step
+FLEET_FLOAT = (
+    ('k_p', 1),  # leader k_P (1/s)
+    ('k_i', 1),  # leader k_I (1/s^2)
+    ('fmax_per_kg', 1),  # leader F_max / m (N/kg)
+    ('integral', 2),  # PI integral (m)
+    ('sense', 4),  # omega_0, omega_0_dot, previous v_0 (x, y)
+    ('a0', 2),  # measured leader acceleration (m/s^2)
+    ('f0d', 2),  # leader force per kg before saturation
+    ('f0', 2),  # after saturation
+    ('accel', 1),  # shaper: speed rate limit (m/s^2)
+    ('ramp', 1),  # shaper: turn ramp (s)
+    ('v_shaped', 1),  # shaped mission speed (m/s)
+    ('w_shaped', 1),  # shaped turn rate (rad/s)
+    ('v_cmd', 1),  # v_0d the PI gets (m/s)
+    ('w_cmd', 1),  # omega_0d (rad/s)
+    ('psi_cmd', 1),  # psi_0d (rad)
+    ('w_from', 1),  # turn-rate blend: from
+    ('w_to', 1),  # to
+    ('w_t0', 1),  # since (s)
+    ('m_t0', 1),  # segment start (s)
+    ('m_t1', 1),  # segment end (s)
+    ('m_timeout', 1),  # rendezvous timeout (s)
+    ('m_turn_to', 1),  # turn to go (rad)
+    ('m_psi_start', 1),  # psi_0d at the segment start (rad)
+    ('v_t', 1),  # mission target speed (m/s)
+    ('w_t', 1),  # mission target turn rate (rad/s)
+    ('lad_t0', 1),  # ladder start (s)
+    ('lad_len_s', 1),  # ladder duration (s)
+    ('size_m', 1),  # L = max slot distance (Eq. 36)
+    ('e_formation', 1),  # Eq. 36, fraction
+    ('reg_lam', 1),  # the regulator's lambda
+    ('restore', 1),  # lambda restore rate (1/s)
+    ('lam', 1),  # commanded speed factor
+    ('hold_s', 1),  # signal hold (s)
+    ('tol', 3),  # in-formation tolerances (m, m/s, hold s)
+    ('stall_s', 1),  # rendezvous stall time (s)
+    ('resend_s', 1),  # report resend period (s)
+    ('expiry_s', 1),  # flag expiry (s)
+    ('last_sent', 1),  # oldest of the followers' last sends (s)
+    ('dn_delay', 1),  # down-link delay (s)
+    ('dn_p', 1),  # down-link drop probability
+    ('up_delay', 1),  # up-link delay (s)
+    ('up_p', 1),  # up-link drop probability
+)
+
+FLEET_BOOL = (
+    ('active', 1),  # the fleet is running
+    ('seg_adapt', 1),  # the segment allows speed adaptation
+    ('all_inform', 1),  # every follower in formation (leader's view)
+    ('due', 1),  # Mission.advance must run
+    ('lad_on', 1),  # a ladder transition is under way
+    ('convoy', 1),  # the formation in force is a convoy
+    ('adapt', 1),  # speed adaptation on (scenario)
+    ('impassable', 1),  # the fleet stopped on impassable terrain
+    ('impassable_new', 1),  # ... this step
+    ('freeze', 1),  # estimates halt while saturated
+    ('rendezvous', 1),  # the segment is a rendezvous
+    ('changed', 1),  # a signal or flag changed this step
+    ('msg_has', 1),  # a leader message has been delivered
+    ('msg_conv', 1),  # the delivered message's convoy flag
+)
+
+FLEET_INT = (
+    ('rs', 1),  # first rover (the leader)
+    ('re', 1),  # one past the last rover
+    ('fs', 1),  # first follower
+    ('fe', 1),  # one past the last follower
+    ('m_state', 1),  # M_NEW / M_MOVING / M_RENDEZVOUS / M_DONE
+    ('dn_head', 1),  # down-link ring head
+    ('dn_len', 1),  # messages in flight
+    ('dn_pos', 1),  # next unused down-link draw
+    ('up_pos', 1),  # next unused up-link draw
+    ('path_n', 1),  # convoy path samples
+)
+
+ROVER_FLOAT = (
+    ('tau', 1),  # saturation delay (s)
+    ('sat_time', 1),  # drive-limited for (s)
+    ('free_time', 1),  # free for (s)
+    ('report_speed', 1),  # m/s
+    ('speed_prev', 1),  # m/s
+    ('lv_speed', 1),  # leader's view of the reported speed (m/s)
+    ('latched', 1),  # regulator's per-rover ratio
+    ('slot_speed', 1),  # slot mission speed (m/s)
+    ('mass', 1),  # kg
+)
+
+ROVER_BOOL = (
+    ('signal_on', 1),  # saturation signal
+    ('lv_sat', 1),  # leader's view of the signal
+    ('reg_active', 1),  # regulator: report in use
+)
+
+FOLLOWER_FLOAT = (
+    ('k', 1),  # k_n (1/s^2)
+    ('c', 1),  # c_n (1/s)
+    ('p', 1),  # p_n (1/s)
+    ('slot', 6),  # Q_N, Q_S, their rates and accelerations in force
+    ('lad', 4),  # ladder r0, r1, a0, a1
+    ('inform_time', 1),  # in tolerance for (s)
+    ('lv_time', 1),  # leader: newest report's stamp (s)
+    ('last_sent_each', 1),  # s
+    ('best_err', 1),  # rendezvous: best |e| (m)
+    ('best_time', 1),  # ... when (s)
+    ('e', 2),  # e_n (Eq. 32)
+    ('e_dot', 2),  # Eq. 33
+    ('V', 1),  # V_n (Eq. 54)
+    ('V_dot', 1),  # Eq. 59
+    ('f_nd', 2),  # f_nd (Eq. 38, N/kg)
+)
+
+FOLLOWER_BOOL = (
+    ('no_estimate', 1),  # the follower does not estimate
+    ('inform', 1),  # in-formation flag
+    ('lv_inform', 1),  # leader's view of the flag
+    ('sent_sat', 1),  # signal last sent
+    ('sent_inf', 1),  # flag last sent
+    ('stall_reported', 1),
+    ('stall_new', 1),  # out: stalled this step
+    ('frozen', 1),  # estimates halted this step
+    ('estimating', 1),  # estimates integrating
+)
+
+FOLLOWER_INT = (
+    ('up_head', 1),  # up-link FIFO head
+    ('up_len', 1),  # reports in flight
+)
+
+# column indices (checked against the schemas at import)
+F_K_P = 0
+F_K_I = 1
+F_FMAX_PER_KG = 2
+F_INTEGRAL = 3
+F_SENSE = 5
+F_A0 = 9
+F_F0D = 11
+F_F0 = 13
+F_ACCEL = 15
+F_RAMP = 16
+F_V_SHAPED = 17
+F_W_SHAPED = 18
+F_V_CMD = 19
+F_W_CMD = 20
+F_PSI_CMD = 21
+F_W_FROM = 22
+F_W_TO = 23
+F_W_T0 = 24
+F_M_T0 = 25
+F_M_T1 = 26
+F_M_TIMEOUT = 27
+F_M_TURN_TO = 28
+F_M_PSI_START = 29
+F_V_T = 30
+F_W_T = 31
+F_LAD_T0 = 32
+F_LAD_LEN_S = 33
+F_SIZE_M = 34
+F_E_FORMATION = 35
+F_REG_LAM = 36
+F_RESTORE = 37
+F_LAM = 38
+F_HOLD_S = 39
+F_TOL = 40
+F_STALL_S = 43
+F_RESEND_S = 44
+F_EXPIRY_S = 45
+F_LAST_SENT = 46
+F_DN_DELAY = 47
+F_DN_P = 48
+F_UP_DELAY = 49
+F_UP_P = 50
+FB_ACTIVE = 0
+FB_SEG_ADAPT = 1
+FB_ALL_INFORM = 2
+FB_DUE = 3
+FB_LAD_ON = 4
+FB_CONVOY = 5
+FB_ADAPT = 6
+FB_IMPASSABLE = 7
+FB_IMPASSABLE_NEW = 8
+FB_FREEZE = 9
+FB_RENDEZVOUS = 10
+FB_CHANGED = 11
+FB_MSG_HAS = 12
+FB_MSG_CONV = 13
+FI_RS = 0
+FI_RE = 1
+FI_FS = 2
+FI_FE = 3
+FI_M_STATE = 4
+FI_DN_HEAD = 5
+FI_DN_LEN = 6
+FI_DN_POS = 7
+FI_UP_POS = 8
+FI_PATH_N = 9
+R_TAU = 0
+R_SAT_TIME = 1
+R_FREE_TIME = 2
+R_REPORT_SPEED = 3
+R_SPEED_PREV = 4
+R_LV_SPEED = 5
+R_LATCHED = 6
+R_SLOT_SPEED = 7
+R_MASS = 8
+RB_SIGNAL_ON = 0
+RB_LV_SAT = 1
+RB_REG_ACTIVE = 2
+O_K = 0
+O_C = 1
+O_P = 2
+O_SLOT = 3
+O_LAD = 9
+O_INFORM_TIME = 13
+O_LV_TIME = 14
+O_LAST_SENT_EACH = 15
+O_BEST_ERR = 16
+O_BEST_TIME = 17
+O_E = 18
+O_E_DOT = 20
+O_V = 22
+O_V_DOT = 23
+O_F_ND = 24
+OB_NO_ESTIMATE = 0
+OB_INFORM = 1
+OB_LV_INFORM = 2
+OB_SENT_SAT = 3
+OB_SENT_INF = 4
+OB_STALL_REPORTED = 5
+OB_STALL_NEW = 6
+OB_FROZEN = 7
+OB_ESTIMATING = 8
+OI_UP_HEAD = 0
+OI_UP_LEN = 1
 
 
-class RoverArrays(NamedTuple):
-    """Per-rover state, each (N, ...), in the plant's rover order."""
-
-    tau: np.ndarray  # saturation delay (s)
-    sat_time: np.ndarray
-    free_time: np.ndarray
-    signal_on: np.ndarray  # bool
-    report_speed: np.ndarray  # m/s
-    speed_prev: np.ndarray  # m/s
-    lv_sat: np.ndarray  # bool: the leader's view of each rover's signal
-    lv_speed: np.ndarray  # m/s
-    latched: np.ndarray  # regulator's per-rover ratio
-    reg_active: np.ndarray  # bool
-    slot_speed: np.ndarray  # slot mission speed (m/s)
-    mass: np.ndarray  # kg
+def _check_columns() -> None:
+    """The index constants agree with the schemas (no overlap, no gap)."""
+    g = globals()
+    for prefix, schema in (("F", FLEET_FLOAT), ("FB", FLEET_BOOL), ("FI", FLEET_INT),
+                           ("R", ROVER_FLOAT), ("RB", ROVER_BOOL), ("O", FOLLOWER_FLOAT),
+                           ("OB", FOLLOWER_BOOL), ("OI", FOLLOWER_INT)):
+        off = 0
+        for name, width in schema:
+            assert g[f"{prefix}_{name.upper()}"] == off, (prefix, name)
+            off += width
 
 
-class FollowerArrays(NamedTuple):
-    """Per-follower state, each (F, ...)."""
-
-    k: np.ndarray  # 1/s^2
-    c: np.ndarray  # 1/s
-    p: np.ndarray  # 1/s
-    no_estimate: np.ndarray  # bool
-    theta: np.ndarray  # (F, 4, 2) estimates
-    slot: np.ndarray  # (F, 6) Q_N, Q_S, dQ_N, dQ_S, ddQ_N, ddQ_S in force
-    lad: np.ndarray  # (F, 4) ladder r0, r1, a0, a1
-    inform_time: np.ndarray
-    inform: np.ndarray  # bool
-    lv_inform: np.ndarray  # bool: the leader's view
-    lv_time: np.ndarray  # s
-    last_sent_each: np.ndarray  # s
-    sent_sat: np.ndarray  # bool
-    sent_inf: np.ndarray  # bool
-    best_err: np.ndarray  # m
-    best_time: np.ndarray  # s
-    stall_reported: np.ndarray  # bool
-    stall_new: np.ndarray  # bool out
-    e: np.ndarray  # (F, 2)
-    e_dot: np.ndarray  # (F, 2)
-    V: np.ndarray
-    V_dot: np.ndarray
-    rates: np.ndarray  # (F, 4, 2)
-    frozen: np.ndarray  # bool
-    estimating: np.ndarray  # bool
-    f_nd: np.ndarray  # (F, 2)
+_check_columns()
 
 
-class CommsArrays(NamedTuple):
-    """Channels: the down-link ring per fleet, an up-link FIFO per follower, random draws."""
-
-    dn_delay: np.ndarray  # (K,) s
-    dn_p: np.ndarray  # (K,) drop probability
-    dn_arr: np.ndarray  # (K, C) arrival times
-    dn_lead: np.ndarray  # (K, C, MSG_COLS)
-    dn_conv: np.ndarray  # (K, C) bool
-    dn_slot: np.ndarray  # (F, C, SLOT_COLS)
-    dn_head: np.ndarray  # (K,) int
-    dn_len: np.ndarray  # (K,) int
-    msg_has: np.ndarray  # (K,) bool: a message has been delivered
-    msg_lead: np.ndarray  # (K, MSG_COLS) the last delivered message
-    msg_conv: np.ndarray  # (K,) bool
-    msg_slot: np.ndarray  # (F, SLOT_COLS)
-    up_delay: np.ndarray  # (K,) s
-    up_p: np.ndarray  # (K,)
-    up_buf: np.ndarray  # (F, Cu, REP_COLS)
-    up_head: np.ndarray  # (F,) int
-    up_len: np.ndarray  # (F,) int
-    dn_rand: np.ndarray  # (K, RAND_BLOCK) uniform draws of the down-link
-    dn_pos: np.ndarray  # (K,) int next unused draw
-    up_rand: np.ndarray  # (K, RAND_BLOCK)
-    up_pos: np.ndarray  # (K,) int
+def _width(schema: tuple) -> int:
+    return sum(w for _, w in schema)
 
 
-class PathArrays(NamedTuple):
-    """The leader's path as each fleet's followers record it (convoy), (K, cap, ...)."""
+class Columns:
+    """Named views (``.lam``, ``.slot``, ...) of the columns of packed state arrays."""
 
-    xy: np.ndarray  # (K, cap, 2)
-    psi: np.ndarray  # (K, cap)
-    s: np.ndarray  # (K, cap)
-    n: np.ndarray  # (K,) int samples
+    def __init__(self, *packed: tuple[np.ndarray, tuple]) -> None:
+        for array, schema in packed:
+            off = 0
+            for name, width in schema:
+                setattr(self, name, array[:, off] if width == 1 else array[:, off:off + width])
+                off += width
 
 
 @njit
-def _pre(t: float, fl: FleetArrays, rv: RoverArrays, fo: FollowerArrays,
-         cm: CommsArrays) -> bool:
+def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarray,
+         RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
+         up_buf: np.ndarray) -> bool:
     """Before the mission step: the leader receives reports, drops stale flags and sees its
     own signal; the due test of each fleet's mission. Returns whether any fleet is due."""
     any_due = False
-    for k in range(fl.rs.shape[0]):
-        if not fl.active[k]:
+    cap = up_buf.shape[1]
+    for k in range(FF.shape[0]):
+        if not FB[k, FB_ACTIVE]:
             continue
-        r0, a, b = fl.rs[k], fl.fs[k], fl.fe[k]
-        # leader: the followers' flags as received (FIFO per follower)
+        r0, a, b = FI[k, FI_RS], FI[k, FI_FS], FI[k, FI_FE]
         for f in range(a, b):
-            cap = cm.up_buf.shape[1]
-            while cm.up_len[f] > 0 and cm.up_buf[f, cm.up_head[f], 0] <= t + 1e-12:
-                row = cm.up_buf[f, cm.up_head[f]]
-                fo.lv_time[f] = row[1]
-                rv.lv_sat[r0 + 1 + f - a] = row[2] != 0.0
-                rv.lv_speed[r0 + 1 + f - a] = row[3]
-                fo.lv_inform[f] = row[4] != 0.0
-                cm.up_head[f] = (cm.up_head[f] + 1) % cap
-                cm.up_len[f] -= 1
-        # an old flag expires
+            r = r0 + 1 + f - a
+            # leader: the followers' flags as received (a FIFO per follower)
+            while OI[f, OI_UP_LEN] > 0 and up_buf[f, OI[f, OI_UP_HEAD], 0] <= t + 1e-12:
+                row = up_buf[f, OI[f, OI_UP_HEAD]]
+                OF[f, O_LV_TIME] = row[1]
+                RB[r, RB_LV_SAT] = row[2] != 0.0
+                RF[r, R_LV_SPEED] = row[3]
+                OB[f, OB_LV_INFORM] = row[4] != 0.0
+                OI[f, OI_UP_HEAD] = (OI[f, OI_UP_HEAD] + 1) % cap
+                OI[f, OI_UP_LEN] -= 1
         for f in range(a, b):
-            if t - fo.lv_time[f] > fl.expiry_s[k]:
-                rv.lv_sat[r0 + 1 + f - a] = False
-                fo.lv_inform[f] = False
+            if t - OF[f, O_LV_TIME] > FF[k, F_EXPIRY_S]:  # an old flag expires
+                RB[r0 + 1 + f - a, RB_LV_SAT] = False
+                OB[f, OB_LV_INFORM] = False
         # the leader's own signal is local (Sec. VI.B)
-        rv.lv_sat[r0], rv.lv_speed[r0] = rv.signal_on[r0], rv.report_speed[r0]
+        RB[r0, RB_LV_SAT], RF[r0, R_LV_SPEED] = RB[r0, RB_SIGNAL_ON], RF[r0, R_REPORT_SPEED]
         every = True
         for f in range(a, b):
-            every = every and fo.lv_inform[f]
-        fl.all_inform[k] = every
+            every = every and OB[f, OB_LV_INFORM]
+        FB[k, FB_ALL_INFORM] = every
         # the conditions under which Mission.advance changes anything
-        st = fl.m_state[k]
+        st = FI[k, FI_M_STATE]
         if st == M_NEW:
             due = True
         elif st == M_RENDEZVOUS:
-            due = every or t - fl.m_t0[k] >= fl.m_timeout[k]
+            due = every or t - FF[k, F_M_T0] >= FF[k, F_M_TIMEOUT]
         elif st == M_MOVING:
-            turned = abs(fl.psi_cmd[k] - fl.m_psi_start[k])
-            due = (t >= fl.m_t1[k]
-                   or turned + abs(fl.w_cmd[k]) * fl.ramp[k] / 2.0 >= fl.m_turn_to[k])
+            turned = abs(FF[k, F_PSI_CMD] - FF[k, F_M_PSI_START])
+            due = (t >= FF[k, F_M_T1] or turned + abs(FF[k, F_W_CMD]) * FF[k, F_RAMP] / 2.0
+                   >= FF[k, F_M_TURN_TO])
         else:
             due = False
-        fl.due[k] = due
+        FB[k, FB_DUE] = due
         any_due = any_due or due
     return any_due
 
 
 @njit
-def _post(t: float, dt: float, g: float, fl: FleetArrays, rv: RoverArrays, fo: FollowerArrays,
-          cm: CommsArrays, path: PathArrays, xy: np.ndarray, v: np.ndarray,
-          heading: np.ndarray, yaw_rate: np.ndarray, mu: np.ndarray, beta: np.ndarray,
-          f_desired: np.ndarray) -> None:
+def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
+          RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, theta: np.ndarray, rates: np.ndarray,
+          dn_arr: np.ndarray, dn_lead: np.ndarray, dn_conv: np.ndarray, dn_slot: np.ndarray,
+          msg_lead: np.ndarray, msg_slot: np.ndarray, dn_rand: np.ndarray,
+          path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray,
+          xy: np.ndarray, v: np.ndarray, heading: np.ndarray, yaw_rate: np.ndarray,
+          mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray) -> None:
     """After the mission step: slots, regulator, shaper, leader PI, down-link, follower law.
 
     Writes every active fleet's desired forces into ``f_desired`` (N, 2).
     """
-    for k in range(fl.rs.shape[0]):
-        if not fl.active[k]:
+    cap = dn_arr.shape[1]
+    for k in range(FF.shape[0]):
+        if not FB[k, FB_ACTIVE]:
             continue
-        r0, re, a, b = fl.rs[k], fl.re[k], fl.fs[k], fl.fe[k]
+        r0, re, a, b = FI[k, FI_RS], FI[k, FI_RE], FI[k, FI_FS], FI[k, FI_FE]
         nf = b - a
-        slot = fo.slot[a:b]
-        # a ladder moves the slots (Sec. VII)
-        if fl.lad_on[k]:
-            ladder_slots(t, fl.lad_t0[k], fl.lad_len_s[k], fo.lad[a:b], slot)
-            if t >= fl.lad_t0[k] + fl.lad_len_s[k]:
-                fl.lad_on[k] = False
+        slot = OF[a:b, O_SLOT:O_SLOT + 6]
+        if FB[k, FB_LAD_ON]:  # a ladder moves the slots (Sec. VII)
+            ladder_slots(t, FF[k, F_LAD_T0], FF[k, F_LAD_LEN_S], OF[a:b, O_LAD:O_LAD + 4], slot)
+            if t >= FF[k, F_LAD_T0] + FF[k, F_LAD_LEN_S]:
+                FB[k, FB_LAD_ON] = False
                 slot[:, 2:6] = 0.0
-        v_t, w_t = fl.v_t[k], fl.w_t[k]
+        v_t, w_t = FF[k, F_V_T], FF[k, F_W_T]
         # speed regulator (Eqs. 68-71): lambda from the most limiting report
-        enabled = (fl.adapt[k] and fl.m_state[k] != M_DONE and fl.m_state[k] != M_NEW
-                   and fl.seg_adapt[k] and not fl.lad_on[k])
-        rv.slot_speed[r0] = v_t
+        st = FI[k, FI_M_STATE]
+        enabled = (FB[k, FB_ADAPT] and (st == M_MOVING or st == M_RENDEZVOUS)
+                   and FB[k, FB_SEG_ADAPT] and not FB[k, FB_LAD_ON])
+        RF[r0, R_SLOT_SPEED] = v_t
         for f in range(nf):  # |v_nd| per slot (coordination.slot_mission_speed)
-            rv.slot_speed[r0 + 1 + f] = np.hypot(v_t + w_t * slot[f, 0], w_t * slot[f, 1])
-        lam_reg = regulator_kernel(rv.lv_sat[r0:re], rv.lv_speed[r0:re], rv.slot_speed[r0:re],
-                                   MIN_SLOT_SPEED_M_S, rv.latched[r0:re], rv.reg_active[r0:re],
-                                   fl.reg_lam[k], fl.restore[k], dt, enabled)
-        fl.reg_lam[k] = lam_reg
-        if enabled and not fl.impassable[k]:
+            RF[r0 + 1 + f, R_SLOT_SPEED] = np.hypot(v_t + w_t * slot[f, 0], w_t * slot[f, 1])
+        lam_reg = regulator_kernel(RB[r0:re, RB_LV_SAT], RF[r0:re, R_LV_SPEED],
+                                   RF[r0:re, R_SLOT_SPEED], MIN_SLOT_SPEED_M_S,
+                                   RF[r0:re, R_LATCHED], RB[r0:re, RB_REG_ACTIVE],
+                                   FF[k, F_REG_LAM], FF[k, F_RESTORE], dt, enabled)
+        FF[k, F_REG_LAM] = lam_reg
+        if enabled and not FB[k, FB_IMPASSABLE]:
             any_active = False
             lo = np.inf
             for i in range(r0, re):
-                any_active = any_active or rv.reg_active[i]
-                lo = min(lo, rv.latched[i])
+                any_active = any_active or RB[i, RB_REG_ACTIVE]
+                lo = min(lo, RF[i, R_LATCHED])
             if any_active and lo < IMPASSABLE_LAMBDA:
-                fl.impassable[k] = True
-                fl.impassable_new[k] = True
-        if fl.impassable[k]:
+                FB[k, FB_IMPASSABLE] = True
+                FB[k, FB_IMPASSABLE_NEW] = True
+        if FB[k, FB_IMPASSABLE]:
             lam_reg = 0.0
-        if lam_reg < fl.lam[k]:
-            fl.lam[k] = max(lam_reg, fl.lam[k] - LAMBDA_DROP_PER_S * dt)
+        if lam_reg < FF[k, F_LAM]:
+            FF[k, F_LAM] = max(lam_reg, FF[k, F_LAM] - LAMBDA_DROP_PER_S * dt)
         else:
-            fl.lam[k] = lam_reg
+            FF[k, F_LAM] = lam_reg
         # command shaper (mission.CommandShaper.step)
-        acc = fl.accel[k]
-        dv = v_t - fl.v_shaped[k]
-        fl.v_shaped[k] += max(-acc * dt, min(acc * dt, dv))
-        if w_t != fl.w_to[k]:
-            fl.w_from[k], fl.w_to[k], fl.w_t0[k] = fl.w_shaped[k], w_t, t
-        ramp = fl.ramp[k]
-        x = 1.0 if ramp <= 0 else min(1.0, max(0.0, (t - fl.w_t0[k]) / ramp))
-        fl.w_shaped[k] = fl.w_from[k] + (fl.w_to[k] - fl.w_from[k]) * x * x * (3.0 - 2.0 * x)
-        fl.v_cmd[k] = fl.lam[k] * fl.v_shaped[k]  # v_bar_0d = lambda v_0d   (Eqs. 69, 71)
-        fl.w_cmd[k] = fl.lam[k] * fl.w_shaped[k]  # omega_bar_0d = lambda omega_0d   (Eq. 70)
-        fl.psi_cmd[k] += fl.w_cmd[k] * dt  # psi_0d = psi_0d^preturn + int omega_0d dt (Eq. 28)
+        acc = FF[k, F_ACCEL]
+        dv = v_t - FF[k, F_V_SHAPED]
+        FF[k, F_V_SHAPED] += max(-acc * dt, min(acc * dt, dv))
+        if w_t != FF[k, F_W_TO]:
+            FF[k, F_W_FROM], FF[k, F_W_TO], FF[k, F_W_T0] = FF[k, F_W_SHAPED], w_t, t
+        ramp = FF[k, F_RAMP]
+        x = 1.0 if ramp <= 0 else min(1.0, max(0.0, (t - FF[k, F_W_T0]) / ramp))
+        w_from = FF[k, F_W_FROM]
+        FF[k, F_W_SHAPED] = w_from + (FF[k, F_W_TO] - w_from) * x * x * (3.0 - 2.0 * x)
+        lam = FF[k, F_LAM]
+        FF[k, F_V_CMD] = lam * FF[k, F_V_SHAPED]  # v_bar_0d = lambda v_0d   (Eqs. 69, 71)
+        FF[k, F_W_CMD] = lam * FF[k, F_W_SHAPED]  # omega_bar_0d = lambda omega_0d   (Eq. 70)
+        FF[k, F_PSI_CMD] += FF[k, F_W_CMD] * dt  # psi_0d = psi_0d^pre + int omega_0d dt (Eq. 28)
         # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30), own turn rate
-        sense = fl.sense[k]
-        _leader_kernel(fl.v_cmd[k], fl.psi_cmd[k], v[r0:r0 + 1], heading[r0],
-                       fl.integral[k:k + 1], fl.k_p[k:k + 1], fl.k_i[k:k + 1],
-                       fl.fmax_per_kg[k:k + 1], dt, sense, fl.f0d[k:k + 1], fl.f0[k:k + 1],
-                       fl.a0[k:k + 1], yaw_rate[r0])
+        sense = FF[k, F_SENSE:F_SENSE + 4]
+        f0d, f0, a0 = (FF[k:k + 1, F_F0D:F_F0D + 2], FF[k:k + 1, F_F0:F_F0 + 2],
+                       FF[k:k + 1, F_A0:F_A0 + 2])
+        _leader_kernel(FF[k, F_V_CMD], FF[k, F_PSI_CMD], v[r0:r0 + 1], heading[r0],
+                       FF[k:k + 1, F_INTEGRAL:F_INTEGRAL + 2], FF[k, F_K_P:F_K_P + 1],
+                       FF[k, F_K_I:F_K_I + 1], FF[k, F_FMAX_PER_KG:F_FMAX_PER_KG + 1], dt, sense,
+                       f0d, f0, a0, yaw_rate[r0])
         for j in range(2):
-            f_desired[r0, j] = fl.f0d[k, j] * rv.mass[r0]
+            f_desired[r0, j] = f0d[0, j] * RF[r0, R_MASS]
         # down-link: the leader's state and the slots in force (channels.Channel)
         dropped = False
-        if cm.dn_p[k] > 0.0:
-            dropped = cm.dn_rand[k, cm.dn_pos[k]] < cm.dn_p[k]
-            cm.dn_pos[k] += 1
+        if FF[k, F_DN_P] > 0.0:
+            dropped = dn_rand[k, FI[k, FI_DN_POS]] < FF[k, F_DN_P]
+            FI[k, FI_DN_POS] += 1
         if not dropped and nf > 0:  # (with no follower, nobody ever receives it)
-            if cm.dn_delay[k] <= 0.0:
-                _pack(cm.msg_lead[k], xy[r0], v[r0], fl.f0[k], heading[r0], sense, fl.a0[k])
-                cm.msg_slot[a:b] = slot
-                cm.msg_conv[k] = fl.convoy[k]
-                cm.msg_has[k] = True
+            if FF[k, F_DN_DELAY] <= 0.0:
+                _pack(msg_lead[k], xy[r0], v[r0], f0[0], heading[r0], sense, a0[0])
+                msg_slot[a:b] = slot
+                FB[k, FB_MSG_CONV] = FB[k, FB_CONVOY]
+                FB[k, FB_MSG_HAS] = True
             else:
-                cap = cm.dn_arr.shape[1]
-                if cm.dn_len[k] == cap:
+                if FI[k, FI_DN_LEN] == cap:
                     raise RuntimeError("down-link ring full")
-                i = (cm.dn_head[k] + cm.dn_len[k]) % cap
-                cm.dn_arr[k, i] = t + cm.dn_delay[k]
-                _pack(cm.dn_lead[k, i], xy[r0], v[r0], fl.f0[k], heading[r0], sense, fl.a0[k])
-                cm.dn_slot[a:b, i] = slot
-                cm.dn_conv[k, i] = fl.convoy[k]
-                cm.dn_len[k] += 1
+                i = (FI[k, FI_DN_HEAD] + FI[k, FI_DN_LEN]) % cap
+                dn_arr[k, i] = t + FF[k, F_DN_DELAY]
+                _pack(dn_lead[k, i], xy[r0], v[r0], f0[0], heading[r0], sense, a0[0])
+                dn_slot[a:b, i] = slot
+                dn_conv[k, i] = FB[k, FB_CONVOY]
+                FI[k, FI_DN_LEN] += 1
         if nf == 0:
             continue
-        cap = cm.dn_arr.shape[1]
-        while cm.dn_len[k] > 0 and cm.dn_arr[k, cm.dn_head[k]] <= t + 1e-12:
-            i = cm.dn_head[k]
-            cm.msg_lead[k] = cm.dn_lead[k, i]
-            cm.msg_slot[a:b] = cm.dn_slot[a:b, i]
-            cm.msg_conv[k] = cm.dn_conv[k, i]
-            cm.msg_has[k] = True
-            cm.dn_head[k] = (i + 1) % cap
-            cm.dn_len[k] -= 1
-        if not cm.msg_has[k]:
+        while FI[k, FI_DN_LEN] > 0 and dn_arr[k, FI[k, FI_DN_HEAD]] <= t + 1e-12:
+            i = FI[k, FI_DN_HEAD]
+            msg_lead[k] = dn_lead[k, i]
+            msg_slot[a:b] = dn_slot[a:b, i]
+            FB[k, FB_MSG_CONV] = dn_conv[k, i]
+            FB[k, FB_MSG_HAS] = True
+            FI[k, FI_DN_HEAD] = (i + 1) % cap
+            FI[k, FI_DN_LEN] -= 1
+        if not FB[k, FB_MSG_HAS]:
             f_desired[r0 + 1:re] = 0.0  # nothing received yet (delay, loss): followers wait
             continue
         # followers see only the message
-        m = cm.msg_lead[k:k + 1]
+        m = msg_lead[k:k + 1]
         m_r0, m_v0, m_f0 = m[:, 0:2], m[:, 2:4], m[:, 4:6]
         m_psi, m_w, m_wd, m_a0 = m[:, 6], m[:, 7], m[:, 8], m[:, 9:11]
-        ms = cm.msg_slot[a:b]
-        if not cm.msg_conv[k]:
+        ms = msg_slot[a:b]
+        if not FB[k, FB_MSG_CONV]:
             q, q_d, q_dd = slot_q(ms[:, 0], ms[:, 1], ms[:, 2], ms[:, 3], ms[:, 4], ms[:, 5],
                                   m_psi, m_w, m_wd)
         else:
-            n = path_add(path.xy[k], path.psi[k], path.s[k], path.n[k], m[0, 0], m[0, 1],
+            n = path_add(path_xy[k], path_psi[k], path_s[k], FI[k, FI_PATH_N], m[0, 0], m[0, 1],
                          m[0, 6], 0.01)
-            path.n[k] = n
-            q, q_d, q_dd = _convoy_kernel(path.s[k, :n], path.xy[k, :n], path.psi[k, :n], m_r0,
+            FI[k, FI_PATH_N] = n
+            q, q_d, q_dd = _convoy_kernel(path_s[k, :n], path_xy[k, :n], path_psi[k, :n], m_r0,
                                           m_v0, m_a0, m[0, 6], ms[:, 1])
+        f_nd = OF[a:b, O_F_ND:O_F_ND + 2]
         total = _follower_kernel(m_r0, m_v0, m_f0, m_psi, q, q_d, q_dd, xy[r0 + 1:re],
-                                 v[r0 + 1:re], heading[r0 + 1:re], fo.theta[a:b], fo.k[a:b],
-                                 fo.c[a:b], fo.p[a:b], g, mu[r0 + 1:re], mu[r0:r0 + 1],
-                                 beta[r0 + 1:re], beta[r0:r0 + 1], fo.f_nd[a:b], fo.e[a:b],
-                                 fo.e_dot[a:b], fo.V[a:b], fo.V_dot[a:b], fo.rates[a:b])
-        fl.e_formation[k] = total / fl.size_m[k]  # Eq. 36
+                                 v[r0 + 1:re], heading[r0 + 1:re], theta[a:b], OF[a:b, O_K],
+                                 OF[a:b, O_C], OF[a:b, O_P], g, mu[r0 + 1:re], mu[r0:r0 + 1],
+                                 beta[r0 + 1:re], beta[r0:r0 + 1], f_nd, OF[a:b, O_E:O_E + 2],
+                                 OF[a:b, O_E_DOT:O_E_DOT + 2], OF[a:b, O_V], OF[a:b, O_V_DOT],
+                                 rates[a:b])
+        FF[k, F_E_FORMATION] = total / FF[k, F_SIZE_M]  # Eq. 36
         for f in range(nf):
             for j in range(2):
-                f_desired[r0 + 1 + f, j] = fo.f_nd[a + f, j] * rv.mass[r0 + 1 + f]
+                f_desired[r0 + 1 + f, j] = f_nd[f, j] * RF[r0 + 1 + f, R_MASS]
 
 
 @njit
@@ -402,75 +533,76 @@ def _pack(row: np.ndarray, r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0:
 
 
 @njit
-def _after(t: float, dt: float, fl: FleetArrays, rv: RoverArrays, fo: FollowerArrays,
-           cm: CommsArrays, sat: np.ndarray, f_applied: np.ndarray, heading: np.ndarray,
+def _after(t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
+           RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
+           theta: np.ndarray, rates: np.ndarray, up_buf: np.ndarray, up_rand: np.ndarray,
+           sat: np.ndarray, f_applied: np.ndarray, heading: np.ndarray,
            speed: np.ndarray) -> bool:
     """After the physics: signals and flags, stall watch, reports, estimators.
 
     Returns whether any fleet has a signal or flag change or a stall to report.
     """
     news = False
-    for k in range(fl.rs.shape[0]):
-        if not fl.active[k]:
+    cap = up_buf.shape[1]
+    for k in range(FF.shape[0]):
+        if not FB[k, FB_ACTIVE]:
             continue
-        r0, re, a, b = fl.rs[k], fl.re[k], fl.fs[k], fl.fe[k]
-        tol = fl.tol[k]
+        r0, re, a, b = FI[k, FI_RS], FI[k, FI_RE], FI[k, FI_FS], FI[k, FI_FE]
         changed = flags_kernel(sat[r0:re], f_applied[r0:re], heading[r0:re], speed[r0:re],
-                               rv.speed_prev[r0:re], fo.e[a:b], fo.e_dot[a:b], fl.v_cmd[k],
-                               rv.tau[r0:re], fl.hold_s[k], dt, rv.sat_time[r0:re],
-                               rv.free_time[r0:re], rv.signal_on[r0:re],
-                               rv.report_speed[r0:re], tol[0], tol[1], tol[2],
-                               fo.inform_time[a:b], fo.inform[a:b])
-        fl.changed[k] = changed
+                               RF[r0:re, R_SPEED_PREV], OF[a:b, O_E:O_E + 2],
+                               OF[a:b, O_E_DOT:O_E_DOT + 2], FF[k, F_V_CMD], RF[r0:re, R_TAU],
+                               FF[k, F_HOLD_S], dt, RF[r0:re, R_SAT_TIME],
+                               RF[r0:re, R_FREE_TIME], RB[r0:re, RB_SIGNAL_ON],
+                               RF[r0:re, R_REPORT_SPEED], FF[k, F_TOL], FF[k, F_TOL + 1],
+                               FF[k, F_TOL + 2], OF[a:b, O_INFORM_TIME], OB[a:b, OB_INFORM])
+        FB[k, FB_CHANGED] = changed
         news = news or changed
         if b == a:
             continue
-        if fl.rendezvous[k]:  # Simulation._stall
+        if FB[k, FB_RENDEZVOUS]:  # Simulation._stall
             for f in range(a, b):
-                err = np.hypot(fo.e[f, 0], fo.e[f, 1])
-                if err < 0.99 * fo.best_err[f]:
-                    fo.best_err[f], fo.best_time[f] = err, t
-                if (not fo.inform[f] and t - fo.best_time[f] >= fl.stall_s[k]
-                        and not fo.stall_reported[f]):
-                    fo.stall_reported[f] = True
-                    fo.stall_new[f] = True
+                err = np.hypot(OF[f, O_E], OF[f, O_E + 1])
+                if err < 0.99 * OF[f, O_BEST_ERR]:
+                    OF[f, O_BEST_ERR], OF[f, O_BEST_TIME] = err, t
+                if (not OB[f, OB_INFORM] and t - OF[f, O_BEST_TIME] >= FF[k, F_STALL_S]
+                        and not OB[f, OB_STALL_REPORTED]):
+                    OB[f, OB_STALL_REPORTED] = True
+                    OB[f, OB_STALL_NEW] = True
                     news = True
-        resend = fl.resend_s[k]
-        if changed or t - fl.last_sent[k] >= resend - 1e-12:
+        resend = FF[k, F_RESEND_S]
+        if changed or t - FF[k, F_LAST_SENT] >= resend - 1e-12:
             # a flag changed (event-triggered) or the periodic resend is due
             oldest = np.inf
-            cap = cm.up_buf.shape[1]
             for f in range(a, b):
                 r = r0 + 1 + f - a
-                due = t - fo.last_sent_each[f] >= resend - 1e-12
+                due = t - OF[f, O_LAST_SENT_EACH] >= resend - 1e-12
                 if changed:
-                    due = (due or rv.signal_on[r] != fo.sent_sat[f]
-                           or fo.inform[f] != fo.sent_inf[f])
+                    due = (due or RB[r, RB_SIGNAL_ON] != OB[f, OB_SENT_SAT]
+                           or OB[f, OB_INFORM] != OB[f, OB_SENT_INF])
                 if due:
                     keep = True
-                    if cm.up_p[k] > 0.0:
-                        keep = cm.up_rand[k, cm.up_pos[k]] >= cm.up_p[k]
-                        cm.up_pos[k] += 1
+                    if FF[k, F_UP_P] > 0.0:
+                        keep = up_rand[k, FI[k, FI_UP_POS]] >= FF[k, F_UP_P]
+                        FI[k, FI_UP_POS] += 1
                     if keep:
-                        if cm.up_len[f] == cap:
+                        if OI[f, OI_UP_LEN] == cap:
                             raise RuntimeError("up-link FIFO full")
-                        i = (cm.up_head[f] + cm.up_len[f]) % cap
-                        row = cm.up_buf[f, i]
-                        row[0], row[1] = t + cm.up_delay[k], t
-                        row[2] = 1.0 if rv.signal_on[r] else 0.0
-                        row[3] = rv.report_speed[r]
-                        row[4] = 1.0 if fo.inform[f] else 0.0
-                        cm.up_len[f] += 1
-                    fo.last_sent_each[f] = t
-                    fo.sent_sat[f] = rv.signal_on[r]
-                    fo.sent_inf[f] = fo.inform[f]
-                oldest = min(oldest, fo.last_sent_each[f])
-            fl.last_sent[k] = oldest
-        if cm.msg_has[k]:
+                        row = up_buf[f, (OI[f, OI_UP_HEAD] + OI[f, OI_UP_LEN]) % cap]
+                        row[0], row[1] = t + FF[k, F_UP_DELAY], t
+                        row[2] = 1.0 if RB[r, RB_SIGNAL_ON] else 0.0
+                        row[3] = RF[r, R_REPORT_SPEED]
+                        row[4] = 1.0 if OB[f, OB_INFORM] else 0.0
+                        OI[f, OI_UP_LEN] += 1
+                    OF[f, O_LAST_SENT_EACH] = t
+                    OB[f, OB_SENT_SAT] = RB[r, RB_SIGNAL_ON]
+                    OB[f, OB_SENT_INF] = OB[f, OB_INFORM]
+                oldest = min(oldest, OF[f, O_LAST_SENT_EACH])
+            FF[k, F_LAST_SENT] = oldest
+        if FB[k, FB_MSG_HAS]:
             for f in range(a, b):  # halted while saturated (Sec. VI.A)
-                fo.frozen[f] = (fl.freeze[k] and sat[r0 + 1 + f - a]) or fo.no_estimate[f]
-                fo.estimating[f] = not fo.frozen[f]
-            _estimate_kernel(fo.theta[a:b], fo.rates[a:b], fo.frozen[a:b], dt)
+                OB[f, OB_FROZEN] = (FB[k, FB_FREEZE] and sat[r0 + 1 + f - a]) or OB[f, OB_NO_ESTIMATE]
+                OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
+            _estimate_kernel(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt)
     return news
 
 
@@ -496,88 +628,91 @@ class FleetLoop:
         nf_all = int(f_start[-1])
         self.names = [tuple(r.name for r in sc.rovers) for sc in scs]
         self.slices = list(slices)
-        z, zi, zb = np.zeros, (lambda n: np.zeros(n, dtype=np.int64)), (lambda n: np.zeros(n, bool))
         lead = [sc.rovers[0] for sc in scs]
-        mass = plant.mass_kg.copy()
-        rs = np.array([sl.start for sl in slices], dtype=np.int64)
-        co = [sc.coordination for sc in scs]
-        cm = [sc.comms for sc in scs]
-        self.fl = FleetArrays(
-            rs=rs, re=np.array([sl.stop for sl in slices], dtype=np.int64),
-            fs=f_start[:-1].copy(), fe=f_start[1:].copy(), active=zb(kk),
-            k_p=np.array([r.k_p_s1 for r in lead]), k_i=np.array([r.k_i_s2 for r in lead]),
-            fmax_per_kg=plant.f_max_n[rs] / mass[rs], integral=z((kk, 2)), sense=z((kk, 4)),
-            a0=z((kk, 2)), f0d=z((kk, 2)), f0=z((kk, 2)),
-            accel=np.array([sc.shaping.accel_m_s2 for sc in scs], dtype=float),
-            ramp=np.array([sc.shaping.turn_ramp_s for sc in scs], dtype=float),
-            v_shaped=z(kk), w_shaped=z(kk), v_cmd=z(kk), w_cmd=z(kk),
-            psi_cmd=np.array([np.deg2rad(r.start_heading_deg) for r in lead], dtype=float),
-            w_from=z(kk), w_to=z(kk), w_t0=np.full(kk, -np.inf),
-            m_state=np.full(kk, M_NEW, dtype=np.int64), m_t0=z(kk), m_t1=z(kk),
-            m_timeout=z(kk), m_turn_to=np.full(kk, np.inf), m_psi_start=z(kk),
-            seg_adapt=zb(kk), v_t=z(kk), w_t=z(kk), all_inform=zb(kk), due=zb(kk),
-            lad_on=zb(kk), lad_t0=z(kk), lad_len_s=np.ones(kk), convoy=zb(kk), size_m=np.ones(kk),
-            e_formation=z(kk), adapt=np.array([c.speed_adaptation for c in co], dtype=bool),
-            reg_lam=np.ones(kk), restore=np.array([c.restore_per_s for c in co], dtype=float),
-            lam=np.ones(kk), impassable=zb(kk), impassable_new=zb(kk),
-            hold_s=np.array([c.hold_s for c in co], dtype=float),
-            tol=np.array([(c.in_formation_tol_m, c.in_formation_tol_m_s, c.in_formation_hold_s)
-                          for c in co], dtype=float).reshape(kk, 3),
-            freeze=np.array([c.freeze_estimates for c in co], dtype=bool), rendezvous=zb(kk),
-            stall_s=np.array([c.stall_s for c in co], dtype=float),
-            resend_s=np.array([c.resend_s for c in cm], dtype=float),
-            expiry_s=np.array([c.expiry_s for c in cm], dtype=float),
-            last_sent=np.full(kk, -np.inf), changed=zb(kk))
-        self.rv = RoverArrays(
-            tau=np.array([r.saturation_delay_s for sc in scs for r in sc.rovers], dtype=float),
-            sat_time=z(n_all), free_time=z(n_all), signal_on=zb(n_all), report_speed=z(n_all),
-            speed_prev=z(n_all), lv_sat=zb(n_all), lv_speed=z(n_all),
-            latched=np.full(n_all, np.inf), reg_active=zb(n_all), slot_speed=z(n_all), mass=mass)
         fol = [r for sc in scs for r in sc.rovers[1:]]
-        theta = z((nf_all, 4, 2))
+        co = [sc.coordination for sc in scs]
+        cms = [sc.comms for sc in scs]
+        # packed state (see the schemas) and Python's named views of it
+        self.FF, self.FB, self.FI = (np.zeros((kk, _width(FLEET_FLOAT))),
+                                     np.zeros((kk, _width(FLEET_BOOL)), bool),
+                                     np.zeros((kk, _width(FLEET_INT)), np.int64))
+        self.RF, self.RB = np.zeros((n_all, _width(ROVER_FLOAT))), \
+            np.zeros((n_all, _width(ROVER_BOOL)), bool)
+        self.OF, self.OB, self.OI = (np.zeros((nf_all, _width(FOLLOWER_FLOAT))),
+                                     np.zeros((nf_all, _width(FOLLOWER_BOOL)), bool),
+                                     np.zeros((nf_all, _width(FOLLOWER_INT)), np.int64))
+        self.fl = fl = Columns((self.FF, FLEET_FLOAT), (self.FB, FLEET_BOOL),
+                               (self.FI, FLEET_INT))
+        self.rv = rv = Columns((self.RF, ROVER_FLOAT), (self.RB, ROVER_BOOL))
+        self.fo = fo = Columns((self.OF, FOLLOWER_FLOAT), (self.OB, FOLLOWER_BOOL),
+                               (self.OI, FOLLOWER_INT))
+        fl.rs[:] = [sl.start for sl in slices]
+        fl.re[:] = [sl.stop for sl in slices]
+        fl.fs[:], fl.fe[:] = f_start[:-1], f_start[1:]
+        mass = plant.mass_kg
+        fl.k_p[:], fl.k_i[:] = [r.k_p_s1 for r in lead], [r.k_i_s2 for r in lead]
+        fl.fmax_per_kg[:] = plant.f_max_n[fl.rs] / mass[fl.rs]
+        fl.accel[:] = [sc.shaping.accel_m_s2 for sc in scs]
+        fl.ramp[:] = [sc.shaping.turn_ramp_s for sc in scs]
+        fl.psi_cmd[:] = [np.deg2rad(r.start_heading_deg) for r in lead]
+        fl.w_t0[:] = -np.inf
+        fl.m_state[:] = M_NEW
+        fl.m_turn_to[:] = np.inf
+        fl.lad_len_s[:] = 1.0
+        fl.size_m[:] = 1.0
+        fl.adapt[:] = [c.speed_adaptation for c in co]
+        fl.reg_lam[:], fl.lam[:] = 1.0, 1.0
+        fl.restore[:] = [c.restore_per_s for c in co]
+        fl.hold_s[:] = [c.hold_s for c in co]
+        fl.tol[:] = [(c.in_formation_tol_m, c.in_formation_tol_m_s, c.in_formation_hold_s)
+                     for c in co]
+        fl.freeze[:] = [c.freeze_estimates for c in co]
+        fl.stall_s[:] = [c.stall_s for c in co]
+        fl.resend_s[:] = [c.resend_s for c in cms]
+        fl.expiry_s[:] = [c.expiry_s for c in cms]
+        fl.last_sent[:] = -np.inf
+        fl.dn_delay[:] = [c.leader_to_followers.delay_s for c in cms]
+        fl.dn_p[:] = [c.leader_to_followers.drop_probability for c in cms]
+        fl.up_delay[:] = [c.followers_to_leader.delay_s for c in cms]
+        fl.up_p[:] = [c.followers_to_leader.drop_probability for c in cms]
+        fl.dn_pos[:], fl.up_pos[:] = RAND_BLOCK, RAND_BLOCK
+        rv.tau[:] = [r.saturation_delay_s for sc in scs for r in sc.rovers]
+        rv.latched[:] = np.inf
+        rv.mass[:] = mass
         if fol:
-            theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]
-            theta[:, 2:4, :] = np.array([r.beta_hat0_s_per_m for r in fol])[:, None, None]
-        self.fo = FollowerArrays(
-            k=np.array([r.k_s2 for r in fol], dtype=float),
-            c=np.array([r.c_s1 for r in fol], dtype=float),
-            p=np.array([r.p_s1 for r in fol], dtype=float),
-            no_estimate=~np.array([r.estimate for r in fol], dtype=bool), theta=theta,
-            slot=z((nf_all, SLOT_COLS)), lad=z((nf_all, 4)), inform_time=z(nf_all),
-            inform=zb(nf_all), lv_inform=zb(nf_all), lv_time=np.full(nf_all, -np.inf),
-            last_sent_each=np.full(nf_all, -np.inf), sent_sat=zb(nf_all), sent_inf=zb(nf_all),
-            best_err=np.full(nf_all, np.inf), best_time=z(nf_all), stall_reported=zb(nf_all),
-            stall_new=zb(nf_all), e=z((nf_all, 2)), e_dot=z((nf_all, 2)), V=z(nf_all),
-            V_dot=z(nf_all), rates=z((nf_all, 4, 2)), frozen=zb(nf_all), estimating=zb(nf_all),
-            f_nd=z((nf_all, 2)))
-        dn_delay = np.array([c.leader_to_followers.delay_s for c in cm], dtype=float)
-        up_delay = np.array([c.followers_to_leader.delay_s for c in cm], dtype=float)
-        cd, cu = _ring_capacity(dn_delay, dt), _ring_capacity(up_delay, dt)
-        self.cm = CommsArrays(
-            dn_delay=dn_delay, dn_p=np.array([c.leader_to_followers.drop_probability for c in cm],
-                                             dtype=float),
-            dn_arr=z((kk, cd)), dn_lead=z((kk, cd, MSG_COLS)), dn_conv=zb((kk, cd)),
-            dn_slot=z((nf_all, cd, SLOT_COLS)), dn_head=zi(kk), dn_len=zi(kk), msg_has=zb(kk),
-            msg_lead=z((kk, MSG_COLS)), msg_conv=zb(kk), msg_slot=z((nf_all, SLOT_COLS)),
-            up_delay=up_delay,
-            up_p=np.array([c.followers_to_leader.drop_probability for c in cm], dtype=float),
-            up_buf=z((nf_all, cu, REP_COLS)), up_head=zi(nf_all), up_len=zi(nf_all),
-            dn_rand=z((kk, RAND_BLOCK)), dn_pos=np.full(kk, RAND_BLOCK, dtype=np.int64),
-            up_rand=z((kk, RAND_BLOCK)), up_pos=np.full(kk, RAND_BLOCK, dtype=np.int64))
+            fo.k[:], fo.c[:] = [r.k_s2 for r in fol], [r.c_s1 for r in fol]
+            fo.p[:] = [r.p_s1 for r in fol]
+            fo.no_estimate[:] = [not r.estimate for r in fol]
+        fo.lv_time[:], fo.last_sent_each[:], fo.best_err[:] = -np.inf, -np.inf, np.inf
+        self.theta = np.zeros((nf_all, 4, 2))  # estimates (see rover_mj.laws.follower)
+        if fol:
+            self.theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]
+            self.theta[:, 2:4, :] = np.array([r.beta_hat0_s_per_m for r in fol])[:, None, None]
+        self.rates = np.zeros((nf_all, 4, 2))
+        # channels: a down-link ring per fleet, an up-link FIFO per follower, random draws
+        cd, cu = _ring_capacity(fl.dn_delay, dt), _ring_capacity(fl.up_delay, dt)
+        self.dn_arr, self.dn_lead = np.zeros((kk, cd)), np.zeros((kk, cd, MSG_COLS))
+        self.dn_conv, self.dn_slot = np.zeros((kk, cd), bool), np.zeros((nf_all, cd, SLOT_COLS))
+        self.msg_lead, self.msg_slot = np.zeros((kk, MSG_COLS)), np.zeros((nf_all, SLOT_COLS))
+        self.up_buf = np.zeros((nf_all, cu, REP_COLS))
+        self.dn_rand, self.up_rand = np.zeros((kk, RAND_BLOCK)), np.zeros((kk, RAND_BLOCK))
         # each lossy channel draws from its fleet's own Generator, as Channel/LinkBank do
-        self._rng = [(np.random.default_rng(_seed(sc.seed, 0)) if cm[i].leader_to_followers
-                      .drop_probability > 0 else None,
-                      np.random.default_rng(_seed(sc.seed, 1)) if cm[i].followers_to_leader
-                      .drop_probability > 0 else None) for i, sc in enumerate(scs)]
+        self._rng = [(np.random.default_rng(_seed(sc.seed, 0))
+                      if cms[i].leader_to_followers.drop_probability > 0 else None,
+                      np.random.default_rng(_seed(sc.seed, 1))
+                      if cms[i].followers_to_leader.drop_probability > 0 else None)
+                     for i, sc in enumerate(scs)]
         self._nf = np.array(nfs, dtype=np.int64)
         self._refill(0)
-        self.path = PathArrays(xy=z((kk, 4096, 2)), psi=z((kk, 4096)), s=z((kk, 4096)),
-                               n=zi(kk))
+        # the leader's path as each fleet's followers record it (convoy)
+        self.path_xy, self.path_psi, self.path_s = (np.zeros((kk, 4096, 2)), np.zeros((kk, 4096)),
+                                                    np.zeros((kk, 4096)))
         # Python-side state, touched only when something happens
         self.missions = [Mission(sc) for sc in scs]
         self.segment: list = [None] * kk
         self.formation: list = [None] * kk
-        self.finished = np.zeros(kk, dtype=bool)
+        self.finished = np.zeros(kk, dtype=bool)  # the mission's last phase is over
+        self.aborted = np.zeros(kk, dtype=bool)  # the mission aborted (rendezvous timeout)
         self.events: list[list[Event]] = [[] for _ in range(kk)]
         self._signal_prev = np.zeros(n_all, dtype=bool)
         self._inform_prev = np.zeros(nf_all, dtype=bool)
@@ -590,10 +725,10 @@ class FleetLoop:
     # -- rare, per fleet ---------------------------------------------------------------
     def _refill(self, _step: int) -> None:
         """Top up the random draws of lossy channels that could run out in a step."""
-        cm = self.cm
+        fl = self.fl
         for k, (dn, up) in enumerate(self._rng):
-            for gen, buf, pos, need in ((dn, cm.dn_rand, cm.dn_pos, 1),
-                                        (up, cm.up_rand, cm.up_pos, int(self._nf[k]))):
+            for gen, buf, pos, need in ((dn, self.dn_rand, fl.dn_pos, 1),
+                                        (up, self.up_rand, fl.up_pos, int(self._nf[k]))):
                 if gen is None or pos[k] + need <= RAND_BLOCK:
                     continue
                 left = buf[k, pos[k]:].copy()
@@ -601,7 +736,7 @@ class FleetLoop:
                 buf[k, left.size:] = gen.random(RAND_BLOCK - left.size)
                 pos[k] = 0
         # steps until some lossy channel could run out again
-        lossy = [(RAND_BLOCK - cm.dn_pos[k], RAND_BLOCK - cm.up_pos[k], max(1, self._nf[k]))
+        lossy = [(RAND_BLOCK - fl.dn_pos[k], RAND_BLOCK - fl.up_pos[k], max(1, self._nf[k]))
                  for k, (dn, up) in enumerate(self._rng) if dn is not None or up is not None]
         self._next_refill = _step + min((min(d, u // n) for d, u, n in lossy), default=1 << 62)
 
@@ -634,6 +769,7 @@ class FleetLoop:
         if m.events:
             for te, kind, text in m.drain_events():
                 self._event(k, te, kind, "", -1 if seg is None else seg.index, text)
+        self.aborted[k] = bool(m.aborted)
         if seg is not self.segment[k]:
             self.segment[k] = seg
             if seg is not None and seg.formation is not self.formation[k]:
@@ -711,67 +847,87 @@ class FleetLoop:
         """Run every fleet as :meth:`Simulation.run` would alone (until its mission ends, or
         ``duration_s``); a fleet that is done holds still (zero force) while the others go on.
         """
-        fl, rv, fo, cm, path, plant, dt = self.fl, self.rv, self.fo, self.cm, self.path, \
-            self.plant, self.dt
+        self.begin(duration_s, log_every)
+        while self.step():
+            pass
+        return self.results()
+
+    def begin(self, duration_s: float | None = None, log_every: int = 1) -> None:
+        """Allocate the log; every fleet with steps to run becomes active."""
         steps = np.zeros(self.kk, dtype=np.int64)
-        until_end = np.zeros(self.kk, dtype=bool)
+        self._until_end = np.zeros(self.kk, dtype=bool)
         for k, sc in enumerate(self.scs):
             total = sc.total_duration_s() if duration_s is None else duration_s
-            until_end[k] = duration_s is None and sc.duration_s <= 0
-            steps[k] = int(round(total / dt))
+            self._until_end[k] = duration_s is None and sc.duration_s <= 0
+            steps[k] = int(round(total / self.dt))
         rows_of = np.where(steps > 0, (steps - 1) // log_every + 1, 0)
-        log = _BatchLog(int(rows_of.max(initial=0)), plant.n, self.kk, len(fo.k))
-        fl.active[:] = steps > 0
-        rows_run = np.zeros(self.kk, dtype=np.int64)
+        self._log = _BatchLog(int(rows_of.max(initial=0)), self.plant.n, self.kk, len(self.fo.k))
+        self._steps, self._log_every = steps, log_every
+        self.fl.active[:] = steps > 0
+        self._rows_run = np.zeros(self.kk, dtype=np.int64)
+        self._phase = np.full(self.kk, -1, dtype=np.int32)
+        self._k = self._row = 0
+
+    def step(self) -> bool:
+        """One control step of every active fleet and one physics step of the world;
+        returns whether any fleet is still active."""
+        fl, fo, plant, dt = self.fl, self.fo, self.plant, self.dt
+        if not fl.active.any():
+            return False
+        FF, FB, FI, RF, RB, OF, OB, OI = (self.FF, self.FB, self.FI, self.RF, self.RB, self.OF,
+                                          self.OB, self.OI)
         obs = plant.observe()
-        xy, v, heading, speed = obs.xy_m, obs.v_m_s, obs.heading_rad, obs.speed_m_s
-        mu, beta, yaw = obs.mu, obs.beta_s_per_m, plant.yaw_rate_rad_s
-        f_desired, f_applied = self.f_desired, plant.f_applied_n
-        phase = np.full(self.kk, -1, dtype=np.int32)
-        k = row = 0
-        while fl.active.any():
-            t = plant.observe().t_s
-            logged = k % log_every == 0
-            if logged:
-                log.before(row, t, obs, fo.theta)
-            if k >= self._next_refill:
-                self._refill(k)
-            if path.n.max() >= path.s.shape[1] - 1:
-                self._grow_path()
-            if _pre(t, fl, rv, fo, cm):
-                for i in np.flatnonzero(fl.due):
-                    self._advance(int(i), t)
-                    seg = self.segment[i]
-                    phase[i] = seg.index if seg is not None else -1
-            _post(t, dt, self.g, fl, rv, fo, cm, self.path, xy, v, heading, yaw, mu, beta,
-                  f_desired)
-            if fl.impassable_new.any():
-                self._impassable_events(t)
-            sat = plant.step(f_desired)
-            self._collision_events(t)
-            if _after(t, dt, fl, rv, fo, cm, sat, f_applied, heading, speed):
-                self._flag_events(t)
-            if logged:
-                log.after(row, f_desired, f_applied, sat, rv.signal_on, fl, fo, phase)
-                row += 1
-            stop = fl.active & ((k + 1 >= steps) | (until_end & self.finished))
-            for i in np.flatnonzero(fl.active):
-                if self.missions[i].aborted:
-                    stop[i] = True
-            for i in np.flatnonzero(stop):
-                fl.active[i] = False
-                f_desired[self.slices[i]] = 0.0  # done: hold still
-                rows_run[i] = row
-            k += 1
-        return [self._result(i, log, int(rows_run[i])) for i in range(self.kk)]
+        k, row, f_desired, f_applied = self._k, self._row, self.f_desired, plant.f_applied_n
+        t = obs.t_s
+        logged = k % self._log_every == 0
+        if logged:
+            self._log.before(row, t, obs, self.theta)
+        if k >= self._next_refill:
+            self._refill(k)
+        if fl.path_n.max() >= self.path_s.shape[1] - 1:
+            self._grow_path()
+        if _pre(t, FF, FB, FI, RF, RB, OF, OB, OI, self.up_buf):
+            for i in np.flatnonzero(fl.due):
+                self._advance(int(i), t)
+                seg = self.segment[i]
+                self._phase[i] = seg.index if seg is not None else -1
+        _post(t, dt, self.g, FF, FB, FI, RF, RB, OF, self.theta, self.rates, self.dn_arr,
+              self.dn_lead, self.dn_conv, self.dn_slot, self.msg_lead, self.msg_slot,
+              self.dn_rand, self.path_xy, self.path_psi, self.path_s, obs.xy_m, obs.v_m_s,
+              obs.heading_rad, plant.yaw_rate_rad_s, obs.mu, obs.beta_s_per_m, f_desired)
+        if fl.impassable_new.any():
+            self._impassable_events(t)
+        sat = plant.step(f_desired)
+        self._collision_events(t)
+        if _after(t, dt, FF, FB, FI, RF, RB, OF, OB, OI, self.theta, self.rates, self.up_buf,
+                  self.up_rand, sat, f_applied, obs.heading_rad, obs.speed_m_s):
+            self._flag_events(t)
+        if logged:
+            self._log.after(row, f_desired, f_applied, sat, self.rv.signal_on, fl, fo,
+                            self._phase)
+            row = self._row = row + 1
+        stop = fl.active & ((k + 1 >= self._steps) | (self._until_end & self.finished)
+                            | self.aborted)
+        for i in np.flatnonzero(stop):
+            fl.active[i] = False
+            f_desired[self.slices[i]] = 0.0  # done: hold still
+            self._rows_run[i] = row
+        self._k = k + 1
+        return bool(fl.active.any())
+
+    def results(self) -> list[Result]:
+        """One Result per fleet (what it ran so far)."""
+        rows = np.where(self.fl.active, self._row, self._rows_run)
+        return [self._result(i, self._log, int(rows[i])) for i in range(self.kk)]
 
     def _grow_path(self) -> None:
-        p = self.path
-        cap = p.s.shape[1]
-        grown = PathArrays(xy=np.zeros((self.kk, 2 * cap, 2)), psi=np.zeros((self.kk, 2 * cap)),
-                           s=np.zeros((self.kk, 2 * cap)), n=p.n)
-        grown.xy[:, :cap], grown.psi[:, :cap], grown.s[:, :cap] = p.xy, p.psi, p.s
-        self.path = grown
+        """Double every fleet's convoy path buffer (rare: 4096 samples are 41 m of path)."""
+        cap = self.path_s.shape[1]
+        for name in ("path_xy", "path_psi", "path_s"):
+            old = getattr(self, name)
+            new = np.zeros((old.shape[0], 2 * cap) + old.shape[2:])
+            new[:, :cap] = old
+            setattr(self, name, new)
 
     def _result(self, k: int, log: _BatchLog, rows: int) -> Result:
         """Fleet k's own Result: its rows, its rovers, its followers (copies)."""
@@ -832,8 +988,8 @@ class _BatchLog:
         self.mu[row], self.beta_s_per_m[row], self.zone[row] = obs.mu, obs.beta_s_per_m, obs.zone
         self.theta[row] = theta
 
-    def after(self, row: int, f_desired, f_applied, sat, signal, fl: FleetArrays,
-              fo: FollowerArrays, phase: np.ndarray) -> None:
+    def after(self, row: int, f_desired, f_applied, sat, signal, fl: Columns,
+              fo: Columns, phase: np.ndarray) -> None:
         """What a step computed."""
         self.f_desired_n[row], self.f_applied_n[row] = f_desired, f_applied
         self.saturated[row], self.signal[row] = sat, signal
