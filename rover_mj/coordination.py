@@ -36,13 +36,22 @@ def signal_update(start_ok: np.ndarray, keep_ok: np.ndarray, speed: np.ndarray,
     drive-limited (keeps a signal that is on from clearing).
     """
     for i in range(on.shape[0]):
-        sat_time[i] = sat_time[i] + dt if start_ok[i] else 0.0
-        free_time[i] = 0.0 if keep_ok[i] else free_time[i] + dt
-        if not on[i] and start_ok[i] and sat_time[i] >= tau_s[i] - 1e-12:
-            on[i] = True  # saturation held for tau_n: report   (Sec. VI.B)
-        elif on[i] and free_time[i] >= hold_s - 1e-12:
-            on[i] = False  # free for the hold time: clear
-        report_speed[i] = speed[i] if on[i] else 0.0
+        _signal_row(i, start_ok[i], keep_ok[i], speed, tau_s, hold_s, dt, sat_time, free_time,
+                    on, report_speed)
+
+
+@njit
+def _signal_row(i: int, start_ok: bool, keep_ok: bool, speed: np.ndarray, tau_s: np.ndarray,
+                hold_s: float, dt: float, sat_time: np.ndarray, free_time: np.ndarray,
+                on: np.ndarray, report_speed: np.ndarray) -> None:
+    """Rover i's signal (see :func:`signal_update`)."""
+    sat_time[i] = sat_time[i] + dt if start_ok else 0.0
+    free_time[i] = 0.0 if keep_ok else free_time[i] + dt
+    if not on[i] and start_ok and sat_time[i] >= tau_s[i] - 1e-12:
+        on[i] = True  # saturation held for tau_n: report   (Sec. VI.B)
+    elif on[i] and free_time[i] >= hold_s - 1e-12:
+        on[i] = False  # free for the hold time: clear
+    report_speed[i] = speed[i] if on[i] else 0.0
 
 
 def slot_mission_speed(v0: float, omega0: float, q_n: np.ndarray, q_s: np.ndarray) -> np.ndarray:
@@ -143,10 +152,8 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
     ``speed_prev`` (N,) holds the previous step's speeds and is updated. Returns True
     when any signal or flag changed.
     """
-    n = saturated.shape[0]
-    drive = np.zeros(n, dtype=np.bool_)
-    start = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
+    changed = False
+    for i in range(saturated.shape[0]):
         c, s = math.cos(heading[i]), math.sin(heading[i])
         fx, fy = force[i, 0], force[i, 1]
         forward = fx * c + fy * s > 0.5 * math.hypot(fx, fy)
@@ -156,14 +163,11 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
             behind = e[i - 1, 0] * c + e[i - 1, 1] * s > 0.0
         steady = (speed[i] - speed_prev[i]) / dt < STARTUP_ACCEL_M_S2
         speed_prev[i] = speed[i]
-        drive[i] = saturated[i] and forward and behind
-        start[i] = drive[i] and steady
-    before = signal_on.copy()
-    signal_update(start, drive, speed, tau_s, hold_s, dt, sat_time, free_time, signal_on,
-                  report_speed)
-    changed = False
-    for i in range(n):
-        changed = changed or before[i] != signal_on[i]
+        drive = saturated[i] and forward and behind
+        before = signal_on[i]
+        _signal_row(i, drive and steady, drive, speed, tau_s, hold_s, dt, sat_time, free_time,
+                    signal_on, report_speed)
+        changed = changed or before != signal_on[i]
     for f in range(inform.shape[0]):
         ok = (math.hypot(e[f, 0], e[f, 1]) < tol_m) and (math.hypot(e_dot[f, 0], e_dot[f, 1]) < tol_m_s)
         inform_time[f] = inform_time[f] + dt if ok else 0.0

@@ -36,7 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .coordination import flags_kernel, regulator_kernel
-from .formations import Ladder, ladder_slots, path_add, slot_q, slots
+from .formations import Ladder, ladder_slots, path_add, slot_q_into, slots
 from .laws._jit import njit
 from .mission import Mission
 from .scenario import Scenario
@@ -395,10 +395,11 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
           msg_lead: np.ndarray, msg_slot: np.ndarray, dn_rand: np.ndarray,
           path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray,
           xy: np.ndarray, v: np.ndarray, heading: np.ndarray, yaw_rate: np.ndarray,
-          mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray) -> None:
+          mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray, work: np.ndarray) -> None:
     """After the mission step: slots, regulator, shaper, leader PI, down-link, follower law.
 
-    Writes every active fleet's desired forces into ``f_desired`` (N, 2).
+    Writes every active fleet's desired forces into ``f_desired`` (N, 2); ``work``
+    (4, max F + 1, 2) is scratch space (q, q_dot, q_ddot, heading vectors).
     """
     cap = dn_arr.shape[1]
     for k in range(FF.shape[0]):
@@ -503,8 +504,9 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         m_psi, m_w, m_wd, m_a0 = m[:, 6], m[:, 7], m[:, 8], m[:, 9:11]
         ms = msg_slot[a:b]
         if not FB[k, FB_MSG_CONV]:
-            q, q_d, q_dd = slot_q(ms[:, 0], ms[:, 1], ms[:, 2], ms[:, 3], ms[:, 4], ms[:, 5],
-                                  m_psi, m_w, m_wd)
+            q, q_d, q_dd = work[0, :nf], work[1, :nf], work[2, :nf]
+            slot_q_into(ms[:, 0], ms[:, 1], ms[:, 2], ms[:, 3], ms[:, 4], ms[:, 5], m_psi, m_w,
+                        m_wd, q, q_d, q_dd)
         else:
             n = path_add(path_xy[k], path_psi[k], path_s[k], FI[k, FI_PATH_N], m[0, 0], m[0, 1],
                          m[0, 6], 0.01)
@@ -517,7 +519,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                                  OF[a:b, O_C], OF[a:b, O_P], g, mu[r0 + 1:re], mu[r0:r0 + 1],
                                  beta[r0 + 1:re], beta[r0:r0 + 1], f_nd, OF[a:b, O_E:O_E + 2],
                                  OF[a:b, O_E_DOT:O_E_DOT + 2], OF[a:b, O_V], OF[a:b, O_V_DOT],
-                                 rates[a:b])
+                                 rates[a:b], work[3])
         FF[k, F_E_FORMATION] = total / FF[k, F_SIZE_M]  # Eq. 36
         for f in range(nf):
             for j in range(2):
@@ -689,6 +691,7 @@ class FleetLoop:
             self.theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]
             self.theta[:, 2:4, :] = np.array([r.beta_hat0_s_per_m for r in fol])[:, None, None]
         self.rates = np.zeros((nf_all, 4, 2))
+        self._work = np.zeros((4, max(nfs, default=0) + 1, 2))
         # channels: a down-link ring per fleet, an up-link FIFO per follower, random draws
         cd, cu = _ring_capacity(fl.dn_delay, dt), _ring_capacity(fl.up_delay, dt)
         self.dn_arr, self.dn_lead = np.zeros((kk, cd)), np.zeros((kk, cd, MSG_COLS))
@@ -894,7 +897,8 @@ class FleetLoop:
         _post(t, dt, self.g, FF, FB, FI, RF, RB, OF, self.theta, self.rates, self.dn_arr,
               self.dn_lead, self.dn_conv, self.dn_slot, self.msg_lead, self.msg_slot,
               self.dn_rand, self.path_xy, self.path_psi, self.path_s, obs.xy_m, obs.v_m_s,
-              obs.heading_rad, plant.yaw_rate_rad_s, obs.mu, obs.beta_s_per_m, f_desired)
+              obs.heading_rad, plant.yaw_rate_rad_s, obs.mu, obs.beta_s_per_m, f_desired,
+              self._work)
         if fl.impassable_new.any():
             self._impassable_events(t)
         sat = plant.step(f_desired)

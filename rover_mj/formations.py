@@ -73,10 +73,17 @@ def slot_q(q_n: np.ndarray, q_s: np.ndarray, dq_n: np.ndarray, dq_s: np.ndarray,
         psi0, omega0, omega0_dot: (F,) or (1,) leader heading (rad), turn rate (rad/s), its rate.
     """
     nf = q_n.shape[0]
-    q = np.empty((nf, 2))
-    q_d = np.empty((nf, 2))
-    q_dd = np.empty((nf, 2))
-    for f in range(nf):
+    q, q_d, q_dd = np.empty((nf, 2)), np.empty((nf, 2)), np.empty((nf, 2))
+    slot_q_into(q_n, q_s, dq_n, dq_s, ddq_n, ddq_s, psi0, omega0, omega0_dot, q, q_d, q_dd)
+    return q, q_d, q_dd
+
+
+@njit
+def slot_q_into(q_n: np.ndarray, q_s: np.ndarray, dq_n: np.ndarray, dq_s: np.ndarray,
+                ddq_n: np.ndarray, ddq_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarray,
+                omega0_dot: np.ndarray, q: np.ndarray, q_d: np.ndarray, q_dd: np.ndarray) -> None:
+    """:func:`slot_q` into ``q``, ``q_d``, ``q_dd`` (F, 2) (no allocation: the fleet loop)."""
+    for f in range(q_n.shape[0]):
         i = 0 if psi0.shape[0] == 1 else f
         s0 = complex(math.cos(psi0[i]), math.sin(psi0[i]))
         w, wd = omega0[i], omega0_dot[i]
@@ -89,7 +96,6 @@ def slot_q(q_n: np.ndarray, q_s: np.ndarray, dq_n: np.ndarray, dq_s: np.ndarray,
         q[f, 0], q[f, 1] = a.real, a.imag
         q_d[f, 0], q_d[f, 1] = b.real, b.imag
         q_dd[f, 0], q_dd[f, 1] = c.real, c.imag
-    return q, q_d, q_dd
 
 
 @njit

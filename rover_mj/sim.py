@@ -20,14 +20,14 @@ from .coordination import SpeedRegulator, flags_kernel, slot_mission_speed
 from .formations import Ladder, LeaderPath, _path_at, slot_q, slots
 from .laws._jit import njit
 from .laws.follower import (
-    estimator_rates,
-    estimators,
-    follower_adaptive,
-    lyapunov,
-    tracking_errors,
+    estimator_rates_into,
+    estimators_inplace,
+    follower_adaptive_into,
+    lyapunov_into,
+    tracking_errors_into,
 )
-from .laws.leader import leader_pi
-from .laws.saturation import saturate_norm_into
+from .laws.leader import leader_pi_row
+from .laws.saturation import saturate_row
 from .mission import CommandShaper, Mission
 from .plant import Plant
 from .scenario import Scenario
@@ -136,12 +136,12 @@ def _leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
     place, and ``sense`` = [omega_0, omega_0_dot, v0x_prev, v0y_prev]; returns
     whether the PI output is saturated.
     """
-    f0d, integral_new, sat = leader_pi(np.array([v_cmd]), np.array([psi_cmd]), v0, integral,
-                                       k_p, k_i, f_max_per_kg, dt)
-    integral[:, :] = integral_new
-    f0d_out[:, :] = f0d
-    s = np.empty(1, dtype=np.bool_)
-    saturate_norm_into(f0d, f_max_per_kg, f0_out, s)  # F_0 = sat{m f_0d, F_0^max} u_0 (Eq. 30)
+    fx, fy, ix, iy, sat = leader_pi_row(v_cmd, psi_cmd, v0[0, 0], v0[0, 1], integral[0, 0],
+                                        integral[0, 1], k_p[0], k_i[0], f_max_per_kg[0], dt)
+    integral[0, 0], integral[0, 1] = ix, iy
+    f0d_out[0, 0], f0d_out[0, 1] = fx, fy
+    # F_0 = sat{m f_0d, F_0^max} u_0   (Eq. 30)
+    f0_out[0, 0], f0_out[0, 1], _ = saturate_row(fx, fy, f_max_per_kg[0])
     speed = max(math.hypot(v0[0, 0], v0[0, 1]), OMEGA_SPEED_GUARD_M_S)
     # omega_0 = f_0 . n_0 / v_0: lateral acceleration over speed (lateral force dropped)
     omega0 = (-f0_out[0, 0] * math.sin(psi0) + f0_out[0, 1] * math.cos(psi0)) / speed
@@ -154,7 +154,7 @@ def _leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
     a0_out[0, 0] = (v0[0, 0] - sense[2]) / dt
     a0_out[0, 1] = (v0[0, 1] - sense[3]) / dt
     sense[2], sense[3] = v0[0, 0], v0[0, 1]
-    return sat[0]
+    return sat
 
 
 @njit
@@ -164,26 +164,24 @@ def _follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.nd
                      k: np.ndarray, c: np.ndarray, p: np.ndarray, g: float,
                      mu_n: np.ndarray, mu_0: np.ndarray, beta_n: np.ndarray, beta_0: np.ndarray,
                      f_nd_out: np.ndarray, e_out: np.ndarray, e_dot_out: np.ndarray,
-                     v_out: np.ndarray, v_dot_out: np.ndarray, rates_out: np.ndarray) -> float:
+                     v_out: np.ndarray, v_dot_out: np.ndarray, rates_out: np.ndarray,
+                     scratch: np.ndarray) -> float:
     """Followers' law (Eq. 38) from a received leader message and their own sensing.
 
     Writes f_nd (F, 2, per unit mass), e, e_dot, V, V_dot and the estimator rates
     (Eqs. 45-48, applied after the step once saturation is known); returns the
-    formation error sum_n |e_n| (not yet divided by L, Eq. 36).
+    formation error sum_n |e_n| (not yet divided by L, Eq. 36). ``scratch``: (>= F + 1, 2)
+    work space (the heading vectors).
     """
-    e, e_dot = tracking_errors(r0, v0, rn, vn, q, q_d)
-    s0 = np.empty((1, 2))
+    e, e_dot = e_out, e_dot_out
+    tracking_errors_into(r0, v0, rn, vn, q, q_d, e, e_dot)
+    s0, sn = scratch[:1], scratch[1:rn.shape[0] + 1]  # heading vectors (cos, sin psi)
     s0[0, 0], s0[0, 1] = math.cos(psi0[0]), math.sin(psi0[0])
-    sn = np.empty_like(vn)
     for f in range(sn.shape[0]):
         sn[f, 0], sn[f, 1] = math.cos(psin[f]), math.sin(psin[f])
-    f_nd_out[:, :] = follower_adaptive(f0, s0, v0, sn, vn, e, e_dot, q_dd, theta, k, c, g)
-    rates_out[:, :, :] = estimator_rates(e, e_dot, p, s0, v0, sn, vn)
-    v, v_dot = lyapunov(e, e_dot, theta, mu_n, mu_0, beta_n, beta_0, k, c, p, g)
-    e_out[:, :] = e
-    e_dot_out[:, :] = e_dot
-    v_out[:] = v
-    v_dot_out[:] = v_dot
+    follower_adaptive_into(f0, s0, v0, sn, vn, e, e_dot, q_dd, theta, k, c, g, f_nd_out)
+    estimator_rates_into(e, e_dot, p, s0, v0, sn, vn, rates_out)
+    lyapunov_into(e, e_dot, theta, mu_n, mu_0, beta_n, beta_0, k, c, p, g, v_out, v_dot_out)
     total = 0.0
     for f in range(e.shape[0]):
         total += math.hypot(e[f, 0], e[f, 1])
@@ -219,7 +217,7 @@ def _convoy_kernel(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarra
 @njit
 def _estimate_kernel(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, dt: float) -> None:
     """theta <- estimators(theta, rates, frozen, dt), in place."""
-    theta[:, :, :] = estimators(theta, rates, frozen, dt)
+    estimators_inplace(theta, rates, frozen, dt)
 
 
 class Simulation:
@@ -332,6 +330,7 @@ class Simulation:
         self._f0 = np.zeros((1, 2))
         self._f_nd = np.zeros((nf, 2))
         self._rates = np.zeros((nf, 4, 2))
+        self._scratch = np.zeros((nf + 1, 2))
         self._frozen = np.zeros(nf, dtype=bool)
         self.commands = (0.0, 0.0, 0.0)  # (v_0d, omega_0d, psi_0d) the PI gets
         self.targets = (0.0, 0.0)  # mission (v_0d, omega_0d) before shaping and adaptation
@@ -444,7 +443,7 @@ class Simulation:
                 msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, q, q_d, q_dd, self._xy_f,
                 self._v_f, self._psi_f, self.theta, self.k, self.c, self.p, self.g, self._mu_f,
                 self._mu_l, self._beta_f, self._beta_l, self._f_nd, self.e, self.e_dot, self.V,
-                self.V_dot, self._rates)
+                self.V_dot, self._rates, self._scratch)
             self.e_formation = total / self.size_m  # Eq. 36
             np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
         self._t, self._obs, self._msg, self._v_cmd = t, obs, msg, v_cmd

@@ -31,15 +31,22 @@ def _row(a: np.ndarray, f: int) -> int:
 def tracking_errors(r0: np.ndarray, v0: np.ndarray, rn: np.ndarray, vn: np.ndarray,
                     q: np.ndarray, q_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """e_n and e_n-dot, (F, 2) each (m, m/s)."""
-    nf = rn.shape[0]
-    e = np.empty((nf, 2))
-    e_dot = np.empty((nf, 2))
-    for f in range(nf):
+    e = np.empty((rn.shape[0], 2))
+    e_dot = np.empty((rn.shape[0], 2))
+    tracking_errors_into(r0, v0, rn, vn, q, q_dot, e, e_dot)
+    return e, e_dot
+
+
+@njit
+def tracking_errors_into(r0: np.ndarray, v0: np.ndarray, rn: np.ndarray, vn: np.ndarray,
+                         q: np.ndarray, q_dot: np.ndarray, e: np.ndarray,
+                         e_dot: np.ndarray) -> None:
+    """:func:`tracking_errors` into ``e``, ``e_dot`` (F, 2) (no allocation: the fleet loop)."""
+    for f in range(rn.shape[0]):
         i = _row(r0, f)
         for j in range(2):
             e[f, j] = r0[i, j] - rn[f, j] + q[f, j]  # e_n = r_0 - r_n + q_n   (Eq. 32)
             e_dot[f, j] = v0[i, j] - vn[f, j] + q_dot[f, j]  # v_0 - v_n + q_n_dot   (Eq. 33)
-    return e, e_dot
 
 
 @njit
@@ -69,9 +76,18 @@ def follower_adaptive(
         k, c: (F,) gains k_n (1/s^2), c_n (1/s).
         g: gravity (m/s^2).
     """
-    nf = e.shape[0]
-    f_nd = np.empty((nf, 2))
-    for f in range(nf):
+    f_nd = np.empty((e.shape[0], 2))
+    follower_adaptive_into(f0, s0, v0, sn, vn, e, e_dot, q_dd, theta, k, c, g, f_nd)
+    return f_nd
+
+
+@njit
+def follower_adaptive_into(f0: np.ndarray, s0: np.ndarray, v0: np.ndarray, sn: np.ndarray,
+                           vn: np.ndarray, e: np.ndarray, e_dot: np.ndarray, q_dd: np.ndarray,
+                           theta: np.ndarray, k: np.ndarray, c: np.ndarray, g: float,
+                           f_nd: np.ndarray) -> None:
+    """:func:`follower_adaptive` into ``f_nd`` (F, 2)."""
+    for f in range(e.shape[0]):
         i = _row(s0, f)
         for j in range(2):
             # (M_n s_n - M_0n s_0 + B_n v_n - B_0n v_0) g, diagonal estimate matrices (Eq. 40)
@@ -80,16 +96,23 @@ def follower_adaptive(
             # f_nd = f_0 + friction + q_dd + c_n e_dot + k_n e   (Eq. 38)
             f_nd[f, j] = (f0[i, j] + friction + q_dd[f, j] + c[f] * e_dot[f, j]
                           + k[f] * e[f, j])
-    return f_nd
 
 
 @njit
 def estimator_rates(e: np.ndarray, e_dot: np.ndarray, p: np.ndarray, s0: np.ndarray,
                     v0: np.ndarray, sn: np.ndarray, vn: np.ndarray) -> np.ndarray:
     """theta_dot (F, 4, 2) from Eqs. 45-48."""
-    nf = e.shape[0]
-    rates = np.empty((nf, 4, 2))
-    for f in range(nf):
+    rates = np.empty((e.shape[0], 4, 2))
+    estimator_rates_into(e, e_dot, p, s0, v0, sn, vn, rates)
+    return rates
+
+
+@njit
+def estimator_rates_into(e: np.ndarray, e_dot: np.ndarray, p: np.ndarray, s0: np.ndarray,
+                         v0: np.ndarray, sn: np.ndarray, vn: np.ndarray,
+                         rates: np.ndarray) -> None:
+    """:func:`estimator_rates` into ``rates`` (F, 4, 2)."""
+    for f in range(e.shape[0]):
         i = _row(s0, f)
         for j in range(2):
             sigma = e_dot[f, j] + p[f] * e[f, j]  # [e_dot_nj + p_n e_nj]
@@ -97,7 +120,6 @@ def estimator_rates(e: np.ndarray, e_dot: np.ndarray, p: np.ndarray, s0: np.ndar
             rates[f, MU_0N, j] = -sigma * s0[i, j]  # mu_hat_0nj_dot = -sigma (cos, sin psi_0)_j (46)
             rates[f, BETA_N, j] = sigma * vn[f, j]  # beta_hat_nj_dot = sigma v_nj   (Eq. 47)
             rates[f, BETA_0N, j] = -sigma * v0[i, j]  # beta_hat_0nj_dot = -sigma v_0j   (Eq. 48)
-    return rates
 
 
 @njit
@@ -107,12 +129,19 @@ def estimators(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, dt: flo
     Frozen estimates are returned bit-identical.
     """
     out = theta.copy()
+    estimators_inplace(out, rates, frozen, dt)
+    return out
+
+
+@njit
+def estimators_inplace(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray,
+                       dt: float) -> None:
+    """:func:`estimators` on ``theta`` itself."""
     for f in range(theta.shape[0]):
         if not frozen[f]:
             for a in range(4):
                 for j in range(2):
-                    out[f, a, j] += rates[f, a, j] * dt
-    return out
+                    theta[f, a, j] += rates[f, a, j] * dt
 
 
 @njit
@@ -125,10 +154,19 @@ def lyapunov(e: np.ndarray, e_dot: np.ndarray, theta: np.ndarray, mu_n: np.ndarr
         mu_n, beta_n: (F,) true coefficients under each follower.
         mu_0, beta_0: (F,) or (1,) true coefficients under its leader.
     """
-    nf = e.shape[0]
-    v = np.empty(nf)
-    v_dot = np.empty(nf)
-    for f in range(nf):
+    v = np.empty(e.shape[0])
+    v_dot = np.empty(e.shape[0])
+    lyapunov_into(e, e_dot, theta, mu_n, mu_0, beta_n, beta_0, k, c, p, g, v, v_dot)
+    return v, v_dot
+
+
+@njit
+def lyapunov_into(e: np.ndarray, e_dot: np.ndarray, theta: np.ndarray, mu_n: np.ndarray,
+                  mu_0: np.ndarray, beta_n: np.ndarray, beta_0: np.ndarray, k: np.ndarray,
+                  c: np.ndarray, p: np.ndarray, g: float, v: np.ndarray,
+                  v_dot: np.ndarray) -> None:
+    """:func:`lyapunov` into ``v``, ``v_dot`` (F,)."""
+    for f in range(e.shape[0]):
         i = _row(mu_0, f)
         quad = 0.0
         est = 0.0
@@ -146,7 +184,6 @@ def lyapunov(e: np.ndarray, e_dot: np.ndarray, theta: np.ndarray, mu_n: np.ndarr
             dd += dj * dj
         v[f] = quad + 0.5 * g * est  # V_n = sum_j V_nj   (Eq. 54)
         v_dot[f] = -(c[f] - p[f]) * dd - k[f] * p[f] * ee  # (Eq. 59)
-    return v, v_dot
 
 
 @njit

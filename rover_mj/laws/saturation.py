@@ -16,14 +16,19 @@ def saturate_norm_into(f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray
                        saturated: np.ndarray) -> None:
     """In-place form of :func:`saturate_norm`: writes ``out`` (N, 2) and ``saturated`` (N,)."""
     for i in range(f_desired.shape[0]):
-        fx, fy = f_desired[i, 0], f_desired[i, 1]
-        norm = math.hypot(fx, fy)
-        saturated[i] = norm >= f_max[i]  # |w| >= sigma   (Eq. 10)
-        # sat{|F_d|, F_max} u: scale by sigma/|w| when saturated   (Eq. 9);
-        # the guard keeps |F| <= sigma despite rounding
-        scale = min(1.0, f_max[i] * _ULP_GUARD / norm) if norm > 0.0 else 1.0
-        out[i, 0] = fx * scale
-        out[i, 1] = fy * scale
+        out[i, 0], out[i, 1], saturated[i] = saturate_row(f_desired[i, 0], f_desired[i, 1],
+                                                          f_max[i])
+
+
+@njit
+def saturate_row(fx: float, fy: float, f_max: float) -> tuple[float, float, bool]:
+    """One force vector: (F_x, F_y, saturated) (Eqs. 9-10)."""
+    norm = math.hypot(fx, fy)
+    saturated = norm >= f_max  # |w| >= sigma   (Eq. 10)
+    # sat{|F_d|, F_max} u: scale by sigma/|w| when saturated   (Eq. 9);
+    # the guard keeps |F| <= sigma despite rounding
+    scale = min(1.0, f_max * _ULP_GUARD / norm) if norm > 0.0 else 1.0
+    return fx * scale, fy * scale, saturated
 
 
 def saturate_norm(f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray | None = None
