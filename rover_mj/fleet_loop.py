@@ -62,6 +62,9 @@ SLOT_COLS = 6
 REP_COLS = 5
 #: random draws kept per fleet and channel (refilled in blocks)
 RAND_BLOCK = 4096
+#: status bits of the compiled calls
+POST_IMPASSABLE, POST_PATH_FULL = 1, 2
+AFTER_NEWS, AFTER_STOPPED = 1, 2
 #: the regulator's skip threshold and impassable ratio (SpeedRegulator's defaults)
 MIN_SLOT_SPEED_M_S = 0.05
 IMPASSABLE_LAMBDA = 0.02
@@ -133,6 +136,10 @@ FLEET_BOOL = (
     ('changed', 1),  # a signal or flag changed this step
     ('msg_has', 1),  # a leader message has been delivered
     ('msg_conv', 1),  # the delivered message's convoy flag
+    ('until_end', 1),  # the run ends with the mission
+    ('finished', 1),  # the mission's last phase is over
+    ('aborted', 1),  # the mission aborted (rendezvous timeout)
+    ('stopped', 1),  # out: the fleet's run ended this step
 )
 
 FLEET_INT = (
@@ -146,6 +153,7 @@ FLEET_INT = (
     ('dn_pos', 1),  # next unused down-link draw
     ('up_pos', 1),  # next unused up-link draw
     ('path_n', 1),  # convoy path samples
+    ('steps', 1),  # steps the fleet runs
 )
 
 ROVER_FLOAT = (
@@ -258,6 +266,10 @@ FB_RENDEZVOUS = 10
 FB_CHANGED = 11
 FB_MSG_HAS = 12
 FB_MSG_CONV = 13
+FB_UNTIL_END = 14
+FB_FINISHED = 15
+FB_ABORTED = 16
+FB_STOPPED = 17
 FI_RS = 0
 FI_RE = 1
 FI_FS = 2
@@ -268,6 +280,7 @@ FI_DN_LEN = 6
 FI_DN_POS = 7
 FI_UP_POS = 8
 FI_PATH_N = 9
+FI_STEPS = 10
 R_TAU = 0
 R_SAT_TIME = 1
 R_FREE_TIME = 2
@@ -395,12 +408,15 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
           msg_lead: np.ndarray, msg_slot: np.ndarray, dn_rand: np.ndarray,
           path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray,
           xy: np.ndarray, v: np.ndarray, heading: np.ndarray, yaw_rate: np.ndarray,
-          mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray, work: np.ndarray) -> None:
+          mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray, work: np.ndarray) -> int:
     """After the mission step: slots, regulator, shaper, leader PI, down-link, follower law.
 
     Writes every active fleet's desired forces into ``f_desired`` (N, 2); ``work``
-    (4, max F + 1, 2) is scratch space (q, q_dot, q_ddot, heading vectors).
+    (4, max F + 1, 2) is scratch space (q, q_dot, q_ddot, heading vectors). Returns
+    POST_IMPASSABLE if a fleet became impassable, | POST_PATH_FULL if a convoy path buffer
+    must grow before the next step.
     """
+    status = 0
     cap = dn_arr.shape[1]
     for k in range(FF.shape[0]):
         if not FB[k, FB_ACTIVE]:
@@ -435,6 +451,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             if any_active and lo < IMPASSABLE_LAMBDA:
                 FB[k, FB_IMPASSABLE] = True
                 FB[k, FB_IMPASSABLE_NEW] = True
+                status |= POST_IMPASSABLE
         if FB[k, FB_IMPASSABLE]:
             lam_reg = 0.0
         if lam_reg < FF[k, F_LAM]:
@@ -511,6 +528,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             n = path_add(path_xy[k], path_psi[k], path_s[k], FI[k, FI_PATH_N], m[0, 0], m[0, 1],
                          m[0, 6], 0.01)
             FI[k, FI_PATH_N] = n
+            if n >= path_s.shape[1] - 1:
+                status |= POST_PATH_FULL
             q, q_d, q_dd = _convoy_kernel(path_s[k, :n], path_xy[k, :n], path_psi[k, :n], m_r0,
                                           m_v0, m_a0, m[0, 6], ms[:, 1])
         f_nd = OF[a:b, O_F_ND:O_F_ND + 2]
@@ -524,6 +543,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         for f in range(nf):
             for j in range(2):
                 f_desired[r0 + 1 + f, j] = f_nd[f, j] * RF[r0 + 1 + f, R_MASS]
+    return status
 
 
 @njit
@@ -535,16 +555,19 @@ def _pack(row: np.ndarray, r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0:
 
 
 @njit
-def _after(t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
+def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
            RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
            theta: np.ndarray, rates: np.ndarray, up_buf: np.ndarray, up_rand: np.ndarray,
            sat: np.ndarray, f_applied: np.ndarray, heading: np.ndarray,
-           speed: np.ndarray) -> bool:
-    """After the physics: signals and flags, stall watch, reports, estimators.
+           speed: np.ndarray) -> int:
+    """After the physics: signals and flags, stall watch, reports, estimators; the fleets
+    whose run ends after this step (``step``, counted from 0) stop (``stopped``).
 
-    Returns whether any fleet has a signal or flag change or a stall to report.
+    Returns AFTER_NEWS if a fleet has a signal or flag change or a stall to report,
+    | AFTER_STOPPED if a fleet stopped.
     """
     news = False
+    stopped = False
     cap = up_buf.shape[1]
     for k in range(FF.shape[0]):
         if not FB[k, FB_ACTIVE]:
@@ -605,7 +628,13 @@ def _after(t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
                 OB[f, OB_FROZEN] = (FB[k, FB_FREEZE] and sat[r0 + 1 + f - a]) or OB[f, OB_NO_ESTIMATE]
                 OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
             _estimate_kernel(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt)
-    return news
+    for k in range(FF.shape[0]):
+        if FB[k, FB_ACTIVE] and (step + 1 >= FI[k, FI_STEPS] or FB[k, FB_ABORTED]
+                                 or (FB[k, FB_UNTIL_END] and FB[k, FB_FINISHED])):
+            FB[k, FB_ACTIVE] = False
+            FB[k, FB_STOPPED] = True
+            stopped = True
+    return (AFTER_NEWS if news else 0) | (AFTER_STOPPED if stopped else 0)
 
 
 def _ring_capacity(delays_s: np.ndarray, dt: float) -> int:
@@ -714,8 +743,6 @@ class FleetLoop:
         self.missions = [Mission(sc) for sc in scs]
         self.segment: list = [None] * kk
         self.formation: list = [None] * kk
-        self.finished = np.zeros(kk, dtype=bool)  # the mission's last phase is over
-        self.aborted = np.zeros(kk, dtype=bool)  # the mission aborted (rendezvous timeout)
         self.events: list[list[Event]] = [[] for _ in range(kk)]
         self._signal_prev = np.zeros(n_all, dtype=bool)
         self._inform_prev = np.zeros(nf_all, dtype=bool)
@@ -772,7 +799,7 @@ class FleetLoop:
         if m.events:
             for te, kind, text in m.drain_events():
                 self._event(k, te, kind, "", -1 if seg is None else seg.index, text)
-        self.aborted[k] = bool(m.aborted)
+        fl.aborted[k] = bool(m.aborted)
         if seg is not self.segment[k]:
             self.segment[k] = seg
             if seg is not None and seg.formation is not self.formation[k]:
@@ -783,7 +810,7 @@ class FleetLoop:
                 sl = self.slices[k]
                 self.rv.latched[sl], self.rv.reg_active[sl] = np.inf, False  # regulator.reset()
             if seg is None:
-                self.finished[k] = True
+                fl.finished[k] = True
         if seg is None:
             fl.m_state[k], fl.v_t[k], fl.w_t[k] = M_DONE, 0.0, 0.0
             fl.seg_adapt[k] = fl.rendezvous[k] = False
@@ -857,16 +884,16 @@ class FleetLoop:
 
     def begin(self, duration_s: float | None = None, log_every: int = 1) -> None:
         """Allocate the log; every fleet with steps to run becomes active."""
-        steps = np.zeros(self.kk, dtype=np.int64)
-        self._until_end = np.zeros(self.kk, dtype=bool)
+        fl = self.fl
         for k, sc in enumerate(self.scs):
             total = sc.total_duration_s() if duration_s is None else duration_s
-            self._until_end[k] = duration_s is None and sc.duration_s <= 0
-            steps[k] = int(round(total / self.dt))
-        rows_of = np.where(steps > 0, (steps - 1) // log_every + 1, 0)
+            fl.until_end[k] = duration_s is None and sc.duration_s <= 0
+            fl.steps[k] = int(round(total / self.dt))
+        rows_of = np.where(fl.steps > 0, (fl.steps - 1) // log_every + 1, 0)
         self._log = _BatchLog(int(rows_of.max(initial=0)), self.plant.n, self.kk, len(self.fo.k))
-        self._steps, self._log_every = steps, log_every
-        self.fl.active[:] = steps > 0
+        self._log_every = log_every
+        fl.active[:] = fl.steps > 0
+        self._n_active = int(fl.active.sum())
         self._rows_run = np.zeros(self.kk, dtype=np.int64)
         self._phase = np.full(self.kk, -1, dtype=np.int32)
         self._k = self._row = 0
@@ -874,9 +901,9 @@ class FleetLoop:
     def step(self) -> bool:
         """One control step of every active fleet and one physics step of the world;
         returns whether any fleet is still active."""
-        fl, fo, plant, dt = self.fl, self.fo, self.plant, self.dt
-        if not fl.active.any():
+        if not self._n_active:
             return False
+        fl, plant, dt = self.fl, self.plant, self.dt
         FF, FB, FI, RF, RB, OF, OB, OI = (self.FF, self.FB, self.FI, self.RF, self.RB, self.OF,
                                           self.OB, self.OI)
         obs = plant.observe()
@@ -887,37 +914,39 @@ class FleetLoop:
             self._log.before(row, t, obs, self.theta)
         if k >= self._next_refill:
             self._refill(k)
-        if fl.path_n.max() >= self.path_s.shape[1] - 1:
-            self._grow_path()
         if _pre(t, FF, FB, FI, RF, RB, OF, OB, OI, self.up_buf):
             for i in np.flatnonzero(fl.due):
                 self._advance(int(i), t)
                 seg = self.segment[i]
                 self._phase[i] = seg.index if seg is not None else -1
-        _post(t, dt, self.g, FF, FB, FI, RF, RB, OF, self.theta, self.rates, self.dn_arr,
-              self.dn_lead, self.dn_conv, self.dn_slot, self.msg_lead, self.msg_slot,
-              self.dn_rand, self.path_xy, self.path_psi, self.path_s, obs.xy_m, obs.v_m_s,
-              obs.heading_rad, plant.yaw_rate_rad_s, obs.mu, obs.beta_s_per_m, f_desired,
-              self._work)
-        if fl.impassable_new.any():
+        status = _post(t, dt, self.g, FF, FB, FI, RF, RB, OF, self.theta, self.rates,
+                       self.dn_arr, self.dn_lead, self.dn_conv, self.dn_slot, self.msg_lead,
+                       self.msg_slot, self.dn_rand, self.path_xy, self.path_psi, self.path_s,
+                       obs.xy_m, obs.v_m_s, obs.heading_rad, plant.yaw_rate_rad_s, obs.mu,
+                       obs.beta_s_per_m, f_desired, self._work)
+        if status & POST_IMPASSABLE:
             self._impassable_events(t)
+        if status & POST_PATH_FULL:
+            self._grow_path()
         sat = plant.step(f_desired)
         self._collision_events(t)
-        if _after(t, dt, FF, FB, FI, RF, RB, OF, OB, OI, self.theta, self.rates, self.up_buf,
-                  self.up_rand, sat, f_applied, obs.heading_rad, obs.speed_m_s):
+        status = _after(k, t, dt, FF, FB, FI, RF, RB, OF, OB, OI, self.theta, self.rates,
+                        self.up_buf, self.up_rand, sat, f_applied, obs.heading_rad,
+                        obs.speed_m_s)
+        if status & AFTER_NEWS:
             self._flag_events(t)
         if logged:
-            self._log.after(row, f_desired, f_applied, sat, self.rv.signal_on, fl, fo,
+            self._log.after(row, f_desired, f_applied, sat, self.rv.signal_on, fl, self.fo,
                             self._phase)
             row = self._row = row + 1
-        stop = fl.active & ((k + 1 >= self._steps) | (self._until_end & self.finished)
-                            | self.aborted)
-        for i in np.flatnonzero(stop):
-            fl.active[i] = False
-            f_desired[self.slices[i]] = 0.0  # done: hold still
-            self._rows_run[i] = row
+        if status & AFTER_STOPPED:
+            for i in np.flatnonzero(fl.stopped):
+                f_desired[self.slices[i]] = 0.0  # done: hold still
+                self._rows_run[i] = row
+                self._n_active -= 1
+            fl.stopped[:] = False
         self._k = k + 1
-        return bool(fl.active.any())
+        return self._n_active > 0
 
     def results(self) -> list[Result]:
         """One Result per fleet (what it ran so far)."""
