@@ -2,7 +2,8 @@
 
 Part 1, per rover-step: the closed loop of K = 1, 10, 100 fleets (the bench_loop fleet of 3
 on a terrain map with zones, a straight mission; logged every 10 steps, as sweeps log)
-against bare ``mj_step`` of the same batched world, printed as ratios (targets, issue 8: <= 2.5x at 100 fleets, stretch 1.5x).
+against bare ``mj_step`` of the same batched world, printed as ratios (targets, issue 8:
+<= 2.5x at 100 fleets, stretch 1.5x).
 
 Part 2, throughput (``--missions N``, default 0 = skip): the paper mission, N missions with
 the sweep's process engine on 2 workers, batched 8 fleets per world against one world per

@@ -223,6 +223,10 @@ def _estimate_kernel(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, d
 class Simulation:
     """One fleet on one terrain, stepped with the paper's controllers and Sec. VI's coordination.
 
+    The reference loop (sinks, viewers, monitors read its attributes). Many fleets in one
+    world run the same behaviour as arrays (rover_mj.fleet_loop); tests/test_batch.py holds
+    the two to bit identity.
+
     ``step()`` advances one control step; after it the attributes below hold that
     step's values (the monitors are computed every step, logged or not):
     ``e``, ``e_dot`` (F, 2), ``V``, ``V_dot`` (F,), ``e_formation`` (float),
@@ -230,12 +234,10 @@ class Simulation:
     ``signal_on`` (N,), ``flags_in_formation`` (F,), ``lam`` (speed factor).
     """
 
-    def __init__(self, scenario: Scenario, terrain: TerrainMap | None = None,
-                 plant: Plant | None = None) -> None:
+    def __init__(self, scenario: Scenario, terrain: TerrainMap | None = None) -> None:
         self.sc = sc = scenario
         self.terrain = terrain if terrain is not None else terrain_of(sc)
-        # ``plant``: this fleet's window onto a world shared with other fleets (rover_mj.batch)
-        self.plant = plant if plant is not None else Plant.from_scenario(sc, self.terrain)
+        self.plant = Plant.from_scenario(sc, self.terrain)
         n = self.plant.n
         self.n, self.nf = n, nf = n, n - 1
         self.dt = sc.physics.dt_s
@@ -565,7 +567,7 @@ class Simulation:
             log = self.end()
         return log
 
-    # -- the run's pieces (also driven by rover_mj.batch for K fleets in one world) -----
+    # -- the run's pieces ------------------------------------------------------------------
     def begin(self, duration_s: float | None = None, log_every: int = 1, sinks: tuple = (),
               block_s: float = 1.0) -> int:
         """Allocate the log of a run; returns its number of steps (see :meth:`run`)."""
