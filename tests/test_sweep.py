@@ -493,3 +493,22 @@ def test_paper_mission_metrics(tmp_path):
     bad = write_spec(tmp_path, 'metrics = ["v_bar"]\n', scenario=PAPER, name="bad.toml")
     with pytest.raises(InputError, match="did you mean 'v_bar_follower1'"):
         load_sweep(bad)
+
+
+def test_collisions_metric_counts_contacts_begun():
+    """A rover driven north into a rock: one contact begins (it stays against the rock)."""
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sim import Simulation
+    from rover_mj.sweep.runner import mission_metrics
+    from rover_mj.terrain import terrain_from_dict
+
+    easy = {"name": "easy", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07}
+    rock = {"name": "rock", "kind": "obstacle", "shape": "circle", "center_m": [0.0, 6.0],
+            "radius_m": 1.0}
+    sc = scenario_from_dict({"rovers": [{"name": "solo", "radius_m": 0.3}],
+                             "phases": [{"kind": "straight", "duration_s": 8, "speed_m_s": 1.0}]})
+    hit = Simulation(sc, terrain=terrain_from_dict({"default": easy, "zones": [rock]})).run(
+        log_every=10)
+    free = Simulation(sc, terrain=terrain_from_dict({"default": easy})).run(log_every=10)
+    assert mission_metrics(hit, sc)["collisions"] == 1.0
+    assert mission_metrics(free, sc)["collisions"] == 0.0

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .spec import DISTRIBUTION_METRICS, SUMMARY_METRICS, Mission, build
+from .spec import COUNT_METRICS, DISTRIBUTION_METRICS, SUMMARY_METRICS, Mission, build
 
 #: test-only fault injection: JSON {"raise": [mission index, ...],
 #: "kill": {"index": i, "marker": "file"}} (SIGKILL the worker at mission i once, the marker
@@ -160,12 +160,15 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
       such step); ``saturation_time_s``, the time (s) with at least one follower saturated;
       (times are logged rows x the row interval, exact multiples of the time step)
     * ``mission_time_s``: simulated time (s) until the run ended, NaN if the mission was
-      aborted (rendezvous timeout, interrupted).
+      aborted (rendezvous timeout, interrupted);
+    * ``collisions``: how many times a rover began to touch an obstacle (``collision`` events).
     """
     from ..cli import is_paper_timeline, summarize
 
     res, sc = result, scenario
     out: dict[str, float] = {k: math.nan for k in SUMMARY_METRICS + DISTRIBUTION_METRICS}
+    out["collisions"] = float(len(res.events_of("collision")))
+    assert set(COUNT_METRICS) <= set(out)
     if res.t_s.size == 0:
         return out
     dt = sc.physics.dt_s

@@ -61,6 +61,8 @@ SUMMARY_METRICS: tuple[str, ...] = ("max_formation_error", "max_formation_error_
 #: distribution metrics every mission reports (see runner.mission_metrics)
 DISTRIBUTION_METRICS: tuple[str, ...] = ("peak_error_saturated", "peak_error_unsaturated",
                                          "saturation_time_s", "mission_time_s")
+#: event counts every mission reports (see runner.mission_metrics)
+COUNT_METRICS: tuple[str, ...] = ("collisions",)
 #: scenario fields a sweep may not set
 _FORBIDDEN = {
     "seed": "set by the sweep from each mission's seed (the spec's top-level `seed`)",
@@ -689,7 +691,7 @@ def available_metrics(sc: Scenario) -> tuple[str, ...]:
     from ..cli import is_paper_timeline
 
     paper = paper_metric_keys() if is_paper_timeline(sc) else ()
-    return DISTRIBUTION_METRICS + SUMMARY_METRICS + paper
+    return DISTRIBUTION_METRICS + SUMMARY_METRICS + COUNT_METRICS + paper
 
 
 def _metrics(names: tuple[str, ...] | None, sc: Scenario, file: str) -> tuple[str, ...]:
