@@ -833,7 +833,7 @@ class FleetLoop:
 
     def _collision_events(self, t: float) -> None:
         plant = self.plant
-        if not (plant.data.ncon or self._touching.any()):
+        if not (plant.n_contacts or self._touching.any()):
             return
         now = plant.contacts()
         speed = plant.observe().speed_m_s

@@ -135,6 +135,11 @@ class Plant:
         touching[self.geom_rover[g2[hit2]]] = True
         return touching
 
+    @property
+    def n_contacts(self) -> int:
+        """Contacts of any kind now (wheels on the ground too): 0 means nobody touches anything."""
+        return int(self.data.ncon)
+
     @classmethod
     def from_scenario(cls, scenario: Scenario, terrain: TerrainMap) -> Plant:
         """Build the world of ``scenario`` and wrap it."""

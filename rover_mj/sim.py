@@ -456,7 +456,7 @@ class Simulation:
         plant, dt = self.plant, self.dt
         t, obs, msg, v_cmd = self._t, self._obs, self._msg, self._v_cmd
         self.saturated = sat
-        if plant.data.ncon or self._touching.any():  # a rover against an obstacle
+        if plant.n_contacts or self._touching.any():  # a rover against an obstacle
             now = plant.contacts()
             for i in np.flatnonzero(now & ~self._touching):
                 self._event(t, "collision", plant.names[i], float(obs.speed_m_s[i]),

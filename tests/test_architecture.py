@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PKG = ROOT / "rover_mj"
 #: modules that must never import mujoco (controllers, estimators, formations, timeline, ...)
 PURE = ["laws", "formations.py", "mission.py", "channels.py", "terrain.py", "config.py",
-        "errors.py", "scenario.py"]
+        "errors.py", "scenario.py", "coordination.py", "fleet_loop.py"]
 
 
 def _imports(path: Path) -> set[str]:
@@ -49,3 +49,10 @@ def test_no_machine_paths_in_the_repo():
     for f in list(PKG.rglob("*.py")) + list((ROOT / "experiments").rglob("*.toml")):
         text = f.read_text()
         assert "/work/" not in text and "/root/" not in text, f
+
+
+@pytest.mark.parametrize("loop", ["sim.py", "fleet_loop.py", "batch.py"])
+def test_the_loops_read_mujoco_only_through_the_plant(loop):
+    """The closed loops never reach into MjData/MjModel: the plant is the one place."""
+    text = (PKG / loop).read_text()
+    assert not re.search(r"\.(data|model)\.\w", text), f"{loop} reads MjData/MjModel"
