@@ -152,7 +152,8 @@ class BatchSimulation:
 
     def run(self, duration_s: float | None = None, log_every: int = 1) -> list[Result]:
         """Run every fleet as :meth:`Simulation.run` would alone (until its mission ends, or
-        ``duration_s``); a fleet that is done holds still (zero force) while the others go on.
+        ``duration_s``); a fleet that is done gets zero force (and coasts to rest) while the
+        others go on.
         A BatchSimulation runs once (``loop`` holds its state: ``loop.begin``/``loop.step``/
         ``loop.results`` step it by hand).
         """

@@ -61,6 +61,10 @@ def slot_mission_speed(v0: float, omega0: float, q_n: np.ndarray, q_s: np.ndarra
 
 #: rate at which a report's latched ratio may follow a rising report (1/s)
 LATCH_RISE_PER_S = 0.05
+#: the regulator skips slots slower than this (m/s): their ratio is meaningless
+MIN_SLOT_SPEED_M_S = 0.05
+#: a report ratio below this says the terrain is impassable (the fleet stops)
+IMPASSABLE_LAMBDA = 0.02
 
 
 @njit
@@ -96,8 +100,8 @@ class SpeedRegulator:
 
     n_rovers: int
     restore_per_s: float = 0.5  # rate at which lambda returns towards 1 (1/s)
-    min_slot_speed_m_s: float = 0.05  # slots slower than this are skipped (no ratio)
-    impassable_lambda: float = 0.02  # a report ratio below this: the terrain is impassable
+    min_slot_speed_m_s: float = MIN_SLOT_SPEED_M_S  # slots slower than this: no ratio (m/s)
+    impassable_lambda: float = IMPASSABLE_LAMBDA  # a report ratio below this: impassable
 
     def __post_init__(self) -> None:
         self.lam = 1.0

@@ -18,7 +18,8 @@ Python runs only where something happens, and only for those fleets:
 * an event (a signal or flag changed, a contact began, a follower stalled, impassable
   terrain): the event text;
 * a lossy channel's random draws run low: refilled in blocks from that fleet's own
-  Generator (the same numbers, in the same order, as one draw per message);
+  Generator (the same numbers, in the same order, as Channel's one draw per message and
+  LinkBank's one per report row);
 * a convoy path's buffer is full: doubled.
 
 Channels keep their semantics: the down-link (leader state, every step) and the up-links
@@ -35,7 +36,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .coordination import flags_kernel, regulator_kernel
+from .coordination import IMPASSABLE_LAMBDA, MIN_SLOT_SPEED_M_S, flags_kernel, regulator_kernel
 from .formations import Ladder, ladder_slots, path_add, slot_q_into, slots
 from .laws._jit import njit
 from .mission import Mission
@@ -52,7 +53,7 @@ from .sim import (
 )
 from .terrain import TerrainMap
 
-#: mission states of the compiled due test (see Mission.due_state)
+#: mission states of the compiled due test (mirrors Mission.advance's conditions)
 M_NEW, M_MOVING, M_RENDEZVOUS, M_DONE = 0, 1, 2, 3
 #: columns of a leader message row: r0 (2), v0 (2), f0 (2), psi0, omega0, omega0_dot, a0 (2)
 MSG_COLS = 11
@@ -65,9 +66,6 @@ RAND_BLOCK = 4096
 #: status bits of the compiled calls
 POST_IMPASSABLE, POST_PATH_FULL = 1, 2
 AFTER_NEWS, AFTER_STOPPED = 1, 2
-#: the regulator's skip threshold and impassable ratio (SpeedRegulator's defaults)
-MIN_SLOT_SPEED_M_S = 0.05
-IMPASSABLE_LAMBDA = 0.02
 
 
 # -- the packed state --------------------------------------------------------------------
@@ -361,6 +359,7 @@ def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarra
     cap = up_buf.shape[1]
     for k in range(FF.shape[0]):
         if not FB[k, FB_ACTIVE]:
+            FB[k, FB_DUE] = False  # a fleet that has stopped never advances its mission again
             continue
         r0, a, b = FI[k, FI_RS], FI[k, FI_FS], FI[k, FI_FE]
         for f in range(a, b):
@@ -571,6 +570,7 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
     cap = up_buf.shape[1]
     for k in range(FF.shape[0]):
         if not FB[k, FB_ACTIVE]:
+            FB[k, FB_CHANGED] = False
             continue
         r0, re, a, b = FI[k, FI_RS], FI[k, FI_RE], FI[k, FI_FS], FI[k, FI_FE]
         changed = flags_kernel(sat[r0:re], f_applied[r0:re], heading[r0:re], speed[r0:re],
@@ -758,17 +758,20 @@ class FleetLoop:
         fl = self.fl
         for k, (dn, up) in enumerate(self._rng):
             for gen, buf, pos, need in ((dn, self.dn_rand, fl.dn_pos, 1),
-                                        (up, self.up_rand, fl.up_pos, int(self._nf[k]))):
+                                        (up, self.up_rand, fl.up_pos, max(1, int(self._nf[k])))):
                 if gen is None or pos[k] + need <= RAND_BLOCK:
                     continue
                 left = buf[k, pos[k]:].copy()
                 buf[k, :left.size] = left
                 buf[k, left.size:] = gen.random(RAND_BLOCK - left.size)
                 pos[k] = 0
-        # steps until some lossy channel could run out again
-        lossy = [(RAND_BLOCK - fl.dn_pos[k], RAND_BLOCK - fl.up_pos[k], max(1, self._nf[k]))
-                 for k, (dn, up) in enumerate(self._rng) if dn is not None or up is not None]
-        self._next_refill = _step + min((min(d, u // n) for d, u, n in lossy), default=1 << 62)
+        # steps until some lossy channel could run out again (a step takes at most one
+        # down-link draw and one up-link draw per follower)
+        left = [int(RAND_BLOCK - fl.dn_pos[k]) for k, (dn, _) in enumerate(self._rng)
+                if dn is not None]
+        left += [int(RAND_BLOCK - fl.up_pos[k]) // int(self._nf[k])
+                 for k, (_, up) in enumerate(self._rng) if up is not None and self._nf[k]]
+        self._next_refill = _step + min(left, default=1 << 62)
 
     def _event(self, k: int, t: float, kind: str, rover: str, value: float, text: str) -> None:
         self.events[k].append(Event(t, kind, rover, float(value), text))
@@ -848,7 +851,7 @@ class FleetLoop:
         """Simulation._signals' and _stall's events, for the fleets where something changed."""
         fl, rv, fo = self.fl, self.rv, self.fo
         speed = self.plant.observe().speed_m_s
-        for k in np.flatnonzero(fl.changed & fl.active):
+        for k in np.flatnonzero(fl.changed):  # (a fleet's last step included)
             sl, names = self.slices[k], self.names[k]
             a, b = int(fl.fs[k]), int(fl.fe[k])
             on, prev = rv.signal_on[sl], self._signal_prev[sl]
@@ -875,7 +878,8 @@ class FleetLoop:
     # -- the run -------------------------------------------------------------------------
     def run(self, duration_s: float | None = None, log_every: int = 1) -> list[Result]:
         """Run every fleet as :meth:`Simulation.run` would alone (until its mission ends, or
-        ``duration_s``); a fleet that is done holds still (zero force) while the others go on.
+        ``duration_s``); a fleet that is done gets zero force (and coasts to rest) while the
+        others go on.
         """
         self.begin(duration_s, log_every)
         while self.step():
@@ -941,7 +945,7 @@ class FleetLoop:
             row = self._row = row + 1
         if status & AFTER_STOPPED:
             for i in np.flatnonzero(fl.stopped):
-                f_desired[self.slices[i]] = 0.0  # done: hold still
+                f_desired[self.slices[i]] = 0.0  # done: zero force from now on
                 self._rows_run[i] = row
                 self._n_active -= 1
             fl.stopped[:] = False

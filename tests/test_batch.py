@@ -172,3 +172,26 @@ def test_every_branch_of_the_loop_is_exact_in_a_batch():
     batch = BatchSimulation([(sc, tm) for sc in scs]).run(log_every=10)
     for a, b in zip(alone, batch, strict=True):
         assert_same(a, b)
+
+
+def test_fleets_cut_on_the_step_of_a_flag_or_phase_change_are_exact():
+    """A fleet whose run ends on the very step of an in-formation flag (the step's events
+    belong to it) or of a phase start (its mission must not advance after it has stopped,
+    though other fleets' phases go on changing)."""
+    import dataclasses
+
+    scs, tm = feature_scenarios()
+    full = scs[1]
+    ref = Simulation(full, terrain=tm).run()
+    dt = full.physics.dt_s
+    flag = next(e for e in ref.events if e.kind == "in_formation")
+    ladder = [e for e in ref.events if e.kind == "phase_start"][2]  # the ladder switch
+    cut = [dataclasses.replace(full, duration_s=(int(np.searchsorted(ref.t_s, e.t_s)) + 1) * dt)
+           for e in (flag, ladder)]
+    jobs = [(sc, tm) for sc in (*cut, full)]
+    alone = [Simulation(sc, terrain=tm).run() for sc, _ in jobs]
+    assert alone[0].events[-1].kind == "in_formation" and alone[0].t_s[-1] == flag.t_s
+    assert alone[1].events[-1].kind == "phase_start" and alone[1].t_s[-1] == ladder.t_s
+    batch = BatchSimulation(jobs).run()
+    for a, b in zip(alone, batch, strict=True):
+        assert_same(a, b)
