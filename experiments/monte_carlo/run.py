@@ -25,11 +25,14 @@ from rover_mj.sweep.spec import expand, load_sweep
 
 HERE = Path(__file__).resolve().parent
 SPEC = HERE / "spec.toml"
-#: metric -> (label, unit, scale); the peak errors are fractions (Eq. 36), shown in %
-PANELS = {"peak_error_saturated": ("peak formation error while saturated", "%", 100.0),
-          "peak_error_unsaturated": ("peak formation error while not saturated", "%", 100.0),
-          "saturation_time_s": ("followers' saturated time", "s", 1.0),
-          "mission_time_s": ("mission time", "s", 1.0)}
+#: metric -> (label, unit, scale, log axis); the peak errors are fractions (Eq. 36), shown
+#: in % on a log axis (their tails span four decades)
+PANELS = {"peak_error_saturated": ("peak formation error while saturated", "%", 100.0, True),
+          "peak_error_unsaturated": ("peak formation error while not saturated", "%", 100.0,
+                                     True),
+          "saturation_time_s": ("followers' saturated time", "s", 1.0, False),
+          "mission_time_s": ("mission time", "s", 1.0, False),
+          "collisions": ("obstacle contacts begun", "count", 1.0, False)}
 
 
 def quick_spec(out: Path, duration_s: float) -> Path:
@@ -71,14 +74,24 @@ def comparison(out: Path) -> Path:
     ok = np.asarray(cols["ok"], dtype=bool)
     adapt = np.asarray(cols["coordination.speed_adaptation"], dtype=bool)
     fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.4))
-    for ax, (key, (label, unit, scale)) in zip(axes, PANELS.items(), strict=True):
+    for ax, (key, (label, unit, scale, log)) in zip(axes, PANELS.items(), strict=True):
+        if key not in cols:  # a sweep that did not keep this metric
+            ax.set_visible(False)
+            continue
         v = np.asarray(cols[key], dtype=float) * scale
-        data = [v[ok & adapt & np.isfinite(v)], v[ok & ~adapt & np.isfinite(v)]]
+        keep = np.isfinite(v) & (v > 0) if log else np.isfinite(v)
+        data = [v[ok & adapt & keep], v[ok & ~adapt & keep]]
+        if log:  # the violins of log10(v), ticked in v
+            data = [np.log10(d) for d in data]
         if any(d.size for d in data):
             ax.violinplot([d if d.size else np.array([np.nan]) for d in data], showmedians=True)
+        if log:
+            lo, hi = ax.get_ylim()
+            ticks = np.arange(np.floor(lo), np.ceil(hi) + 1)
+            ax.set_yticks(ticks, [f"{10 ** t:g}" for t in ticks])
         ax.set_xticks([1, 2], ["with adaptation", "without"])
         ax.set_title(label, fontsize=9)
-        ax.set_ylabel(unit)
+        ax.set_ylabel(unit + (" (log)" if log else ""))
     fig.suptitle(f"paper mission, {int(ok.sum())} missions: friction +-30 %, starts jittered")
     fig.tight_layout()
     path = out / "comparison.png"
