@@ -201,9 +201,11 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
 
 
 def warm_up() -> None:
-    """Run a 50-step mission of two rovers on a map with every shape kind (loads MuJoCo,
-    compiles or loads the numba kernels); never raises."""
+    """Run a 50-step mission of two rovers on a map with every shape kind, alone and as two
+    fleets of one world (loads MuJoCo, compiles or loads the numba kernels of both loops);
+    never raises."""
     try:
+        from ..batch import BatchSimulation
         from ..scenario import scenario_from_dict
         from ..sim import Simulation
         from ..terrain import terrain_from_dict
@@ -220,6 +222,7 @@ def warm_up() -> None:
                       {"name": "c", "kind": "obstacle", "shape": "circle", "center_m": [-5, 0],
                        "radius_m": 1.0}]})
         Simulation(sc, terrain).run()
+        BatchSimulation([(sc, terrain), (sc, terrain)]).run()
     except Exception:  # noqa: BLE001, S110 - a cold worker is slower, not wrong
         pass
 
