@@ -63,6 +63,8 @@ SLOT_COLS = 6
 REP_COLS = 5
 #: random draws kept per fleet and channel (refilled in blocks)
 RAND_BLOCK = 4096
+#: convoy path samples kept per fleet before the buffer doubles (41 m at 1 cm)
+PATH_CAPACITY = 4096
 #: status bits of the compiled calls
 POST_IMPASSABLE, POST_PATH_FULL = 1, 2
 AFTER_NEWS, AFTER_STOPPED = 1, 2
@@ -648,7 +650,14 @@ class FleetLoop:
     :meth:`Simulation.run` returns it alone."""
 
     def __init__(self, plant, scs: Sequence[Scenario], tms: Sequence[TerrainMap],
-                 slices: Sequence[slice]) -> None:
+                 slices: Sequence[slice], rand_block: int = RAND_BLOCK,
+                 path_capacity: int = PATH_CAPACITY) -> None:
+        """``rand_block``: random draws kept per lossy channel; ``path_capacity``: convoy
+        path samples before the buffer doubles (small values exercise both in tests)."""
+        most = max((sl.stop - sl.start for sl in slices), default=1)
+        if rand_block < most or path_capacity < 2:
+            raise ValueError(f"rand_block must hold a step's draws (>= {most}) and "
+                             f"path_capacity >= 2, got {rand_block} and {path_capacity}")
         self.plant, self.scs, self.tms = plant, list(scs), list(tms)
         self.kk = kk = len(scs)
         self.dt = dt = float(plant.dt)
@@ -706,7 +715,8 @@ class FleetLoop:
         fl.dn_p[:] = [c.leader_to_followers.drop_probability for c in cms]
         fl.up_delay[:] = [c.followers_to_leader.delay_s for c in cms]
         fl.up_p[:] = [c.followers_to_leader.drop_probability for c in cms]
-        fl.dn_pos[:], fl.up_pos[:] = RAND_BLOCK, RAND_BLOCK
+        self._block = rand_block
+        fl.dn_pos[:], fl.up_pos[:] = rand_block, rand_block
         rv.tau[:] = [r.saturation_delay_s for sc in scs for r in sc.rovers]
         rv.latched[:] = np.inf
         rv.mass[:] = mass
@@ -727,7 +737,7 @@ class FleetLoop:
         self.dn_conv, self.dn_slot = np.zeros((kk, cd), bool), np.zeros((nf_all, cd, SLOT_COLS))
         self.msg_lead, self.msg_slot = np.zeros((kk, MSG_COLS)), np.zeros((nf_all, SLOT_COLS))
         self.up_buf = np.zeros((nf_all, cu, REP_COLS))
-        self.dn_rand, self.up_rand = np.zeros((kk, RAND_BLOCK)), np.zeros((kk, RAND_BLOCK))
+        self.dn_rand, self.up_rand = np.zeros((kk, rand_block)), np.zeros((kk, rand_block))
         # each lossy channel draws from its fleet's own Generator, as Channel/LinkBank do
         self._rng = [(np.random.default_rng(_seed(sc.seed, 0))
                       if cms[i].leader_to_followers.drop_probability > 0 else None,
@@ -737,8 +747,9 @@ class FleetLoop:
         self._nf = np.array(nfs, dtype=np.int64)
         self._refill(0)
         # the leader's path as each fleet's followers record it (convoy)
-        self.path_xy, self.path_psi, self.path_s = (np.zeros((kk, 4096, 2)), np.zeros((kk, 4096)),
-                                                    np.zeros((kk, 4096)))
+        cap = path_capacity
+        self.path_xy, self.path_psi, self.path_s = (np.zeros((kk, cap, 2)), np.zeros((kk, cap)),
+                                                    np.zeros((kk, cap)))
         # Python-side state, touched only when something happens
         self.missions = [Mission(sc) for sc in scs]
         self.segment: list = [None] * kk
@@ -759,17 +770,17 @@ class FleetLoop:
         for k, (dn, up) in enumerate(self._rng):
             for gen, buf, pos, need in ((dn, self.dn_rand, fl.dn_pos, 1),
                                         (up, self.up_rand, fl.up_pos, max(1, int(self._nf[k])))):
-                if gen is None or pos[k] + need <= RAND_BLOCK:
+                if gen is None or pos[k] + need <= self._block:
                     continue
                 left = buf[k, pos[k]:].copy()
                 buf[k, :left.size] = left
-                buf[k, left.size:] = gen.random(RAND_BLOCK - left.size)
+                buf[k, left.size:] = gen.random(self._block - left.size)
                 pos[k] = 0
         # steps until some lossy channel could run out again (a step takes at most one
         # down-link draw and one up-link draw per follower)
-        left = [int(RAND_BLOCK - fl.dn_pos[k]) for k, (dn, _) in enumerate(self._rng)
+        left = [int(self._block - fl.dn_pos[k]) for k, (dn, _) in enumerate(self._rng)
                 if dn is not None]
-        left += [int(RAND_BLOCK - fl.up_pos[k]) // int(self._nf[k])
+        left += [int(self._block - fl.up_pos[k]) // int(self._nf[k])
                  for k, (_, up) in enumerate(self._rng) if up is not None and self._nf[k]]
         self._next_refill = _step + min(left, default=1 << 62)
 
@@ -958,7 +969,7 @@ class FleetLoop:
         return [self._result(i, self._log, int(rows[i])) for i in range(self.kk)]
 
     def _grow_path(self) -> None:
-        """Double every fleet's convoy path buffer (rare: 4096 samples are 41 m of path)."""
+        """Double every fleet's convoy path buffer (rare: PATH_CAPACITY samples are 41 m)."""
         cap = self.path_s.shape[1]
         for name in ("path_xy", "path_psi", "path_s"):
             old = getattr(self, name)

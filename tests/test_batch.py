@@ -195,3 +195,21 @@ def test_fleets_cut_on_the_step_of_a_flag_or_phase_change_are_exact():
     batch = BatchSimulation(jobs).run()
     for a, b in zip(alone, batch, strict=True):
         assert_same(a, b)
+
+
+def test_draw_refills_and_path_growth_are_exact():
+    """The rare paths of the fleet loop forced often: lossy channels' random draws refilled
+    every few steps (both links of fleet b; a refill after as few as 8 draws), and the convoy
+    path buffer doubled from 32 samples (b's convoy records ~900)."""
+    from rover_mj.fleet_loop import FleetLoop
+
+    scs, tm = feature_scenarios()
+    jobs = [(scs[1], tm), (scs[2], tm), (scs[4], tm)]
+    alone = [Simulation(sc, terrain=tm).run(log_every=10) for sc, _ in jobs]
+    batch = BatchSimulation(jobs)
+    loop = FleetLoop(batch.plant, batch.scenarios, batch.terrains, batch.slices, rand_block=8,
+                     path_capacity=32)
+    results = loop.run(log_every=10)
+    assert loop.path_s.shape[1] >= 512, "the path buffer grew"
+    for a, b in zip(alone, results, strict=True):
+        assert_same(a, b)
