@@ -79,21 +79,53 @@ def solo_sparse(sc: Scenario) -> bool:
     return sum(_rover_nv(r, sc.base_dir) for r in sc.rovers) >= SPARSE_FROM_NV
 
 
-def _world_key(sc: Scenario, tm: TerrainMap) -> str:
+#: MuJoCo's vector kernels (mju_dot & co.) sum in unrolled blocks of up to this many entries
+DOF_BLOCK = 8
+
+
+def sharing_class(sc: Scenario) -> str:
+    """Which fleets a fleet may share a world with and stay bit-identical to its run alone.
+
+    MuJoCo's dense row products (constraint Jacobians, mass matrix) sum in unrolled blocks
+    of 4 or 8 entries, so a rover's rounding depends on where its dofs fall in those blocks
+    and on the world's total dof count. Point-mass fleets (slide joints) are exact anywhere
+    (tested, obstacle contacts included); fleets with other rovers (free joints, wheels on
+    the ground) are exact with fleets of the same class only when their dof count is a
+    multiple of DOF_BLOCK (then every fleet starts on a block boundary, as alone); otherwise
+    (e.g. a point-mass leader with wheeled followers: 2 + 8 k dofs) the fleet runs alone
+    ("" = no sharing). docs/sweeps.md records the mismatches this avoids.
+    """
+    models = {r.model for r in sc.rovers}
+    if models == {"point_mass"}:
+        return "point_mass"
+    nv = sum(_rover_nv(r, sc.base_dir) for r in sc.rovers)
+    if "point_mass" in models or nv % DOF_BLOCK:
+        return ""
+    return "blocks"
+
+
+def _world_key(sc: Scenario, tm: TerrainMap) -> str | None:
+    """Fleets with equal keys can share one world (None: the fleet runs alone)."""
     import json
 
-    return json.dumps([sc.physics.dt_s, sc.physics.g_m_s2, solo_sparse(sc), _geometry(tm)],
+    cls = sharing_class(sc)
+    if not cls:
+        return None
+    return json.dumps([sc.physics.dt_s, sc.physics.g_m_s2, solo_sparse(sc), cls, _geometry(tm)],
                       sort_keys=True)
 
 
 def batch_groups(jobs: Sequence[tuple[Scenario, TerrainMap | None]], max_fleets: int = 64
                  ) -> list[list[int]]:
-    """Indices of ``jobs`` grouped so that each group can share one world (same dt, g and
-    map geometry), at most ``max_fleets`` per group, in the jobs' order."""
+    """Indices of ``jobs`` grouped so that each group can share one world (same dt, g, map
+    geometry and sharing class), at most ``max_fleets`` per group, in the jobs' order."""
     groups: dict[str, list[list[int]]] = {}
     order: list[list[int]] = []
     for i, (sc, tm) in enumerate(jobs):
         key = _world_key(sc, tm if tm is not None else terrain_of(sc))
+        if key is None:  # runs alone
+            order.append([i])
+            continue
         lst = groups.setdefault(key, [])
         if not lst or len(lst[-1]) >= max_fleets:
             lst.append([])
@@ -110,11 +142,13 @@ class BatchSimulation:
             raise ValueError("BatchSimulation needs at least one fleet")
         scs = [sc for sc, _ in jobs]
         tms = [tm if tm is not None else terrain_of(sc) for sc, tm in jobs]
-        keys = {_world_key(sc, tm) for sc, tm in zip(scs, tms, strict=True)}
-        if len(keys) > 1:
+        keys = [_world_key(sc, tm) for sc, tm in zip(scs, tms, strict=True)]
+        if len(scs) > 1 and (None in keys or len(set(keys)) > 1):
             raise InputError(scs[0].source, "", "fleets of one batch must share dt, g, the "
-                             "terrain map's geometry (only zone friction may differ) and their "
-                             "solver mode alone (fewer or more than 60 dofs); use batch_groups()")
+                             "terrain map's geometry (only zone friction may differ), their "
+                             "solver mode alone (fewer or more than 60 dofs) and a sharing "
+                             "class (batch.sharing_class: point-mass fleets, or fleets of other "
+                             "rovers with a multiple of 8 dofs); use batch_groups()")
         from .rovers import REGISTRY
 
         rovers, slices, fleet_of = [], [], []

@@ -213,3 +213,31 @@ def test_draw_refills_and_path_growth_are_exact():
     assert loop.path_s.shape[1] >= 512, "the path buffer grew"
     for a, b in zip(alone, results, strict=True):
         assert_same(a, b)
+
+
+WEDGE = experiments_dir() / "wedge_random" / "scenario.toml"
+
+
+def test_fleets_share_a_world_only_within_their_sharing_class():
+    """Point-mass fleets share; wheeled fleets with a multiple of 8 dofs share among
+    themselves; a point-mass leader with wheeled followers (2 + 4 x 8 = 34 dofs) runs alone
+    (in a shared world its last rover's dofs fall differently in MuJoCo's unrolled sums:
+    ~1e-16 m/s off after two steps). Each allowed grouping is exact."""
+    from rover_mj.batch import sharing_class
+
+    wheels = {f"rovers[{i}]": {"model": "diff_drive"} for i in range(5)}
+    pm, wh = load_scenario(WEDGE), load_scenario(WEDGE, wheels)
+    mx = load_scenario(WEDGE, {k: v for k, v in wheels.items() if k != "rovers[0]"})
+    assert [sharing_class(sc) for sc in (pm, wh, mx)] == ["point_mass", "blocks", ""]
+    jobs = [(pm, None), (wh, None), (mx, None), (pm, None), (wh, None), (mx, None)]
+    assert batch_groups(jobs) == [[0, 3], [1, 4], [2], [5]]
+    with pytest.raises(InputError, match="sharing class"):
+        BatchSimulation([(mx, None), (mx, None)])
+    with pytest.raises(InputError, match="sharing class"):
+        BatchSimulation([(pm, None), (wh, None)])
+    wh2 = load_scenario(WEDGE, wheels | {"rovers[3]": {"model": "diff_drive",
+                                                       "start_xy_m": [-4.0, -3.5]}})
+    for group in ([(wh, None), (wh2, None)], [(mx, None)]):
+        alone = [Simulation(sc).run(1.0, log_every=10) for sc, _ in group]
+        for a, b in zip(alone, BatchSimulation(group).run(1.0, log_every=10), strict=True):
+            assert_same(a, b)
