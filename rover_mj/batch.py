@@ -5,9 +5,11 @@ its own terrain friction; the fleets share one world: one model, one ``mj_step``
 step for all rovers of all fleets. Fleets never interact: rovers never touch each other
 (collision bits, world.xml) and the fleets' maps must have the same geometry (same zones,
 same shapes, same obstacles; only ``mu`` and ``beta_s_per_m`` may differ), so one set of
-obstacles serves all, and the same MuJoCo Jacobian mode alone (dense below 60 dofs, sparse
-from 60: the batch's world is forced to that mode, whatever its own size).
-:func:`batch_groups` splits a list of missions into such groups.
+obstacles serves all, the same MuJoCo Jacobian mode alone (dense below 60 dofs, sparse
+from 60: the batch's world is forced to that mode, whatever its own size) and the same
+sharing class (:func:`sharing_class`: where MuJoCo's unrolled sums would round a rover
+differently, its fleet runs alone). :func:`batch_groups` splits a list of missions into
+such groups.
 
 A fleet in a batch follows the same trajectory as alone, bit for bit: MuJoCo integrates
 independent kinematic trees independently (the mass matrix is block diagonal, contacts and
@@ -50,7 +52,7 @@ def _geometry(tm: TerrainMap) -> dict:
 
 #: MuJoCo's jacobian "auto" is sparse from this many dofs on (mj_isSparse, MuJoCo 4.0.1)
 SPARSE_FROM_NV = 60
-_NV_CACHE: dict[str, int] = {}
+_NV_CACHE: dict[tuple[str, str, str], int] = {}
 
 
 def _rover_nv(rover, base_dir: Path) -> int:
@@ -61,13 +63,16 @@ def _rover_nv(rover, base_dir: Path) -> int:
 
     adapter = REGISTRY[rover.model]
     path = str(adapter.mjcf_path(rover, base_dir))
-    if path not in _NV_CACHE:
+    ext = getattr(rover, "external", None)
+    key = (rover.model, path, getattr(ext, "body", "") if rover.model == "external_diff_drive"
+           else "")
+    if key not in _NV_CACHE:
         spec = mujoco.MjSpec.from_file(path)
         root = adapter.root_body(spec, rover)
         world = mujoco.MjSpec()
         world.worldbody.add_frame().attach_body(root, "r/", "")
-        _NV_CACHE[path] = int(world.compile().nv)
-    return _NV_CACHE[path]
+        _NV_CACHE[key] = int(world.compile().nv)
+    return _NV_CACHE[key]
 
 
 def solo_sparse(sc: Scenario) -> bool:
@@ -87,19 +92,23 @@ def sharing_class(sc: Scenario) -> str:
     """Which fleets a fleet may share a world with and stay bit-identical to its run alone.
 
     MuJoCo's dense row products (constraint Jacobians, mass matrix) sum in unrolled blocks
-    of 4 or 8 entries, so a rover's rounding depends on where its dofs fall in those blocks
-    and on the world's total dof count. Point-mass fleets (slide joints) are exact anywhere
-    (tested, obstacle contacts included); fleets with other rovers (free joints, wheels on
-    the ground) are exact with fleets of the same class only when their dof count is a
-    multiple of DOF_BLOCK (then every fleet starts on a block boundary, as alone); otherwise
-    (e.g. a point-mass leader with wheeled followers: 2 + 8 k dofs) the fleet runs alone
-    ("" = no sharing). docs/sweeps.md records the mismatches this avoids.
+    of 4 or 8 entries, so a rover's rounding depends on where its dofs start relative to
+    those blocks and on the world's dof count. The shared world attaches rovers grouped by
+    model across fleets, so a fleet's rovers need not be contiguous there. Hence:
+
+    * ``"point_mass"``: fleets of point masses only (slide joints) are exact in any world of
+      such fleets (tested, obstacle contacts included);
+    * ``"blocks"``: fleets of other rovers only, each rover with a multiple of DOF_BLOCK dofs
+      (the shipped wheeled models: 6 + 2), share with each other: every rover then starts
+      on a block boundary, alone and in the batch, and every world's dof count is a multiple;
+    * ``""``: anything else (e.g. a point-mass leader with wheeled followers) runs alone.
+
+    docs/sweeps.md records the mismatches this avoids.
     """
     models = {r.model for r in sc.rovers}
     if models == {"point_mass"}:
         return "point_mass"
-    nv = sum(_rover_nv(r, sc.base_dir) for r in sc.rovers)
-    if "point_mass" in models or nv % DOF_BLOCK:
+    if "point_mass" in models or any(_rover_nv(r, sc.base_dir) % DOF_BLOCK for r in sc.rovers):
         return ""
     return "blocks"
 
@@ -122,7 +131,10 @@ def batch_groups(jobs: Sequence[tuple[Scenario, TerrainMap | None]], max_fleets:
     groups: dict[str, list[list[int]]] = {}
     order: list[list[int]] = []
     for i, (sc, tm) in enumerate(jobs):
-        key = _world_key(sc, tm if tm is not None else terrain_of(sc))
+        try:
+            key = _world_key(sc, tm if tm is not None else terrain_of(sc))
+        except Exception:  # noqa: BLE001 - it fails in its own world: one failed row
+            key = None
         if key is None:  # runs alone
             order.append([i])
             continue
@@ -137,18 +149,24 @@ def batch_groups(jobs: Sequence[tuple[Scenario, TerrainMap | None]], max_fleets:
 class BatchSimulation:
     """K fleets (scenario, terrain) in one world; ``run()`` returns one Result per fleet."""
 
-    def __init__(self, jobs: Sequence[tuple[Scenario, TerrainMap | None]]) -> None:
+    def __init__(self, jobs: Sequence[tuple[Scenario, TerrainMap | None]],
+                 **loop_options: int) -> None:
+        """``loop_options``: passed to :class:`~rover_mj.fleet_loop.FleetLoop` (tests)."""
         if not jobs:
             raise ValueError("BatchSimulation needs at least one fleet")
         scs = [sc for sc, _ in jobs]
         tms = [tm if tm is not None else terrain_of(sc) for sc, tm in jobs]
-        keys = [_world_key(sc, tm) for sc, tm in zip(scs, tms, strict=True)]
-        if len(scs) > 1 and (None in keys or len(set(keys)) > 1):
-            raise InputError(scs[0].source, "", "fleets of one batch must share dt, g, the "
-                             "terrain map's geometry (only zone friction may differ), their "
-                             "solver mode alone (fewer or more than 60 dofs) and a sharing "
-                             "class (batch.sharing_class: point-mass fleets, or fleets of other "
-                             "rovers with a multiple of 8 dofs); use batch_groups()")
+        if len(scs) > 1:
+            classes = {sharing_class(sc) for sc in scs}
+            if "" in classes or len(classes) > 1:
+                raise InputError(scs[0].source, "", "these fleets cannot share a world and stay "
+                                 "exact: their sharing classes (batch.sharing_class) are "
+                                 f"{sorted(classes)}; use batch_groups()")
+            if len({_world_key(sc, tm) for sc, tm in zip(scs, tms, strict=True)}) > 1:
+                raise InputError(scs[0].source, "", "fleets of one batch must share dt, g, the "
+                                 "terrain map's geometry (only zone friction may differ) and "
+                                 "their solver mode alone (fewer or more than 60 dofs); use "
+                                 "batch_groups()")
         from .rovers import REGISTRY
 
         rovers, slices, fleet_of = [], [], []
@@ -177,7 +195,7 @@ class BatchSimulation:
         self.scenarios, self.terrains, self.slices = scs, tms, slices
         self.names = [tuple(r.name for r in sc.rovers) for sc in scs]
         #: the controllers of every fleet, as arrays (rover_mj.fleet_loop)
-        self.loop = FleetLoop(self.plant, scs, tms, slices)
+        self.loop = FleetLoop(self.plant, scs, tms, slices, **loop_options)
 
     @property
     def k(self) -> int:

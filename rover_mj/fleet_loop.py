@@ -745,6 +745,7 @@ class FleetLoop:
                       if cms[i].followers_to_leader.drop_probability > 0 else None)
                      for i, sc in enumerate(scs)]
         self._nf = np.array(nfs, dtype=np.int64)
+        self.refills = 0  # block refills of lossy channels' draws so far
         self._refill(0)
         # the leader's path as each fleet's followers record it (convoy)
         cap = path_capacity
@@ -772,6 +773,7 @@ class FleetLoop:
                                         (up, self.up_rand, fl.up_pos, max(1, int(self._nf[k])))):
                 if gen is None or pos[k] + need <= self._block:
                     continue
+                self.refills += 1
                 left = buf[k, pos[k]:].copy()
                 buf[k, :left.size] = left
                 buf[k, left.size:] = gen.random(self._block - left.size)

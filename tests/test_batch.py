@@ -199,18 +199,15 @@ def test_fleets_cut_on_the_step_of_a_flag_or_phase_change_are_exact():
 
 def test_draw_refills_and_path_growth_are_exact():
     """The rare paths of the fleet loop forced often: lossy channels' random draws refilled
-    every few steps (both links of fleet b; a refill after as few as 8 draws), and the convoy
-    path buffer doubled from 32 samples (b's convoy records ~900)."""
-    from rover_mj.fleet_loop import FleetLoop
-
+    every few steps (both links of fleet b; a block of 8 draws), and the convoy path buffer
+    doubled from 32 samples (b's convoy records ~900)."""
     scs, tm = feature_scenarios()
     jobs = [(scs[1], tm), (scs[2], tm), (scs[4], tm)]
     alone = [Simulation(sc, terrain=tm).run(log_every=10) for sc, _ in jobs]
-    batch = BatchSimulation(jobs)
-    loop = FleetLoop(batch.plant, batch.scenarios, batch.terrains, batch.slices, rand_block=8,
-                     path_capacity=32)
-    results = loop.run(log_every=10)
-    assert loop.path_s.shape[1] >= 512, "the path buffer grew"
+    batch = BatchSimulation(jobs, rand_block=8, path_capacity=32)
+    results = batch.run(log_every=10)
+    assert batch.loop.refills > 1000, "refilled all along (13 s: ~1600 down-link blocks)"
+    assert batch.loop.path_s.shape[1] >= 512, "the path buffer grew"
     for a, b in zip(alone, results, strict=True):
         assert_same(a, b)
 
@@ -219,10 +216,9 @@ WEDGE = experiments_dir() / "wedge_random" / "scenario.toml"
 
 
 def test_fleets_share_a_world_only_within_their_sharing_class():
-    """Point-mass fleets share; wheeled fleets with a multiple of 8 dofs share among
-    themselves; a point-mass leader with wheeled followers (2 + 4 x 8 = 34 dofs) runs alone
-    (in a shared world its last rover's dofs fall differently in MuJoCo's unrolled sums:
-    ~1e-16 m/s off after two steps). Each allowed grouping is exact."""
+    """Point-mass fleets share; fleets of wheeled rovers (8 dofs each) share among
+    themselves; a point-mass leader with wheeled followers runs alone. Each allowed grouping
+    is exact."""
     from rover_mj.batch import sharing_class
 
     wheels = {f"rovers[{i}]": {"model": "diff_drive"} for i in range(5)}
@@ -231,9 +227,9 @@ def test_fleets_share_a_world_only_within_their_sharing_class():
     assert [sharing_class(sc) for sc in (pm, wh, mx)] == ["point_mass", "blocks", ""]
     jobs = [(pm, None), (wh, None), (mx, None), (pm, None), (wh, None), (mx, None)]
     assert batch_groups(jobs) == [[0, 3], [1, 4], [2], [5]]
-    with pytest.raises(InputError, match="sharing class"):
+    with pytest.raises(InputError, match=r"sharing classes .* are \[''\]"):
         BatchSimulation([(mx, None), (mx, None)])
-    with pytest.raises(InputError, match="sharing class"):
+    with pytest.raises(InputError, match=r"sharing classes .* are \['blocks', 'point_mass'\]"):
         BatchSimulation([(pm, None), (wh, None)])
     wh2 = load_scenario(WEDGE, wheels | {"rovers[3]": {"model": "diff_drive",
                                                        "start_xy_m": [-4.0, -3.5]}})
@@ -241,3 +237,21 @@ def test_fleets_share_a_world_only_within_their_sharing_class():
         alone = [Simulation(sc).run(1.0, log_every=10) for sc, _ in group]
         for a, b in zip(alone, BatchSimulation(group).run(1.0, log_every=10), strict=True):
             assert_same(a, b)
+
+
+def test_why_mixed_fleets_run_alone(monkeypatch):
+    """The rule's reason, measured: with the refusal bypassed, two mixed fleets in one world
+    drift from their lone runs (~1e-16 m/s within a few steps; MuJoCo 4.0.1). Skipped, not
+    failed, if a MuJoCo version stops drifting: the rule could then be relaxed."""
+    import rover_mj.batch as batch
+
+    wheels = {f"rovers[{i}]": {"model": "diff_drive"} for i in range(1, 5)}
+    mx = load_scenario(WEDGE, wheels)
+    monkeypatch.setattr(batch, "sharing_class", lambda sc: "bypassed")
+    alone = Simulation(mx).run(0.05)
+    shared = batch.BatchSimulation([(mx, None), (mx, None)]).run(0.05)
+    same = [np.array_equal(alone.v_m_s, r.v_m_s) for r in shared]
+    if all(same):
+        pytest.skip("this MuJoCo keeps mixed fleets exact in a shared world")
+    assert not all(same)
+    assert max(np.abs(alone.v_m_s - r.v_m_s).max() for r in shared) < 1e-12, "rounding only"

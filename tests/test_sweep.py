@@ -496,7 +496,8 @@ def test_paper_mission_metrics(tmp_path):
 
 
 def test_collisions_metric_counts_contacts_begun():
-    """A rover driven north into a rock: one contact begins (it stays against the rock)."""
+    """A rover driven north into a rock: one contact begins (it stays against the rock);
+    past a rock 0.2 m to its side: none."""
     from rover_mj.scenario import scenario_from_dict
     from rover_mj.sim import Simulation
     from rover_mj.sweep.runner import mission_metrics
@@ -509,6 +510,8 @@ def test_collisions_metric_counts_contacts_begun():
                              "phases": [{"kind": "straight", "duration_s": 8, "speed_m_s": 1.0}]})
     hit = Simulation(sc, terrain=terrain_from_dict({"default": easy, "zones": [rock]})).run(
         log_every=10)
-    free = Simulation(sc, terrain=terrain_from_dict({"default": easy})).run(log_every=10)
+    beside = rock | {"center_m": [1.5, 6.0]}  # hull 0.3 m: a 0.2 m gap
+    free = Simulation(sc, terrain=terrain_from_dict({"default": easy, "zones": [beside]})).run(
+        log_every=10)
     assert mission_metrics(hit, sc)["collisions"] == 1.0
     assert mission_metrics(free, sc)["collisions"] == 0.0

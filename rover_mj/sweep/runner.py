@@ -86,12 +86,13 @@ def _log_every(sc: Any) -> int:
 def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list[tuple[Any, float]]:
     """Run built missions: ``[(Scenario, TerrainMap | None)] -> [(Result | exception, wall s)]``.
 
-    Missions that can share a world (same dt, g and map geometry, :func:`rover_mj.batch.
-    batch_groups`) run as fleets of one :class:`~rover_mj.batch.BatchSimulation`, at most
-    ``fleets_per_world`` at a time (1 = each mission in its own world), each until its own
-    mission ends; the results are those of each mission run alone (bit for bit). ``wall s``
-    is the group's time / its number of fleets. If a group raises, its missions are rerun
-    one by one, so that one bad mission becomes one failed row.
+    Missions that can share a world (same dt, g, map geometry and sharing class,
+    :func:`rover_mj.batch.batch_groups`) run as fleets of one
+    :class:`~rover_mj.batch.BatchSimulation`, at most ``fleets_per_world`` at a time
+    (1 = each mission in its own world), each until its own mission ends; the results are
+    those of each mission run alone (bit for bit). ``wall s`` is the group's time / its
+    number of fleets. If a group raises, its missions are rerun one by one, so that one bad
+    mission becomes one failed row.
     """
     from ..batch import BatchSimulation, batch_groups
     from ..sim import Simulation
