@@ -193,7 +193,6 @@ class BatchSimulation:
         assert mu.shape == (len(tms), n_zones)
         self.plant.set_zone_tables(np.array(fleet_of), mu, beta)
         self.scenarios, self.terrains, self.slices = scs, tms, slices
-        self.names = [tuple(r.name for r in sc.rovers) for sc in scs]
         #: the controllers of every fleet, as arrays (rover_mj.fleet_loop)
         self.loop = FleetLoop(self.plant, scs, tms, slices, **loop_options)
 

@@ -37,8 +37,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from .coordination import IMPASSABLE_LAMBDA, MIN_SLOT_SPEED_M_S, flags_kernel, regulator_kernel
-from .formations import Ladder, ladder_slots, path_add, slot_q_into, slots
+from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
 from .laws._jit import njit
+from .laws.follower import estimators_inplace
 from .mission import Mission
 from .scenario import Scenario
 from .sim import (
@@ -46,10 +47,10 @@ from .sim import (
     Event,
     Result,
     _convoy_kernel,
-    _estimate_kernel,
     _follower_kernel,
     _leader_kernel,
     _seed,
+    rover_event,
 )
 from .terrain import TerrainMap
 
@@ -629,7 +630,7 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
             for f in range(a, b):  # halted while saturated (Sec. VI.A)
                 OB[f, OB_FROZEN] = (FB[k, FB_FREEZE] and sat[r0 + 1 + f - a]) or OB[f, OB_NO_ESTIMATE]
                 OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
-            _estimate_kernel(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt)
+            estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt)
     for k in range(FF.shape[0]):
         if FB[k, FB_ACTIVE] and (step + 1 >= FI[k, FI_STEPS] or FB[k, FB_ABORTED]
                                  or (FB[k, FB_UNTIL_END] and FB[k, FB_FINISHED])):
@@ -744,7 +745,6 @@ class FleetLoop:
                       np.random.default_rng(_seed(sc.seed, 1))
                       if cms[i].followers_to_leader.drop_probability > 0 else None)
                      for i, sc in enumerate(scs)]
-        self._nf = np.array(nfs, dtype=np.int64)
         self.refills = 0  # block refills of lossy channels' draws so far
         self._refill(0)
         # the leader's path as each fleet's followers record it (convoy)
@@ -765,12 +765,13 @@ class FleetLoop:
         self.f_desired = np.zeros((n_all, 2))
 
     # -- rare, per fleet ---------------------------------------------------------------
-    def _refill(self, _step: int) -> None:
+    def _refill(self, step: int) -> None:
         """Top up the random draws of lossy channels that could run out in a step."""
         fl = self.fl
+        nf = fl.fe - fl.fs
         for k, (dn, up) in enumerate(self._rng):
             for gen, buf, pos, need in ((dn, self.dn_rand, fl.dn_pos, 1),
-                                        (up, self.up_rand, fl.up_pos, max(1, int(self._nf[k])))):
+                                        (up, self.up_rand, fl.up_pos, max(1, int(nf[k])))):
                 if gen is None or pos[k] + need <= self._block:
                     continue
                 self.refills += 1
@@ -782,12 +783,9 @@ class FleetLoop:
         # down-link draw and one up-link draw per follower)
         left = [int(self._block - fl.dn_pos[k]) for k, (dn, _) in enumerate(self._rng)
                 if dn is not None]
-        left += [int(self._block - fl.up_pos[k]) // int(self._nf[k])
-                 for k, (_, up) in enumerate(self._rng) if up is not None and self._nf[k]]
-        self._next_refill = _step + min(left, default=1 << 62)
-
-    def _event(self, k: int, t: float, kind: str, rover: str, value: float, text: str) -> None:
-        self.events[k].append(Event(t, kind, rover, float(value), text))
+        left += [int(self._block - fl.up_pos[k]) // int(nf[k])
+                 for k, (_, up) in enumerate(self._rng) if up is not None and nf[k]]
+        self._next_refill = step + min(left, default=1 << 62)
 
     def _set_formation(self, k: int, formation, t_s: float = 0.0, ladder_s: float = 0.0) -> None:
         """Simulation._set_formation for fleet k."""
@@ -805,7 +803,7 @@ class FleetLoop:
             fo.slot[a:b, 2:6] = 0.0
         self.formation[k] = formation
         fl.convoy[k] = formation.shape == "convoy"
-        fl.size_m[k] = max(float(np.max(np.hypot(q_n, q_s))), 1e-9) if nf else 1.0
+        fl.size_m[k] = formation_size_m(q_n, q_s)
 
     def _advance(self, k: int, t: float) -> None:
         """Mission.advance for a due fleet, and what a new segment changes (as Simulation)."""
@@ -814,15 +812,12 @@ class FleetLoop:
                         float(fl.ramp[k]))
         if m.events:
             for te, kind, text in m.drain_events():
-                self._event(k, te, kind, "", -1 if seg is None else seg.index, text)
+                self.events[k].append(Event(te, kind, "", -1 if seg is None else seg.index, text))
         fl.aborted[k] = bool(m.aborted)
         if seg is not self.segment[k]:
             self.segment[k] = seg
             if seg is not None and seg.formation is not self.formation[k]:
-                ladder = 0.0
-                if seg.kind == "switch" and seg.transition == "ladder":
-                    ladder = seg.t1_s - seg.t0_s
-                self._set_formation(k, seg.formation, t, ladder)
+                self._set_formation(k, seg.formation, t, seg.ladder_s)
                 sl = self.slices[k]
                 self.rv.latched[sl], self.rv.reg_active[sl] = np.inf, False  # regulator.reset()
             if seg is None:
@@ -842,9 +837,8 @@ class FleetLoop:
         for k in np.flatnonzero(fl.impassable_new):
             sl = self.slices[k]
             i = int(np.argmin(rv.latched[sl])) if rv.reg_active[sl].any() else -1
-            who = self.names[k][i]
-            self._event(k, t, "impassable", who, rv.lv_speed[sl][i],
-                        f"{who} cannot move on this terrain (saturated at ~0 m/s): the fleet stops")
+            self.events[k].append(rover_event(t, "impassable", self.names[k][i],
+                                              rv.lv_speed[sl][i]))
         fl.impassable_new[:] = False
 
     def _collision_events(self, t: float) -> None:
@@ -856,8 +850,7 @@ class FleetLoop:
         for i in np.flatnonzero(now & ~self._touching & self.fl.active[self._fleet_of_rover]):
             k = int(self._fleet_of_rover[i])
             name = self.names[k][i - self.slices[k].start]
-            self._event(k, t, "collision", name, float(speed[i]),
-                        f"{name} touches an obstacle at {speed[i]:.2f} m/s")
+            self.events[k].append(rover_event(t, "collision", name, speed[i]))
         self._touching = now.copy()
 
     def _flag_events(self, t: float) -> None:
@@ -869,23 +862,19 @@ class FleetLoop:
             a, b = int(fl.fs[k]), int(fl.fe[k])
             on, prev = rv.signal_on[sl], self._signal_prev[sl]
             for i in np.flatnonzero(on != prev):
-                s = speed[sl][i]
-                self._event(k, t, "saturation_reported" if on[i] else "saturation_cleared",
-                            names[i], s, f"{names[i]} {'saturated' if on[i] else 'unsaturated'} "
-                            f"at {s:.3f} m/s")
+                kind = "saturation_reported" if on[i] else "saturation_cleared"
+                self.events[k].append(rover_event(t, kind, names[i], speed[sl][i]))
             inf, iprev = fo.inform[a:b], self._inform_prev[a:b]
             for i in np.flatnonzero(inf & ~iprev):
-                self._event(k, t, "in_formation", names[i + 1], float(np.hypot(*fo.e[a + i])),
-                            f"{names[i + 1]} in formation")
+                self.events[k].append(rover_event(t, "in_formation", names[i + 1],
+                                                  np.hypot(*fo.e[a + i])))
             prev[:] = on
             iprev[:] = inf
         for f in np.flatnonzero(fo.stall_new):
             k = int(np.searchsorted(fl.fe, f, side="right"))
             name = self.names[k][f - int(fl.fs[k]) + 1]
-            err = float(np.hypot(fo.e[f, 0], fo.e[f, 1]))
-            self._event(k, t, "rendezvous_stalled", name, err,
-                        f"{name} makes no progress towards its slot ({err:.2f} m away for "
-                        f"{fl.stall_s[k]:g} s): blocked? the leader keeps waiting")
+            self.events[k].append(rover_event(t, "rendezvous_stalled", name,
+                                              np.hypot(fo.e[f, 0], fo.e[f, 1]), fl.stall_s[k]))
         fo.stall_new[:] = False
 
     # -- the run -------------------------------------------------------------------------
@@ -1012,23 +1001,14 @@ class _BatchLog:
             "speed_factor": "k", "phase": "k", "q_n_m": "f", "q_s_m": "f"}
 
     def __init__(self, rows: int, n: int, kk: int, nf: int) -> None:
-        z = np.zeros
+        # each field as Result.empty allocates it, with a rover, fleet or follower axis
+        template, size = Result.empty(("leader", "follower"), 1), {"n": n, "k": kk, "f": nf}
         self.rows = rows
-        self.t_s = z(rows)
-        self.xy_m, self.v_m_s, self.heading_rad = z((rows, n, 2)), z((rows, n, 2)), z((rows, n))
-        self.f_desired_n, self.f_applied_n = z((rows, n, 2)), z((rows, n, 2))
-        self.saturated, self.signal = z((rows, n), bool), z((rows, n), bool)
-        self.mu, self.beta_s_per_m = z((rows, n)), z((rows, n))
-        self.zone = z((rows, n), np.int32)
-        self.e_m, self.e_dot_m_s, self.theta = z((rows, nf, 2)), z((rows, nf, 2)), \
-            z((rows, nf, 4, 2))
-        self.estimating, self.in_formation = z((rows, nf), bool), z((rows, nf), bool)
-        self.lyapunov, self.lyapunov_rate = z((rows, nf)), z((rows, nf))
-        self.formation_error, self.v_cmd_m_s = z((rows, kk)), z((rows, kk))
-        self.omega_cmd_rad_s, self.psi_cmd_rad = z((rows, kk)), z((rows, kk))
-        self.v_mission_m_s, self.omega_mission_rad_s = z((rows, kk)), z((rows, kk))
-        self.speed_factor, self.phase = z((rows, kk)), z((rows, kk), np.int32)
-        self.q_n_m, self.q_s_m = z((rows, nf)), z((rows, nf))
+        self.t_s = np.zeros(rows)
+        for name, axis in self.AXIS.items():
+            t = getattr(template, name)
+            trailing = t.shape[1:] if axis == "k" else t.shape[2:]
+            setattr(self, name, np.zeros((rows, size[axis], *trailing), t.dtype))
 
     def before(self, row: int, t: float, obs, theta: np.ndarray) -> None:
         """What a step acts on: the observation and the estimates it uses."""

@@ -58,6 +58,11 @@ def slots(formation: Formation, n_followers: int, file: str = "<dict>",
     return q_n, q_s
 
 
+def formation_size_m(q_n: np.ndarray, q_s: np.ndarray) -> float:
+    """L = max_n |Q_n| (m), the formation's size in Eq. 36 (1 with no follower)."""
+    return max(float(np.max(np.hypot(q_n, q_s))), 1e-9) if q_n.size else 1.0
+
+
 @njit
 def slot_q(q_n: np.ndarray, q_s: np.ndarray, dq_n: np.ndarray, dq_s: np.ndarray,
            ddq_n: np.ndarray, ddq_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarray,

@@ -47,6 +47,14 @@ class Segment:
     turn_to_rad: float = math.inf  # turn: the angle to turn before the phase ends (rad)
 
     @property
+    def ladder_s(self) -> float:
+        """How long the ladder transition into this segment's formation takes (s); 0 for
+        any other segment (the formation changes in one step)."""
+        if self.kind == "switch" and self.transition == "ladder":
+            return self.t1_s - self.t0_s
+        return 0.0
+
+    @property
     def adapt(self) -> bool:
         """Speed adaptation is off during rendezvous and commanded formation switches."""
         return self.kind not in ("rendezvous", "switch")

@@ -17,7 +17,7 @@ import numpy as np
 
 from .channels import Channel, FollowerReports, LeaderState, LinkBank
 from .coordination import SpeedRegulator, flags_kernel, slot_mission_speed
-from .formations import Ladder, LeaderPath, _path_at, slot_q, slots
+from .formations import Ladder, LeaderPath, _path_at, formation_size_m, slot_q, slots
 from .laws._jit import njit
 from .laws.follower import (
     estimator_rates_into,
@@ -56,6 +56,26 @@ class Event:
     rover: str  # rover name, or "" for the fleet
     value: float
     text: str
+
+
+#: the text of each event about one rover (one wording for Simulation and the fleet loop)
+ROVER_EVENT_TEXT = {
+    "impassable": "{rover} cannot move on this terrain (saturated at ~0 m/s): the fleet stops",
+    "collision": "{rover} touches an obstacle at {value:.2f} m/s",
+    "saturation_reported": "{rover} saturated at {value:.3f} m/s",
+    "saturation_cleared": "{rover} unsaturated at {value:.3f} m/s",
+    "in_formation": "{rover} in formation",
+    "rendezvous_stalled": ("{rover} makes no progress towards its slot ({value:.2f} m away for "
+                           "{stall_s:g} s): blocked? the leader keeps waiting"),
+}
+
+
+def rover_event(t_s: float, kind: str, rover: str, value: float, stall_s: float = 0.0) -> Event:
+    """The event ``kind`` (a key of :data:`ROVER_EVENT_TEXT`) about ``rover`` at ``t_s``;
+    ``value``: its speed (m/s) or error (m), ``stall_s``: the stall time of a stall."""
+    value = float(value)
+    text = ROVER_EVENT_TEXT[kind].format(rover=rover, value=value, stall_s=float(stall_s))
+    return Event(t_s, kind, rover, value, text)
 
 
 @dataclass
@@ -214,12 +234,6 @@ def _convoy_kernel(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarra
     return q, q_d, q_dd
 
 
-@njit
-def _estimate_kernel(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, dt: float) -> None:
-    """theta <- estimators(theta, rates, frozen, dt), in place."""
-    estimators_inplace(theta, rates, frozen, dt)
-
-
 class Simulation:
     """One fleet on one terrain, stepped with the paper's controllers and Sec. VI's coordination.
 
@@ -350,7 +364,7 @@ class Simulation:
             self.dq_n, self.dq_s, self.ddq_n, self.ddq_s = (np.zeros(self.nf) for _ in range(4))
         self.formation = formation
         self.convoy = formation.shape == "convoy"
-        self.size_m = max(float(np.max(np.hypot(q_n, q_s))), 1e-9) if self.nf else 1.0
+        self.size_m = formation_size_m(q_n, q_s)
 
     def _event(self, t: float, kind: str, rover: str, value: float, text: str) -> None:
         self.events.append(Event(t, kind, rover, float(value), text))
@@ -389,10 +403,7 @@ class Simulation:
         if seg is not self.segment:
             self.segment = seg
             if seg is not None and seg.formation is not self.formation:
-                ladder = 0.0
-                if seg.kind == "switch" and seg.transition == "ladder":
-                    ladder = seg.t1_s - seg.t0_s
-                self._set_formation(seg.formation, t, ladder)
+                self._set_formation(seg.formation, t, seg.ladder_s)
                 self.regulator.reset()
             if seg is None:
                 self.finished = True
@@ -415,9 +426,8 @@ class Simulation:
         lam_reg = self.regulator.update(self._lv_sat, self._lv_speed, slot_speed, dt, enabled)
         if enabled and self.regulator.impassable and not self.impassable:
             self.impassable = True
-            who = names[self.regulator.limiting()]
-            self._event(t, "impassable", who, self._lv_speed[self.regulator.limiting()],
-                        f"{who} cannot move on this terrain (saturated at ~0 m/s): the fleet stops")
+            i = self.regulator.limiting()
+            self.events.append(rover_event(t, "impassable", names[i], self._lv_speed[i]))
         if self.impassable:
             lam_reg = 0.0
         if lam_reg < self.lam:
@@ -459,8 +469,7 @@ class Simulation:
         if plant.n_contacts or self._touching.any():  # a rover against an obstacle
             now = plant.contacts()
             for i in np.flatnonzero(now & ~self._touching):
-                self._event(t, "collision", plant.names[i], float(obs.speed_m_s[i]),
-                            f"{plant.names[i]} touches an obstacle at {obs.speed_m_s[i]:.2f} m/s")
+                self.events.append(rover_event(t, "collision", plant.names[i], obs.speed_m_s[i]))
             self._touching = now
         self._signals(t, obs, sat, v_cmd)
         if msg is not None:
@@ -470,7 +479,7 @@ class Simulation:
             else:
                 frozen[:] = self.no_estimate
             np.logical_not(frozen, out=self.estimating)
-            _estimate_kernel(self.theta, self._rates, frozen, dt)
+            estimators_inplace(self.theta, self._rates, frozen, dt)
 
     def _separation(self, msg: LeaderState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q, q_dot, q_ddot (F, 2) from the leader's message (rigid, ladder or convoy)."""
@@ -495,13 +504,11 @@ class Simulation:
                                self.flags_in_formation)
         if changed:
             for i in np.flatnonzero(self.signal_on != self._signal_prev):
-                on = bool(self.signal_on[i])
-                self._event(t, "saturation_reported" if on else "saturation_cleared", names[i],
-                            obs.speed_m_s[i], f"{names[i]} {'saturated' if on else 'unsaturated'} "
-                            f"at {obs.speed_m_s[i]:.3f} m/s")
+                kind = "saturation_reported" if self.signal_on[i] else "saturation_cleared"
+                self.events.append(rover_event(t, kind, names[i], obs.speed_m_s[i]))
             for i in np.flatnonzero(self.flags_in_formation & ~self._inform_prev):
-                self._event(t, "in_formation", names[i + 1], float(np.hypot(*self.e[i])),
-                            f"{names[i + 1]} in formation")
+                self.events.append(rover_event(t, "in_formation", names[i + 1],
+                                               np.hypot(*self.e[i])))
             self._signal_prev[:] = self.signal_on
             self._inform_prev[:] = self.flags_in_formation
         if not nf:
@@ -534,10 +541,8 @@ class Simulation:
         self._best_time = np.where(better, t, self._best_time)
         stuck = (~self.flags_in_formation) & (t - self._best_time >= self.stall_s) & ~self._stall_reported
         for i in np.flatnonzero(stuck):
-            name = self.plant.names[i + 1]
-            self._event(t, "rendezvous_stalled", name, float(err[i]),
-                        f"{name} makes no progress towards its slot ({err[i]:.2f} m away for "
-                        f"{self.stall_s:g} s): blocked? the leader keeps waiting")
+            self.events.append(rover_event(t, "rendezvous_stalled", self.plant.names[i + 1],
+                                           err[i], self.stall_s))
             self._stall_reported[i] = True
 
     # -- a whole run ----------------------------------------------------------------------
