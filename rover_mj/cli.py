@@ -168,12 +168,17 @@ def _after_rendezvous_max(res, sc) -> float:
     return float(res.formation_error[mask].max()) if mask.any() else 0.0
 
 
+def step_switch_phases(sc) -> list[int]:
+    """Indices of the phases that begin with a step switch of formation (the slots jump:
+    the formation error restarts there by design)."""
+    return [i for i, ph in enumerate(sc.phases) if ph.kind == "switch" and ph.transition == "step"]
+
+
 def _outside_step_switches_max(res, sc) -> float:
     """Largest formation error after the rendezvous, leaving out the phases that start with a
     step switch of formation (the error restarts there by design: the slots jump)."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
-    step = [i for i, ph in enumerate(sc.phases) if ph.kind == "switch" and ph.transition == "step"]
-    mask = (res.phase >= first) & ~np.isin(res.phase, step)
+    mask = (res.phase >= first) & ~np.isin(res.phase, step_switch_phases(sc))
     return float(res.formation_error[mask].max()) if mask.any() else 0.0
 
 

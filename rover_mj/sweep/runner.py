@@ -164,7 +164,7 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
       aborted (rendezvous timeout, interrupted);
     * ``collisions``: how many times a rover began to touch an obstacle (``collision`` events).
     """
-    from ..cli import is_paper_timeline, summarize
+    from ..cli import is_paper_timeline, step_switch_phases, summarize
 
     res, sc = result, scenario
     out: dict[str, float] = {k: math.nan for k in SUMMARY_METRICS + DISTRIBUTION_METRICS}
@@ -182,7 +182,7 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
         after = res.phase != 0
     # leave out the phases that begin with a step switch of formation: the slots jump there
     # and the error restarts by design (the paper mission's 80 s switch: ~290 % of the size)
-    step = [i for i, ph in enumerate(sc.phases) if ph.kind == "switch" and ph.transition == "step"]
+    step = step_switch_phases(sc)
     if step:
         after &= ~np.isin(res.phase, step)
     sat_any = res.saturated[:, 1:].any(axis=1) if res.saturated.shape[1] > 1 else np.zeros(fe.shape, bool)
