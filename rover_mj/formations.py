@@ -166,16 +166,17 @@ class Ladder:
         self.a0 = np.arctan2(q_n0, q_s0)
         self.a1 = np.arctan2(q_n1, q_s1)
         self.t0, self.T = t0_s, duration_s
+        self._table = np.stack([self.r0, self.r1, self.a0, self.a1], axis=1)
 
     def slots(self, t_s: float) -> tuple[np.ndarray, ...]:
         """(Q_N, Q_S, dQ_N, dQ_S, ddQ_N, ddQ_S) at t_s, each (F,)."""
         out = np.empty((self.r0.shape[0], 6))
-        ladder_slots(t_s, self.t0, self.T, self.table(), out)
+        ladder_slots(t_s, self.t0, self.T, self._table, out)
         return tuple(out[:, i].copy() for i in range(6))
 
     def table(self) -> np.ndarray:
-        """(F, 4): r0, r1, a0, a1 (the form :func:`ladder_slots` takes)."""
-        return np.stack([self.r0, self.r1, self.a0, self.a1], axis=1)
+        """(F, 4): r0, r1, a0, a1 (the form :func:`ladder_slots` takes; do not modify)."""
+        return self._table
 
     def done(self, t_s: float) -> bool:
         return t_s >= self.t0 + self.T
