@@ -115,3 +115,9 @@ class LinkBank:
         while q and q[0][0] <= t_s + 1e-12:
             out.append(q.popleft()[1])
         return out
+
+
+def stream_seed(seed: int, stream: int) -> int:
+    """A deterministic, independent seed per random stream of a run (0: the leader's
+    down-link, 1: the followers' up-links)."""
+    return int(np.random.SeedSequence([seed, stream]).generate_state(1)[0])

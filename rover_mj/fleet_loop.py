@@ -36,22 +36,16 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .channels import stream_seed
 from .coordination import IMPASSABLE_LAMBDA, MIN_SLOT_SPEED_M_S, flags_kernel, regulator_kernel
+from .fleet_laws import LAMBDA_DROP_PER_S, convoy_kernel, follower_kernel, leader_kernel
 from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
 from .laws._jit import njit
 from .laws.follower import estimators_inplace
 from .mission import Mission
+from .plant_kernel import data_time, physics_step
+from .record import AXIS, FIELD_NAMES, FIELDS, Event, Result, field_shape, rover_event
 from .scenario import Scenario
-from .sim import (
-    LAMBDA_DROP_PER_S,
-    Event,
-    Result,
-    _convoy_kernel,
-    _follower_kernel,
-    _leader_kernel,
-    _seed,
-    rover_event,
-)
 from .terrain import TerrainMap
 
 #: mission states of the compiled due test (mirrors Mission.advance's conditions)
@@ -478,7 +472,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         sense = FF[k, F_SENSE:F_SENSE + 4]
         f0d, f0, a0 = (FF[k:k + 1, F_F0D:F_F0D + 2], FF[k:k + 1, F_F0:F_F0 + 2],
                        FF[k:k + 1, F_A0:F_A0 + 2])
-        _leader_kernel(FF[k, F_V_CMD], FF[k, F_PSI_CMD], v[r0:r0 + 1], heading[r0],
+        leader_kernel(FF[k, F_V_CMD], FF[k, F_PSI_CMD], v[r0:r0 + 1], heading[r0],
                        FF[k:k + 1, F_INTEGRAL:F_INTEGRAL + 2], FF[k, F_K_P:F_K_P + 1],
                        FF[k, F_K_I:F_K_I + 1], FF[k, F_FMAX_PER_KG:F_FMAX_PER_KG + 1], dt, sense,
                        f0d, f0, a0, yaw_rate[r0])
@@ -532,10 +526,10 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             FI[k, FI_PATH_N] = n
             if n >= path_s.shape[1] - 1:
                 status |= POST_PATH_FULL
-            q, q_d, q_dd = _convoy_kernel(path_s[k, :n], path_xy[k, :n], path_psi[k, :n], m_r0,
+            q, q_d, q_dd = convoy_kernel(path_s[k, :n], path_xy[k, :n], path_psi[k, :n], m_r0,
                                           m_v0, m_a0, m[0, 6], ms[:, 1])
         f_nd = OF[a:b, O_F_ND:O_F_ND + 2]
-        total = _follower_kernel(m_r0, m_v0, m_f0, m_psi, q, q_d, q_dd, xy[r0 + 1:re],
+        total = follower_kernel(m_r0, m_v0, m_f0, m_psi, q, q_d, q_dd, xy[r0 + 1:re],
                                  v[r0 + 1:re], heading[r0 + 1:re], theta[a:b], OF[a:b, O_K],
                                  OF[a:b, O_C], OF[a:b, O_P], g, mu[r0 + 1:re], mu[r0:r0 + 1],
                                  beta[r0 + 1:re], beta[r0:r0 + 1], f_nd, OF[a:b, O_E:O_E + 2],
@@ -640,6 +634,149 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
     return (AFTER_NEWS if news else 0) | (AFTER_STOPPED if stopped else 0)
 
 
+# -- the compiled mission loop: many steps per call -------------------------------------
+#: why :func:`_run` returned to Python (one reason at a time; the stage to resume is saved)
+Y_DONE, Y_YIELD, Y_REFILL, Y_DUE, Y_POST, Y_PHYSICS, Y_CONTACT, Y_NEWS = range(8)
+#: the loop's own integer state (LI): the stage of the step under way (0 top, 1 after the
+#: mission step, 2 physics, 3 after the physics, 4 end of step), the step index, the log
+#: row, active fleets, the step of the next draw refill, the step to yield at, the logging
+#: decimation, the status bits of the last _post/_after
+L_STAGE, L_K, L_ROW, L_N_ACTIVE, L_NEXT_REFILL, L_K_END, L_LOG_EVERY, L_STATUS = range(8)
+L_LEN = 8
+# the log tuple's order (rover_mj.record.FIELDS)
+_LT, _LXY, _LV, _LH, _LMU, _LBETA, _LZONE, _LTHETA, _LFD, _LFA, _LSAT, _LSIG = range(12)
+_LVC, _LWC, _LPSI, _LVM, _LWM, _LLAM, _LPHASE, _LERR, _LE, _LED, _LEST, _LINF = range(12, 24)
+_LV_N, _LVD, _LQN, _LQS = range(24, 28)
+assert FIELD_NAMES == ("t_s", "xy_m", "v_m_s", "heading_rad", "mu", "beta_s_per_m", "zone",
+                       "theta", "f_desired_n", "f_applied_n", "saturated", "signal", "v_cmd_m_s",
+                       "omega_cmd_rad_s", "psi_cmd_rad", "v_mission_m_s", "omega_mission_rad_s",
+                       "speed_factor", "phase", "formation_error", "e_m", "e_dot_m_s",
+                       "estimating", "in_formation", "lyapunov", "lyapunov_rate", "q_n_m",
+                       "q_s_m"), "the log tuple's indices above follow rover_mj.record.FIELDS"
+
+
+@njit
+def _log_before(log: tuple, row: int, t: float, obs: tuple, theta: np.ndarray) -> None:
+    """What step ``row`` acts on: the observation and the estimates it uses."""
+    xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
+    log[_LT][row] = t
+    log[_LXY][row] = xy
+    log[_LV][row] = v
+    log[_LH][row] = heading
+    log[_LMU][row] = mu
+    log[_LBETA][row] = beta
+    log[_LZONE][row] = zone
+    log[_LTHETA][row] = theta
+
+
+@njit
+def _log_after(log: tuple, row: int, f_desired: np.ndarray, obs: tuple, FF: np.ndarray,
+               RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, phase: np.ndarray) -> None:
+    """What the step computed."""
+    f_applied, saturated = obs[7], obs[8]
+    log[_LFD][row] = f_desired
+    log[_LFA][row] = f_applied
+    log[_LSAT][row] = saturated
+    log[_LSIG][row] = RB[:, RB_SIGNAL_ON]
+    log[_LVC][row] = FF[:, F_V_CMD]
+    log[_LWC][row] = FF[:, F_W_CMD]
+    log[_LPSI][row] = FF[:, F_PSI_CMD]
+    log[_LVM][row] = FF[:, F_V_T]
+    log[_LWM][row] = FF[:, F_W_T]
+    log[_LLAM][row] = FF[:, F_LAM]
+    log[_LPHASE][row] = phase
+    log[_LERR][row] = FF[:, F_E_FORMATION]
+    log[_LE][row] = OF[:, O_E:O_E + 2]
+    log[_LED][row] = OF[:, O_E_DOT:O_E_DOT + 2]
+    log[_LEST][row] = OB[:, OB_ESTIMATING]
+    log[_LINF][row] = OB[:, OB_INFORM]
+    log[_LV_N][row] = OF[:, O_V]
+    log[_LVD][row] = OF[:, O_V_DOT]
+    log[_LQN][row] = OF[:, O_SLOT]
+    log[_LQS][row] = OF[:, O_SLOT + 1]
+
+
+@njit
+def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple, P: tuple,
+         work: np.ndarray, f_desired: np.ndarray, phase: np.ndarray, rows_run: np.ndarray,
+         obs: tuple, yaw_rate: np.ndarray, compiled: bool, abi: np.ndarray, pm_idx: np.ndarray,
+         pm: tuple, scratch: tuple, zones: tuple, tables: tuple, geoms: tuple,
+         touching: np.ndarray, fleet_of_rover: np.ndarray, log: tuple) -> int:
+    """Run control steps (controllers, physics, log) until Python is needed; return why.
+
+    Each step is _pre, _post, the plant's step (:func:`rover_mj.plant_kernel.physics_step`,
+    or Python's Plant.step when a rover group has no compiled kernel), _after and the log
+    rows, in that order, as one fleet's loop alone would run them. Python is needed for: a
+    mission step due (Y_DUE), an event's text (Y_POST impassable, Y_CONTACT, Y_NEWS), a
+    convoy path to grow (Y_POST), a lossy channel's draws to refill (Y_REFILL), the
+    physics of a plain-Python adapter (Y_PHYSICS), the yield step ``LI[L_K_END]`` (sinks,
+    monitors, stop requests: Y_YIELD), the end of every fleet (Y_DONE). ``LI`` keeps the
+    stage to resume, so after Python's part the next call goes on where this one stopped.
+    """
+    FF, FB, FI, RF, RB, OF, OB, OI, theta, rates = S
+    dn_arr, dn_lead, dn_conv, dn_slot, msg_lead, msg_slot, dn_rand, up_buf, up_rand = C
+    path_xy, path_psi, path_s = P
+    xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
+    touching_now = geoms[2]
+    while True:
+        stage, k = LI[L_STAGE], LI[L_K]
+        if stage == 0:
+            if LI[L_N_ACTIVE] == 0:
+                return Y_DONE
+            if k >= LI[L_K_END]:
+                return Y_YIELD
+            if k >= LI[L_NEXT_REFILL]:
+                return Y_REFILL  # Python refills, then this stage runs again
+            t = data_time(abi)
+            LF[0] = t
+            if k % LI[L_LOG_EVERY] == 0:
+                _log_before(log, LI[L_ROW], t, obs, theta)
+            LI[L_STAGE] = 1
+            if _pre(t, FF, FB, FI, RF, RB, OF, OB, OI, up_buf):
+                return Y_DUE
+        elif stage == 1:
+            LI[L_STAGE] = 2
+            status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, theta, rates, dn_arr, dn_lead,
+                           dn_conv, dn_slot, msg_lead, msg_slot, dn_rand, path_xy, path_psi,
+                           path_s, xy, v, heading, yaw_rate, mu, beta, f_desired, work)
+            if status:
+                LI[L_STATUS] = status
+                return Y_POST
+        elif stage == 2:
+            LI[L_STAGE] = 3
+            if not compiled:
+                return Y_PHYSICS  # Python: Plant.step and the collision events
+            physics_step(abi, pm_idx, pm, scratch, f_desired, obs, zones, tables, geoms)
+            new = False
+            for i in range(touching.shape[0]):
+                if touching_now[i] != touching[i]:
+                    if touching_now[i] and FB[fleet_of_rover[i], FB_ACTIVE]:
+                        new = True  # a rover began to touch an obstacle: the event's text
+                    else:
+                        touching[i] = touching_now[i]
+            if new:
+                return Y_CONTACT
+        elif stage == 3:
+            LI[L_STAGE] = 4
+            status = _after(k, LF[0], dt, FF, FB, FI, RF, RB, OF, OB, OI, theta, rates, up_buf,
+                            up_rand, saturated, f_applied, heading, speed)
+            if status & AFTER_NEWS:
+                LI[L_STATUS] = status
+                return Y_NEWS
+        else:
+            if k % LI[L_LOG_EVERY] == 0:
+                _log_after(log, LI[L_ROW], f_desired, obs, FF, RB, OF, OB, phase)
+                LI[L_ROW] += 1
+            for kk in range(FF.shape[0]):
+                if FB[kk, FB_STOPPED]:
+                    f_desired[FI[kk, FI_RS]:FI[kk, FI_RE]] = 0.0  # done: zero force from now on
+                    rows_run[kk] = LI[L_ROW]
+                    LI[L_N_ACTIVE] -= 1
+                    FB[kk, FB_STOPPED] = False
+            LI[L_K] = k + 1
+            LI[L_STAGE] = 0
+
+
 def _ring_capacity(delays_s: np.ndarray, dt: float) -> int:
     """Entries a FIFO with these delays can hold in flight (one message per step)."""
     return int(math.ceil(float(np.max(delays_s, initial=0.0)) / dt)) + 4
@@ -740,9 +877,9 @@ class FleetLoop:
         self.up_buf = np.zeros((nf_all, cu, REP_COLS))
         self.dn_rand, self.up_rand = np.zeros((kk, rand_block)), np.zeros((kk, rand_block))
         # each lossy channel draws from its fleet's own Generator, as Channel/LinkBank do
-        self._rng = [(np.random.default_rng(_seed(sc.seed, 0))
+        self._rng = [(np.random.default_rng(stream_seed(sc.seed, 0))
                       if cms[i].leader_to_followers.drop_probability > 0 else None,
-                      np.random.default_rng(_seed(sc.seed, 1))
+                      np.random.default_rng(stream_seed(sc.seed, 1))
                       if cms[i].followers_to_leader.drop_probability > 0 else None)
                      for i, sc in enumerate(scs)]
         self.refills = 0  # block refills of lossy channels' draws so far
@@ -763,6 +900,7 @@ class FleetLoop:
         for k, sc in enumerate(scs):
             self._set_formation(k, sc.formation)
         self.f_desired = np.zeros((n_all, 2))
+        self.LI, self.LF = np.zeros(L_LEN, dtype=np.int64), np.zeros(1)  # see _run
 
     # -- rare, per fleet ---------------------------------------------------------------
     def _refill(self, step: int) -> None:
@@ -851,7 +989,7 @@ class FleetLoop:
             k = int(self._fleet_of_rover[i])
             name = self.names[k][i - self.slices[k].start]
             self.events[k].append(rover_event(t, "collision", name, speed[i]))
-        self._touching = now.copy()
+        self._touching[:] = now
 
     def _flag_events(self, t: float) -> None:
         """Simulation._signals' and _stall's events, for the fleets where something changed."""
@@ -879,13 +1017,10 @@ class FleetLoop:
 
     # -- the run -------------------------------------------------------------------------
     def run(self, duration_s: float | None = None, log_every: int = 1) -> list[Result]:
-        """Run every fleet as :meth:`Simulation.run` would alone (until its mission ends, or
-        ``duration_s``); a fleet that is done gets zero force (and coasts to rest) while the
-        others go on.
-        """
+        """Run every fleet until its mission ends (or ``duration_s``); a fleet that is done
+        gets zero force (and coasts to rest) while the others go on. One Result per fleet."""
         self.begin(duration_s, log_every)
-        while self.step():
-            pass
+        self.run_to(np.iinfo(np.int64).max)
         return self.results()
 
     def begin(self, duration_s: float | None = None, log_every: int = 1) -> None:
@@ -896,68 +1031,92 @@ class FleetLoop:
             fl.until_end[k] = duration_s is None and sc.duration_s <= 0
             fl.steps[k] = int(round(total / self.dt))
         rows_of = np.where(fl.steps > 0, (fl.steps - 1) // log_every + 1, 0)
-        self._log = _BatchLog(int(rows_of.max(initial=0)), self.plant.n, self.kk, len(self.fo.k))
-        self._log_every = log_every
+        self._log = _Log(int(rows_of.max(initial=0)), self.plant.n, self.kk, len(self.fo.k))
         fl.active[:] = fl.steps > 0
-        self._n_active = int(fl.active.sum())
         self._rows_run = np.zeros(self.kk, dtype=np.int64)
         self._phase = np.full(self.kk, -1, dtype=np.int32)
-        self._k = self._row = 0
+        LI = self.LI
+        LI[:] = 0
+        LI[L_N_ACTIVE] = int(fl.active.sum())
+        LI[L_LOG_EVERY] = log_every
+        LI[L_NEXT_REFILL] = self._next_refill
+        self._plant_args = self.plant.kernel()
+
+    @property
+    def k(self) -> int:
+        """Control steps run so far."""
+        return int(self.LI[L_K])
+
+    @property
+    def row(self) -> int:
+        """Log rows written so far."""
+        return int(self.LI[L_ROW])
+
+    @property
+    def log(self) -> _Log:
+        """The log of the run under way (all fleets' rows, see :class:`_Log`)."""
+        return self._log
 
     def step(self) -> bool:
         """One control step of every active fleet and one physics step of the world;
         returns whether any fleet is still active."""
-        if not self._n_active:
-            return False
-        fl, plant, dt = self.fl, self.plant, self.dt
-        FF, FB, FI, RF, RB, OF, OB, OI = (self.FF, self.FB, self.FI, self.RF, self.RB, self.OF,
-                                          self.OB, self.OI)
-        obs = plant.observe()
-        k, row, f_desired, f_applied = self._k, self._row, self.f_desired, plant.f_applied_n
-        t = obs.t_s
-        logged = k % self._log_every == 0
-        if logged:
-            self._log.before(row, t, obs, self.theta)
-        if k >= self._next_refill:
-            self._refill(k)
-        if _pre(t, FF, FB, FI, RF, RB, OF, OB, OI, self.up_buf):
-            for i in np.flatnonzero(fl.due):
-                self._advance(int(i), t)
-                seg = self.segment[i]
-                self._phase[i] = seg.index if seg is not None else -1
-        status = _post(t, dt, self.g, FF, FB, FI, RF, RB, OF, self.theta, self.rates,
-                       self.dn_arr, self.dn_lead, self.dn_conv, self.dn_slot, self.msg_lead,
-                       self.msg_slot, self.dn_rand, self.path_xy, self.path_psi, self.path_s,
-                       obs.xy_m, obs.v_m_s, obs.heading_rad, plant.yaw_rate_rad_s, obs.mu,
-                       obs.beta_s_per_m, f_desired, self._work)
-        if status & POST_IMPASSABLE:
-            self._impassable_events(t)
-        if status & POST_PATH_FULL:
-            self._grow_path()
-        sat = plant.step(f_desired)
-        self._collision_events(t)
-        status = _after(k, t, dt, FF, FB, FI, RF, RB, OF, OB, OI, self.theta, self.rates,
-                        self.up_buf, self.up_rand, sat, f_applied, obs.heading_rad,
-                        obs.speed_m_s)
-        if status & AFTER_NEWS:
-            self._flag_events(t)
-        if logged:
-            self._log.after(row, f_desired, f_applied, sat, self.rv.signal_on, fl, self.fo,
-                            self._phase)
-            row = self._row = row + 1
-        if status & AFTER_STOPPED:
-            for i in np.flatnonzero(fl.stopped):
-                f_desired[self.slices[i]] = 0.0  # done: zero force from now on
-                self._rows_run[i] = row
-                self._n_active -= 1
-            fl.stopped[:] = False
-        self._k = k + 1
-        return self._n_active > 0
+        return self.run_to(self.k + 1)
+
+    def run_to(self, k_end: int) -> bool:
+        """Run until ``k_end`` steps are done or every fleet has stopped; returns whether
+        any fleet is still active. Python runs only where :func:`_run` asks for it."""
+        LI, LF = self.LI, self.LF
+        LI[L_K_END] = k_end
+        compiled, abi, pm_idx, pm, scratch, zones, tables, geoms = self._plant_args
+        plant = self.plant
+        obs = (plant.xy_m, plant.v_m_s, plant.heading_rad, plant.speed_m_s, plant.mu,
+               plant.beta_s_per_m, plant.zone, plant.f_applied_n, plant.saturated)
+        S = (self.FF, self.FB, self.FI, self.RF, self.RB, self.OF, self.OB, self.OI, self.theta,
+             self.rates)
+        C = (self.dn_arr, self.dn_lead, self.dn_conv, self.dn_slot, self.msg_lead,
+             self.msg_slot, self.dn_rand, self.up_buf, self.up_rand)
+        log = self._log.arrays
+        while True:
+            P = (self.path_xy, self.path_psi, self.path_s)  # (replaced when they grow)
+            why = _run(LI, LF, self.g, self.dt, S, C, P, self._work, self.f_desired,
+                       self._phase, self._rows_run, obs, plant.yaw_rate_rad_s, compiled, abi,
+                       pm_idx, pm, scratch, zones, tables, geoms, self._touching,
+                       self._fleet_of_rover, log)
+            t = float(LF[0])
+            if why == Y_DONE or why == Y_YIELD:
+                plant.sync()
+                return why == Y_YIELD
+            if why == Y_REFILL:
+                self._refill(int(LI[L_K]))
+                LI[L_NEXT_REFILL] = self._next_refill
+            elif why == Y_DUE:
+                for i in np.flatnonzero(self.fl.due):
+                    self._advance(int(i), t)
+                    seg = self.segment[i]
+                    self._phase[i] = seg.index if seg is not None else -1
+            elif why == Y_POST:
+                if LI[L_STATUS] & POST_IMPASSABLE:
+                    self._impassable_events(t)
+                if LI[L_STATUS] & POST_PATH_FULL:
+                    self._grow_path()
+            elif why == Y_PHYSICS:  # the per-step fallback (a plain-Python rover adapter)
+                plant.step(self.f_desired)
+                self._collision_events(t)
+            elif why == Y_CONTACT:
+                plant.sync()
+                self._collision_events(t)
+            elif why == Y_NEWS:
+                self._flag_events(t)
 
     def results(self) -> list[Result]:
-        """One Result per fleet (what it ran so far)."""
-        rows = np.where(self.fl.active, self._row, self._rows_run)
-        return [self._result(i, self._log, int(rows[i])) for i in range(self.kk)]
+        """One Result per fleet (what it ran so far; copies)."""
+        rows = np.where(self.fl.active, self.row, self._rows_run)
+        return [self._result(i, int(rows[i])) for i in range(self.kk)]
+
+    def result_view(self, k: int) -> Result:
+        """Fleet k's Result as views of the log under way (all its rows, written or not;
+        the live event list): what sinks read block by block during a run of one fleet."""
+        return self._result(k, self._log.rows, copy=False)
 
     def _grow_path(self) -> None:
         """Double every fleet's convoy path buffer (rare: PATH_CAPACITY samples are 41 m)."""
@@ -968,67 +1127,31 @@ class FleetLoop:
             new[:, :cap] = old
             setattr(self, name, new)
 
-    def _result(self, k: int, log: _BatchLog, rows: int) -> Result:
-        """Fleet k's own Result: its rows, its rovers, its followers (copies)."""
-        sc, fl = self.scs[k], self.fl
+    def _result(self, k: int, rows: int, copy: bool = True) -> Result:
+        """Fleet k's own Result: its rows, its rovers, its followers."""
+        sc, fl, log = self.scs[k], self.fl, self._log
         sl = self.slices[k]
         fsl = slice(int(fl.fs[k]), int(fl.fe[k]))
         res = Result.empty(self.names[k], 0, self.tms[k].zone_names())
-        for name, value in vars(log).items():
-            if name == "rows":
-                continue
+        pick = {"n": sl, "k": k, "f": fsl}
+        for name, value in zip(FIELD_NAMES, log.arrays, strict=True):
             part = value[:rows]
-            if value.ndim > 1:
-                part = part[:, {"n": sl, "k": k, "f": fsl}[log.AXIS[name]]]
-            setattr(res, name, np.ascontiguousarray(part))
+            if AXIS[name] != "t":
+                part = part[:, pick[AXIS[name]]]
+            setattr(res, name, np.ascontiguousarray(part) if copy else part)
         res.phase_kinds = {i: ph.kind for i, ph in enumerate(sc.phases)} | {-1: "done"}
-        res.events = list(self.events[k])
+        res.events = list(self.events[k]) if copy else self.events[k]
         res.aborted = self.missions[k].aborted
         return res
 
 
-class _BatchLog:
-    """The logged rows of all fleets at once, (T, N | K | F, ...); split per fleet at the end.
-    Field names are those of :class:`rover_mj.sim.Result`."""
-
-    #: which axis each field's second dimension runs over: rovers, fleets or followers
-    AXIS = {"xy_m": "n", "v_m_s": "n", "heading_rad": "n", "f_desired_n": "n",
-            "f_applied_n": "n", "saturated": "n", "signal": "n", "mu": "n",
-            "beta_s_per_m": "n", "zone": "n", "e_m": "f", "e_dot_m_s": "f", "theta": "f",
-            "estimating": "f", "in_formation": "f", "lyapunov": "f", "lyapunov_rate": "f",
-            "formation_error": "k", "v_cmd_m_s": "k", "omega_cmd_rad_s": "k",
-            "psi_cmd_rad": "k", "v_mission_m_s": "k", "omega_mission_rad_s": "k",
-            "speed_factor": "k", "phase": "k", "q_n_m": "f", "q_s_m": "f"}
+class _Log:
+    """The logged rows of all fleets at once, (T, N | K | F, ...), each field as
+    rover_mj.record.FIELDS declares it; split per fleet by FleetLoop.results."""
 
     def __init__(self, rows: int, n: int, kk: int, nf: int) -> None:
-        # each field as Result.empty allocates it, with a rover, fleet or follower axis
-        template, size = Result.empty(("leader", "follower"), 1), {"n": n, "k": kk, "f": nf}
         self.rows = rows
-        self.t_s = np.zeros(rows)
-        for name, axis in self.AXIS.items():
-            t = getattr(template, name)
-            trailing = t.shape[1:] if axis == "k" else t.shape[2:]
-            setattr(self, name, np.zeros((rows, size[axis], *trailing), t.dtype))
-
-    def before(self, row: int, t: float, obs, theta: np.ndarray) -> None:
-        """What a step acts on: the observation and the estimates it uses."""
-        self.t_s[row] = t
-        self.xy_m[row], self.v_m_s[row], self.heading_rad[row] = obs.xy_m, obs.v_m_s, \
-            obs.heading_rad
-        self.mu[row], self.beta_s_per_m[row], self.zone[row] = obs.mu, obs.beta_s_per_m, obs.zone
-        self.theta[row] = theta
-
-    def after(self, row: int, f_desired, f_applied, sat, signal, fl: Columns,
-              fo: Columns, phase: np.ndarray) -> None:
-        """What a step computed."""
-        self.f_desired_n[row], self.f_applied_n[row] = f_desired, f_applied
-        self.saturated[row], self.signal[row] = sat, signal
-        self.v_cmd_m_s[row], self.omega_cmd_rad_s[row] = fl.v_cmd, fl.w_cmd
-        self.psi_cmd_rad[row] = fl.psi_cmd
-        self.v_mission_m_s[row], self.omega_mission_rad_s[row] = fl.v_t, fl.w_t
-        self.speed_factor[row], self.phase[row] = fl.lam, phase
-        self.formation_error[row] = fl.e_formation
-        self.e_m[row], self.e_dot_m_s[row] = fo.e, fo.e_dot
-        self.estimating[row], self.in_formation[row] = fo.estimating, fo.inform
-        self.lyapunov[row], self.lyapunov_rate[row] = fo.V, fo.V_dot
-        self.q_n_m[row], self.q_s_m[row] = fo.slot[:, 0], fo.slot[:, 1]
+        self.arrays = tuple(np.zeros(field_shape(name, rows, n, nf, kk), dtype)
+                            for name, _, _, dtype, _, _ in FIELDS)
+        for name, value in zip(FIELD_NAMES, self.arrays, strict=True):
+            setattr(self, name, value)

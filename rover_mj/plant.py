@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from . import mjc
+from .plant_kernel import KIND_POINT_MASS
 from .scenario import Scenario
 from .terrain import TerrainMap
 from .world import World, build_world
@@ -203,6 +205,38 @@ class Plant:
         mujoco.mj_step1(self.model, self.data)
         self._read()
         return self.saturated
+
+    def sync(self) -> None:
+        """After compiled steps (rover_mj.plant_kernel): the observation's time is MuJoCo's."""
+        self._obs.t_s = float(self.data.time)
+
+    def kernel(self) -> tuple:
+        """What the compiled loop needs to step this plant (rover_mj.plant_kernel.physics_step):
+        (compiled, abi, pm_idx, pm, scratch, zones, tables, geoms). ``compiled`` is False when
+        some rover group has no compiled kernel (``RoverGroup.kernel_kind == 0``): the loop then
+        calls :meth:`step` from Python at every step (the per-step fallback)."""
+        n = self.n
+        pm_groups = [(g, sl) for g, sl, _ in self._groups if g.kernel_kind == KIND_POINT_MASS]
+        compiled = len(pm_groups) == len(self._groups) <= 1
+        if pm_groups and compiled:
+            group, sl = pm_groups[0]
+            pm_idx = np.arange(n, dtype=np.int64)[sl]
+            pm = group.kernel()
+        else:  # typed placeholders (an empty group)
+            pm_idx = np.zeros(0, dtype=np.int64)
+            z2, z1 = np.zeros((0, 2)), np.zeros(0)
+            pm = (z2, z2, z2, z2, z2, z1, z1, z2, z1, np.zeros(0, bool), z2, self.dt)
+        g = len(pm_idx)
+        scratch = (np.zeros(g), np.zeros(g), np.zeros((g, 2)), np.zeros((g, 2)), np.zeros(g))
+        zones = self.terrain.lookup_arrays()
+        if self._zone_tables is not None:
+            fleet, mu_tab, beta_tab, _ = self._zone_tables
+            tables = (np.ones(1, bool), fleet, mu_tab, beta_tab)
+        else:
+            tables = (np.zeros(1, bool), np.zeros(n, np.int64), np.zeros((1, 1)), np.zeros((1, 1)))
+        geoms = (self.geom_rover, self.geom_obstacle, np.zeros(n, dtype=bool))
+        return (compiled, mjc.abi(self.model, self.data), pm_idx, pm, scratch, zones, tables,
+                geoms)
 
     def tilt_rad(self) -> np.ndarray:
         """(N,) chassis tilt from the vertical (rad); 0 for models that cannot tip."""

@@ -212,6 +212,12 @@ class TerrainMap:
         _lookup_kernel(xy_m, p.shape, p.bbox, p.circle, p.edge_start, p.edges, p.mu, p.beta,
                        mu_out, beta_out, zone_out)
 
+    def lookup_arrays(self) -> tuple[np.ndarray, ...]:
+        """The packed zones the compiled lookup takes after the points (the compiled mission
+        loop calls it directly): shape, bbox, circle, edge_start, edges, mu, beta."""
+        p = self._packed
+        return (p.shape, p.bbox, p.circle, p.edge_start, p.edges, p.mu, p.beta)
+
     def obstacles(self) -> tuple[Zone, ...]:
         """The zones of kind ``"obstacle"``, in file order."""
         return tuple(z for z in self.zones if z.kind == "obstacle")

@@ -1,7 +1,10 @@
 """K fleets in one MuJoCo world (rover_mj.batch): each fleet's trajectory equals its run alone.
 
-The batch runs its controllers as arrays over all fleets (rover_mj.fleet_loop), the lone run
-as rover_mj.sim.Simulation: these tests are the oracle that the two loops are one behaviour.
+Every run goes through the one mission loop (rover_mj.fleet_loop: controllers as arrays over
+all fleets, MuJoCo stepped inside compiled code; a lone rover_mj.sim.Simulation is a batch of
+one). The reference "alone" here is tests/oracle_sim.py: the former per-step Python loop of one
+fleet (Python channels, Mission, CommandShaper, SpeedRegulator, plant.step), kept as an
+independent statement of the rules. Batches and lone runs must equal it bit for bit.
 
 Identity is exact (np.array_equal on every logged array, events equal): the fleets' kinematic
 trees are independent in MuJoCo (block-diagonal mass matrix, constraints per island) and each
@@ -12,12 +15,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from oracle_sim import OracleSimulation as Simulation
 
 from rover_mj.batch import BatchSimulation, batch_groups
 from rover_mj.errors import InputError
 from rover_mj.paths import experiments_dir
 from rover_mj.scenario import load_scenario, scenario_from_dict
-from rover_mj.sim import Simulation, terrain_of
+from rover_mj.sim import terrain_of
 from rover_mj.terrain import terrain_from_dict
 
 PAPER = experiments_dir() / "paper_mission" / "scenario.toml"

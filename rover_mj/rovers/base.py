@@ -46,6 +46,11 @@ class RoverGroup(ABC):
     #: points per rover where the plant samples the terrain map for ``apply_terrain``:
     #: 1 = the controlled point (``xy_m`` of ``read_state``); k > 1 = ``probe_points``
     terrain_probes: int = 1
+    #: which compiled step kernel runs this group inside the compiled mission loop
+    #: (rover_mj.plant_kernel: 1 = point mass); 0 = none: the loop then returns to Python at
+    #: every step and calls ``actuate``/``apply_terrain``/``after_step``/``read_state`` (the
+    #: per-step fallback, slower; the behaviour is the same)
+    kernel_kind: int = 0
 
     @abstractmethod
     def read_state(
@@ -74,6 +79,10 @@ class RoverGroup(ABC):
     def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
         """Make the terrain act for the next step: Coulomb mu and viscous beta (s/m), (n,)
         at the controlled points, or (n, k) at the ``probe_points`` when k > 1."""
+
+    def kernel(self) -> tuple:
+        """The arrays the group's compiled step kernel takes (``kernel_kind`` > 0 only)."""
+        raise NotImplementedError
 
     def after_step(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Hook run right after ``mj_step`` (e.g. exact stops of the stiction law)."""

@@ -19,7 +19,6 @@ never accumulated, every step.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -27,15 +26,13 @@ import mujoco
 import numpy as np
 
 from ..errors import InputError
-from ..laws._jit import njit
 from ..laws.saturation import saturate_norm_into
 from .base import RoverGroup, RoverModel
-
-#: speed below which a rover keeps its last heading (m/s)
-HEADING_HOLD_SPEED_M_S = 1e-3
-#: below this speed a velocity pointing backwards (a stopping rover creeping back) does
-#: not turn the heading round (m/s)
-REVERSE_HOLD_SPEED_M_S = 0.05
+from .point_mass_kernels import (
+    read_kernel,
+    snap_kernel,
+    terrain_kernel,
+)
 
 
 def _contiguous(idx: np.ndarray, what: str) -> slice:
@@ -79,7 +76,7 @@ class PointMassGroup(RoverGroup):
         self._f_terrain = np.zeros((n, 2))
 
     def read_state(self, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
-        _read_kernel(self._offset, self._qpos, self._qvel, self._heading, xy_m, v_m_s, heading_rad)
+        read_kernel(self._offset, self._qpos, self._qvel, self._heading, xy_m, v_m_s, heading_rad)
 
     def actuate(self, f_desired_n: np.ndarray, f_out_n: np.ndarray) -> np.ndarray:
         # F = sat{|F_d|, F_max} u   (Eqs. 9-10, 30, 39); |F_j| <= |F| <= F_max, so the
@@ -89,66 +86,23 @@ class PointMassGroup(RoverGroup):
         return self._saturated
 
     def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
-        _terrain_kernel(mu, beta_s_per_m, self._m_g, self._m_eff, self.dt, self._ctrl, self._qvel,
+        terrain_kernel(mu, beta_s_per_m, self._m_g, self._m_eff, self.dt, self._ctrl, self._qvel,
                         self._qfrc, self._f_terrain, self._stop)
 
     def after_step(self) -> None:
-        _snap_kernel(self._qvel, self._stop)
+        snap_kernel(self._qvel, self._stop)
 
     def terrain_force_n(self) -> np.ndarray:
         return self._f_terrain
 
+    #: this group steps inside the compiled loop (rover_mj.plant_kernel.KIND_POINT_MASS)
+    kernel_kind = 1
 
-@njit
-def _read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading: np.ndarray,
-                 xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
-    for i in range(qpos.shape[0]):
-        vx, vy = qvel[i, 0], qvel[i, 1]
-        xy_m[i, 0] = offset[i, 0] + qpos[i, 0]
-        xy_m[i, 1] = offset[i, 1] + qpos[i, 1]
-        v_m_s[i, 0], v_m_s[i, 1] = vx, vy
-        speed = math.hypot(vx, vy)
-        forward = vx * math.cos(heading[i]) + vy * math.sin(heading[i]) > 0.0
-        if speed > HEADING_HOLD_SPEED_M_S and (forward or speed > REVERSE_HOLD_SPEED_M_S):
-            # psi = atan2(v_Y, v_X)   (Eq. 5, argument order as in the notes); held at rest
-            heading[i] = math.atan2(vy, vx)
-        heading_rad[i] = heading[i]
-
-
-@njit
-def _terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.ndarray,
-                    dt: float, ctrl: np.ndarray, qvel: np.ndarray, qfrc: np.ndarray,
-                    f_terrain: np.ndarray, stop: np.ndarray) -> None:
-    """Viscous (Eq. 13) + implicit Coulomb with stiction (Eq. 12) as qfrc_applied."""
-    for i in range(qvel.shape[0]):
-        vx, vy = qvel[i, 0], qvel[i, 1]
-        # F_viscous = -beta m g v   (Eq. 13)
-        fvx, fvy = -beta[i] * m_g[i] * vx, -beta[i] * m_g[i] * vy
-        # predicted end-of-step velocity without Coulomb: v + dt (F_act + F_visc) / m_eff
-        # (F_act = ctrl: gear 1, within both ranges, see actuate)
-        px = vx + dt * (ctrl[i, 0] + fvx) / m_eff[i, 0]
-        py = vy + dt * (ctrl[i, 1] + fvy) / m_eff[i, 1]
-        coulomb = mu[i] * m_g[i]  # |F_Coulomb| = mu m g   (Eq. 12)
-        speed = math.hypot(px, py)
-        if speed * m_eff[i, 0] <= dt * coulomb:
-            # Coulomb can stop the rover within this step: cancel the predicted velocity
-            stop[i] = True
-            fcx, fcy = -m_eff[i, 0] / dt * px, -m_eff[i, 1] / dt * py
-        else:
-            # F_Coulomb = -mu m g s, s along the predicted velocity   (Eq. 12)
-            stop[i] = False
-            fcx, fcy = -coulomb * px / speed, -coulomb * py / speed
-        f_terrain[i, 0], f_terrain[i, 1] = fvx + fcx, fvy + fcy
-        qfrc[i, 0], qfrc[i, 1] = f_terrain[i, 0], f_terrain[i, 1]  # overwrite, never accumulate
-
-
-@njit
-def _snap_kernel(qvel: np.ndarray, stop: np.ndarray) -> None:
-    """Exact stop: the stopped rovers' velocity is set to exactly 0 after the step."""
-    for i in range(qvel.shape[0]):
-        if stop[i]:
-            qvel[i, 0] = 0.0
-            qvel[i, 1] = 0.0
+    def kernel(self) -> tuple:
+        """The group's arrays for the compiled step (rover_mj.plant_kernel.point_mass_*):
+        views into MjData and the adapter's own state, so both paths share one state."""
+        return (self._offset, self._qpos, self._qvel, self._ctrl, self._qfrc, self._heading,
+                self._m_g, self._m_eff, self.f_max_n, self._stop, self._f_terrain, self.dt)
 
 
 def _check_diagonal_mass(model: Any, data: Any, dsl: slice, m_eff: np.ndarray) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..scenario import scenario_from_dict
-from ..sim import Event, Result
+from ..record import Event, Result
 from ..terrain import terrain_from_dict
 from .mcap_sink import read_archive
 

@@ -73,7 +73,7 @@ from ..world import KIND_RGBA
 
 if TYPE_CHECKING:
     from ..scenario import Scenario
-    from ..sim import Result
+    from ..record import Result
     from ..terrain import TerrainMap, Zone
 
 TIMELINE = "sim_time"

@@ -678,7 +678,7 @@ def paper_metric_keys() -> tuple[str, ...]:
     import warnings
 
     from ..metrics import paper_metrics
-    from ..sim import Result
+    from ..record import Result
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

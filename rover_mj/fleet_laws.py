@@ -1,0 +1,119 @@
+"""The per-fleet compiled pieces of a control step: the leader's PI and its sensing of its
+own motion, the followers' law from a received leader message, the convoy separation.
+
+The mission loop (rover_mj.fleet_loop) calls them on each fleet's rows; the laws they
+call live in rover_mj.laws (no mujoco here either).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .formations import _path_at
+from .laws._jit import njit
+from .laws.follower import (
+    estimator_rates_into,
+    follower_adaptive_into,
+    lyapunov_into,
+    tracking_errors_into,
+)
+from .laws.leader import leader_pi_row
+from .laws.saturation import saturate_row
+
+#: below this speed the leader's turn rate f0.n0 / v0 is computed with v0 = this (m/s)
+OMEGA_SPEED_GUARD_M_S = 0.05
+#: the commanded speed factor follows the regulator's lambda down at most this fast (1/s)
+LAMBDA_DROP_PER_S = 2.0
+
+
+@njit
+def leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
+                   integral: np.ndarray, k_p: np.ndarray, k_i: np.ndarray,
+                   f_max_per_kg: np.ndarray, dt: float, sense: np.ndarray,
+                   f0d_out: np.ndarray, f0_out: np.ndarray, a0_out: np.ndarray,
+                   yaw_rate: float) -> bool:
+    """Leader PI (Eqs. 26-30) and the leader's sensing of its own motion.
+
+    Writes f_0d and f_0 (after saturation) per unit mass and the measured
+    acceleration a_0 (backward difference) into (1, 2) outputs, the integral in
+    place, and ``sense`` = [omega_0, omega_0_dot, v0x_prev, v0y_prev]; returns
+    whether the PI output is saturated.
+    """
+    fx, fy, ix, iy, sat = leader_pi_row(v_cmd, psi_cmd, v0[0, 0], v0[0, 1], integral[0, 0],
+                                        integral[0, 1], k_p[0], k_i[0], f_max_per_kg[0], dt)
+    integral[0, 0], integral[0, 1] = ix, iy
+    f0d_out[0, 0], f0d_out[0, 1] = fx, fy
+    # F_0 = sat{m f_0d, F_0^max} u_0   (Eq. 30)
+    f0_out[0, 0], f0_out[0, 1], _ = saturate_row(fx, fy, f_max_per_kg[0])
+    speed = max(math.hypot(v0[0, 0], v0[0, 1]), OMEGA_SPEED_GUARD_M_S)
+    # omega_0 = f_0 . n_0 / v_0: lateral acceleration over speed (lateral force dropped)
+    omega0 = (-f0_out[0, 0] * math.sin(psi0) + f0_out[0, 1] * math.cos(psi0)) / speed
+    if not math.isnan(yaw_rate):
+        # a rover whose heading is a body's (wheeled): its measured yaw rate (a gyro) is
+        # d psi_0 / dt exactly; the formula above assumes the heading is the velocity's
+        omega0 = yaw_rate
+    sense[1] = (omega0 - sense[0]) / dt  # omega_0_dot: backward difference
+    sense[0] = omega0
+    a0_out[0, 0] = (v0[0, 0] - sense[2]) / dt
+    a0_out[0, 1] = (v0[0, 1] - sense[3]) / dt
+    sense[2], sense[3] = v0[0, 0], v0[0, 1]
+    return sat
+
+
+@njit
+def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.ndarray,
+                     q: np.ndarray, q_d: np.ndarray, q_dd: np.ndarray,
+                     rn: np.ndarray, vn: np.ndarray, psin: np.ndarray, theta: np.ndarray,
+                     k: np.ndarray, c: np.ndarray, p: np.ndarray, g: float,
+                     mu_n: np.ndarray, mu_0: np.ndarray, beta_n: np.ndarray, beta_0: np.ndarray,
+                     f_nd_out: np.ndarray, e_out: np.ndarray, e_dot_out: np.ndarray,
+                     v_out: np.ndarray, v_dot_out: np.ndarray, rates_out: np.ndarray,
+                     scratch: np.ndarray) -> float:
+    """Followers' law (Eq. 38) from a received leader message and their own sensing.
+
+    Writes f_nd (F, 2, per unit mass), e, e_dot, V, V_dot and the estimator rates
+    (Eqs. 45-48, applied after the step once saturation is known); returns the
+    formation error sum_n |e_n| (not yet divided by L, Eq. 36). ``scratch``: (>= F + 1, 2)
+    work space (the heading vectors).
+    """
+    e, e_dot = e_out, e_dot_out
+    tracking_errors_into(r0, v0, rn, vn, q, q_d, e, e_dot)
+    s0, sn = scratch[:1], scratch[1:rn.shape[0] + 1]  # heading vectors (cos, sin psi)
+    s0[0, 0], s0[0, 1] = math.cos(psi0[0]), math.sin(psi0[0])
+    for f in range(sn.shape[0]):
+        sn[f, 0], sn[f, 1] = math.cos(psin[f]), math.sin(psin[f])
+    follower_adaptive_into(f0, s0, v0, sn, vn, e, e_dot, q_dd, theta, k, c, g, f_nd_out)
+    estimator_rates_into(e, e_dot, p, s0, v0, sn, vn, rates_out)
+    lyapunov_into(e, e_dot, theta, mu_n, mu_0, beta_n, beta_0, k, c, p, g, v_out, v_dot_out)
+    total = 0.0
+    for f in range(e.shape[0]):
+        total += math.hypot(e[f, 0], e[f, 1])
+    return total
+
+
+@njit
+def convoy_kernel(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarray,
+                   v0: np.ndarray, a0: np.ndarray, psi0: float, q_s: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Convoy separation q, q_dot, q_ddot (F, 2): the tailgate point at arc distance Q_n
+    behind the leader on its travelled path (recorded in ``s``, ``xy``, ``psi``)."""
+    n = s.shape[0] - 1
+    head_arc = s[n] + math.hypot(r0[0, 0] - xy[n, 0], r0[0, 1] - xy[n, 1])
+    pos, head, kappa = _path_at(s, xy, psi, head_arc - q_s, 0.05)
+    speed = math.hypot(v0[0, 0], v0[0, 1])
+    s0x, s0y = math.cos(psi0), math.sin(psi0)
+    a_s = a0[0, 0] * s0x + a0[0, 1] * s0y  # the leader's acceleration along its heading
+    nf = q_s.shape[0]
+    q, q_d, q_dd = np.empty((nf, 2)), np.empty((nf, 2)), np.empty((nf, 2))
+    for f in range(nf):
+        tx, ty = math.cos(head[f]), math.sin(head[f])
+        c = kappa[f] * speed * speed
+        q[f, 0], q[f, 1] = pos[f, 0] - r0[0, 0], pos[f, 1] - r0[0, 1]
+        # v_nd: along the path at the leader's path speed
+        q_d[f, 0], q_d[f, 1] = speed * tx - v0[0, 0], speed * ty - v0[0, 1]
+        # a_nd = v0_dot t + kappa v0^2 n (the path's curvature in the feed-forward)
+        q_dd[f, 0] = a_s * tx + c * -ty - a0[0, 0]
+        q_dd[f, 1] = a_s * ty + c * tx - a0[0, 1]
+    return q, q_d, q_dd

@@ -1,0 +1,121 @@
+"""The plant's step as one compiled call: what :meth:`rover_mj.plant.Plant.step` does, in
+numba, with ``mj_step2``/``mj_step1`` called by address (rover_mj.cabi).
+
+The compiled mission loop (rover_mj.fleet_loop) calls :func:`physics_step` between the
+controllers' halves of a control step, so a run goes on for many steps without Python.
+It reads and writes MjData only through the views and addresses the plant handed over
+(:meth:`rover_mj.plant.Plant.kernel`): the plant stays the one place that owns MuJoCo
+state, and this module imports no mujoco.
+
+The order is Plant.step's, operation for operation (the same kernels, the same rounding):
+actuate (norm saturation, Eqs. 9-10) and terrain forces (Eqs. 12-13) per group, mj_step2,
+the stiction snap, mj_step1, then the read: planar state, speed, the zone map's lookup at
+each rover (and a batch's per-fleet friction table), and which rovers touch an obstacle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .cabi import call_mj, load_f64, load_i32, load_i64
+from .laws._jit import njit
+from .laws.saturation import saturate_row
+from .rovers.point_mass_kernels import read_kernel, snap_kernel, terrain_kernel
+from .terrain import _lookup_kernel
+
+#: RoverGroup.kernel_kind of the point-mass adapter
+KIND_POINT_MASS = 1
+#: indices into the ABI array (rover_mj.mjc)
+_STEP1, _STEP2, _MODEL, _DATA, _OFF_TIME, _OFF_NCON, _OFF_CONTACT = 0, 1, 2, 3, 4, 5, 6
+_STRIDE, _OFF_G1, _OFF_G2 = 7, 8, 9
+
+
+@njit
+def data_time(abi: np.ndarray) -> float:
+    """mjData.time (s)."""
+    return load_f64(abi[_DATA] + abi[_OFF_TIME])
+
+
+@njit
+def obstacle_contacts(abi: np.ndarray, geom_rover: np.ndarray, geom_obstacle: np.ndarray,
+                      now: np.ndarray) -> bool:
+    """Which rovers touch an obstacle now, into ``now`` (N,) (Plant.contacts); returns
+    whether any contact of any kind exists."""
+    d = abi[_DATA]
+    ncon = load_i32(d + abi[_OFF_NCON])
+    now[:] = False
+    if ncon == 0:
+        return False
+    ptr, stride = load_i64(d + abi[_OFF_CONTACT]), abi[_STRIDE]
+    for c in range(ncon):
+        g1 = load_i32(ptr + c * stride + abi[_OFF_G1])
+        g2 = load_i32(ptr + c * stride + abi[_OFF_G2])
+        if geom_obstacle[g2] and geom_rover[g1] >= 0:
+            now[geom_rover[g1]] = True
+        if geom_obstacle[g1] and geom_rover[g2] >= 0:
+            now[geom_rover[g2]] = True
+    return True
+
+
+@njit
+def _point_mass_actuate(idx: np.ndarray, pm: tuple, f_desired: np.ndarray, mu: np.ndarray,
+                        beta: np.ndarray, f_applied: np.ndarray, saturated: np.ndarray,
+                        g_mu: np.ndarray, g_beta: np.ndarray) -> None:
+    """PointMassGroup.actuate then .apply_terrain."""
+    offset, qpos, qvel, ctrl, qfrc, heading, m_g, m_eff, fmax, stop, f_terrain, dt = pm
+    for g in range(idx.shape[0]):
+        i = idx[g]
+        # F = sat{|F_d|, F_max} u   (Eqs. 9-10)
+        fx, fy, sat = saturate_row(f_desired[i, 0], f_desired[i, 1], fmax[g])
+        f_applied[i, 0], f_applied[i, 1], saturated[i] = fx, fy, sat
+        ctrl[g, 0], ctrl[g, 1] = fx, fy
+        g_mu[g], g_beta[g] = mu[i], beta[i]
+    terrain_kernel(g_mu, g_beta, m_g, m_eff, dt, ctrl, qvel, qfrc, f_terrain, stop)
+
+
+@njit
+def _point_mass_read(idx: np.ndarray, pm: tuple, xy: np.ndarray, v: np.ndarray,
+                     heading_out: np.ndarray, g_xy: np.ndarray, g_v: np.ndarray,
+                     g_h: np.ndarray) -> None:
+    """PointMassGroup.read_state into the plant's (N, ...) arrays."""
+    offset, qpos, qvel, ctrl, qfrc, heading, m_g, m_eff, fmax, stop, f_terrain, dt = pm
+    read_kernel(offset, qpos, qvel, heading, g_xy, g_v, g_h)
+    for g in range(idx.shape[0]):
+        i = idx[g]
+        xy[i, 0], xy[i, 1] = g_xy[g, 0], g_xy[g, 1]
+        v[i, 0], v[i, 1] = g_v[g, 0], g_v[g, 1]
+        heading_out[i] = g_h[g]
+
+
+@njit
+def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, scratch: tuple,
+                 f_desired: np.ndarray, obs: tuple, zones: tuple, tables: tuple,
+                 geoms: tuple) -> bool:
+    """One Plant.step of a world whose groups all have compiled kernels.
+
+    ``obs`` = (xy, v, heading, speed, mu, beta, zone, f_applied, saturated), the plant's own
+    (N, ...) arrays, updated in place; ``zones`` the map's packed lookup arrays; ``tables``
+    = (use (1,) bool, fleet_of_rover (N,), mu (K, Z), beta (K, Z)); ``geoms`` =
+    (geom_rover, geom_obstacle, touching_now (N,)). Returns whether any contact exists.
+    """
+    xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
+    g_mu, g_beta, g_xy, g_v, g_h = scratch
+    m, d = abi[_MODEL], abi[_DATA]
+    if pm_idx.shape[0]:
+        _point_mass_actuate(pm_idx, pm, f_desired, mu, beta, f_applied, saturated, g_mu, g_beta)
+    call_mj(abi[_STEP2], m, d)
+    if pm_idx.shape[0]:
+        snap_kernel(pm[2], pm[9])  # exact stops of the stiction law
+    call_mj(abi[_STEP1], m, d)
+    if pm_idx.shape[0]:
+        _point_mass_read(pm_idx, pm, xy, v, heading, g_xy, g_v, g_h)
+    for i in range(xy.shape[0]):
+        speed[i] = np.hypot(v[i, 0], v[i, 1])
+    shape, bbox, circle, edge_start, edges, mu_z, beta_z = zones
+    _lookup_kernel(xy, shape, bbox, circle, edge_start, edges, mu_z, beta_z, mu, beta, zone)
+    use, fleet, mu_tab, beta_tab = tables
+    if use[0]:
+        for i in range(xy.shape[0]):
+            mu[i] = mu_tab[fleet[i], zone[i]]
+            beta[i] = beta_tab[fleet[i], zone[i]]
+    return obstacle_contacts(abi, geoms[0], geoms[1], geoms[2])

@@ -1,0 +1,160 @@
+"""What a run records: the field table, the per-run :class:`Result` and :class:`Event`.
+
+:data:`FIELDS` is the one declaration of every logged signal: its name, the axis its
+second dimension runs over, its trailing shape, dtype, unit and the equation it
+implements. The run's :class:`Result`, the compiled loop's log buffers
+(rover_mj.fleet_loop) and the per-fleet split of a batch all derive from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+#: (name, axis, trailing shape, dtype, unit, meaning). Axis: "t" the row only (T,); "n" per
+#: rover (T, N, ...); "f" per follower (T, F, ...); "k" per fleet ((T,) in a Result, (T, K)
+#: in a batch's log). Row i holds the state observed at t_i ("before": what step i acts on)
+#: and what step i computed from it ("after").
+FIELDS: tuple[tuple[str, str, tuple[int, ...], type, str, str], ...] = (
+    ("t_s", "t", (), np.float64, "s", "time of the observation"),
+    ("xy_m", "n", (2,), np.float64, "m", "position r_n"),
+    ("v_m_s", "n", (2,), np.float64, "m/s", "velocity v_n"),
+    ("heading_rad", "n", (), np.float64, "rad", "heading psi_n (Eq. 5, held at rest)"),
+    ("mu", "n", (), np.float64, "-", "true Coulomb coefficient under the rover"),
+    ("beta_s_per_m", "n", (), np.float64, "s/m", "true viscous coefficient"),
+    ("zone", "n", (), np.int32, "-", "zone index (0 = default)"),
+    ("theta", "f", (4, 2), np.float64, "-, s/m",
+     "estimates (mu_n, mu_0n, beta_n, beta_0n) x (X, Y) used in the step (Eqs. 45-48)"),
+    ("f_desired_n", "n", (2,), np.float64, "N", "desired force before saturation (Eqs. 29, 38)"),
+    ("f_applied_n", "n", (2,), np.float64, "N", "delivered force (Eqs. 9-10, 30, 39)"),
+    ("saturated", "n", (), np.bool_, "-", "actuator saturated this step"),
+    ("signal", "n", (), np.bool_, "-", "saturation signal on (leader: local) (Sec. VI.B)"),
+    ("v_cmd_m_s", "k", (), np.float64, "m/s", "v_0d the PI gets, shaped and adapted (Eq. 69)"),
+    ("omega_cmd_rad_s", "k", (), np.float64, "rad/s", "omega_0d the PI gets (Eq. 70)"),
+    ("psi_cmd_rad", "k", (), np.float64, "rad", "psi_0d (Eq. 28)"),
+    ("v_mission_m_s", "k", (), np.float64, "m/s", "mission target speed"),
+    ("omega_mission_rad_s", "k", (), np.float64, "rad/s", "mission target turn rate"),
+    ("speed_factor", "k", (), np.float64, "-", "lambda applied to the commands (Eq. 71)"),
+    ("phase", "k", (), np.int32, "-", "phase index (-1 after the last)"),
+    ("formation_error", "k", (), np.float64, "-", "formation error, fraction (Eq. 36)"),
+    ("e_m", "f", (2,), np.float64, "m", "tracking error e_n (Eq. 32)"),
+    ("e_dot_m_s", "f", (2,), np.float64, "m/s", "e_n dot (Eq. 33)"),
+    ("estimating", "f", (), np.bool_, "-", "estimates integrating this step (Sec. VI.A)"),
+    ("in_formation", "f", (), np.bool_, "-", "in-formation flag"),
+    ("lyapunov", "f", (), np.float64, "m^2/s^2", "V_n (Eq. 54)"),
+    ("lyapunov_rate", "f", (), np.float64, "m^2/s^3", "analytic V_n dot (Eq. 59)"),
+    ("q_n_m", "f", (), np.float64, "m", "slot Q_N in force"),
+    ("q_s_m", "f", (), np.float64, "m", "slot Q_S in force (convoy: arc distance)"),
+)
+#: the field names, in FIELDS order (the compiled loop's log tuple has this order)
+FIELD_NAMES = tuple(f[0] for f in FIELDS)
+#: each field's axis
+AXIS = {f[0]: f[1] for f in FIELDS}
+
+
+@dataclass
+class Event:
+    """Something that happened at one instant (logged to /fleet/events)."""
+
+    t_s: float
+    kind: str  # phase_start, saturation_reported, saturation_cleared, in_formation, ...
+    rover: str  # rover name, or "" for the fleet
+    value: float
+    text: str
+
+
+#: the text of each event about one rover (one wording for every caller)
+ROVER_EVENT_TEXT = {
+    "impassable": "{rover} cannot move on this terrain (saturated at ~0 m/s): the fleet stops",
+    "collision": "{rover} touches an obstacle at {value:.2f} m/s",
+    "saturation_reported": "{rover} saturated at {value:.3f} m/s",
+    "saturation_cleared": "{rover} unsaturated at {value:.3f} m/s",
+    "in_formation": "{rover} in formation",
+    "rendezvous_stalled": ("{rover} makes no progress towards its slot ({value:.2f} m away for "
+                           "{stall_s:g} s): blocked? the leader keeps waiting"),
+}
+
+
+def rover_event(t_s: float, kind: str, rover: str, value: float, stall_s: float = 0.0) -> Event:
+    """The event ``kind`` (a key of :data:`ROVER_EVENT_TEXT`) about ``rover`` at ``t_s``;
+    ``value``: its speed (m/s) or error (m), ``stall_s``: the stall time of a stall."""
+    value = float(value)
+    text = ROVER_EVENT_TEXT[kind].format(rover=rover, value=value, stall_s=float(stall_s))
+    return Event(t_s, kind, rover, value, text)
+
+
+def field_shape(name: str, rows: int, n: int, nf: int, kk: int | None = None
+                ) -> tuple[int, ...]:
+    """Shape of field ``name`` for ``rows`` rows, ``n`` rovers, ``nf`` followers and, for a
+    batch's log, ``kk`` fleets (None: a Result, whose fleet fields are (T,))."""
+    _, axis, trailing, *_ = FIELDS[FIELD_NAMES.index(name)]
+    if axis == "t" or (axis == "k" and kk is None):
+        return (rows, *trailing)
+    return (rows, {"n": n, "f": nf, "k": kk}[axis], *trailing)
+
+
+@dataclass
+class Result:
+    """Everything a run logged, one row per logged step (see :data:`FIELDS` for each
+    field's meaning and unit). Shapes: T steps, N rovers, F followers."""
+
+    names: tuple[str, ...]
+    t_s: np.ndarray  # (T,)
+    xy_m: np.ndarray  # (T, N, 2)
+    v_m_s: np.ndarray  # (T, N, 2)
+    heading_rad: np.ndarray  # (T, N)
+    f_desired_n: np.ndarray  # (T, N, 2) before saturation
+    f_applied_n: np.ndarray  # (T, N, 2) delivered
+    saturated: np.ndarray  # (T, N) bool
+    signal: np.ndarray  # (T, N) bool
+    mu: np.ndarray  # (T, N)
+    beta_s_per_m: np.ndarray  # (T, N)
+    zone: np.ndarray  # (T, N) int
+    e_m: np.ndarray  # (T, F, 2)
+    e_dot_m_s: np.ndarray  # (T, F, 2)
+    theta: np.ndarray  # (T, F, 4, 2)
+    estimating: np.ndarray  # (T, F) bool
+    in_formation: np.ndarray  # (T, F) bool
+    lyapunov: np.ndarray  # (T, F)
+    lyapunov_rate: np.ndarray  # (T, F)
+    formation_error: np.ndarray  # (T,)
+    v_cmd_m_s: np.ndarray  # (T,)
+    omega_cmd_rad_s: np.ndarray  # (T,)
+    psi_cmd_rad: np.ndarray  # (T,)
+    v_mission_m_s: np.ndarray  # (T,)
+    omega_mission_rad_s: np.ndarray  # (T,)
+    speed_factor: np.ndarray  # (T,)
+    phase: np.ndarray  # (T,) int
+    q_n_m: np.ndarray  # (T, F)
+    q_s_m: np.ndarray  # (T, F)
+    events: list = field(default_factory=list)  # list[Event]
+    phase_kinds: dict = field(default_factory=dict)  # phase index -> kind
+    zone_names: tuple[str, ...] = field(default=())
+    aborted: str = ""  # why the mission stopped early ("" = it did not)
+
+    @classmethod
+    def empty(cls, names: tuple[str, ...], rows: int, zone_names: tuple[str, ...] = ()) -> Result:
+        """A log of ``rows`` zeroed rows for the rovers ``names`` (index 0 = leader)."""
+        n = len(names)
+        arrays = {name: np.zeros(field_shape(name, rows, n, n - 1), dtype)
+                  for name, _, _, dtype, _, _ in FIELDS}
+        return cls(names=tuple(names), zone_names=tuple(zone_names), **arrays)
+
+    def speed_m_s(self) -> np.ndarray:
+        """(T, N) speeds."""
+        return np.hypot(self.v_m_s[..., 0], self.v_m_s[..., 1])
+
+    def events_of(self, kind: str) -> list:
+        """Events of one kind."""
+        return [e for e in self.events if e.kind == kind]
+
+
+def _check_fields() -> None:
+    """Result declares exactly the FIELDS arrays (plus its metadata)."""
+    arrays = {f.name for f in fields(Result)} - {"names", "events", "phase_kinds", "zone_names",
+                                                 "aborted"}
+    assert arrays == set(FIELD_NAMES), arrays ^ set(FIELD_NAMES)
+
+
+_check_fields()

@@ -1,0 +1,71 @@
+"""Compiled kernels of the point-mass rover (rover_mj.rovers.point_mass), without mujoco.
+
+They work on views into MjData handed over by the adapter, so the adapter's Python methods
+and the compiled mission loop (rover_mj.plant_kernel) run the very same arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..laws._jit import njit
+
+#: speed below which a rover keeps its last heading (m/s)
+HEADING_HOLD_SPEED_M_S = 1e-3
+#: below this speed a velocity pointing backwards (a stopping rover creeping back) does
+#: not turn the heading round (m/s)
+REVERSE_HOLD_SPEED_M_S = 0.05
+
+
+@njit
+def read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading: np.ndarray,
+                 xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
+    for i in range(qpos.shape[0]):
+        vx, vy = qvel[i, 0], qvel[i, 1]
+        xy_m[i, 0] = offset[i, 0] + qpos[i, 0]
+        xy_m[i, 1] = offset[i, 1] + qpos[i, 1]
+        v_m_s[i, 0], v_m_s[i, 1] = vx, vy
+        speed = math.hypot(vx, vy)
+        forward = vx * math.cos(heading[i]) + vy * math.sin(heading[i]) > 0.0
+        if speed > HEADING_HOLD_SPEED_M_S and (forward or speed > REVERSE_HOLD_SPEED_M_S):
+            # psi = atan2(v_Y, v_X)   (Eq. 5, argument order as in the notes); held at rest
+            heading[i] = math.atan2(vy, vx)
+        heading_rad[i] = heading[i]
+
+
+@njit
+def terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.ndarray,
+                    dt: float, ctrl: np.ndarray, qvel: np.ndarray, qfrc: np.ndarray,
+                    f_terrain: np.ndarray, stop: np.ndarray) -> None:
+    """Viscous (Eq. 13) + implicit Coulomb with stiction (Eq. 12) as qfrc_applied."""
+    for i in range(qvel.shape[0]):
+        vx, vy = qvel[i, 0], qvel[i, 1]
+        # F_viscous = -beta m g v   (Eq. 13)
+        fvx, fvy = -beta[i] * m_g[i] * vx, -beta[i] * m_g[i] * vy
+        # predicted end-of-step velocity without Coulomb: v + dt (F_act + F_visc) / m_eff
+        # (F_act = ctrl: gear 1, within both ranges, see actuate)
+        px = vx + dt * (ctrl[i, 0] + fvx) / m_eff[i, 0]
+        py = vy + dt * (ctrl[i, 1] + fvy) / m_eff[i, 1]
+        coulomb = mu[i] * m_g[i]  # |F_Coulomb| = mu m g   (Eq. 12)
+        speed = math.hypot(px, py)
+        if speed * m_eff[i, 0] <= dt * coulomb:
+            # Coulomb can stop the rover within this step: cancel the predicted velocity
+            stop[i] = True
+            fcx, fcy = -m_eff[i, 0] / dt * px, -m_eff[i, 1] / dt * py
+        else:
+            # F_Coulomb = -mu m g s, s along the predicted velocity   (Eq. 12)
+            stop[i] = False
+            fcx, fcy = -coulomb * px / speed, -coulomb * py / speed
+        f_terrain[i, 0], f_terrain[i, 1] = fvx + fcx, fvy + fcy
+        qfrc[i, 0], qfrc[i, 1] = f_terrain[i, 0], f_terrain[i, 1]  # overwrite, never accumulate
+
+
+@njit
+def snap_kernel(qvel: np.ndarray, stop: np.ndarray) -> None:
+    """Exact stop: the stopped rovers' velocity is set to exactly 0 after the step."""
+    for i in range(qvel.shape[0]):
+        if stop[i]:
+            qvel[i, 0] = 0.0
+            qvel[i, 1] = 0.0
