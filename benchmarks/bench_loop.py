@@ -1,10 +1,12 @@
-"""Benchmark: the full closed-loop step against bare mj_step.
+"""Benchmark: the mission loop (rover_mj.fleet_loop) against bare mj_step of the same world.
 
-Full step = Simulation.step(): mission timeline and shaping, leader PI, the
-message channel, followers' adaptive laws and estimators, saturation, terrain
-lookup and forces, mj_step2 + mj_step1, and the monitors (formation error,
-Lyapunov functions); logging off. Fleets of 3, 30 and 300 rovers in a column on
-a terrain map with zones. Targets (issue 3): <= 15x at 3 rovers, <= 2.5x at 300.
+The loop's step: mission timeline and shaping, leader PI, the message channel, followers'
+adaptive laws and estimators, saturation, terrain lookup and forces, mj_step2 + mj_step1, the
+monitors (formation error, Lyapunov functions) and the log row; all inside one compiled call
+per block of steps (``FleetLoop.run_to``). Fleets of 3, 30 and 300 rovers in a column on a
+terrain map with zones, one fleet each, logged every step. Printed, measured in one run:
+bare ``mj_step`` from Python, bare ``mj_step`` from compiled code (the physical limit), the
+loop, and the loop's ratio to each. Target (issue 13): <= 1.5x at 3 rovers.
 
     python benchmarks/bench_loop.py [--steps 3000]
 """
@@ -13,8 +15,7 @@ from __future__ import annotations
 
 import argparse
 
-import mujoco
-from bench_physics import bench_terrain, interleaved, timed
+from bench_physics import bench_terrain, loop_against_bare
 
 from rover_mj.scenario import scenario_from_dict
 from rover_mj.sim import Simulation
@@ -28,18 +29,30 @@ def fleet(n: int) -> dict:
             "phases": [{"kind": "straight", "duration_s": 1000.0, "speed_m_s": 1.0}]}
 
 
+def report(label: str, loop, plant, steps: int, log_every: int = 1) -> None:
+    """Warm up ``loop`` (500 steps), then print one line of timings against bare mj_step."""
+    rounds, block = 7, max(steps // 7, 50)
+    loop.begin((600 + rounds * block) * plant.dt, log_every=log_every)
+    loop.run_to(500)  # warm-up (loads the compiled code), the fleet gets moving
+    bare, fast, full = loop_against_bare(loop, plant.model, plant.data, block, rounds)
+    print(f"{label:>22} {bare * 1e6:>9.2f} {fast * 1e6:>9.2f} {full * 1e6:>9.2f} "
+          f"{full / bare:>9.2f} {full / fast:>9.2f}")
+
+
+def header() -> None:
+    print(f"{'':>22} {'bare py':>9} {'bare jit':>9} {'loop':>9} {'/bare py':>9} {'/bare jit':>9}"
+          "   (us per step)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=3000)
     args = ap.parse_args()
     tm = bench_terrain()
-    print(f"{'rovers':>7} {'bare mj_step (us)':>18} {'closed loop (us)':>17} {'ratio':>6}")
+    header()
     for n in (3, 30, 300):
         sim = Simulation(scenario_from_dict(fleet(n)), terrain=tm)
-        m, d = sim.plant.model, sim.plant.data
-        timed(sim.step, 500)  # warm-up, and the fleet gets moving
-        bare, full = interleaved(lambda: mujoco.mj_step(m, d), sim.step, args.steps // 5)
-        print(f"{n:>7} {bare * 1e6:>18.1f} {full * 1e6:>17.1f} {full / bare:>6.2f}")
+        report(f"{n} rovers, one fleet", sim.loop, sim.plant, args.steps)
 
 
 if __name__ == "__main__":

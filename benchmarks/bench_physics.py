@@ -60,6 +60,51 @@ def interleaved(bare, full, steps: int, rounds: int = 7) -> tuple[float, float]:
     return b, f
 
 
+def bare_compiled(m, d):
+    """``steps -> None``: ``steps`` bare mj_step calls from compiled code (by address, as the
+    mission loop calls MuJoCo): the physical limit without the Python bindings' per-call cost."""
+    import ctypes
+
+    from numba import njit
+
+    from rover_mj.cabi import call_mj
+    from rover_mj.mjc import _library
+
+    fn = ctypes.cast(_library().mj_step, ctypes.c_void_p).value
+    ma, da = m._address, d._address
+
+    @njit
+    def run(n, fn, ma, da):
+        for _ in range(n):
+            call_mj(fn, ma, da)
+
+    run(1, fn, ma, da)
+    return lambda steps: run(steps, fn, ma, da)
+
+
+def loop_against_bare(loop, m, d, block: int, rounds: int = 7) -> tuple[float, float, float]:
+    """Seconds per step, best of ``rounds`` alternating blocks of ``block`` steps, of bare
+    mj_step from Python, bare mj_step from compiled code and the mission loop
+    (``loop.run_to``), each on its own copy of the world's state (the bare steps run on a
+    copy, so the loop's fleet keeps its own trajectory)."""
+    d2 = mujoco.MjData(m)
+    mujoco.mj_copyData(d2, m, d)
+    fast = bare_compiled(m, d2)
+    b = c = f = float("inf")
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(block):
+            mujoco.mj_step(m, d2)
+        b = min(b, (time.perf_counter() - t0) / block)
+        t0 = time.perf_counter()
+        fast(block)
+        c = min(c, (time.perf_counter() - t0) / block)
+        t0 = time.perf_counter()
+        loop.run_to(loop.k + block)
+        f = min(f, (time.perf_counter() - t0) / block)
+    return b, c, f
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=3000)

@@ -44,7 +44,7 @@ from .laws._jit import njit
 from .laws.follower import estimators_inplace
 from .mission import Mission
 from .plant_kernel import data_time, physics_step
-from .record import AXIS, FIELD_NAMES, FIELDS, Event, Result, field_shape, rover_event
+from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
 from .scenario import Scenario
 from .terrain import TerrainMap
 
@@ -656,44 +656,73 @@ assert FIELD_NAMES == ("t_s", "xy_m", "v_m_s", "heading_rad", "mu", "beta_s_per_
 
 
 @njit
-def _log_before(log: tuple, row: int, t: float, obs: tuple, theta: np.ndarray) -> None:
-    """What step ``row`` acts on: the observation and the estimates it uses."""
-    xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
-    log[_LT][row] = t
-    log[_LXY][row] = xy
-    log[_LV][row] = v
-    log[_LH][row] = heading
-    log[_LMU][row] = mu
-    log[_LBETA][row] = beta
-    log[_LZONE][row] = zone
-    log[_LTHETA][row] = theta
+def _put1(buf: np.ndarray, row: int, off: int, src: np.ndarray) -> None:
+    for i in range(src.shape[0]):
+        buf[row, off + i] = src[i]
 
 
 @njit
-def _log_after(log: tuple, row: int, f_desired: np.ndarray, obs: tuple, FF: np.ndarray,
-               RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, phase: np.ndarray) -> None:
-    """What the step computed."""
-    f_applied, saturated = obs[7], obs[8]
-    log[_LFD][row] = f_desired
-    log[_LFA][row] = f_applied
-    log[_LSAT][row] = saturated
-    log[_LSIG][row] = RB[:, RB_SIGNAL_ON]
-    log[_LVC][row] = FF[:, F_V_CMD]
-    log[_LWC][row] = FF[:, F_W_CMD]
-    log[_LPSI][row] = FF[:, F_PSI_CMD]
-    log[_LVM][row] = FF[:, F_V_T]
-    log[_LWM][row] = FF[:, F_W_T]
-    log[_LLAM][row] = FF[:, F_LAM]
-    log[_LPHASE][row] = phase
-    log[_LERR][row] = FF[:, F_E_FORMATION]
-    log[_LE][row] = OF[:, O_E:O_E + 2]
-    log[_LED][row] = OF[:, O_E_DOT:O_E_DOT + 2]
-    log[_LEST][row] = OB[:, OB_ESTIMATING]
-    log[_LINF][row] = OB[:, OB_INFORM]
-    log[_LV_N][row] = OF[:, O_V]
-    log[_LVD][row] = OF[:, O_V_DOT]
-    log[_LQN][row] = OF[:, O_SLOT]
-    log[_LQS][row] = OF[:, O_SLOT + 1]
+def _put2(buf: np.ndarray, row: int, off: int, src: np.ndarray) -> None:
+    w = src.shape[1]
+    for i in range(src.shape[0]):
+        for j in range(w):
+            buf[row, off + i * w + j] = src[i, j]
+
+
+@njit
+def _put_col(buf: np.ndarray, row: int, off: int, src: np.ndarray, col: int, width: int) -> None:
+    """Columns col:col + width of every row of ``src`` (a packed state array)."""
+    for i in range(src.shape[0]):
+        for j in range(width):
+            buf[row, off + i * width + j] = src[i, col + j]
+
+
+@njit
+def _log_before(log: tuple, off: np.ndarray, row: int, t: float, obs: tuple,
+                theta: np.ndarray) -> None:
+    """What step ``row`` acts on: the observation and the estimates it uses (packed row)."""
+    xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
+    lf, lb, li = log
+    lf[row, off[_LT]] = t
+    _put2(lf, row, off[_LXY], xy)
+    _put2(lf, row, off[_LV], v)
+    _put1(lf, row, off[_LH], heading)
+    _put1(lf, row, off[_LMU], mu)
+    _put1(lf, row, off[_LBETA], beta)
+    _put1(li, row, off[_LZONE], zone)
+    o = off[_LTHETA]
+    for f in range(theta.shape[0]):
+        for i in range(4):
+            for j in range(2):
+                lf[row, o + 8 * f + 2 * i + j] = theta[f, i, j]
+
+
+@njit
+def _log_after(log: tuple, off: np.ndarray, row: int, f_desired: np.ndarray, obs: tuple,
+               FF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray,
+               phase: np.ndarray) -> None:
+    """What the step computed (packed row)."""
+    lf, lb, li = log
+    _put2(lf, row, off[_LFD], f_desired)
+    _put2(lf, row, off[_LFA], obs[7])
+    _put1(lb, row, off[_LSAT], obs[8])
+    _put_col(lb, row, off[_LSIG], RB, RB_SIGNAL_ON, 1)
+    _put_col(lf, row, off[_LVC], FF, F_V_CMD, 1)
+    _put_col(lf, row, off[_LWC], FF, F_W_CMD, 1)
+    _put_col(lf, row, off[_LPSI], FF, F_PSI_CMD, 1)
+    _put_col(lf, row, off[_LVM], FF, F_V_T, 1)
+    _put_col(lf, row, off[_LWM], FF, F_W_T, 1)
+    _put_col(lf, row, off[_LLAM], FF, F_LAM, 1)
+    _put1(li, row, off[_LPHASE], phase)
+    _put_col(lf, row, off[_LERR], FF, F_E_FORMATION, 1)
+    _put_col(lf, row, off[_LE], OF, O_E, 2)
+    _put_col(lf, row, off[_LED], OF, O_E_DOT, 2)
+    _put_col(lb, row, off[_LEST], OB, OB_ESTIMATING, 1)
+    _put_col(lb, row, off[_LINF], OB, OB_INFORM, 1)
+    _put_col(lf, row, off[_LV_N], OF, O_V, 1)
+    _put_col(lf, row, off[_LVD], OF, O_V_DOT, 1)
+    _put_col(lf, row, off[_LQN], OF, O_SLOT, 1)
+    _put_col(lf, row, off[_LQS], OF, O_SLOT + 1, 1)
 
 
 @njit
@@ -701,7 +730,8 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
          work: np.ndarray, f_desired: np.ndarray, phase: np.ndarray, rows_run: np.ndarray,
          obs: tuple, yaw_rate: np.ndarray, compiled: bool, abi: np.ndarray, pm_idx: np.ndarray,
          pm: tuple, scratch: tuple, zones: tuple, tables: tuple, geoms: tuple,
-         touching: np.ndarray, fleet_of_rover: np.ndarray, log: tuple) -> int:
+         touching: np.ndarray, fleet_of_rover: np.ndarray, log: tuple,
+         log_off: np.ndarray) -> int:
     """Run control steps (controllers, physics, log) until Python is needed; return why.
 
     Each step is _pre, _post, the plant's step (:func:`rover_mj.plant_kernel.physics_step`,
@@ -730,7 +760,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             t = data_time(abi)
             LF[0] = t
             if k % LI[L_LOG_EVERY] == 0:
-                _log_before(log, LI[L_ROW], t, obs, theta)
+                _log_before(log, log_off, LI[L_ROW], t, obs, theta)
             LI[L_STAGE] = 1
             if _pre(t, FF, FB, FI, RF, RB, OF, OB, OI, up_buf):
                 return Y_DUE
@@ -765,7 +795,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                 return Y_NEWS
         else:
             if k % LI[L_LOG_EVERY] == 0:
-                _log_after(log, LI[L_ROW], f_desired, obs, FF, RB, OF, OB, phase)
+                _log_after(log, log_off, LI[L_ROW], f_desired, obs, FF, RB, OF, OB, phase)
                 LI[L_ROW] += 1
             for kk in range(FF.shape[0]):
                 if FB[kk, FB_STOPPED]:
@@ -901,6 +931,7 @@ class FleetLoop:
             self._set_formation(k, sc.formation)
         self.f_desired = np.zeros((n_all, 2))
         self.LI, self.LF = np.zeros(L_LEN, dtype=np.int64), np.zeros(1)  # see _run
+        self.python_steps = 0  # physics steps run through Plant.step (the per-step fallback)
 
     # -- rare, per fleet ---------------------------------------------------------------
     def _refill(self, step: int) -> None:
@@ -1075,13 +1106,13 @@ class FleetLoop:
              self.rates)
         C = (self.dn_arr, self.dn_lead, self.dn_conv, self.dn_slot, self.msg_lead,
              self.msg_slot, self.dn_rand, self.up_buf, self.up_rand)
-        log = self._log.arrays
+        log = self._log.buffers
         while True:
             P = (self.path_xy, self.path_psi, self.path_s)  # (replaced when they grow)
             why = _run(LI, LF, self.g, self.dt, S, C, P, self._work, self.f_desired,
                        self._phase, self._rows_run, obs, plant.yaw_rate_rad_s, compiled, abi,
                        pm_idx, pm, scratch, zones, tables, geoms, self._touching,
-                       self._fleet_of_rover, log)
+                       self._fleet_of_rover, log, self._log.layout.offset)
             t = float(LF[0])
             if why == Y_DONE or why == Y_YIELD:
                 plant.sync()
@@ -1100,6 +1131,7 @@ class FleetLoop:
                 if LI[L_STATUS] & POST_PATH_FULL:
                     self._grow_path()
             elif why == Y_PHYSICS:  # the per-step fallback (a plain-Python rover adapter)
+                self.python_steps += 1
                 plant.step(self.f_desired)
                 self._collision_events(t)
             elif why == Y_CONTACT:
@@ -1146,12 +1178,14 @@ class FleetLoop:
 
 
 class _Log:
-    """The logged rows of all fleets at once, (T, N | K | F, ...), each field as
-    rover_mj.record.FIELDS declares it; split per fleet by FleetLoop.results."""
+    """The logged rows of all fleets at once: packed row buffers (rover_mj.record.LogLayout)
+    and each field of rover_mj.record.FIELDS as a (T, N | K | F, ...) view of them; split
+    per fleet by FleetLoop.results."""
 
     def __init__(self, rows: int, n: int, kk: int, nf: int) -> None:
         self.rows = rows
-        self.arrays = tuple(np.zeros(field_shape(name, rows, n, nf, kk), dtype)
-                            for name, _, _, dtype, _, _ in FIELDS)
+        self.layout = LogLayout(n, nf, kk)
+        self.buffers = self.layout.allocate(rows)
+        self.arrays = tuple(self.layout.view(self.buffers, name) for name in FIELD_NAMES)
         for name, value in zip(FIELD_NAMES, self.arrays, strict=True):
             setattr(self, name, value)

@@ -94,6 +94,49 @@ def field_shape(name: str, rows: int, n: int, nf: int, kk: int | None = None
     return (rows, {"n": n, "f": nf, "k": kk}[axis], *trailing)
 
 
+#: the packed log's three buffers, by dtype: float64, bool, int32
+_BUFFER = {np.float64: 0, np.bool_: 1, np.int32: 2}
+
+
+class LogLayout:
+    """Where each field of :data:`FIELDS` lives in the packed row buffers of a run's log.
+
+    A log is three 2-D buffers, a row per logged step: float64, bool and int32 (T, W_b).
+    Field ``i`` occupies columns ``offset[i]:offset[i] + width[i]`` of buffer
+    ``buffer[i]``, its values in C order over (rover | follower | fleet, trailing shape):
+    the compiled loop writes a row with plain loops, and :meth:`view` gives the field as a
+    (T, N | F | K, ...) array that shares the buffer's memory (no copy).
+    """
+
+    def __init__(self, n: int, nf: int, kk: int) -> None:
+        self.n, self.nf, self.kk = n, nf, kk
+        self.buffer = np.zeros(len(FIELDS), dtype=np.int64)
+        self.offset = np.zeros(len(FIELDS), dtype=np.int64)
+        self.width = np.zeros(len(FIELDS), dtype=np.int64)
+        used = [0, 0, 0]
+        for i, (name, _, _, dtype, _, _) in enumerate(FIELDS):
+            b = _BUFFER[dtype]
+            w = int(np.prod(field_shape(name, 1, n, nf, kk)[1:], dtype=np.int64))
+            self.buffer[i], self.offset[i], self.width[i] = b, used[b], w
+            used[b] += w
+        self.widths = tuple(used)
+
+    def allocate(self, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Zeroed (rows, W) buffers: float64, bool, int32."""
+        return (np.zeros((rows, self.widths[0])), np.zeros((rows, self.widths[1]), bool),
+                np.zeros((rows, self.widths[2]), np.int32))
+
+    def view(self, buffers: tuple, name: str) -> np.ndarray:
+        """Field ``name`` of ``buffers`` as a (T, N | F | K, ...) view."""
+        i = FIELD_NAMES.index(name)
+        buf = buffers[self.buffer[i]]
+        block = buf[:, self.offset[i]:self.offset[i] + self.width[i]]
+        shape = field_shape(name, buf.shape[0], self.n, self.nf, self.kk)
+        out = block.reshape(shape) if len(shape) > 1 else block[:, 0]
+        assert out.size == 0 or np.shares_memory(out, buf), name
+        return out
+
+
 @dataclass
 class Result:
     """Everything a run logged, one row per logged step (see :data:`FIELDS` for each

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenario import scenario_from_dict
 from ..record import Event, Result
+from ..scenario import scenario_from_dict
 from ..terrain import terrain_from_dict
 from .mcap_sink import read_archive
 

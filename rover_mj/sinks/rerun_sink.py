@@ -72,8 +72,8 @@ import rerun.blueprint as rrb
 from ..world import KIND_RGBA
 
 if TYPE_CHECKING:
-    from ..scenario import Scenario
     from ..record import Result
+    from ..scenario import Scenario
     from ..terrain import TerrainMap, Zone
 
 TIMELINE = "sim_time"

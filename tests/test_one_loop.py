@@ -1,0 +1,115 @@
+"""The one mission loop (rover_mj.fleet_loop): a lone run is a batch of one, Python's part
+does not change the bits, and a rover adapter written in plain Python runs through the
+per-step fallback with the same trajectory as its compiled twin.
+
+Identity is exact (np.array_equal on every logged array, events equal): the same operations
+run in the same order whichever way the loop is driven.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from python_point_mass import PythonPointMass
+from test_batch import PAPER, assert_same, perturbed
+
+from rover_mj.batch import BatchSimulation
+from rover_mj.rovers import REGISTRY
+from rover_mj.scenario import load_scenario
+from rover_mj.sim import Simulation, terrain_of
+
+
+def _fleets() -> list:
+    """Eight different paper-mission fleets that may share a world (point masses, one map
+    geometry): friction, starts, gains, seeds, lossy and delayed links both ways, sizes."""
+    sc = load_scenario(PAPER)
+    tm = terrain_of(sc)
+    two = dataclasses.replace(sc, rovers=sc.rovers[:2], name="two rovers")
+    alone = dataclasses.replace(sc, rovers=sc.rovers[:1], name="leader alone")
+    lossy = load_scenario(PAPER, {"seed": 11, "comms": {
+        "followers_to_leader": {"delay_s": 0.05, "drop_probability": 0.2},
+        "leader_to_followers": {"delay_s": 0.02, "drop_probability": 0.1}}})
+    return [(sc, tm), (sc, perturbed(tm, 1.25, 0.8)), (two, tm), (alone, tm), (lossy, tm),
+            (load_scenario(PAPER, {"rovers[2]": {"start_xy_m": [-1.0, 1.2], "p_s1": 4.0}}), tm),
+            (load_scenario(PAPER, {"coordination": {"speed_adaptation": False}}), tm),
+            (load_scenario(PAPER, {"rovers[1]": {"k_s2": 20.0, "c_s1": 9.0}, "seed": 3}),
+             perturbed(tm, 0.8, 1.3))]
+
+
+def test_a_lone_run_equals_the_same_mission_in_a_batch_of_eight():
+    jobs = _fleets()
+    alone = [Simulation(sc, tm).run(16.0, log_every=10) for sc, tm in jobs]
+    batch = BatchSimulation(jobs).run(16.0, log_every=10)
+    assert alone[0].saturated[:, 1].any()  # the saturating patch is reached (from ~9.5 s)
+    assert alone[4].events != alone[0].events  # the lossy fleet is another run
+    for a, b in zip(alone, batch, strict=True):
+        assert_same(a, b)
+
+
+class _Blocks:
+    """A sink that only counts what it is given."""
+
+    def __init__(self) -> None:
+        self.rows, self.closed = 0, False
+
+    def write_block(self, log, start: int, stop: int) -> None:
+        assert start == self.rows and stop >= start
+        self.rows = stop
+
+    def close(self, events) -> None:
+        self.closed = True
+
+
+def test_sinks_monitors_and_stop_polls_do_not_change_the_run():
+    """Python's visits (sink blocks of 13 ms, a monitor every 7 steps, a stop poll every 100)
+    leave every bit as in a run without them."""
+    sc = load_scenario(PAPER)
+    plain = Simulation(sc).run(12.0)
+    calls = []
+    sink = _Blocks()
+    sim = Simulation(sc)
+    busy = sim.run(12.0, sinks=(sink,), block_s=0.013,
+                   monitors=((lambda s: calls.append(s.plant.t_s), 7),),
+                   should_stop=lambda: False)
+    assert_same(plain, busy)
+    assert sink.closed and sink.rows == busy.t_s.size
+    # the monitor saw the state after steps 0, 7, 14, ... (time after the step)
+    assert np.allclose(calls[:3], [0.001, 0.008, 0.015], atol=1e-12)
+    assert len(calls) == (busy.t_s.size - 1) // 7 + 1
+
+
+def test_a_stop_request_ends_the_run_at_a_poll():
+    sc = load_scenario(PAPER)
+    polls = []
+
+    def stop() -> bool:
+        polls.append(1)
+        return len(polls) == 3  # the third poll: after step 200
+
+    res = Simulation(sc).run(5.0, should_stop=stop)
+    assert res.aborted == "interrupted" and res.t_s.size == 201
+
+
+@pytest.mark.parametrize("duration_s", [0.0004, 0.001, 0.0025])
+def test_runs_of_zero_one_and_two_steps(duration_s):
+    sc = load_scenario(PAPER)
+    res = Simulation(sc).run(duration_s)
+    steps = int(round(duration_s / sc.physics.dt_s))
+    assert res.t_s.size == steps and np.array_equal(res.t_s, np.arange(steps) * 0.001)
+
+
+def test_a_plain_python_adapter_runs_through_the_per_step_fallback(monkeypatch):
+    """The same rovers through rover_mj's compiled point-mass kernel and through a plain
+    Python adapter (tests/python_point_mass.py, kernel_kind 0): identical trajectories,
+    the second with Plant.step called from Python at every step."""
+    monkeypatch.setitem(REGISTRY, "python_point_mass", PythonPointMass())
+    sc = load_scenario(PAPER)
+    py = load_scenario(PAPER, {f"rovers[{i}]": {"model": "python_point_mass"} for i in range(3)})
+    fast, slow = Simulation(sc), Simulation(py)
+    assert fast.plant.kernel()[0] and not slow.plant.kernel()[0]
+    a, b = fast.run(14.0, log_every=5), slow.run(14.0, log_every=5)
+    assert fast.loop.python_steps == 0 and slow.loop.python_steps == 14000
+    assert a.saturated[:, 1].any()  # saturation, stiction and the terrain patches covered
+    assert_same(a, b)
