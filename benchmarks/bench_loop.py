@@ -29,14 +29,16 @@ def fleet(n: int) -> dict:
             "phases": [{"kind": "straight", "duration_s": 1000.0, "speed_m_s": 1.0}]}
 
 
-def report(label: str, loop, plant, steps: int, log_every: int = 1) -> None:
-    """Warm up ``loop`` (500 steps), then print one line of timings against bare mj_step."""
+def report(label: str, loop, plant, steps: int, log_every: int = 1) -> float:
+    """Warm up ``loop`` (500 steps), then print one line of timings against bare mj_step;
+    returns the loop's seconds per step."""
     rounds, block = 7, max(steps // 7, 50)
     loop.begin((600 + rounds * block) * plant.dt, log_every=log_every)
     loop.run_to(500)  # warm-up (loads the compiled code), the fleet gets moving
     bare, fast, full = loop_against_bare(loop, plant.model, plant.data, block, rounds)
     print(f"{label:>22} {bare * 1e6:>9.2f} {fast * 1e6:>9.2f} {full * 1e6:>9.2f} "
           f"{full / bare:>9.2f} {full / fast:>9.2f}")
+    return full
 
 
 def header() -> None:

@@ -728,8 +728,7 @@ def _log_after(log: tuple, off: np.ndarray, row: int, f_desired: np.ndarray, obs
 @njit
 def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple, P: tuple,
          work: np.ndarray, f_desired: np.ndarray, phase: np.ndarray, rows_run: np.ndarray,
-         obs: tuple, yaw_rate: np.ndarray, compiled: bool, abi: np.ndarray, pm_idx: np.ndarray,
-         pm: tuple, scratch: tuple, zones: tuple, tables: tuple, geoms: tuple,
+         obs: tuple, yaw_rate: np.ndarray, compiled: bool, abi: np.ndarray, phys: tuple,
          touching: np.ndarray, fleet_of_rover: np.ndarray, log: tuple,
          log_off: np.ndarray) -> int:
     """Run control steps (controllers, physics, log) until Python is needed; return why.
@@ -747,6 +746,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
     dn_arr, dn_lead, dn_conv, dn_slot, msg_lead, msg_slot, dn_rand, up_buf, up_rand = C
     path_xy, path_psi, path_s = P
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
+    pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms = phys
     touching_now = geoms[2]
     while True:
         stage, k = LI[L_STAGE], LI[L_K]
@@ -776,7 +776,8 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             LI[L_STAGE] = 3
             if not compiled:
                 return Y_PHYSICS  # Python: Plant.step and the collision events
-            physics_step(abi, pm_idx, pm, scratch, f_desired, obs, zones, tables, geoms)
+            physics_step(abi, pm_idx, pm, wh_idx, wh, probe, scratch, f_desired, obs, yaw_rate,
+                         zones, tables, geoms)
             new = False
             for i in range(touching.shape[0]):
                 if touching_now[i] != touching[i]:
@@ -1098,7 +1099,7 @@ class FleetLoop:
         any fleet is still active. Python runs only where :func:`_run` asks for it."""
         LI, LF = self.LI, self.LF
         LI[L_K_END] = k_end
-        compiled, abi, pm_idx, pm, scratch, zones, tables, geoms = self._plant_args
+        compiled, abi, phys = self._plant_args
         plant = self.plant
         obs = (plant.xy_m, plant.v_m_s, plant.heading_rad, plant.speed_m_s, plant.mu,
                plant.beta_s_per_m, plant.zone, plant.f_applied_n, plant.saturated)
@@ -1111,7 +1112,7 @@ class FleetLoop:
             P = (self.path_xy, self.path_psi, self.path_s)  # (replaced when they grow)
             why = _run(LI, LF, self.g, self.dt, S, C, P, self._work, self.f_desired,
                        self._phase, self._rows_run, obs, plant.yaw_rate_rad_s, compiled, abi,
-                       pm_idx, pm, scratch, zones, tables, geoms, self._touching,
+                       phys, self._touching,
                        self._fleet_of_rover, log, self._log.layout.offset)
             t = float(LF[0])
             if why == Y_DONE or why == Y_YIELD:

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from . import mjc
-from .plant_kernel import KIND_POINT_MASS
+from .plant_kernel import KIND_POINT_MASS, KIND_WHEELED
 from .scenario import Scenario
 from .terrain import TerrainMap
 from .world import World, build_world
@@ -211,23 +211,38 @@ class Plant:
         self._obs.t_s = float(self.data.time)
 
     def kernel(self) -> tuple:
-        """What the compiled loop needs to step this plant (rover_mj.plant_kernel.physics_step):
-        (compiled, abi, pm_idx, pm, scratch, zones, tables, geoms). ``compiled`` is False when
-        some rover group has no compiled kernel (``RoverGroup.kernel_kind == 0``): the loop then
-        calls :meth:`step` from Python at every step (the per-step fallback)."""
-        n = self.n
-        pm_groups = [(g, sl) for g, sl, _ in self._groups if g.kernel_kind == KIND_POINT_MASS]
-        compiled = len(pm_groups) == len(self._groups) <= 1
-        if pm_groups and compiled:
-            group, sl = pm_groups[0]
-            pm_idx = np.arange(n, dtype=np.int64)[sl]
-            pm = group.kernel()
-        else:  # typed placeholders (an empty group)
-            pm_idx = np.zeros(0, dtype=np.int64)
-            z2, z1 = np.zeros((0, 2)), np.zeros(0)
-            pm = (z2, z2, z2, z2, z2, z1, z1, z2, z1, np.zeros(0, bool), z2, self.dt)
-        g = len(pm_idx)
-        scratch = (np.zeros(g), np.zeros(g), np.zeros((g, 2)), np.zeros((g, 2)), np.zeros(g))
+        """What the compiled loop needs to step this plant: ``(compiled, abi, phys)``, with
+        ``phys`` the arguments of rover_mj.plant_kernel.physics_step after ``abi`` (groups,
+        scratch, zone map, friction tables, geoms). ``compiled`` is False when a rover group
+        has no compiled kernel (``RoverGroup.kernel_kind == 0``) or the world has more than
+        one group of a kind: the loop then calls :meth:`step` from Python at every step (the
+        per-step fallback; same behaviour, slower)."""
+        n, data, model = self.n, self.data, self.model
+        kinds = [g.kernel_kind for g, _, _ in self._groups]
+        compiled = (all(k in (KIND_POINT_MASS, KIND_WHEELED) for k in kinds)
+                    and kinds.count(KIND_POINT_MASS) <= 1 and kinds.count(KIND_WHEELED) <= 1)
+        every = np.arange(n, dtype=np.int64)
+        z1, z2, i2 = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2), np.int64)
+        pm_idx, wh_idx = np.zeros(0, np.int64), np.zeros(0, np.int64)
+        # typed placeholders for an absent group
+        pm = (z2, z2, z2, z2, z2, z1, z1, z2, z1, np.zeros(0, bool), z2, self.dt)
+        wh = (data.qpos, data.qvel, np.zeros(0, np.int64), np.zeros(0, np.int64), z2, z1, z1,
+              z1, z1, z1, z1, z1, z1, z1, i2, np.zeros((0, 2, 2)), z2, z2, z2, data.ctrl,
+              np.zeros(0, bool), z1, i2, z2, z2, model.dof_frictionloss, model.dof_damping, z1)
+        probe = (np.zeros((0, 2, 2)), z2, z2, np.zeros((0, 2), np.int32), i2, z2, z2)
+        for gi, (group, sl, probes) in enumerate(self._groups if compiled else ()):
+            if group.kernel_kind == KIND_POINT_MASS:
+                pm_idx, pm = every[sl], group.kernel()
+            else:
+                wh_idx, wh = every[sl], group.kernel()
+                xy, mu, beta, zone = probes
+                fleets = (self._zone_tables[3][gi] if self._zone_tables is not None
+                          else np.zeros(mu.shape, np.int64))
+                probe = (xy, mu, beta, zone, np.ascontiguousarray(fleets, dtype=np.int64),
+                         np.zeros((len(wh_idx), 2)), np.zeros((len(wh_idx), 2)))
+        g, w = len(pm_idx), len(wh_idx)
+        scratch = (np.zeros(g), np.zeros(g), np.zeros((g, 2)), np.zeros((g, 2)), np.zeros(g),
+                   np.zeros((w, 2)), np.zeros((w, 2)), np.zeros(w))
         zones = self.terrain.lookup_arrays()
         if self._zone_tables is not None:
             fleet, mu_tab, beta_tab, _ = self._zone_tables
@@ -235,8 +250,8 @@ class Plant:
         else:
             tables = (np.zeros(1, bool), np.zeros(n, np.int64), np.zeros((1, 1)), np.zeros((1, 1)))
         geoms = (self.geom_rover, self.geom_obstacle, np.zeros(n, dtype=bool))
-        return (compiled, mjc.abi(self.model, self.data), pm_idx, pm, scratch, zones, tables,
-                geoms)
+        phys = (pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms)
+        return compiled, mjc.abi(model, data), phys
 
     def tilt_rad(self) -> np.ndarray:
         """(N,) chassis tilt from the vertical (rad); 0 for models that cannot tip."""

@@ -21,10 +21,17 @@ from .cabi import call_mj, load_f64, load_i32, load_i64
 from .laws._jit import njit
 from .laws.saturation import saturate_row
 from .rovers.point_mass_kernels import read_kernel, snap_kernel, terrain_kernel
+from .rovers.wheeled_kernels import (
+    _actuate_kernel,
+    _probe_kernel,
+    _read_kernel,
+    _yaw_rate_kernel,
+)
+from .rovers.wheeled_kernels import _terrain_kernel as _wheel_terrain_kernel
 from .terrain import _lookup_kernel
 
-#: RoverGroup.kernel_kind of the point-mass adapter
-KIND_POINT_MASS = 1
+#: RoverGroup.kernel_kind of the point-mass adapter and of the wheeled group
+KIND_POINT_MASS, KIND_WHEELED = 1, 2
 #: indices into the ABI array (rover_mj.mjc)
 _STEP1, _STEP2, _MODEL, _DATA, _OFF_TIME, _OFF_NCON, _OFF_CONTACT = 0, 1, 2, 3, 4, 5, 6
 _STRIDE, _OFF_G1, _OFF_G2 = 7, 8, 9
@@ -88,27 +95,81 @@ def _point_mass_read(idx: np.ndarray, pm: tuple, xy: np.ndarray, v: np.ndarray,
 
 
 @njit
-def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, scratch: tuple,
-                 f_desired: np.ndarray, obs: tuple, zones: tuple, tables: tuple,
-                 geoms: tuple) -> bool:
-    """One Plant.step of a world whose groups all have compiled kernels.
+def _wheeled_actuate(idx: np.ndarray, wh: tuple, probe: tuple, f_desired: np.ndarray,
+                     f_applied: np.ndarray, saturated: np.ndarray, zones: tuple,
+                     tables: tuple) -> None:
+    """WheeledGroup.actuate, then the terrain under each wheel (Plant.step's probes) and
+    WheeledGroup.apply_terrain."""
+    (qpos, qvel, qadr, dadr, axle, d, b, fmax, mass, m_v, i_p, m_c, r, tau_w, act, minv, alpha,
+     gamma, u_max, ctrl, sat_g, m_g, dofs, base_friction, base_damping, frictionloss, damping,
+     wz) = wh
+    pxy, pmu, pbeta, pzone, pfleet, g_fd, g_fo = probe
+    for g in range(idx.shape[0]):
+        g_fd[g, 0], g_fd[g, 1] = f_desired[idx[g], 0], f_desired[idx[g], 1]
+    _actuate_kernel(g_fd, fmax, qpos, qvel, qadr, dadr, axle, mass, m_v, i_p, m_c, r, b, d,
+                    tau_w, act, minv, alpha, gamma, u_max, ctrl, g_fo, sat_g)
+    for g in range(idx.shape[0]):
+        i = idx[g]
+        f_applied[i, 0], f_applied[i, 1], saturated[i] = g_fo[g, 0], g_fo[g, 1], sat_g[g]
+    _probe_kernel(qpos, qvel, qadr, dadr, axle, b, pxy)
+    shape, bbox, circle, edge_start, edges, mu_z, beta_z = zones
+    k = pmu.shape[1]
+    _lookup_kernel(pxy.reshape(-1, 2), shape, bbox, circle, edge_start, edges, mu_z, beta_z,
+                   pmu.reshape(-1), pbeta.reshape(-1), pzone.reshape(-1))
+    use, fleet, mu_tab, beta_tab = tables
+    if use[0]:
+        for g in range(idx.shape[0]):
+            for w in range(k):
+                pmu[g, w] = mu_tab[pfleet[g, w], pzone[g, w]]
+                pbeta[g, w] = beta_tab[pfleet[g, w], pzone[g, w]]
+    _wheel_terrain_kernel(pmu, pbeta, m_g, r, dofs, base_friction, base_damping, frictionloss,
+                          damping)
+
+
+@njit
+def _wheeled_read(idx: np.ndarray, wh: tuple, probe: tuple, xy: np.ndarray, v: np.ndarray,
+                  heading: np.ndarray, yaw_rate: np.ndarray, g_xy: np.ndarray,
+                  g_v: np.ndarray, g_h: np.ndarray) -> None:
+    """WheeledGroup.read_state and .yaw_rate into the plant's (N, ...) arrays."""
+    qpos, qvel, qadr, dadr, axle, d = wh[0], wh[1], wh[2], wh[3], wh[4], wh[5]
+    wz = wh[27]
+    _read_kernel(qpos, qvel, qadr, dadr, axle, d, g_xy, g_v, g_h)
+    _yaw_rate_kernel(qpos, qvel, qadr, dadr, wz)
+    for g in range(idx.shape[0]):
+        i = idx[g]
+        xy[i, 0], xy[i, 1] = g_xy[g, 0], g_xy[g, 1]
+        v[i, 0], v[i, 1] = g_v[g, 0], g_v[g, 1]
+        heading[i], yaw_rate[i] = g_h[g], wz[g]
+
+
+@njit
+def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, wh_idx: np.ndarray,
+                 wh: tuple, probe: tuple, scratch: tuple, f_desired: np.ndarray, obs: tuple,
+                 yaw_rate: np.ndarray, zones: tuple, tables: tuple, geoms: tuple) -> bool:
+    """One Plant.step of a world whose groups all have compiled kernels (at most one
+    point-mass group, ``pm``, and one wheeled group, ``wh``; either may be empty).
 
     ``obs`` = (xy, v, heading, speed, mu, beta, zone, f_applied, saturated), the plant's own
-    (N, ...) arrays, updated in place; ``zones`` the map's packed lookup arrays; ``tables``
-    = (use (1,) bool, fleet_of_rover (N,), mu (K, Z), beta (K, Z)); ``geoms`` =
-    (geom_rover, geom_obstacle, touching_now (N,)). Returns whether any contact exists.
+    (N, ...) arrays, updated in place, and ``yaw_rate`` (N,); ``zones`` the map's packed
+    lookup arrays; ``tables`` = (use (1,) bool, fleet_of_rover (N,), mu (K, Z), beta (K, Z));
+    ``geoms`` = (geom_rover, geom_obstacle, touching_now (N,)). Returns whether any contact
+    exists.
     """
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
-    g_mu, g_beta, g_xy, g_v, g_h = scratch
+    g_mu, g_beta, g_xy, g_v, g_h, w_xy, w_v, w_h = scratch
     m, d = abi[_MODEL], abi[_DATA]
     if pm_idx.shape[0]:
         _point_mass_actuate(pm_idx, pm, f_desired, mu, beta, f_applied, saturated, g_mu, g_beta)
+    if wh_idx.shape[0]:
+        _wheeled_actuate(wh_idx, wh, probe, f_desired, f_applied, saturated, zones, tables)
     call_mj(abi[_STEP2], m, d)
     if pm_idx.shape[0]:
         snap_kernel(pm[2], pm[9])  # exact stops of the stiction law
     call_mj(abi[_STEP1], m, d)
     if pm_idx.shape[0]:
         _point_mass_read(pm_idx, pm, xy, v, heading, g_xy, g_v, g_h)
+    if wh_idx.shape[0]:
+        _wheeled_read(wh_idx, wh, probe, xy, v, heading, yaw_rate, w_xy, w_v, w_h)
     for i in range(xy.shape[0]):
         speed[i] = np.hypot(v[i, 0], v[i, 1])
     shape, bbox, circle, edge_start, edges, mu_z, beta_z = zones

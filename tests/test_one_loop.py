@@ -113,3 +113,32 @@ def test_a_plain_python_adapter_runs_through_the_per_step_fallback(monkeypatch):
     assert fast.loop.python_steps == 0 and slow.loop.python_steps == 14000
     assert a.saturated[:, 1].any()  # saturation, stiction and the terrain patches covered
     assert_same(a, b)
+
+
+@pytest.mark.parametrize("models", [("point_mass",) * 3, ("diff_drive",) * 3,
+                                    ("point_mass", "diff_drive", "diff_drive"),
+                                    ("external_diff_drive",) * 2])
+def test_the_shipped_adapters_step_inside_compiled_code(models):
+    """Point mass, diff drive, a user's MJCF (external) and a mixed fleet: no Python per step,
+    and the trajectory is the per-step Python loop's (tests/oracle_sim.py), bit for bit."""
+    from oracle_sim import OracleSimulation
+    from test_rover_models import TENDON_CAR
+
+    from rover_mj.scenario import scenario_from_dict
+
+    rovers = [{"name": f"r{i}", "model": m, "mass_kg": 30.0, "f_max_n": 45.0,
+               "start_xy_m": [0.0, -1.5 * i], "start_heading_deg": 90.0,
+               **({"external": {"file": str(TENDON_CAR)}} if m == "external_diff_drive" else {})}
+              for i, m in enumerate(models)]
+    if models[0] != "external_diff_drive":  # (the fixture's mass is 30 kg, its limit 60 N)
+        rovers[0] |= {"mass_kg": 45.0, "f_max_n": 90.0}
+    sc = scenario_from_dict({"rovers": rovers, "formation": {"shape": "column", "spacing_m": 1.5},
+                             "phases": [{"kind": "straight", "duration_s": 1.0, "speed_m_s": 0.3},
+                                        {"kind": "turn", "duration_s": 1.5, "speed_m_s": 0.3,
+                                         "turn_rate_rad_s": 0.2}]})
+    sim = Simulation(sc)
+    assert sim.plant.kernel()[0]
+    res = sim.run()
+    assert sim.loop.python_steps == 0 and res.t_s.size == 2500
+    assert np.abs(res.v_m_s[-1, 0]).max() > 0.05  # the fleet moved
+    assert_same(res, OracleSimulation(sc).run())
