@@ -14,15 +14,13 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import signal
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from . import __version__
+from .atomic import write_text
 from .errors import InputError
 from .paths import experiments_dir
 
@@ -139,47 +137,9 @@ def cmd_world(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     xml = build_world(sc, terrain_of(sc)).to_xml()
     out = Path(args.xml)
-    _write(out, xml)
+    write_text(out, xml)
     print(f"rover-mj: wrote {out} ({len(sc.rovers)} rovers)")
     return 0
-
-
-def summarize(res, sc) -> dict:
-    """Headline numbers of a run (JSON-ready)."""
-    speed = res.speed_m_s()
-    return {
-        "scenario": sc.name,
-        "duration_s": float(res.t_s[-1]),
-        "steps": int(res.t_s.size),
-        "max_formation_error": float(res.formation_error.max()) if res.formation_error.size else 0.0,
-        "max_formation_error_after_rendezvous": _after_rendezvous_max(res, sc),
-        "max_formation_error_outside_step_switches": _outside_step_switches_max(res, sc),
-        "final_formation_error": float(res.formation_error[-1]),
-        "final_speed_m_s": {n: float(s) for n, s in zip(res.names, speed[-1], strict=True)},
-        "saturated_fraction": {n: float(s) for n, s in
-                               zip(res.names, res.saturated.mean(axis=0), strict=True)},
-    }
-
-
-def _after_rendezvous_max(res, sc) -> float:
-    """Largest formation error once the rendezvous (if any) is over."""
-    first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
-    mask = res.phase >= first
-    return float(res.formation_error[mask].max()) if mask.any() else 0.0
-
-
-def step_switch_phases(sc) -> list[int]:
-    """Indices of the phases that begin with a step switch of formation (the slots jump:
-    the formation error restarts there by design)."""
-    return [i for i, ph in enumerate(sc.phases) if ph.kind == "switch" and ph.transition == "step"]
-
-
-def _outside_step_switches_max(res, sc) -> float:
-    """Largest formation error after the rendezvous, leaving out the phases that start with a
-    step switch of formation (the error restarts there by design: the slots jump)."""
-    first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
-    mask = (res.phase >= first) & ~np.isin(res.phase, step_switch_phases(sc))
-    return float(res.formation_error[mask].max()) if mask.any() else 0.0
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -236,6 +196,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"rover-mj: interrupted at t = {res.t_s[-1] if res.t_s.size else 0.0:.2f} s; "
               f"the archive and recording in {out} are complete", file=sys.stderr)
         return 130
+    from .report import write_outputs
+
     summary = write_outputs(res, sc, sim, out, wall)
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
           f"largest formation error after the rendezvous "
@@ -265,37 +227,6 @@ class Progress:
     def close(self, events=None) -> None:  # noqa: ARG002 - sink interface
         if self.bar:
             sys.stderr.write("\n")
-
-
-def write_outputs(res, sc, sim, out: Path, wall_s: float) -> dict:
-    """Figures (PNG), results.json and results.md of a finished run."""
-    from .metrics import paper_metrics, rows_json, table_markdown
-    from .report import save_figures
-
-    save_figures(res, sim.terrain, list(sim.mass), list(sim.fmax), out)
-    summary = summarize(res, sc) | {"wall_time_s": wall_s}
-    md = [f"# {sc.name}", "", f"{summary['duration_s']:.1f} s simulated in {wall_s:.1f} s wall.", ""]
-    if is_paper_timeline(sc):
-        rows = paper_metrics(res)
-        summary["paper_table"] = rows_json(rows)
-        md.append(table_markdown(rows, "The paper's numbers and ours"))
-    md.append("Events:\n")
-    md += [f"- {e.t_s:.3f} s {e.kind} {e.rover} {e.text}" for e in res.events]
-    _write(out / "results.json", json.dumps(summary, indent=2) + "\n")
-    _write(out / "results.md", "\n".join(md) + "\n")
-    return summary
-
-
-def is_paper_timeline(sc) -> bool:
-    """The paper mission and its variants (the table's windows follow its phases)."""
-    kinds = [p.kind for p in sc.phases]
-    return kinds[:5] == ["rendezvous", "turn", "straight", "straight", "switch"] and len(kinds) >= 11
-
-
-def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def cmd_view(args: argparse.Namespace) -> int:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .cli import write_outputs
+from .report import write_outputs
 from .scenario import Scenario
 from .sim import Result, Simulation
 from .sinks.mcap_sink import McapSink

@@ -15,7 +15,7 @@ from .errors import InputError
 from .laws._jit import njit
 
 if TYPE_CHECKING:
-    from .scenario import Formation, Scenario
+    from .scenario_types import Formation, Scenario
 
 #: a slot must be able to reach its steady motion with this fraction of F_max
 FEASIBLE_FORCE_FRACTION = 0.9

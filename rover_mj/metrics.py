@@ -182,3 +182,47 @@ def ablation_table(base: list[Row], variants: dict[str, list[Row]]) -> str:
         by = {r.key: r.ours for r in rows}
         lines.append(f"| {label} | " + " | ".join(f"{by[k]:.4g}" for k in ABLATION_KEYS) + " |")
     return "\n".join(lines) + "\n"
+
+
+def summarize(res, sc) -> dict:
+    """Headline numbers of a run (JSON-ready)."""
+    speed = res.speed_m_s()
+    return {
+        "scenario": sc.name,
+        "duration_s": float(res.t_s[-1]),
+        "steps": int(res.t_s.size),
+        "max_formation_error": float(res.formation_error.max()) if res.formation_error.size else 0.0,
+        "max_formation_error_after_rendezvous": _after_rendezvous_max(res, sc),
+        "max_formation_error_outside_step_switches": _outside_step_switches_max(res, sc),
+        "final_formation_error": float(res.formation_error[-1]),
+        "final_speed_m_s": {n: float(s) for n, s in zip(res.names, speed[-1], strict=True)},
+        "saturated_fraction": {n: float(s) for n, s in
+                               zip(res.names, res.saturated.mean(axis=0), strict=True)},
+    }
+
+
+def _after_rendezvous_max(res, sc) -> float:
+    """Largest formation error once the rendezvous (if any) is over."""
+    first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
+    mask = res.phase >= first
+    return float(res.formation_error[mask].max()) if mask.any() else 0.0
+
+
+def step_switch_phases(sc) -> list[int]:
+    """Indices of the phases that begin with a step switch of formation (the slots jump:
+    the formation error restarts there by design)."""
+    return [i for i, ph in enumerate(sc.phases) if ph.kind == "switch" and ph.transition == "step"]
+
+
+def _outside_step_switches_max(res, sc) -> float:
+    """Largest formation error after the rendezvous, leaving out the phases that start with a
+    step switch of formation (the error restarts there by design: the slots jump)."""
+    first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
+    mask = (res.phase >= first) & ~np.isin(res.phase, step_switch_phases(sc))
+    return float(res.formation_error[mask].max()) if mask.any() else 0.0
+
+
+def is_paper_timeline(sc) -> bool:
+    """The paper mission and its variants (the table's windows follow its phases)."""
+    kinds = [p.kind for p in sc.phases]
+    return kinds[:5] == ["rendezvous", "turn", "straight", "straight", "switch"] and len(kinds) >= 11

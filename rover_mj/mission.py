@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .scenario import Formation, Scenario, turn_rate
+from .scenario_types import Formation, Scenario, turn_rate
 
 
 def phase_motion(sc: Scenario) -> list[tuple[float, float]]:

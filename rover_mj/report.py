@@ -6,6 +6,7 @@ matplotlib Figure; :func:`save_figures` writes them all as PNG files.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import matplotlib
@@ -14,6 +15,15 @@ matplotlib.use("Agg")  # headless: figures are files
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
+
+from .atomic import write_text  # noqa: E402
+from .metrics import (  # noqa: E402
+    is_paper_timeline,
+    paper_metrics,
+    rows_json,
+    summarize,
+    table_markdown,
+)
 
 KIND_COLOR = {"easy": "#c89f73", "difficult": "#d98c26", "saturating": "#bf4026",
               "impassable": "#401a1a", "obstacle": "#595048"}
@@ -55,7 +65,7 @@ def fig_map(res, terrain, masses, snapshots_s=(5, 15, 28, 45, 52, 70, 86, 95)):
     ax.set_xlabel("X east (m)")
     ax.set_ylabel("Y north (m)")
     ax.set_title("Traces of the rovers over the terrain (cf. the paper's Fig. 2)")
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)  # fixed: "best" searches ~1 s per figure
     return fig
 
 
@@ -65,12 +75,12 @@ def fig_commands(res):
     a.plot(res.t_s, res.v_mission_m_s, "--", color="grey", label="mission v0d")
     a.plot(res.t_s, res.v_cmd_m_s, color=_color(0), label="command (shaped, adapted)")
     a.set_ylabel("speed (m/s)")
-    a.legend(fontsize=8)
+    a.legend(loc="upper right", fontsize=8)
     b.plot(res.t_s, res.omega_mission_rad_s, "--", color="grey", label="mission omega0d")
     b.plot(res.t_s, res.omega_cmd_rad_s, color=_color(0), label="command")
     b.set_ylabel("turn rate (rad/s)")
     b.set_xlabel("time (s)")
-    b.legend(fontsize=8)
+    b.legend(loc="upper right", fontsize=8)
     a.set_title("Leader's formation-speed commands (cf. Fig. 3)")
     return fig
 
@@ -96,7 +106,7 @@ def fig_force_speed(res, f_max):
         a.axhline(f_max[n], color=_color(n), ls=":", lw=0.6)
         b.plot(res.t_s, res.speed_m_s()[:, n], color=_color(n), lw=0.8, label=name)
     a.set_ylabel("|F| (N)")
-    a.legend(fontsize=7)
+    a.legend(loc="upper right", fontsize=7)
     b.set_ylabel("speed (m/s)")
     b.set_xlabel("time (s)")
     a.set_title("Control force magnitude and speed (cf. Fig. 5)")
@@ -125,8 +135,8 @@ def fig_estimates(res):
         b.set_ylabel("viscous beta (s/m)")
         b.set_xlabel("time (s)")
         if f == 0:
-            a.legend(fontsize=6, ncol=2)
-            b.legend(fontsize=6, ncol=2)
+            a.legend(loc="upper right", fontsize=6, ncol=2)
+            b.legend(loc="upper right", fontsize=6, ncol=2)
     fig.suptitle("Estimated and true friction (cf. Fig. 6)")
     return fig
 
@@ -146,3 +156,19 @@ def save_figures(res, terrain, masses, f_max, out: Path) -> list[Path]:
         plt.close(fig)
         made.append(path)
     return made
+
+
+def write_outputs(res, sc, sim, out: Path, wall_s: float) -> dict:
+    """Figures (PNG), results.json and results.md of a finished run."""
+    save_figures(res, sim.terrain, list(sim.mass), list(sim.fmax), out)
+    summary = summarize(res, sc) | {"wall_time_s": wall_s}
+    md = [f"# {sc.name}", "", f"{summary['duration_s']:.1f} s simulated in {wall_s:.1f} s wall.", ""]
+    if is_paper_timeline(sc):
+        rows = paper_metrics(res)
+        summary["paper_table"] = rows_json(rows)
+        md.append(table_markdown(rows, "The paper's numbers and ours"))
+    md.append("Events:\n")
+    md += [f"- {e.t_s:.3f} s {e.kind} {e.rover} {e.text}" for e in res.events]
+    write_text(out / "results.json", json.dumps(summary, indent=2) + "\n")
+    write_text(out / "results.md", "\n".join(md) + "\n")
+    return summary

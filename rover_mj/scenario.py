@@ -1,4 +1,4 @@
-"""Typed scenarios, loaded from TOML.
+"""Scenarios loaded from TOML and validated (the types: rover_mj.scenario_types).
 
 A scenario file holds only what differs from the defaults below; a misspelt
 key is an error (see :mod:`rover_mj.config`). Units are in the field names,
@@ -8,178 +8,24 @@ models, gains, formation feasibility) before anything is simulated.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import Literal
 
 from .config import from_dict, read_toml
 from .errors import InputError
-
-
-@dataclass(frozen=True)
-class Physics:
-    """World settings."""
-
-    dt_s: float = 0.001  # physics and control time step (s); see docs/physics.md for the choice
-    g_m_s2: float = 3.7  # gravity g (m/s^2); Mars
-
-
-@dataclass(frozen=True)
-class ExternalModel:
-    """A user's own two-wheel differential-drive MJCF (``model = "external_diff_drive"``).
-
-    The names default to MuJoCo's ``model/car/car.xml``. The file is used as it is: mass,
-    wheel radius, track and CoM come from it (see docs/rover-models.md).
-    """
-
-    file: str = ""  # path of the MJCF file (relative paths: to the scenario file)
-    body: str = "car"  # chassis body: the root of the rover, with a free joint; +X is forward
-    right_joint: str = "right"  # hinge of the right drive wheel
-    left_joint: str = "left"  # hinge of the left drive wheel
-    actuators: tuple[str, str] = ("forward", "turn")  # the two motors that drive the wheels
-
-
-@dataclass(frozen=True)
-class Rover:
-    """One rover. The first rover of a scenario is the leader (n = 0)."""
-
-    name: str  # unique name (the paper mission: leader, follower1, follower2)
-    model: str = "point_mass"  # rover model: a file in models/rovers/ with its adapter
-    mass_kg: float = 30.0  # m_n (kg)
-    f_max_n: float = 45.0  # F_n^max (N): limit on the control force's norm (Eqs. 9-10)
-    radius_m: float = 0.3  # hull radius (m): contact with obstacles, drawing
-    start_xy_m: tuple[float, float] = (0.0, 0.0)  # initial position (m), at rest
-    start_heading_deg: float = 90.0  # initial heading psi (deg from +X, CCW); north = 90
-    saturation_delay_s: float = 0.5  # tau_n (s): saturation held this long is reported
-    # wheeled rovers only (model = "diff_drive"); the point mass ignores them
-    wheel_radius_m: float = 0.1  # r (m): drive wheel radius; wheel torque limit F_max r / 2
-    track_m: float = 0.5  # 2 b (m): distance between the two drive wheels
-    com_offset_m: float = 0.05  # c (m): centre of mass ahead of the axle (> 0: stable forward)
-    lookahead_m: float = 0.3  # d (m): the controlled point p = P + d s ahead of the axle
-    external: ExternalModel = field(default_factory=ExternalModel)  # model = "external_diff_drive"
-    # leader only: PI velocity controller (Eq. 29); reading of the paper's gains in docs/
-    k_p_s1: float = 32.0  # k_P (1/s)
-    k_i_s2: float = 64.0  # k_I (1/s^2)
-    # followers only: direct adaptive law (Eq. 38) and estimators (Eqs. 45-48)
-    k_s2: float = 16.0  # k_n (1/s^2), > 0
-    c_s1: float = 16.0  # c_n (1/s), > 0
-    p_s1: float = 1.0  # p_n (1/s), 0 < p_n < c_n (Eq. 49)
-    mu_hat0: float = 0.1  # initial value of the four Coulomb estimates (-)
-    beta_hat0_s_per_m: float = 0.07  # initial value of the four viscous estimates (s/m)
-    estimate: bool = True  # False: estimates stay at their initial values (a PD follower)
-
-
-@dataclass(frozen=True)
-class Formation:
-    """A rigid formation (Eqs. 21-25): each follower's slot (Q_N, Q_S) in the leader's path frame."""
-
-    shape: Literal["line", "column", "wedge", "general", "convoy"] = "line"
-    spacing_m: float = 2.5  # distance between neighbouring slots (m); convoy: path (arc) distance
-    side: Literal["right", "left"] = "right"  # line: followers to the leader's right (Q_N > 0)
-    wedge_half_angle_deg: float = 45.0  # wedge: angle of each arm from the leader's back (deg)
-    q_n_m: tuple[float, ...] = ()  # general: Q_N per follower (m); > 0 right of the leader
-    q_s_m: tuple[float, ...] = ()  # general: Q_S per follower (m); > 0 behind the leader
-
-
-@dataclass(frozen=True)
-class Phase:
-    """One step of the mission timeline (leader commands before shaping).
-
-    Kinds: ``rendezvous`` (the leader waits at rest until every follower reports in
-    formation, at most ``timeout_s``), ``straight``, ``turn`` (by rate or radius),
-    ``switch`` (to ``formation``, a rigid step or a ``ladder`` transition over
-    ``duration_s``, keeping the current motion), ``convoy`` (tailgating along the
-    leader's path, straight or turning), ``stop``.
-    """
-
-    kind: Literal["rendezvous", "straight", "turn", "switch", "convoy", "stop"]
-    duration_s: float = 0.0  # length of the phase (s); a final "stop" may have 0 (to the end)
-    speed_m_s: float | None = None  # v_0d (m/s); None keeps the previous phase's speed
-    turn_rate_rad_s: float | None = None  # turn: omega_0d (rad/s), < 0 clockwise
-    turn_radius_m: float | None = None  # turn: radius (m) instead of a rate ...
-    turn_direction: Literal["left", "right"] = "left"  # ... turning this way
-    until_heading_deg: float | None = None  # turn/convoy: end when psi_0d reaches this heading
-    formation: Formation | None = None  # the formation from this phase on (step change)
-    transition: Literal["step", "ladder"] = "step"  # switch: how the followers change slots
-    timeout_s: float = 60.0  # rendezvous: give up (and say why) after this long (s)
-
-
-@dataclass(frozen=True)
-class ChannelSpec:
-    """Properties of one communication link (Fig. 1)."""
-
-    delay_s: float = 0.0  # fixed latency (s)
-    drop_probability: float = 0.0  # chance each message is lost, independent draws
-
-
-@dataclass(frozen=True)
-class Comms:
-    """Leader <-> follower communication (Sec. VI.B)."""
-
-    leader_to_followers: ChannelSpec = field(default_factory=ChannelSpec)  # continuous state
-    followers_to_leader: ChannelSpec = field(default_factory=ChannelSpec)  # event signals
-    resend_s: float = 0.25  # followers resend their flags this often (s), and on change
-    expiry_s: float = 1.0  # the leader drops a flag not refreshed for this long (s)
-
-
-@dataclass(frozen=True)
-class Coordination:
-    """Saturation signals, speed regulator, rendezvous (Sec. VI); see docs/coordination.md."""
-
-    speed_adaptation: bool = True  # False: the leader ignores saturation signals (ablation)
-    freeze_estimates: bool = True  # halt a follower's estimates while it is saturated (Sec. VI.A)
-    hold_s: float = 0.5  # a signal clears after this long free of drive-limited saturation (s)
-    restore_per_s: float = 0.5  # rate at which the speed factor returns towards 1 (1/s)
-    in_formation_tol_m: float = 0.05  # in formation: |e_n| below this (m) ...
-    in_formation_tol_m_s: float = 0.05  # ... and |e_n_dot| below this (m/s) ...
-    in_formation_hold_s: float = 0.5  # ... for this long (s)
-    stall_s: float = 10.0  # rendezvous: a follower whose error has not shrunk for this long is reported
-
-
-@dataclass(frozen=True)
-class Shaping:
-    """How mission commands reach the leader's PI (see PAPER-NOTES, 'commands are shaped')."""
-
-    accel_m_s2: float = 0.5  # speed command ramp rate (m/s^2)
-    turn_ramp_s: float = 1.0  # time to ramp the turn rate between two values (s), smooth (C1)
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A whole run: fleet, terrain, timeline."""
-
-    name: str = "scenario"  # used for output folder names
-    terrain_map: str = ""  # terrain map file, relative to the scenario file; "" = uniform
-    uniform_mu: float = 0.1  # mu of the uniform terrain used when terrain_map is ""
-    uniform_beta_s_per_m: float = 0.07  # beta (s/m) of that uniform terrain
-    seed: int = 0  # seed of every random draw of the run
-    duration_s: float = 0.0  # simulated time (s); 0 = the sum of the phases
-    physics: Physics = field(default_factory=Physics)
-    shaping: Shaping = field(default_factory=Shaping)
-    formation: Formation = field(default_factory=Formation)  # the formation at the start
-    comms: Comms = field(default_factory=Comms)
-    coordination: Coordination = field(default_factory=Coordination)
-    rovers: tuple[Rover, ...] = ()
-    phases: tuple[Phase, ...] = ()
-    source: str = field(default="<dict>", compare=False)  # file it came from (set by the loader)
-
-    @property
-    def base_dir(self) -> Path:
-        """Folder relative paths of this scenario are resolved against."""
-        return Path(self.source).parent if self.source not in ("<dict>", "") else Path.cwd()
-
-    def terrain_path(self) -> Path | None:
-        """Resolved path of the terrain map, or None for uniform terrain."""
-        if not self.terrain_map:
-            return None
-        p = Path(self.terrain_map)
-        return p if p.is_absolute() else self.base_dir / p
-
-    def total_duration_s(self) -> float:
-        """Simulated time of the run (s)."""
-        if self.duration_s > 0:
-            return self.duration_s
-        return sum(p.timeout_s if p.kind == "rendezvous" else p.duration_s for p in self.phases)
+from .scenario_types import (
+    ChannelSpec,
+    Comms,
+    Coordination,
+    ExternalModel,
+    Formation,
+    Phase,
+    Physics,
+    Rover,
+    Scenario,
+    Shaping,
+    turn_rate,
+)
 
 
 def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
@@ -395,17 +241,8 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
         slots(ph.formation, len(sc.rovers) - 1, f, f"{key}.formation")
 
 
-def turn_rate(ph: Phase, speed_m_s: float) -> float:
-    """omega_0d (rad/s) of a phase, from its rate or radius and the leader speed."""
-    if ph.kind not in ("turn", "convoy") or (ph.turn_rate_rad_s is None and ph.turn_radius_m is None):
-        return 0.0
-    if ph.turn_rate_rad_s is not None:
-        return ph.turn_rate_rad_s
-    sign = 1.0 if ph.turn_direction == "left" else -1.0
-    return sign * speed_m_s / ph.turn_radius_m  # omega = v / R
-
-
 __all__ = [
-    "Formation", "Phase", "Physics", "Rover", "Scenario", "Shaping", "load_scenario",
+    "ChannelSpec", "Comms", "Coordination", "ExternalModel", "Formation", "Phase", "Physics",
+    "Rover", "Scenario", "Shaping", "load_scenario",
     "scenario_from_dict", "turn_rate", "validate_follower_gains",
 ]

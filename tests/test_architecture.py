@@ -12,7 +12,9 @@ ROOT = Path(__file__).resolve().parent.parent
 PKG = ROOT / "rover_mj"
 #: modules that must never import mujoco (controllers, estimators, formations, timeline, ...)
 PURE = ["laws", "formations.py", "mission.py", "channels.py", "terrain.py", "config.py",
-        "errors.py", "scenario.py", "coordination.py", "fleet_loop.py"]
+        "errors.py", "scenario.py", "scenario_types.py", "coordination.py", "fleet_loop.py",
+        "fleet_laws.py", "plant_kernel.py", "cabi.py", "record.py", "sim.py",
+        "rovers/point_mass_kernels.py", "rovers/wheeled_kernels.py"]
 
 
 def _imports(path: Path) -> set[str]:
@@ -56,3 +58,52 @@ def test_the_loops_read_mujoco_only_through_the_plant(loop):
     """The closed loops never reach into MjData/MjModel: the plant is the one place."""
     text = (PKG / loop).read_text()
     assert not re.search(r"\.(data|model)\.\w", text), f"{loop} reads MjData/MjModel"
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """rover_mj's modules and the rover_mj modules each imports (at the top or in a function)."""
+    def name(p: Path) -> str:
+        parts = list(p.relative_to(ROOT).with_suffix("").parts)
+        return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+    mods = {name(p): p for p in PKG.rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for mod, path in mods.items():
+        pkg = mod if path.name == "__init__.py" else mod.rsplit(".", 1)[0]
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                base = pkg.split(".")[:len(pkg.split(".")) - node.level + 1] if node.level else []
+                target = ".".join(base + ([node.module] if node.module else []))
+                found = [target] + [f"{target}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                found = [a.name for a in node.names]
+            else:
+                continue
+            deps |= {c for c in found if c in mods and c != mod}
+        graph[mod] = deps
+    return graph
+
+
+def test_no_import_circles():
+    """Each module on its floor: no chain of imports (lazy ones included) leads back."""
+    graph = _module_graph()
+    assert "rover_mj.fleet_loop" in graph and graph["rover_mj.sim"]
+    state: dict[str, int] = {}  # 1 on the path, 2 done
+
+    def visit(mod: str, path: list[str]) -> None:
+        state[mod] = 1
+        for dep in sorted(graph[mod]):
+            assert state.get(dep) != 1, "import circle: " + " -> ".join(path + [mod, dep])
+            if dep not in state:
+                visit(dep, path + [mod])
+        state[mod] = 2
+
+    for mod in sorted(graph):
+        if mod not in state:
+            visit(mod, [])
+
+
+def test_the_cli_holds_no_logic_the_library_imports_back():
+    graph = _module_graph()
+    assert not [m for m, deps in graph.items() if "rover_mj.cli" in deps and m != "rover_mj.__main__"]

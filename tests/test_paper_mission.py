@@ -125,7 +125,7 @@ def test_headline_error_leaves_out_the_step_switch(mission):
     """`rover-mj run` prints the largest error outside step switches: the 80 s switch to a
     1.5 m line makes the slots jump (the error restarts at ~290 % of the new size by design),
     elsewhere the paper's bound while saturated (8 %) holds (measured 2.1 %)."""
-    from rover_mj.cli import summarize
+    from rover_mj.metrics import summarize
 
     sim, res, _ = mission
     summary = summarize(res, sim.sc)

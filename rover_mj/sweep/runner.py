@@ -150,7 +150,7 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
     """Every metric of one finished mission (floats; NaN when undefined).
 
     * the paper table's rows (``metrics.paper_metrics``, keyed by row key), when the
-      scenario follows the paper mission's timeline (``cli.is_paper_timeline``);
+      scenario follows the paper mission's timeline (``metrics.is_paper_timeline``);
     * ``summarize()``'s ``max_formation_error``, ``max_formation_error_after_rendezvous``,
       ``max_formation_error_outside_step_switches`` and ``final_formation_error`` (fractions,
       Eq. 36);
@@ -164,7 +164,7 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
       aborted (rendezvous timeout, interrupted);
     * ``collisions``: how many times a rover began to touch an obstacle (``collision`` events).
     """
-    from ..cli import is_paper_timeline, step_switch_phases, summarize
+    from ..metrics import is_paper_timeline, step_switch_phases, summarize
 
     res, sc = result, scenario
     out: dict[str, float] = {k: math.nan for k in SUMMARY_METRICS + DISTRIBUTION_METRICS}

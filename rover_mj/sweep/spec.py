@@ -688,7 +688,7 @@ def paper_metric_keys() -> tuple[str, ...]:
 
 def available_metrics(sc: Scenario) -> tuple[str, ...]:
     """Every metric a mission of scenario ``sc`` reports."""
-    from ..cli import is_paper_timeline
+    from ..metrics import is_paper_timeline
 
     paper = paper_metric_keys() if is_paper_timeline(sc) else ()
     return DISTRIBUTION_METRICS + SUMMARY_METRICS + COUNT_METRICS + paper
