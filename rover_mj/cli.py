@@ -142,10 +142,37 @@ def cmd_world(args: argparse.Namespace) -> int:
     return 0
 
 
+class TimedSinks:
+    """The run's sinks, with the wall time spent in them (for the timing breakdown)."""
+
+    def __init__(self, sinks: list) -> None:
+        self.sinks, self.wall_s = sinks, 0.0
+
+    def wrap(self) -> tuple:
+        return tuple(_Timed(s, self) for s in self.sinks)
+
+
+class _Timed:
+    def __init__(self, sink, clock: TimedSinks) -> None:
+        self.sink, self.clock = sink, clock
+
+    def write_block(self, log, start: int, stop: int) -> None:
+        t0 = time.perf_counter()
+        self.sink.write_block(log, start, stop)
+        self.clock.wall_s += time.perf_counter() - t0
+
+    def close(self, events=None) -> None:
+        t0 = time.perf_counter()
+        self.sink.close(events)
+        self.clock.wall_s += time.perf_counter() - t0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    from . import IMPORTED_AT
     from .scenario import load_scenario
     from .sim import Simulation
 
+    t_imported = time.perf_counter()
     sc = load_scenario(args.scenario)
     if args.duration is not None and not args.duration > 0:
         raise InputError("<cli>", "--duration", f"must be > 0, got {args.duration}")
@@ -182,9 +209,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         stop["requested"] = True  # the loop stops at its next safe point; files complete
 
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    timed = TimedSinks(sinks)
     t0 = time.perf_counter()
     try:
-        res = sim.run(args.duration, sinks=tuple(sinks), monitors=tuple(monitors),
+        res = sim.run(args.duration, sinks=timed.wrap(), monitors=tuple(monitors),
                       should_stop=lambda: stop["requested"])
     finally:
         for s, handler in previous.items():
@@ -198,7 +226,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 130
     from .report import write_outputs
 
-    summary = write_outputs(res, sc, sim, out, wall)
+    t1 = time.perf_counter()
+    timing = {"imports": t_imported - IMPORTED_AT, "setup": t0 - t_imported,
+              "loop": wall - timed.wall_s, "sinks": timed.wall_s}
+    summary = write_outputs(res, sc, sim, out, wall, timing)
+    timing = summary["timing_s"]
+    print("rover-mj: wall time by phase: " + ", ".join(f"{k} {v:.1f} s" for k, v in timing.items())
+          + f" (from the package import; {time.perf_counter() - IMPORTED_AT:.1f} s in all, "
+          f"output {time.perf_counter() - t1:.1f} s)")
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
           f"largest formation error after the rendezvous "
           f"{100 * summary['max_formation_error_outside_step_switches']:.2f} % (Eq. 36; outside "

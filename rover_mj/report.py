@@ -158,9 +158,14 @@ def save_figures(res, terrain, masses, f_max, out: Path) -> list[Path]:
     return made
 
 
-def write_outputs(res, sc, sim, out: Path, wall_s: float) -> dict:
-    """Figures (PNG), results.json and results.md of a finished run."""
+def write_outputs(res, sc, sim, out: Path, wall_s: float, timing_s: dict | None = None) -> dict:
+    """Figures (PNG), results.json and results.md of a finished run. ``timing_s``: wall time
+    by phase so far (s); the figures' and the results' own are added to it."""
+    import time
+
+    t0 = time.perf_counter()
     save_figures(res, sim.terrain, list(sim.mass), list(sim.fmax), out)
+    t1 = time.perf_counter()
     summary = summarize(res, sc) | {"wall_time_s": wall_s}
     md = [f"# {sc.name}", "", f"{summary['duration_s']:.1f} s simulated in {wall_s:.1f} s wall.", ""]
     if is_paper_timeline(sc):
@@ -169,6 +174,9 @@ def write_outputs(res, sc, sim, out: Path, wall_s: float) -> dict:
         md.append(table_markdown(rows, "The paper's numbers and ours"))
     md.append("Events:\n")
     md += [f"- {e.t_s:.3f} s {e.kind} {e.rover} {e.text}" for e in res.events]
+    if timing_s is not None:
+        summary["timing_s"] = dict(timing_s) | {"figures": t1 - t0,
+                                                "results": time.perf_counter() - t1}
     write_text(out / "results.json", json.dumps(summary, indent=2) + "\n")
     write_text(out / "results.md", "\n".join(md) + "\n")
     return summary
