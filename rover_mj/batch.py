@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from .scenario import Scenario
 from .sim import Result, terrain_of
 from .terrain import TerrainMap
 from .world import build_world
+
+if TYPE_CHECKING:
+    from .scenario_types import Rover
 
 
 def _geometry(tm: TerrainMap) -> dict:
@@ -169,6 +173,7 @@ class BatchSimulation:
                                  "batch_groups()")
         from .rovers import REGISTRY
 
+        rovers: list[Rover]
         rovers, slices, fleet_of = [], [], []
         for k, sc in enumerate(scs):
             a = len(rovers)

@@ -12,12 +12,20 @@ No ``import mujoco`` here: these are four LLVM instructions each.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+if TYPE_CHECKING:  # what compiled code sees (numba supplies the typing context itself)
+    def call_mj(fn: int, m: int, d: int) -> None: ...
+    def load_i32(addr: int) -> int: ...
+    def load_i64(addr: int) -> int: ...
+    def load_f64(addr: int) -> float: ...
 
-@intrinsic
+
+@intrinsic  # type: ignore[no-redef]
 def call_mj(typingctx, fn, m, d):  # noqa: ARG001 - numba's intrinsic signature
     """``fn(m, d)`` for a C function ``void fn(const mjModel*, mjData*)`` at address ``fn``."""
     sig = types.void(types.int64, types.int64, types.int64)
@@ -32,7 +40,7 @@ def call_mj(typingctx, fn, m, d):  # noqa: ARG001 - numba's intrinsic signature
     return sig, codegen
 
 
-@intrinsic
+@intrinsic  # type: ignore[no-redef]
 def load_i32(typingctx, addr):  # noqa: ARG001
     """The C ``int`` at address ``addr``."""
     sig = types.int32(types.int64)
@@ -43,7 +51,7 @@ def load_i32(typingctx, addr):  # noqa: ARG001
     return sig, codegen
 
 
-@intrinsic
+@intrinsic  # type: ignore[no-redef]
 def load_i64(typingctx, addr):  # noqa: ARG001
     """The 64-bit integer (a pointer) at address ``addr``."""
     sig = types.int64(types.int64)
@@ -54,7 +62,7 @@ def load_i64(typingctx, addr):  # noqa: ARG001
     return sig, codegen
 
 
-@intrinsic
+@intrinsic  # type: ignore[no-redef]
 def load_f64(typingctx, addr):  # noqa: ARG001
     """The C ``double`` at address ``addr``."""
     sig = types.float64(types.int64)

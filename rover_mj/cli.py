@@ -18,6 +18,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any, NoReturn
 
 from . import __version__
 from .atomic import write_text
@@ -29,7 +30,7 @@ DEFAULT_SCENARIO = experiments_dir() / "paper_mission" / "scenario.toml"
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse's own errors: status 2, one line
+    def error(self, message: str) -> NoReturn:  # argparse's own errors: status 2, one line
         self.print_usage(sys.stderr)
         self.exit(2, f"rover-mj: error: <cli>: {message}\n")
 
@@ -181,7 +182,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.render and not args.render_fps > 0:
         raise InputError("<cli>", "--render-fps", f"must be > 0, got {args.render_fps}")
     sim = Simulation(sc)
-    monitors = []
+    monitors: list[tuple[Any, int]] = []
     if args.viewer:
         from .viewers import PassiveViewer
 
@@ -247,7 +248,7 @@ class Progress:
     def __init__(self, total_s: float, bar: bool) -> None:
         self.total, self.bar, self.t0 = max(total_s, 1e-9), bar, time.perf_counter()
 
-    def write_block(self, log, start: int, stop: int) -> None:
+    def write_block(self, log, start: int, stop: int) -> None:  # noqa: ARG002 - sink interface
         if stop <= 0:
             return
         t = float(log.t_s[stop - 1])

@@ -74,7 +74,7 @@ def _convert(tp: Any, value: Any, file: str, key: str) -> Any:
             )
         return value
     if dataclasses.is_dataclass(tp):
-        return from_dict(tp, value, file, key)
+        return from_dict(typing.cast("type[Any]", tp), value, file, key)
     if origin is tuple:
         args = get_args(tp)
         if not isinstance(value, (list, tuple)):
@@ -112,7 +112,7 @@ def from_dict(cls: type[T], data: Any, file: str, key: str = "") -> T:
     if not isinstance(data, dict):
         raise InputError(file, key or "<top>", f"must be a table, got {type(data).__name__}")
     hints = get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    fields = {f.name: f for f in dataclasses.fields(typing.cast(Any, cls)) if f.init}
     for name in data:
         if name not in fields:
             raise InputError(

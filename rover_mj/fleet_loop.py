@@ -338,6 +338,9 @@ def _width(schema: tuple) -> int:
 class Columns:
     """Named views (``.lam``, ``.slot``, ...) of the columns of packed state arrays."""
 
+    def __getattr__(self, name: str) -> np.ndarray:  # (for type checkers: the views are set
+        raise AttributeError(name)  # in __init__, so this runs only for a name not in a schema)
+
     def __init__(self, *packed: tuple[np.ndarray, tuple]) -> None:
         for array, schema in packed:
             off = 0
@@ -945,14 +948,14 @@ class FleetLoop:
                 if gen is None or pos[k] + need <= self._block:
                     continue
                 self.refills += 1
-                left = buf[k, pos[k]:].copy()
-                buf[k, :left.size] = left
-                buf[k, left.size:] = gen.random(self._block - left.size)
+                rest = buf[k, pos[k]:].copy()
+                buf[k, :rest.size] = rest
+                buf[k, rest.size:] = gen.random(self._block - rest.size)
                 pos[k] = 0
         # steps until some lossy channel could run out again (a step takes at most one
         # down-link draw and one up-link draw per follower)
-        left = [int(self._block - fl.dn_pos[k]) for k, (dn, _) in enumerate(self._rng)
-                if dn is not None]
+        left: list[int] = [int(self._block - fl.dn_pos[k]) for k, (dn, _) in enumerate(self._rng)
+                           if dn is not None]
         left += [int(self._block - fl.up_pos[k]) // int(nf[k])
                  for k, (_, up) in enumerate(self._rng) if up is not None and nf[k]]
         self._next_refill = step + min(left, default=1 << 62)
@@ -1041,10 +1044,10 @@ class FleetLoop:
             prev[:] = on
             iprev[:] = inf
         for f in np.flatnonzero(fo.stall_new):
-            k = int(np.searchsorted(fl.fe, f, side="right"))
-            name = self.names[k][f - int(fl.fs[k]) + 1]
-            self.events[k].append(rover_event(t, "rendezvous_stalled", name,
-                                              np.hypot(fo.e[f, 0], fo.e[f, 1]), fl.stall_s[k]))
+            kf = int(np.searchsorted(fl.fe, f, side="right"))
+            name = self.names[kf][f - int(fl.fs[kf]) + 1]
+            self.events[kf].append(rover_event(t, "rendezvous_stalled", name,
+                                              np.hypot(fo.e[f, 0], fo.e[f, 1]), fl.stall_s[kf]))
         fo.stall_new[:] = False
 
     # -- the run -------------------------------------------------------------------------
@@ -1166,7 +1169,7 @@ class FleetLoop:
         sl = self.slices[k]
         fsl = slice(int(fl.fs[k]), int(fl.fe[k]))
         res = Result.empty(self.names[k], 0, self.tms[k].zone_names())
-        pick = {"n": sl, "k": k, "f": fsl}
+        pick: dict[str, slice | int] = {"n": sl, "k": k, "f": fsl}
         for name, value in zip(FIELD_NAMES, log.arrays, strict=True):
             part = value[:rows]
             if AXIS[name] != "t":

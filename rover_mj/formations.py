@@ -40,8 +40,8 @@ def slots(formation: Formation, n_followers: int, file: str = "<dict>",
                              f"must be in (0, 90), got {fm.wedge_half_angle_deg}")
         a = math.radians(fm.wedge_half_angle_deg)
         rank = np.ceil(j / 2.0)  # 1, 1, 2, 2, ...
-        side = np.where(j % 2 == 1, 1.0, -1.0)  # odd: right arm, even: left arm
-        q_n, q_s = side * rank * fm.spacing_m * math.sin(a), rank * fm.spacing_m * math.cos(a)
+        arm = np.where(j % 2 == 1, 1.0, -1.0)  # odd: right arm, even: left arm
+        q_n, q_s = arm * rank * fm.spacing_m * math.sin(a), rank * fm.spacing_m * math.cos(a)
     else:
         if len(fm.q_n_m) != n_followers or len(fm.q_s_m) != n_followers:
             raise InputError(file, key, f"a general formation needs q_n_m and q_s_m with one entry "

@@ -19,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import os
+import typing
 
 import mujoco
 import numpy as np
@@ -65,8 +66,9 @@ def _layout() -> tuple[int, ...]:
     """(step1, step2, off_time, off_ncon, off_contact, stride, off_g1, off_g2, off_warning,
     warning_stride, n_warning), found on probe worlds and checked."""
     lib = _library()
-    step1 = ctypes.cast(lib.mj_step1, ctypes.c_void_p).value
-    step2 = ctypes.cast(lib.mj_step2, ctypes.c_void_p).value
+    # a function's address is never NULL, so .value is an int
+    step1 = typing.cast(int, ctypes.cast(lib.mj_step1, ctypes.c_void_p).value)
+    step2 = typing.cast(int, ctypes.cast(lib.mj_step2, ctypes.c_void_p).value)
     m = mujoco.MjModel.from_xml_string(
         "<mujoco><worldbody><geom type='plane' size='5 5 .1'/>"
         "<body pos='0 0 .1'><freejoint/><geom size='.1'/></body>"

@@ -15,6 +15,7 @@ Controllers, estimators, formations and the mission timeline never see MjData.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -52,10 +53,11 @@ class Plant:
         self.dt = float(self.model.opt.timestep)
         self.mass_kg = np.zeros(n)
         self.f_max_n = np.zeros(n)
-        self._groups = []
+        self._groups: list[tuple[Any, slice | np.ndarray, tuple | None]] = []
         for group, idx in world.groups:
-            sl = slice(int(idx[0]), int(idx[-1]) + 1)
-            if not np.array_equal(idx, np.arange(sl.start, sl.stop)):
+            a, b = int(idx[0]), int(idx[-1]) + 1
+            sl: slice | np.ndarray = slice(a, b)
+            if not np.array_equal(idx, np.arange(a, b)):
                 sl = idx  # non-contiguous fleet indices (mixed fleets): fancy indexing
             self._groups.append((group, sl, self._probes(group)))
             self.mass_kg[sl] = group.mass_kg
@@ -85,7 +87,7 @@ class Plant:
                 if body.startswith(prefix):
                     self.geom_rover[g] = i
             self.geom_obstacle[g] = self.model.geom(g).name in obstacles
-        self._zone_tables = None  # batched fleets: per-fleet (mu, beta) per zone, see below
+        self._zone_tables: tuple | None = None  # batched fleets: per-fleet (mu, beta) per zone, see below
         self._contacts_t, self._contacts = -1.0, np.zeros(n, dtype=bool)
         mujoco.mj_step1(self.model, self.data)
         self._read()
@@ -98,7 +100,7 @@ class Plant:
         row (the same floats its own map holds, so a fleet sees exactly its own terrain).
         """
         fleet = np.asarray(fleet_of_rover, dtype=np.int64)
-        probes = []
+        probes: list[np.ndarray | None] = []
         for _, sl, pr in self._groups:
             if pr is not None:
                 k = pr[1].shape[1]
@@ -235,6 +237,7 @@ class Plant:
                 pm_idx, pm = every[sl], group.kernel()
             else:
                 wh_idx, wh = every[sl], group.kernel()
+                assert probes is not None  # a wheeled group samples at its wheels
                 xy, mu, beta, zone = probes
                 fleets = (self._zone_tables[3][gi] if self._zone_tables is not None
                           else np.zeros(mu.shape, np.int64))

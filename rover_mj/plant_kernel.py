@@ -127,7 +127,7 @@ def _wheeled_actuate(idx: np.ndarray, wh: tuple, probe: tuple, f_desired: np.nda
 
 
 @njit
-def _wheeled_read(idx: np.ndarray, wh: tuple, probe: tuple, xy: np.ndarray, v: np.ndarray,
+def _wheeled_read(idx: np.ndarray, wh: tuple, xy: np.ndarray, v: np.ndarray,
                   heading: np.ndarray, yaw_rate: np.ndarray, g_xy: np.ndarray,
                   g_v: np.ndarray, g_h: np.ndarray) -> None:
     """WheeledGroup.read_state and .yaw_rate into the plant's (N, ...) arrays."""
@@ -169,7 +169,7 @@ def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, wh_idx: np.ndar
     if pm_idx.shape[0]:
         _point_mass_read(pm_idx, pm, xy, v, heading, g_xy, g_v, g_h)
     if wh_idx.shape[0]:
-        _wheeled_read(wh_idx, wh, probe, xy, v, heading, yaw_rate, w_xy, w_v, w_h)
+        _wheeled_read(wh_idx, wh, xy, v, heading, yaw_rate, w_xy, w_v, w_h)
     for i in range(xy.shape[0]):
         speed[i] = np.hypot(v[i, 0], v[i, 1])
     shape, bbox, circle, edge_start, edges, mu_z, beta_z = zones

@@ -9,6 +9,7 @@ implements. The run's :class:`Result`, the compiled loop's log buffers
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from typing import Any, cast
 
 import numpy as np
 
@@ -91,7 +92,7 @@ def field_shape(name: str, rows: int, n: int, nf: int, kk: int | None = None
     _, axis, trailing, *_ = FIELDS[FIELD_NAMES.index(name)]
     if axis == "t" or (axis == "k" and kk is None):
         return (rows, *trailing)
-    return (rows, {"n": n, "f": nf, "k": kk}[axis], *trailing)
+    return (rows, cast(int, {"n": n, "f": nf, "k": kk}[axis]), *trailing)  # kk is set when axis == "k"
 
 
 #: the packed log's three buffers, by dtype: float64, bool, int32
@@ -180,8 +181,8 @@ class Result:
     def empty(cls, names: tuple[str, ...], rows: int, zone_names: tuple[str, ...] = ()) -> Result:
         """A log of ``rows`` zeroed rows for the rovers ``names`` (index 0 = leader)."""
         n = len(names)
-        arrays = {name: np.zeros(field_shape(name, rows, n, n - 1), dtype)
-                  for name, _, _, dtype, _, _ in FIELDS}
+        arrays: dict[str, Any] = {name: np.zeros(field_shape(name, rows, n, n - 1), dtype)
+                                  for name, _, _, dtype, _, _ in FIELDS}
         return cls(names=tuple(names), zone_names=tuple(zone_names), **arrays)
 
     def speed_m_s(self) -> np.ndarray:

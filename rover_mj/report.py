@@ -12,12 +12,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # headless: figures are files
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Circle, Polygon
 
-from .atomic import write_text  # noqa: E402
-from .metrics import (  # noqa: E402
+from .atomic import write_text
+from .metrics import (
     is_paper_timeline,
     paper_metrics,
     rows_json,

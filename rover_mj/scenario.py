@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import cast
 
 from .config import from_dict, read_toml
 from .errors import InputError
@@ -144,7 +145,7 @@ def validate_scenario(sc: Scenario) -> None:
     if sc.terrain_path() is not None:
         from .terrain import load_terrain_map
 
-        load_terrain_map(sc.terrain_path())  # a bad map is refused now, naming its file
+        load_terrain_map(cast(Path, sc.terrain_path()))  # a bad map is refused now, naming its file
     names: set[str] = set()
     for i, r in enumerate(sc.rovers):
         key = f"rovers[{i}]"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 
 @dataclass(frozen=True)
@@ -185,4 +185,4 @@ def turn_rate(ph: Phase, speed_m_s: float) -> float:
     if ph.turn_rate_rad_s is not None:
         return ph.turn_rate_rad_s
     sign = 1.0 if ph.turn_direction == "left" else -1.0
-    return sign * speed_m_s / ph.turn_radius_m  # omega = v / R
+    return sign * speed_m_s / cast(float, ph.turn_radius_m)  # omega = v / R

@@ -19,7 +19,7 @@ between them it runs without Python.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -61,8 +61,8 @@ class Simulation:
         """The events so far (the live list)."""
         return self.loop.events[0]
 
-    def run(self, duration_s: float | None = None, log_every: int = 1, sinks: tuple = (),
-            block_s: float = 1.0, monitors: tuple = (),
+    def run(self, duration_s: float | None = None, log_every: int = 1, sinks: Sequence = (),
+            block_s: float = 1.0, monitors: Sequence = (),
             should_stop: Callable[[], bool] | None = None) -> Result:
         """Run for ``duration_s``; by default until the mission ends (or the scenario's
         ``duration_s`` when it sets one). A mission aborted (rendezvous timeout) ends the run.
@@ -110,8 +110,8 @@ class Simulation:
         return res
 
     @staticmethod
-    def _next_yield(k: int, flushed: int, block_rows: int, log_every: int, sinks: tuple,
-                    monitors: tuple, polls: bool) -> int:
+    def _next_yield(k: int, flushed: int, block_rows: int, log_every: int, sinks: Sequence,
+                    monitors: Sequence, polls: bool) -> int:
         """The step count at which the loop must come back: after the next step that fills a
         sink block, is a monitor's, or polls the stop request (the smallest of them)."""
         due = [np.iinfo(np.int64).max - 1]

@@ -32,7 +32,7 @@ import math
 import os
 import tomllib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -120,8 +120,8 @@ class Zone:
             hi = self.vertices_m.max(axis=0)
             return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
         if self.shape == "circle":
-            cx, cy = self.center_m
-            r = self.radius_m
+            cx, cy = cast("tuple[float, float]", self.center_m)
+            r = cast(float, self.radius_m)
             return cx - r, cy - r, cx + r, cy + r
         inf = math.inf
         return -inf, -inf, inf, inf
@@ -134,15 +134,18 @@ class Zone:
             return d
         d["shape"] = self.shape
         if self.shape == "polygon":
-            ring = [[float(x), float(y)] for x, y in self.vertices_m.tolist()]
+            ring = [[float(x), float(y)] for x, y in cast(np.ndarray, self.vertices_m).tolist()]
             d["vertices_m"] = ring + [list(ring[0])]
         elif self.shape == "rectangle":
-            d["center_m"] = [float(self.center_m[0]), float(self.center_m[1])]
-            d["size_m"] = [float(self.size_m[0]), float(self.size_m[1])]
+            center = cast("tuple[float, float]", self.center_m)
+            size = cast("tuple[float, float]", self.size_m)
+            d["center_m"] = [float(center[0]), float(center[1])]
+            d["size_m"] = [float(size[0]), float(size[1])]
             d["angle_deg"] = float(self.angle_deg)
         else:
-            d["center_m"] = [float(self.center_m[0]), float(self.center_m[1])]
-            d["radius_m"] = float(self.radius_m)
+            center = cast("tuple[float, float]", self.center_m)
+            d["center_m"] = [float(center[0]), float(center[1])]
+            d["radius_m"] = float(cast(float, self.radius_m))
         if self.kind == "obstacle":
             d["height_m"] = float(self.height_m)
         return d
@@ -165,7 +168,8 @@ class TerrainMap:
     source: str
     name: str = ""
     description: str = ""
-    _packed: _Packed = field(init=False, repr=False, compare=False, default=None)
+    _packed: _Packed = field(init=False, repr=False, compare=False,
+                             default=cast("_Packed", None))  # set by __post_init__
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "zones", tuple(self.zones))
@@ -295,7 +299,7 @@ class _Packed:
             self.bbox[z] = zone.bounds_m()
             if zone.shape == "circle":
                 self.shape[z] = 1
-                self.circle[z] = (*zone.center_m, zone.radius_m)
+                self.circle[z] = (*cast("tuple[float, float]", zone.center_m), zone.radius_m)
                 starts.append(starts[-1])
             else:
                 v = np.asarray(zone.vertices_m, dtype=np.float64)
@@ -582,8 +586,8 @@ def _parse_zone(raw: Any, file: str, path: str, default: Zone) -> Zone:
         if "height_m" in raw:
             height = _positive(raw["height_m"], file, f"{path}.height_m", label, "height_m",
                                _MAX_COORD_M)
-    common = {"name": name, "kind": kind, "mu": vals["mu"],
-              "beta_s_per_m": vals["beta_s_per_m"], "shape": shape, "height_m": height}
+    common: dict[str, Any] = {"name": name, "kind": kind, "mu": vals["mu"],
+                              "beta_s_per_m": vals["beta_s_per_m"], "shape": shape, "height_m": height}
     if shape == "circle":
         center = _pair(raw["center_m"], file, f"{path}.center_m", label, "center_m")
         radius = _positive(raw["radius_m"], file, f"{path}.radius_m", label, "radius_m",

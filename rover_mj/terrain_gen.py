@@ -59,12 +59,12 @@ def random_map(seed: int, area_m: tuple[float, float, float, float] = (-10, -10,
     tries = 0
     while placed < n_obstacles and tries < 1000:
         tries += 1
-        c = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+        rc = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
         r = float(rng.uniform(1.0, 3.0))
-        if keep_clear and any(np.hypot(*(c - k[:2])) < r + k[2] for k in keep_clear):
+        if keep_clear and any(np.hypot(*(rc - k[:2])) < r + k[2] for k in keep_clear):
             continue
         zones.append({"name": f"rock {placed}", "kind": "obstacle", "shape": "circle",
-                      "center_m": c.round(3).tolist(), "radius_m": round(r, 3)})
+                      "center_m": rc.round(3).tolist(), "radius_m": round(r, 3)})
         placed += 1
     return terrain_from_dict({"name": f"random map (seed {seed})", "default": EASY,
                               "zones": zones}, source=f"<random_map seed={seed}>")

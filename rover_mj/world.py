@@ -12,7 +12,7 @@ dofs and actuators are contiguous (its adapter then works on views).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import mujoco
 import numpy as np
@@ -106,7 +106,7 @@ def _add_zone_geom(spec: Any, zone: Zone, i: int, collide: bool) -> None:
     name = f"zone/{zone.name}"
     common = dict(name=name, rgba=rgba, contype=contype, conaffinity=conaff, group=1 if not collide else 0)
     if zone.shape == "circle":
-        cx, cy = zone.center_m
+        cx, cy = cast("tuple[float, float]", zone.center_m)
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[zone.radius_m, h / 2, 0],
                       pos=[cx, cy, z0 + h / 2], condim=1, **common)
     else:

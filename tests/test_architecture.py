@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import ast
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -107,3 +109,29 @@ def test_no_import_circles():
 def test_the_cli_holds_no_logic_the_library_imports_back():
     graph = _module_graph()
     assert not [m for m, deps in graph.items() if "rover_mj.cli" in deps and m != "rover_mj.__main__"]
+
+
+def test_the_notes_the_code_cites_are_in_the_repo():
+    """"PAPER-NOTES" and "WHEELED-NOTES" are docs/ pages; nothing points outside the repo."""
+    assert (ROOT / "docs" / "paper-notes.md").is_file()
+    assert (ROOT / "docs" / "wheeled-notes.md").is_file()
+    for f in [*PKG.rglob("*.py"), *(ROOT / "docs").glob("*.md"), *(ROOT / "tests").glob("*.py"),
+              ROOT / "README.md"]:
+        assert "../" + "shared" not in f.read_text(), f
+
+
+def _tool(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_ruff_is_clean():
+    """The lint rules of pyproject.toml (unused noqa comments included: RUF100)."""
+    done = _tool("ruff", "check", "rover_mj", "tests", "benchmarks", "experiments")
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_mypy_is_clean():
+    """The library type-checks (pyproject.toml [tool.mypy])."""
+    done = _tool("mypy")
+    assert done.returncode == 0, done.stdout + done.stderr

@@ -2,7 +2,7 @@
 
 MJCF: ``models/rovers/diff_drive.xml`` (names listed in its header comment): a chassis on
 a free joint, two sphere-collision wheels on hinges with torque motors, a frictionless
-caster. See ``../shared/WHEELED-NOTES.md`` for the trial findings behind the choices.
+caster. See ``docs/wheeled-notes.md`` (WHEELED-NOTES) for the trial findings behind the choices.
 
 The control law, the actuator map, clipping and terrain live in :mod:`.wheeled` (shared
 with the adapter of a user's own MJCF); this module writes the scenario's parameters

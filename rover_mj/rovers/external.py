@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, cast
 
 import mujoco
 import numpy as np
@@ -50,7 +50,7 @@ class ExternalDiffDrive(RoverModel):
 
     name = "external_diff_drive"
     mjcf_file = ""  # no file of ours: the scenario names it
-    required_names: dict[str, tuple[str, ...]] = {}  # per rover: see names()
+    required_names: ClassVar[dict[str, tuple[str, ...]]] = {}  # per rover: see names()
 
     def mjcf_path(self, rover: Any = None, base_dir: Path | None = None) -> Path:
         if rover is None:
@@ -153,7 +153,7 @@ class ExternalDiffDrive(RoverModel):
                     raise InputError(where, f"joint {name!r}", f"{who}: a wheel joint must be a hinge")
             dofs[i] = model.jnt_dofadr[list(joints)]
             act[i] = [model.actuator(p + a).id for a in ext.actuators]
-            wheels = tuple(int(model.jnt_bodyid[j]) for j in joints)
+            wheels = cast("tuple[int, int]", tuple(int(model.jnt_bodyid[j]) for j in joints))
             radii = []
             for j, w in zip((ext.right_joint, ext.left_joint), wheels, strict=True):
                 geoms = [g for g in range(model.body_geomadr[w], model.body_geomadr[w]

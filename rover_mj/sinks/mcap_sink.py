@@ -31,7 +31,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.well_known import MessageEncoding
 from mcap.writer import CompressionType, Writer
-from mcap_protobuf.schema import register_schema
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from .schemas import FleetEvent, FormationError, LeaderCommand, RoverControl, RoverState, Tracking
 
@@ -107,11 +107,21 @@ class McapSink:
         self.nf = len(names) - 1
         row_dt = dt_s * log_every
         self.decim = max(1, int(round(1.0 / (rate_hz * row_dt)))) if rate_hz > 0 else 1
-        self._fh = open(self.part, "wb")  # noqa: SIM115 - closed in close()
-        self._w = Writer(self._fh, chunk_size=4 * 1024 * 1024, compression=CompressionType.ZSTD)
-        self._w.start(profile="", library=f"rover_mj {__version__}")
-        self._channels: dict[str, int] = {}
-        self._schemas: dict[str, int] = {}
+        import foxglove
+
+        # foxglove-sdk's writer (compiled; ~4x less per message than the pure-Python mcap
+        # writer, benchmarks/bench_logging.py), in a context of its own: nothing else a
+        # process logs reaches this file
+        self._ctx = foxglove.Context()
+        opts = foxglove.mcap.MCAPWriteOptions(
+            compression=foxglove.mcap.MCAPCompression.Zstd, profile="",
+            chunk_size=4 * 1024 * 1024, compression_threads=0)
+        self._w = foxglove.open_mcap(str(self.part), allow_overwrite=True, context=self._ctx,
+                                     writer_options=opts)
+        self._fd = os.open(self.part, os.O_RDONLY)  # to fsync the blocks the writer flushed
+        self._closed = False
+        self._channels: dict[str, Any] = {}
+        self._schemas: dict[str, Any] = {}
         self._events_written = 0
         import mujoco
 
@@ -126,32 +136,37 @@ class McapSink:
             "created_unix_s": str(int(time.time())),
         }
         meta.update(extra_metadata or {})
-        self._w.add_metadata(METADATA_NAME, meta)
+        self._w.write_metadata(METADATA_NAME, meta)
         now = time.time_ns()
-        self._w.add_attachment(now, 0, "model.xml", "application/xml", world_xml.encode())
+        self._attach(now, "model.xml", "application/xml", world_xml.encode())
         src = Path(str(scenario.source))
         if src.is_file():
-            self._w.add_attachment(now, 0, "scenario.toml", "application/toml", src.read_bytes())
+            self._attach(now, "scenario.toml", "application/toml", src.read_bytes())
         tpath = scenario.terrain_path()
         if tpath is not None and Path(tpath).is_file():
-            self._w.add_attachment(now, 0, "terrain" + Path(tpath).suffix,
-                                   "application/toml", Path(tpath).read_bytes())
+            self._attach(now, "terrain" + Path(tpath).suffix, "application/toml",
+                         Path(tpath).read_bytes())
         self._write("/terrain/map", terrain_scene(terrain), 0.0)
         self._w.flush()
+
+    def _attach(self, t_ns: int, name: str, media_type: str, data: bytes) -> None:
+        self._w.attach(log_time=0, create_time=t_ns, name=name, media_type=media_type, data=data)
 
     def _write(self, topic: str, msg: Any, t_s: float) -> None:
         ch = self._channels.get(topic)
         if ch is None:
+            import foxglove
+
             cls = type(msg)
             name = cls.DESCRIPTOR.full_name
-            if name not in self._schemas:
-                self._schemas[name] = register_schema(self._w, cls)
-            ch = self._w.register_channel(topic=topic, message_encoding=MessageEncoding.Protobuf,
-                                          schema_id=self._schemas[name])
+            if name not in self._schemas:  # protobuf schemas embedded as FileDescriptorSets
+                self._schemas[name] = foxglove.Schema(
+                    name=name, encoding="protobuf",
+                    data=build_file_descriptor_set(cls).SerializeToString())
+            ch = foxglove.Channel(topic, schema=self._schemas[name],
+                                  message_encoding=MessageEncoding.Protobuf, context=self._ctx)
             self._channels[topic] = ch
-        ns = _ns(t_s)
-        self._w.add_message(channel_id=ch, log_time=ns, data=msg.SerializeToString(),
-                            publish_time=ns)
+        ch.log(msg.SerializeToString(), log_time=_ns(t_s))
 
     def rows(self, log: Any, start: int, stop: int) -> np.ndarray:
         """Row indices of [start, stop) to write: every ``decim``-th, plus every row where a
@@ -212,7 +227,7 @@ class McapSink:
         t_end = float(log.t_s[stop - 1]) if stop > 0 else 0.0
         self.write_events(log.events, t_end)
         self._w.flush()  # a chunk per block: a killed run loses at most this block
-        os.fsync(self._fh.fileno())
+        os.fsync(self._fd)
 
     def _phase_name(self, log: Any, i: int) -> str:
         return getattr(log, "phase_kinds", {}).get(int(log.phase[i]), str(int(log.phase[i])))
@@ -229,12 +244,16 @@ class McapSink:
 
     def close(self, events: list | None = None) -> Path:
         """Write the remaining events, finish the file (index, footer) and rename it."""
-        if self._fh.closed:
+        if self._closed:
             return self.path
         if events is not None:
             self.write_events(events)
-        self._w.finish()
-        self._fh.close()
+        for ch in self._channels.values():
+            ch.close()
+        self._w.close()
+        os.fsync(self._fd)
+        os.close(self._fd)
+        self._closed = True
         self.part.replace(self.path)
         return self.path
 

@@ -63,7 +63,7 @@ from __future__ import annotations
 import math
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import rerun as rr
@@ -115,7 +115,7 @@ def zone_ring(zone: Zone) -> np.ndarray:
     """(K, 2) boundary vertices of a zone (circles as :data:`CIRCLE_VERTICES`-gons)."""
     if zone.shape == "circle":
         a = np.linspace(0.0, 2.0 * math.pi, CIRCLE_VERTICES, endpoint=False)
-        cx, cy = zone.center_m
+        cx, cy = cast("tuple[float, float]", zone.center_m)
         return np.c_[cx + zone.radius_m * np.cos(a), cy + zone.radius_m * np.sin(a)]
     return np.asarray(zone.vertices_m, dtype=float)
 
@@ -341,7 +341,7 @@ class RerunSink:
 
     def _blueprint(self, terrain: TerrainMap) -> rrb.Blueprint:
         """Map (left, with the event log below), time series for Figs. 3-6 in tabs (right)."""
-        overrides = {}
+        overrides: dict[Any, Any] = {}  # rrb's keys: EntityPath | str
         start = (rrb.TimeRangeBoundary.infinite() if self.trail_s is None
                  else rrb.TimeRangeBoundary.cursor_relative(seconds=-float(self.trail_s)))
         trail = rrb.VisibleTimeRanges(timeline=TIMELINE, start=start,

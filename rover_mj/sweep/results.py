@@ -22,7 +22,7 @@ import os
 import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -85,7 +85,8 @@ class PartWriter:
         if self.out.is_dir():
             for tmp in self.out.glob("part-*.parquet.tmp"):
                 tmp.unlink()
-        self.next = int(PART_RE.match(parts[-1].name).group(1)) + 1 if parts else 0
+        # part_files() keeps only names PART_RE matches
+        self.next = int(cast("re.Match[str]", PART_RE.match(parts[-1].name)).group(1)) + 1 if parts else 0
         self.written: list[Path] = []
 
     def finished_ids(self) -> set[str]:

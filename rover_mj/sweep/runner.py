@@ -113,8 +113,8 @@ def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list
                 results = None
             if results is not None:
                 share = (time.perf_counter() - t0) / len(group)
-                for i, res in zip(group, results, strict=True):
-                    out[i] = (res, share)
+                for i, fleet_res in zip(group, results, strict=True):
+                    out[i] = (fleet_res, share)
                 continue
         for i in group:
             t0 = time.perf_counter()
@@ -224,7 +224,7 @@ def warm_up() -> None:
                        "radius_m": 1.0}]})
         Simulation(sc, terrain).run()
         BatchSimulation([(sc, terrain), (sc, terrain)]).run()
-    except Exception:  # noqa: BLE001, S110 - a cold worker is slower, not wrong
+    except Exception:  # noqa: BLE001 - a cold worker is slower, not wrong
         pass
 
 

@@ -281,9 +281,9 @@ def load_sweep(path: str | Path) -> SweepSpec:
     for p, v in _flatten(sf.random, file, "random", True):
         random.extend(_random_fields(p, v, base_sc, base, file))
     seen: dict[str, str] = {}
-    for entry, targets in [(f"grid.{a.path}", a.targets) for a in grid] + \
-                          [(f"random.{r.entry}", (r.target,)) for r in random]:
-        for t in targets:
+    for entry, entry_targets in [(f"grid.{a.path}", a.targets) for a in grid] + \
+                                [(f"random.{r.entry}", (r.target,)) for r in random]:
+        for t in entry_targets:
             if t.path in seen and seen[t.path] != entry:
                 raise InputError(file, entry, f"{t.path} is already set by {seen[t.path]}")
             seen[t.path] = entry
@@ -359,8 +359,8 @@ def _leaf_kind(tp: Any) -> tuple[str, Any] | None:
     """(kind, extra) of a leaf type, None for a table/list type."""
     origin = get_origin(tp)
     if origin in (Union, types.UnionType):
-        args = [a for a in get_args(tp) if a is not type(None)]
-        return _leaf_kind(args[0]) if len(args) == 1 else ("float", None)
+        members = [a for a in get_args(tp) if a is not type(None)]
+        return _leaf_kind(members[0]) if len(members) == 1 else ("float", None)
     if origin is Literal:
         return "str", get_args(tp)
     if origin is tuple:
@@ -378,8 +378,8 @@ def _dataclass_of(tp: Any) -> Any:
     """The dataclass inside ``X``, ``X | None`` or ``tuple[X, ...]``, else None."""
     origin = get_origin(tp)
     if origin in (Union, types.UnionType):
-        args = [a for a in get_args(tp) if a is not type(None)]
-        return _dataclass_of(args[0]) if len(args) == 1 else None
+        members = [a for a in get_args(tp) if a is not type(None)]
+        return _dataclass_of(members[0]) if len(members) == 1 else None
     if origin is tuple:
         args = get_args(tp)
         return args[0] if len(args) == 2 and args[1] is Ellipsis and dataclasses.is_dataclass(args[0]) \
@@ -419,7 +419,7 @@ def _resolve_scenario(path: str, sc: Scenario, file: str, key: str) -> tuple[Tar
             for tokens, obj in states:
                 items = getattr(obj, name)
                 if index == "*":
-                    idx = range(len(items))
+                    idx: range | list[int] = range(len(items))
                 else:
                     i = int(index)
                     if i >= len(items):
@@ -452,7 +452,8 @@ def _resolve_scenario(path: str, sc: Scenario, file: str, key: str) -> tuple[Tar
             if not last:
                 raise InputError(file, key, f"{done + '.' if done else ''}{name} is a value, not a table")
             kind, options = leaf
-            return tuple(Target(path=_path_str(tokens), where="scenario", tokens=tokens, kind=kind,
+            return tuple(Target(path=_path_str(tokens), where="scenario", tokens=tokens,
+                                kind=typing.cast('Literal["float", "int", "bool", "str", "vector"]', kind),
                                 size=len(obj) if kind == "vector" else 0,
                                 base=list(obj) if kind == "vector" else obj)
                          for tokens, obj in states)
@@ -649,10 +650,11 @@ def draw(rf: RandomField, seed: int, index: int) -> Any:
         return copy.deepcopy(d.args[int(rng.integers(len(d.args)))])
     shape = (t.size,) if t.kind == "vector" else ()
     base = np.asarray(t.base, dtype=np.float64) if d.kind in ("perturb_pct", "jitter_m") else None
+    x: Any  # an array or a numpy scalar
     if d.kind == "perturb_pct":
-        x = base * (1.0 + rng.uniform(-d.args[0] / 100.0, d.args[0] / 100.0, shape))
+        x = typing.cast(np.ndarray, base) * (1.0 + rng.uniform(-d.args[0] / 100.0, d.args[0] / 100.0, shape))
     elif d.kind == "jitter_m":
-        x = base + rng.uniform(-d.args[0], d.args[0], shape)
+        x = typing.cast(np.ndarray, base) + rng.uniform(-d.args[0], d.args[0], shape)
     elif d.kind == "uniform":
         x = rng.uniform(d.args[0], d.args[1]) if d.args[0] < d.args[1] else np.float64(d.args[0])
     else:
