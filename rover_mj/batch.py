@@ -206,11 +206,13 @@ class BatchSimulation:
         """Number of fleets."""
         return len(self.scenarios)
 
-    def run(self, duration_s: float | None = None, log_every: int = 1) -> list[Result]:
+    def run(self, duration_s: float | None = None, log_every: int = 1,
+            sinks: dict[int, tuple] | None = None, block_s: float = 1.0) -> list[Result]:
         """Run every fleet as :meth:`Simulation.run` would alone (until its mission ends, or
         ``duration_s``); a fleet that is done gets zero force (and coasts to rest) while the
-        others go on.
+        others go on. ``sinks``: fleet index -> its sinks (an archive of chosen missions),
+        fed block by block as a lone run feeds its own (FleetLoop.drive).
         A BatchSimulation runs once (``loop`` holds its state: ``loop.begin``/``loop.step``/
         ``loop.results`` step it by hand).
         """
-        return self.loop.run(duration_s, log_every)
+        return self.loop.drive(duration_s, log_every, sinks, block_s)

@@ -81,6 +81,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="missions of a batch simulated together as fleets of one MuJoCo world "
                     "(default 8; 1 = one world per mission)")
     sw.add_argument("--limit", type=int, help="only the first N missions (smoke tests)")
+    sw.add_argument("--record", metavar="IDS|first:N",
+                    help="also archive these missions (comma-separated mission ids, or the first "
+                    "N) as OUT/records/<id>/run.mcap, as rover-mj run archives a run")
     sw.add_argument("--progress", action="store_true",
                     help="progress on stderr also when it is not a terminal")
     return ap
@@ -101,6 +104,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise InputError("<cli>", "--out", f"{out} exists and is not a folder")
     spec = load_sweep(args.spec)
     missions = expand(spec, limit=args.limit)  # every mission's scenario checked before any runs
+    record = _record_ids(args.record, missions)
     engine = make_engine(args.engine, args.workers, args.address)
     tty = sys.stderr.isatty()
     progress = Progress(len(missions), bar=tty) if tty or args.progress else None
@@ -111,7 +115,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        batch_fn = functools.partial(run_batch, fleets_per_world=args.fleets_per_world)
+        batch_fn = functools.partial(run_batch, fleets_per_world=args.fleets_per_world,
+                                     record=record, record_dir=str(out))
         rep = run_sweep(spec, missions, out, engine, args.batch_size, progress,
                         should_stop=lambda: stop["requested"], batch_fn=batch_fn)
     except RuntimeError as exc:
@@ -128,6 +133,28 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"rover-mj: sweep {spec.name}: {rep.ran} missions run ({rep.failed} failed), {rep.skipped} "
           f"already done, in {rep.wall_s:.1f} s with {engine.describe()}; {out / 'summary.md'}")
     return 0
+
+
+def _record_ids(value: str | None, missions: list) -> frozenset[str]:
+    """The mission ids ``--record`` names (refused in one line if one is unknown)."""
+    if not value:
+        return frozenset()
+    if value.startswith("first:"):
+        try:
+            n = int(value[len("first:"):])
+        except ValueError:
+            n = -1
+        if n < 1:
+            raise InputError("<cli>", "--record", f"first:N needs an integer N >= 1, got {value!r}")
+        return frozenset(m.id for m in missions[:n])
+    ids = [v.strip() for v in value.split(",") if v.strip()]
+    known = {m.id for m in missions}
+    unknown = [i for i in ids if i not in known]
+    if unknown or not ids:
+        raise InputError("<cli>", "--record", f"no mission with id {unknown[0] if unknown else value!r} "
+                         f"in this sweep (ids look like {missions[0].id!r}; or use first:N)"
+                         if missions else "this sweep has no missions")
+    return frozenset(ids)
 
 
 def cmd_world(args: argparse.Namespace) -> int:

@@ -32,7 +32,7 @@ message is a row of floats.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -60,6 +60,8 @@ REP_COLS = 5
 RAND_BLOCK = 4096
 #: convoy path samples kept per fleet before the buffer doubles (41 m at 1 cm)
 PATH_CAPACITY = 4096
+#: a stop request is polled after every this many steps (FleetLoop.drive)
+STOP_POLL_STEPS = 100
 #: status bits of the compiled calls
 POST_IMPASSABLE, POST_PATH_FULL = 1, 2
 AFTER_NEWS, AFTER_STOPPED = 1, 2
@@ -1054,9 +1056,7 @@ class FleetLoop:
     def run(self, duration_s: float | None = None, log_every: int = 1) -> list[Result]:
         """Run every fleet until its mission ends (or ``duration_s``); a fleet that is done
         gets zero force (and coasts to rest) while the others go on. One Result per fleet."""
-        self.begin(duration_s, log_every)
-        self.run_to(np.iinfo(np.int64).max)
-        return self.results()
+        return self.drive(duration_s, log_every)
 
     def begin(self, duration_s: float | None = None, log_every: int = 1) -> None:
         """Allocate the log; every fleet with steps to run becomes active."""
@@ -1143,6 +1143,75 @@ class FleetLoop:
                 self._collision_events(t)
             elif why == Y_NEWS:
                 self._flag_events(t)
+
+    def drive(self, duration_s: float | None = None, log_every: int = 1,
+              sinks: dict[int, tuple] | None = None, block_s: float = 1.0,
+              monitors: tuple = (), should_stop: Callable[[], bool] | None = None
+              ) -> list[Result]:
+        """A whole run with what goes beside the loop: every fleet until its mission ends
+        (or ``duration_s``); one Result per fleet.
+
+        ``sinks``: fleet index -> sinks of that fleet. Every ``block_s`` of simulated time
+        each gets the fleet's new rows (``write_block(log, start, stop)``, ``log`` a Result
+        whose arrays view the loop's log); at the end, also after a stop request or an error,
+        the last rows, then ``close(events)``, so their files are complete. ``monitors``:
+        ``(callable(), every_steps)``, called after every ``every_steps``-th step.
+        ``should_stop()`` is polled every STOP_POLL_STEPS steps; when it returns True the run
+        ends there and every Result's ``aborted`` says "interrupted". The yields these need
+        change no bit of the run (tests/test_one_loop.py).
+        """
+        sinks = {k: tuple(v) for k, v in (sinks or {}).items() if v}
+        self.begin(duration_s, log_every)
+        views = {k: self.result_view(k) for k in sinks}
+        block_rows = max(1, int(round(block_s / (self.dt * log_every))))
+        flushed, interrupted = 0, False
+        try:
+            while True:
+                due = [np.iinfo(np.int64).max - 1]
+                k = self.k
+                if sinks:  # the step after which row (= step // log_every + 1) fills a block
+                    due.append(max(k, (flushed + block_rows - 1) * log_every))
+                due += [math.ceil(k / every) * every for _, every in monitors]
+                if should_stop is not None:
+                    due.append(math.ceil(k / STOP_POLL_STEPS) * STOP_POLL_STEPS)
+                active = self.run_to(min(due) + 1)
+                j = self.k - 1  # the step just done (the yield comes after it)
+                if j < 0:
+                    break
+                row = self.row
+                if sinks and row - flushed >= block_rows:
+                    self._flush(sinks, views, flushed, row)
+                    flushed = row
+                for fn, every in monitors:
+                    if j % every == 0:
+                        fn()
+                if not active:
+                    break
+                if should_stop is not None and j % STOP_POLL_STEPS == 0 and should_stop():
+                    interrupted = True
+                    break
+        finally:
+            rows = np.where(self.fl.active, self.row, self._rows_run)
+            for k, fleet_sinks in sinks.items():
+                for sink in fleet_sinks:
+                    sink.write_block(views[k], min(flushed, int(rows[k])), int(rows[k]))
+                    sink.close(self.events[k])
+        out = self.results()
+        if interrupted:
+            for res in out:
+                res.aborted = "interrupted"
+        return out
+
+    def _flush(self, sinks: dict[int, tuple], views: dict[int, Result], start: int,
+               stop: int) -> None:
+        """Rows [start, stop) of each fleet that has sinks (a fleet that stopped earlier
+        has no rows past its own end)."""
+        rows = np.where(self.fl.active, self.row, self._rows_run)
+        for k, fleet_sinks in sinks.items():
+            a, b = min(start, int(rows[k])), min(stop, int(rows[k]))
+            if b > a:
+                for sink in fleet_sinks:
+                    sink.write_block(views[k], a, b)
 
     def results(self) -> list[Result]:
         """One Result per fleet (what it ran so far; copies)."""

@@ -18,19 +18,13 @@ between them it runs without Python.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
-
-import numpy as np
 
 from .fleet_loop import FleetLoop
 from .plant import Plant
 from .record import Event, Result, rover_event  # noqa: F401 - re-exported for callers
 from .scenario import Scenario
 from .terrain import TerrainMap, load_terrain_map, uniform_terrain
-
-#: a stop request is polled after every this many steps
-STOP_POLL_STEPS = 100
 
 
 def terrain_of(sc: Scenario) -> TerrainMap:
@@ -73,52 +67,11 @@ class Simulation:
         stop request or an error, the sinks get the last rows and are closed (``close(events)``),
         so their files are complete. ``Result.aborted`` says "interrupted" after a stop request.
         """
-        loop = self.loop
-        loop.begin(duration_s, log_every)
-        log = loop.result_view(0)  # views of the loop's log: what the sinks read
-        block_rows = max(1, int(round(block_s / (self.dt * log_every))))
-        flushed, interrupted = 0, False
-        try:
-            while True:
-                k_end = self._next_yield(loop.k, flushed, block_rows, log_every, sinks,
-                                         monitors, should_stop is not None)
-                active = loop.run_to(k_end)
-                j = loop.k - 1  # the step just done (the yield is after it)
-                if j < 0:
-                    break
-                row = loop.row
-                if sinks and row - flushed >= block_rows:
-                    for sink in sinks:
-                        sink.write_block(log, flushed, row)
-                    flushed = row
-                for fn, every in monitors:
-                    if j % every == 0:
-                        fn(self)
-                if not active:
-                    break
-                if should_stop is not None and j % STOP_POLL_STEPS == 0 and should_stop():
-                    interrupted = True
-                    break
-        finally:
-            row = loop.row
-            for sink in sinks:
-                sink.write_block(log, flushed, row)
-                sink.close(loop.events[0])
-        res = loop.results()[0]
-        if interrupted:
-            res.aborted = "interrupted"
-        return res
+        monitors = tuple((_bind(fn, self), every) for fn, every in monitors)
+        return self.loop.drive(duration_s, log_every, {0: tuple(sinks)}, block_s, monitors,
+                               should_stop)[0]
 
-    @staticmethod
-    def _next_yield(k: int, flushed: int, block_rows: int, log_every: int, sinks: Sequence,
-                    monitors: Sequence, polls: bool) -> int:
-        """The step count at which the loop must come back: after the next step that fills a
-        sink block, is a monitor's, or polls the stop request (the smallest of them)."""
-        due = [np.iinfo(np.int64).max - 1]
-        if sinks:  # the step after which row (= step // log_every + 1) reaches the block
-            due.append(max(k, (flushed + block_rows - 1) * log_every))
-        for _, every in monitors:
-            due.append(math.ceil(k / every) * every)
-        if polls:
-            due.append(math.ceil(k / STOP_POLL_STEPS) * STOP_POLL_STEPS)
-        return min(due) + 1
+
+def _bind(fn: Callable, sim: Simulation) -> Callable[[], None]:
+    """A monitor of the simulation as the loop calls it (no argument)."""
+    return lambda: fn(sim)

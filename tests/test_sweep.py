@@ -210,6 +210,8 @@ def test_bad_spec_on_the_cli_is_one_line_status_2_and_writes_nothing(tmp_path, c
 
 
 @pytest.mark.parametrize("args,key", [
+    (["--record", "no-such-mission"], "--record"),
+    (["--record", "first:0"], "--record"),
     (["--batch-size", "0"], "--batch-size"),
     (["--limit", "0"], "--limit"),
     (["--workers", "0"], "--workers"),
@@ -515,3 +517,41 @@ def test_collisions_metric_counts_contacts_begun():
         log_every=10)
     assert mission_metrics(hit, sc)["collisions"] == 1.0
     assert mission_metrics(free, sc)["collisions"] == 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# Recording chosen missions
+# --------------------------------------------------------------------------------------------
+
+
+def _messages(path: Path) -> dict:
+    from rover_mj.sinks.mcap_sink import read_archive
+
+    arch = read_archive(path)
+    return {topic: [(t, msg.SerializeToString()) for t, msg in rows]
+            for topic, rows in arch.topics.items()}
+
+
+def test_record_archives_chosen_missions_as_a_lone_run_would(tmp_path, spec, missions, serial_rows):
+    """--record first:2 of a sweep batched 4 fleets per world: each chosen mission's archive
+    holds exactly the messages of that mission's lone run archived at the same interval
+    (Simulation with the sweep's archive sink), and the rows are those of a sweep without it."""
+    from rover_mj.sim import Simulation
+    from rover_mj.sweep.runner import _log_every, archive_sink
+    from rover_mj.sweep.spec import build
+
+    out = tmp_path / "out"
+    assert main(["sweep", str(SPEC), "--out", str(out), "--engine", "serial", "--limit", "4",
+                 "--fleets-per-world", "4", "--record", "first:2"]) == 0
+    records = sorted(p.name for p in (out / "records").iterdir())
+    assert records == sorted(m.id for m in missions[:2])
+    for m in missions[:2]:
+        sc, terrain = build(m)
+        alone = tmp_path / "alone" / m.id / "run.mcap"
+        Simulation(sc, terrain).run(log_every=_log_every(sc),
+                                    sinks=(archive_sink(alone, sc, terrain),))
+        got, want = _messages(out / "records" / m.id / "run.mcap"), _messages(alone)
+        assert got.keys() == want.keys() and len(got["/rovers/poses"]) > 100
+        assert got == want
+    rows = read_results(out).to_pylist()
+    assert same_bits(metric_values(rows, spec.metrics), metric_values(serial_rows, spec.metrics))

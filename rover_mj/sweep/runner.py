@@ -33,8 +33,12 @@ from .spec import COUNT_METRICS, DISTRIBUTION_METRICS, SUMMARY_METRICS, Mission,
 FAULT_ENV = "ROVER_MJ_SWEEP_FAULT"
 
 
-def run_batch(missions: Sequence[Mission], fleets_per_world: int = 8) -> list[dict[str, Any]]:
+def run_batch(missions: Sequence[Mission], fleets_per_world: int = 8,
+              record: frozenset[str] = frozenset(), record_dir: str = "") -> list[dict[str, Any]]:
     """One row per mission (same order): identity, parameters, metrics, ok/error, timings.
+
+    The missions whose id is in ``record`` are also archived, as a lone run would be:
+    ``<record_dir>/records/<id>/run.mcap`` (docs/log-format.md, at the sweep's 100 Hz log).
 
     Rows have: ``id``, ``index``, ``draw``, ``grid_point``, ``seed``, one column per
     parameter, one float per metric (NaN when the mission did not produce it), ``ok``,
@@ -53,7 +57,9 @@ def run_batch(missions: Sequence[Mission], fleets_per_world: int = 8) -> list[di
             continue
         jobs.append((m, sc, terrain, time.perf_counter() - t0))
         rows.append(None)
-    results = simulate([(sc, terrain) for _, sc, terrain, _ in jobs], fleets_per_world)
+    paths = [Path(record_dir) / "records" / m.id / "run.mcap" if m.id in record else None
+             for m, _, _, _ in jobs]
+    results = simulate([(sc, terrain) for _, sc, terrain, _ in jobs], fleets_per_world, paths)
     done = iter(zip(jobs, results, strict=True))
     for k, row in enumerate(rows):
         if row is not None:
@@ -83,8 +89,24 @@ def _log_every(sc: Any) -> int:
     return max(1, int(round(LOG_EVERY_S / sc.physics.dt_s)))
 
 
-def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list[tuple[Any, float]]:
+def archive_sink(path: Path, sc: Any, terrain: Any) -> Any:
+    """The MCAP archive of one mission of a sweep, as ``rover-mj run`` writes it (its own
+    world's MJCF attached), at the sweep's log interval."""
+    from ..sim import terrain_of
+    from ..sinks.mcap_sink import McapSink
+    from ..world import build_world
+
+    tm = terrain if terrain is not None else terrain_of(sc)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return McapSink(path, sc, tm, tuple(r.name for r in sc.rovers), build_world(sc, tm).to_xml(),
+                    sc.physics.dt_s, log_every=_log_every(sc), seed=sc.seed,
+                    extra_metadata={"sweep_mission": path.parent.name})
+
+
+def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8,
+             record: Sequence[Path | None] | None = None) -> list[tuple[Any, float]]:
     """Run built missions: ``[(Scenario, TerrainMap | None)] -> [(Result | exception, wall s)]``.
+    ``record``: per job, where to archive it (None: not archived).
 
     Missions that can share a world (same dt, g, map geometry and sharing class,
     :func:`rover_mj.batch.batch_groups`) run as fleets of one
@@ -98,12 +120,19 @@ def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list
     from ..sim import Simulation
 
     out: list[tuple[Any, float] | None] = [None] * len(jobs)
+    paths = list(record) if record is not None else [None] * len(jobs)
+
+    def sinks_of(i: int) -> tuple:
+        p = paths[i]
+        return () if p is None else (archive_sink(p, *jobs[i]),)
+
     for group in batch_groups(jobs, max_fleets=max(1, fleets_per_world)):
         t0 = time.perf_counter()
         if len(group) > 1:
             try:
+                sinks = {k: sinks_of(i) for k, i in enumerate(group) if paths[i] is not None}
                 results = BatchSimulation([jobs[i] for i in group]).run(
-                    log_every=_log_every(jobs[group[0]][0]))
+                    log_every=_log_every(jobs[group[0]][0]), sinks=sinks)
             except Exception as exc:  # noqa: BLE001 - fall back to one world per mission
                 import warnings
 
@@ -120,7 +149,8 @@ def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8) -> list
             t0 = time.perf_counter()
             sc, terrain = jobs[i]
             try:
-                res: Any = Simulation(sc, terrain).run(log_every=_log_every(sc))
+                res: Any = Simulation(sc, terrain).run(log_every=_log_every(sc),
+                                                       sinks=sinks_of(i))
             except Exception as exc:  # noqa: BLE001
                 res = exc
             out[i] = (res, time.perf_counter() - t0)
