@@ -1,9 +1,9 @@
 """Benchmark: K fleets of 3 rovers in one world (rover_mj.batch) against bare mj_step.
 
-Part 1, per rover-step: the closed loop of K = 1, 10, 100 fleets (the bench_loop fleet of 3
+Part 1, per rover-step: the mission loop of K = 1, 10, 100 fleets (the bench_loop fleet of 3
 on a terrain map with zones, a straight mission; logged every 10 steps, as sweeps log)
-against bare ``mj_step`` of the same batched world, printed as ratios (targets, issue 8:
-<= 2.5x at 100 fleets, stretch 1.5x).
+against bare ``mj_step`` of the same batched world (from Python and from compiled code),
+measured in one run and printed as ratios (target, issue 13: <= 1.3x at 100 fleets).
 
 Part 2, throughput (``--missions N``, default 0 = skip): the paper mission, N missions with
 the sweep's process engine on 2 workers, batched 8 fleets per world against one world per
@@ -17,9 +17,8 @@ from __future__ import annotations
 import argparse
 import time
 
-import mujoco
-from bench_loop import fleet
-from bench_physics import bench_terrain, interleaved, timed
+from bench_loop import fleet, header, report
+from bench_physics import bench_terrain
 
 from rover_mj.batch import BatchSimulation
 from rover_mj.scenario import scenario_from_dict
@@ -27,21 +26,13 @@ from rover_mj.scenario import scenario_from_dict
 
 def per_rover_step(steps: int) -> None:
     tm = bench_terrain()
-    print(f"{'fleets':>6} {'rovers':>6} {'bare mj_step':>13} {'closed loop':>12} {'ratio':>6} "
-          f"{'loop us/rover-step':>19}")
+    header()
     for k in (1, 10, 100):
         jobs = [(scenario_from_dict(fleet(3) | {"seed": i}), tm) for i in range(k)]
         batch = BatchSimulation(jobs)
-        block, rounds = max(steps // 5, 20), 5
-        # logged every 10 steps, as sweeps log; long enough for warm-up and every round
-        batch.loop.begin((200 + rounds * block + 10) * batch.plant.dt, log_every=10)
-        m, d = batch.plant.model, batch.plant.data
-        timed(batch.loop.step, 200)  # warm-up (and compilation), the fleets get moving
-        bare, full = interleaved(lambda: mujoco.mj_step(m, d), batch.loop.step, block,
-                                 rounds=rounds)
-        n = 3 * k
-        print(f"{k:>6} {n:>6} {bare * 1e6:>11.1f}us {full * 1e6:>10.1f}us {full / bare:>6.1f} "
-              f"{full / n * 1e6:>19.2f}")
+        # logged every 10 steps, as sweeps log
+        full = report(f"{k} fleets of 3", batch.loop, batch.plant, steps, log_every=10)
+        print(f"{'':>22} {full / (3 * k) * 1e6:.2f} us per rover-step")
 
 
 def throughput(missions: int) -> None:
