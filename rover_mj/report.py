@@ -34,6 +34,33 @@ def _color(i: int) -> str:
     return ROVER_COLOR[i % len(ROVER_COLOR)]
 
 
+#: a plotted time series keeps at most this many points (2 per bucket: its min and max)
+PLOT_POINTS = 4000
+
+
+def envelope(t: np.ndarray, y: np.ndarray, points: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` thinned for drawing: each of ``points / 2`` buckets of rows keeps its
+    minimum and maximum, in time order, so peaks and spikes stay exactly as logged (a figure
+    is a few hundred pixels wide; drawing 98 000 points per line cost seconds)."""
+    n = t.size
+    if n <= points:
+        return t, y
+    size = -(-n // (points // 2))  # rows per bucket
+    nb = -(-n // size)
+    pad = np.concatenate([y, np.full(nb * size - n, y[-1])]).reshape(nb, size)
+    base = np.arange(nb) * size
+    lo = np.minimum(base + np.argmin(pad, axis=1), n - 1)
+    hi = np.minimum(base + np.argmax(pad, axis=1), n - 1)
+    keep = np.stack([np.minimum(lo, hi), np.maximum(lo, hi)], axis=1).ravel()
+    return t[keep], y[keep]
+
+
+def _plot(ax, t: np.ndarray, y: np.ndarray, *args, **kwargs):
+    """``ax.plot`` of a time series through :func:`envelope`."""
+    return ax.plot(*envelope(t, y), *args, **kwargs)
+
+
+
 def fig_map(res, terrain, masses, snapshots_s=(5, 15, 28, 45, 52, 70, 86, 95)):
     """Fig. 2: terrain map, traces and snapshots (markers sized by mass)."""
     from .sinks.mcap_sink import zone_polygon
@@ -47,7 +74,8 @@ def fig_map(res, terrain, masses, snapshots_s=(5, 15, 28, 45, 52, 70, 86, 95)):
         ax.text(cx, cy, zone.name, ha="center", va="center", fontsize=7, color="black")
     scale = 0.35 / max(masses)
     for n, name in enumerate(res.names):
-        ax.plot(res.xy_m[:, n, 0], res.xy_m[:, n, 1], color=_color(n), lw=1.0, label=name)
+        stride = max(1, res.t_s.size // PLOT_POINTS)  # a 98 s trace at 1 kHz: every ~25th point
+        ax.plot(res.xy_m[::stride, n, 0], res.xy_m[::stride, n, 1], color=_color(n), lw=1.0, label=name)
         for t in snapshots_s:
             i = int(np.searchsorted(res.t_s, t))
             if i >= res.t_s.size:
@@ -72,12 +100,12 @@ def fig_map(res, terrain, masses, snapshots_s=(5, 15, 28, 45, 52, 70, 86, 95)):
 def fig_commands(res):
     """Fig. 3: the leader's formation-speed commands."""
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    a.plot(res.t_s, res.v_mission_m_s, "--", color="grey", label="mission v0d")
-    a.plot(res.t_s, res.v_cmd_m_s, color=_color(0), label="command (shaped, adapted)")
+    _plot(a, res.t_s, res.v_mission_m_s, "--", color="grey", label="mission v0d")
+    _plot(a, res.t_s, res.v_cmd_m_s, color=_color(0), label="command (shaped, adapted)")
     a.set_ylabel("speed (m/s)")
     a.legend(loc="upper right", fontsize=8)
-    b.plot(res.t_s, res.omega_mission_rad_s, "--", color="grey", label="mission omega0d")
-    b.plot(res.t_s, res.omega_cmd_rad_s, color=_color(0), label="command")
+    _plot(b, res.t_s, res.omega_mission_rad_s, "--", color="grey", label="mission omega0d")
+    _plot(b, res.t_s, res.omega_cmd_rad_s, color=_color(0), label="command")
     b.set_ylabel("turn rate (rad/s)")
     b.set_xlabel("time (s)")
     b.legend(loc="upper right", fontsize=8)
@@ -88,7 +116,7 @@ def fig_commands(res):
 def fig_error(res):
     """Fig. 4: percent overall formation error (Eq. 36)."""
     fig, ax = plt.subplots(figsize=(8, 3.5))
-    ax.plot(res.t_s, 100 * res.formation_error, color="k", lw=1)
+    _plot(ax, res.t_s, 100 * res.formation_error, color="k", lw=1)
     ax.set_yscale("symlog", linthresh=1.0)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("formation error (%)")
@@ -101,10 +129,11 @@ def fig_force_speed(res, f_max):
     """Fig. 5: control force magnitude and speed per rover."""
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     force = np.hypot(res.f_applied_n[..., 0], res.f_applied_n[..., 1])
+    speed = res.speed_m_s()
     for n, name in enumerate(res.names):
-        a.plot(res.t_s, force[:, n], color=_color(n), lw=0.8, label=f"{name} (F_max {f_max[n]:g} N)")
+        _plot(a, res.t_s, force[:, n], color=_color(n), lw=0.8, label=f"{name} (F_max {f_max[n]:g} N)")
         a.axhline(f_max[n], color=_color(n), ls=":", lw=0.6)
-        b.plot(res.t_s, res.speed_m_s()[:, n], color=_color(n), lw=0.8, label=name)
+        _plot(b, res.t_s, speed[:, n], color=_color(n), lw=0.8, label=name)
     a.set_ylabel("|F| (N)")
     a.legend(loc="upper right", fontsize=7)
     b.set_ylabel("speed (m/s)")
@@ -120,16 +149,16 @@ def fig_estimates(res):
     for f in range(nf):
         a, b = axes[0, f], axes[1, f]
         th = res.theta[:, f]
-        a.plot(res.t_s, res.mu[:, f + 1], "k", lw=1.2, label="true mu (own)")
-        a.plot(res.t_s, res.mu[:, 0], "k--", lw=0.8, label="true mu (leader)")
+        _plot(a, res.t_s, res.mu[:, f + 1], "k", lw=1.2, label="true mu (own)")
+        _plot(a, res.t_s, res.mu[:, 0], "k--", lw=0.8, label="true mu (leader)")
         for k, lab in ((0, "mu_hat"), (1, "mu0_hat")):
             for j, ax_name in enumerate("XY"):
-                a.plot(res.t_s, th[:, k, j], lw=0.7, label=f"{lab} {ax_name}")
-        b.plot(res.t_s, res.beta_s_per_m[:, f + 1], "k", lw=1.2, label="true beta (own)")
-        b.plot(res.t_s, res.beta_s_per_m[:, 0], "k--", lw=0.8, label="true beta (leader)")
+                _plot(a, res.t_s, th[:, k, j], lw=0.7, label=f"{lab} {ax_name}")
+        _plot(b, res.t_s, res.beta_s_per_m[:, f + 1], "k", lw=1.2, label="true beta (own)")
+        _plot(b, res.t_s, res.beta_s_per_m[:, 0], "k--", lw=0.8, label="true beta (leader)")
         for k, lab in ((2, "beta_hat"), (3, "beta0_hat")):
             for j, ax_name in enumerate("XY"):
-                b.plot(res.t_s, th[:, k, j], lw=0.7, label=f"{lab} {ax_name}")
+                _plot(b, res.t_s, th[:, k, j], lw=0.7, label=f"{lab} {ax_name}")
         a.set_title(res.names[f + 1])
         a.set_ylabel("Coulomb mu")
         b.set_ylabel("viscous beta (s/m)")
