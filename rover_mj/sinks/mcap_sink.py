@@ -165,8 +165,9 @@ class McapSink:
                     data=build_file_descriptor_set(cls).SerializeToString())
             ch = foxglove.Channel(topic, schema=self._schemas[name],
                                   message_encoding=MessageEncoding.Protobuf, context=self._ctx)
-            self._channels[topic] = ch
-        ch.log(msg.SerializeToString(), log_time=_ns(t_s))
+            self._channels[topic] = ch.base  # the compiled channel (bytes in, no checks)
+            ch = ch.base
+        ch.log(msg.SerializeToString(), _ns(t_s), None)
 
     def rows(self, log: Any, start: int, stop: int) -> np.ndarray:
         """Row indices of [start, stop) to write: every ``decim``-th, plus every row where a
@@ -186,51 +187,61 @@ class McapSink:
         names, nf = self.names, self.nf
         zn = log.zone_names
         rows = self.rows(log, start, stop)
-        speeds = np.hypot(log.v_m_s[rows, :, 0], log.v_m_s[rows, :, 1])
-        forces = np.hypot(log.f_applied_n[rows, :, 0], log.f_applied_n[rows, :, 1])
-        for r, i in enumerate(rows):
-            t = float(log.t_s[i])
-            xy, v, psi = log.xy_m[i], log.v_m_s[i], log.heading_rad[i]
+        # the rows' values as Python floats (the same doubles; numpy scalar access and
+        # conversion per field cost most of the sink's time)
+        t_s = log.t_s[rows].tolist()
+        xy, v, psi = log.xy_m[rows].tolist(), log.v_m_s[rows].tolist(), log.heading_rad[rows].tolist()
+        mu, beta, zone = log.mu[rows].tolist(), log.beta_s_per_m[rows].tolist(), log.zone[rows].tolist()
+        speeds = np.hypot(log.v_m_s[rows, :, 0], log.v_m_s[rows, :, 1]).tolist()
+        forces = np.hypot(log.f_applied_n[rows, :, 0], log.f_applied_n[rows, :, 1]).tolist()
+        fds, fas = log.f_desired_n[rows].tolist(), log.f_applied_n[rows].tolist()
+        sats, sigs = log.saturated[rows].tolist(), log.signal[rows].tolist()
+        es, eds, ths = log.e_m[rows].tolist(), log.e_dot_m_s[rows].tolist(), log.theta[rows].tolist()
+        ests, infs = log.estimating[rows].tolist(), log.in_formation[rows].tolist()
+        lyap, lyap_rate = log.lyapunov[rows].tolist(), log.lyapunov_rate[rows].tolist()
+        q_n, q_s = log.q_n_m[rows].tolist(), log.q_s_m[rows].tolist()
+        v_cmd, w_cmd = log.v_cmd_m_s[rows].tolist(), log.omega_cmd_rad_s[rows].tolist()
+        psi_cmd, v_mis = log.psi_cmd_rad[rows].tolist(), log.v_mission_m_s[rows].tolist()
+        w_mis, lams = log.omega_mission_rad_s[rows].tolist(), log.speed_factor[rows].tolist()
+        phases, errs = log.phase[rows].tolist(), log.formation_error[rows].tolist()
+        kinds = getattr(log, "phase_kinds", {})
+        write = self._write
+        for r in range(len(t_s)):
+            t = t_s[r]
             poses = PosesInFrame(timestamp=_stamp(t), frame_id="world")
             for n, name in enumerate(names):
-                self._write(f"/rovers/{name}/state", RoverState(
-                    t=t, x=xy[n, 0], y=xy[n, 1], vx=v[n, 0], vy=v[n, 1], speed=speeds[r, n],
-                    heading=psi[n], mu=log.mu[i, n], beta=log.beta_s_per_m[i, n],
-                    zone=zn[log.zone[i, n]] if zn else str(log.zone[i, n])), t)
-                fd, fa = log.f_desired_n[i, n], log.f_applied_n[i, n]
-                self._write(f"/rovers/{name}/control", RoverControl(
+                p, vn = xy[r][n], v[r][n]
+                write(f"/rovers/{name}/state", RoverState(
+                    t=t, x=p[0], y=p[1], vx=vn[0], vy=vn[1], speed=speeds[r][n],
+                    heading=psi[r][n], mu=mu[r][n], beta=beta[r][n],
+                    zone=zn[zone[r][n]] if zn else str(zone[r][n])), t)
+                fd, fa = fds[r][n], fas[r][n]
+                write(f"/rovers/{name}/control", RoverControl(
                     fx_desired=fd[0], fy_desired=fd[1], fx=fa[0], fy=fa[1],
-                    force=forces[r, n], saturated=bool(log.saturated[i, n]),
-                    signal=bool(log.signal[i, n])), t)
-                h = psi[n] / 2.0
-                poses.poses.append(Pose(position=Vector3(x=xy[n, 0], y=xy[n, 1], z=0.0),
+                    force=forces[r][n], saturated=sats[r][n], signal=sigs[r][n]), t)
+                h = psi[r][n] / 2.0
+                poses.poses.append(Pose(position=Vector3(x=p[0], y=p[1], z=0.0),
                                         orientation=Quaternion(z=math.sin(h), w=math.cos(h))))
             for f in range(nf):
-                e, ed, th = log.e_m[i, f], log.e_dot_m_s[i, f], log.theta[i, f]
-                self._write(f"/rovers/{names[f + 1]}/tracking", Tracking(
-                    ex=e[0], ey=e[1], ex_dot=ed[0], ey_dot=ed[1], mu_hat_x=th[0, 0],
-                    mu_hat_y=th[0, 1], mu0_hat_x=th[1, 0], mu0_hat_y=th[1, 1],
-                    beta_hat_x=th[2, 0], beta_hat_y=th[2, 1], beta0_hat_x=th[3, 0],
-                    beta0_hat_y=th[3, 1], estimating=bool(log.estimating[i, f]),
-                    lyapunov=log.lyapunov[i, f], lyapunov_rate=log.lyapunov_rate[i, f],
-                    in_formation=bool(log.in_formation[i, f]), q_n=log.q_n_m[i, f],
-                    q_s=log.q_s_m[i, f]), t)
-            lam = float(log.speed_factor[i])
-            self._write("/leader/command", LeaderCommand(
-                v_desired=log.v_cmd_m_s[i], omega_desired=log.omega_cmd_rad_s[i],
-                heading_desired=log.psi_cmd_rad[i], v_mission=log.v_mission_m_s[i],
-                omega_mission=log.omega_mission_rad_s[i], speed_adapted=lam < 1.0,
-                speed_factor=lam, phase=self._phase_name(log, i),
-                phase_index=int(log.phase[i])), t)
-            self._write("/fleet/formation_error", FormationError(value=log.formation_error[i]), t)
-            self._write("/rovers/poses", poses, t)
+                e, ed, th = es[r][f], eds[r][f], ths[r][f]
+                write(f"/rovers/{names[f + 1]}/tracking", Tracking(
+                    ex=e[0], ey=e[1], ex_dot=ed[0], ey_dot=ed[1], mu_hat_x=th[0][0],
+                    mu_hat_y=th[0][1], mu0_hat_x=th[1][0], mu0_hat_y=th[1][1],
+                    beta_hat_x=th[2][0], beta_hat_y=th[2][1], beta0_hat_x=th[3][0],
+                    beta0_hat_y=th[3][1], estimating=ests[r][f], lyapunov=lyap[r][f],
+                    lyapunov_rate=lyap_rate[r][f], in_formation=infs[r][f], q_n=q_n[r][f],
+                    q_s=q_s[r][f]), t)
+            lam, ph = lams[r], phases[r]
+            write("/leader/command", LeaderCommand(
+                v_desired=v_cmd[r], omega_desired=w_cmd[r], heading_desired=psi_cmd[r],
+                v_mission=v_mis[r], omega_mission=w_mis[r], speed_adapted=lam < 1.0,
+                speed_factor=lam, phase=kinds.get(ph, str(ph)), phase_index=ph), t)
+            write("/fleet/formation_error", FormationError(value=errs[r]), t)
+            write("/rovers/poses", poses, t)
         t_end = float(log.t_s[stop - 1]) if stop > 0 else 0.0
         self.write_events(log.events, t_end)
         self._w.flush()  # a chunk per block: a killed run loses at most this block
         os.fsync(self._fd)
-
-    def _phase_name(self, log: Any, i: int) -> str:
-        return getattr(log, "phase_kinds", {}).get(int(log.phase[i]), str(int(log.phase[i])))
 
     def write_events(self, events: list, t_until: float = math.inf) -> None:
         """Write the events not yet written with t <= t_until (exact times)."""
@@ -249,7 +260,7 @@ class McapSink:
         if events is not None:
             self.write_events(events)
         for ch in self._channels.values():
-            ch.close()
+            ch.close()  # (foxglove's BaseChannel)
         self._w.close()
         os.fsync(self._fd)
         os.close(self._fd)

@@ -242,6 +242,11 @@ class RerunSink:
         self._log: Result | None = None
         self._dt_row: float | None = None
         self._first_block = True
+        # rows handed over but not sent yet: sent in batches of ``send_every_s`` of simulated
+        # time (one send_columns per entity and batch costs ~0.2 ms; per 1 s block that was
+        # most of the sink's time), every block when a live viewer watches
+        self.send_every_s = 1.0 if spawn else 10.0
+        self._pending: tuple[int, int] | None = None
         self.rover_paths = [f"{MAP}/rovers/{_part(nm)}" for nm in self.names]
         self.follower_names = self.names[1:]
         masses = np.array([r.mass_kg for r in scenario.rovers], dtype=float)
@@ -410,12 +415,27 @@ class RerunSink:
         return idx[keep]
 
     def write_block(self, log: Result, start: int, stop: int) -> None:
-        """Send rows ``[start, stop)`` of ``log`` (and the events of their time range)."""
+        """Hand rows ``[start, stop)`` of ``log`` to the recording; they are sent with the
+        events of their time range once ``send_every_s`` of simulated time has gathered (every
+        block when a viewer is spawned), the rest at :meth:`close`."""
         if self._closed:
             raise RuntimeError("RerunSink is closed")
         if not 0 <= start <= stop <= len(log.t_s):
             raise ValueError(f"rows [{start}, {stop}) outside the Result's {len(log.t_s)} rows")
         self._log = log
+        if stop <= start:
+            return
+        first = start if self._pending is None else self._pending[0]
+        self._pending = (first, stop)
+        if float(log.t_s[stop - 1]) - float(log.t_s[first]) >= self.send_every_s - 1e-9:
+            self._send_pending(log)
+
+    def _send_pending(self, log: Result) -> None:
+        """Send the rows handed over so far (and the events of their time range)."""
+        if self._pending is None:
+            return
+        start, stop = self._pending
+        self._pending = None
         if stop > start:
             rows = self._rows(log, start, stop)
             if rows.size:
@@ -497,6 +517,7 @@ class RerunSink:
         self._closed = True
         log = self._log
         if log is not None:
+            self._send_pending(log)
             self._send_events(log, -math.inf, None)
         self.rec.flush()
         self.rec.disconnect()  # drops the sinks: the file sink writes its footer and closes
