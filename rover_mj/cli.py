@@ -254,14 +254,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 130
     from .report import write_outputs
 
-    t1 = time.perf_counter()
-    timing = {"imports": t_imported - IMPORTED_AT, "setup": t0 - t_imported,
-              "loop": wall - timed.wall_s, "sinks": timed.wall_s}
-    summary = write_outputs(res, sc, sim, out, wall, timing)
+    timing = {"imports": t_imported - IMPORTED_AT, "setup": t0 - t_imported, "run": wall}
+    summary = write_outputs(res, sc, sim, out, wall, timing, {"sinks_busy_s": timed.wall_s})
     timing = summary["timing_s"]
     print("rover-mj: wall time by phase: " + ", ".join(f"{k} {v:.1f} s" for k, v in timing.items())
-          + f" (from the package import; {time.perf_counter() - IMPORTED_AT:.1f} s in all, "
-          f"output {time.perf_counter() - t1:.1f} s)")
+          + f" ({time.perf_counter() - IMPORTED_AT:.1f} s in all from the package import; the "
+          f"run is the loop with the sinks writing beside it in their own thread, busy "
+          f"{timed.wall_s:.1f} s)")
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
           f"largest formation error after the rendezvous "
           f"{100 * summary['max_formation_error_outside_step_switches']:.2f} % (Eq. 36; outside "

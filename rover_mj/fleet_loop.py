@@ -32,6 +32,8 @@ message is a row of floats.
 from __future__ import annotations
 
 import math
+import sys
+import threading
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -62,6 +64,8 @@ RAND_BLOCK = 4096
 PATH_CAPACITY = 4096
 #: a stop request is polled after every this many steps (FleetLoop.drive)
 STOP_POLL_STEPS = 100
+#: CPython's GIL switch interval while the sinks write in their own thread (s)
+SINK_SWITCH_INTERVAL_S = 1e-4
 #: status bits of the compiled calls
 POST_IMPASSABLE, POST_PATH_FULL = 1, 2
 AFTER_NEWS, AFTER_STOPPED = 1, 2
@@ -1146,24 +1150,31 @@ class FleetLoop:
 
     def drive(self, duration_s: float | None = None, log_every: int = 1,
               sinks: dict[int, tuple] | None = None, block_s: float = 1.0,
-              monitors: tuple = (), should_stop: Callable[[], bool] | None = None
-              ) -> list[Result]:
+              monitors: tuple = (), should_stop: Callable[[], bool] | None = None,
+              threaded: bool = True) -> list[Result]:
         """A whole run with what goes beside the loop: every fleet until its mission ends
         (or ``duration_s``); one Result per fleet.
 
-        ``sinks``: fleet index -> sinks of that fleet. Every ``block_s`` of simulated time
-        each gets the fleet's new rows (``write_block(log, start, stop)``, ``log`` a Result
-        whose arrays view the loop's log); at the end, also after a stop request or an error,
-        the last rows, then ``close(events)``, so their files are complete. ``monitors``:
-        ``(callable(), every_steps)``, called after every ``every_steps``-th step.
-        ``should_stop()`` is polled every STOP_POLL_STEPS steps; when it returns True the run
-        ends there and every Result's ``aborted`` says "interrupted". The yields these need
-        change no bit of the run (tests/test_one_loop.py).
+        ``sinks``: fleet index -> sinks of that fleet. They get the fleet's rows in blocks
+        (``write_block(log, start, stop)``, ``log`` a Result of views of the rows written so
+        far); at the end, also after a stop request or an error, the last rows, then
+        ``close(events)``, so their files are complete. With ``threaded`` (the default) the
+        sinks write in a thread of their own while the loop computes the next block (the
+        compiled loop releases the GIL): blocks are then ``block_s / 2`` of simulated time
+        and the loop hands a block over only once the previous one is written, so a killed
+        run still loses at most ``block_s`` (one block being written, one being computed).
+        ``monitors``: ``(callable(), every_steps)``, called after every ``every_steps``-th
+        step. ``should_stop()`` is polled every STOP_POLL_STEPS steps; when it returns True
+        the run ends there and every Result's ``aborted`` says "interrupted". None of this
+        changes a bit of the run (tests/test_one_loop.py).
         """
         sinks = {k: tuple(v) for k, v in (sinks or {}).items() if v}
         self.begin(duration_s, log_every)
         views = {k: self.result_view(k) for k in sinks}
-        block_rows = max(1, int(round(block_s / (self.dt * log_every))))
+        threaded = threaded and bool(sinks)
+        block_rows = max(1, int(round((block_s / 2 if threaded else block_s)
+                                      / (self.dt * log_every))))
+        writer = _SinkWriter(sinks, views, threaded)
         flushed, interrupted = 0, False
         try:
             while True:
@@ -1180,7 +1191,7 @@ class FleetLoop:
                     break
                 row = self.row
                 if sinks and row - flushed >= block_rows:
-                    self._flush(sinks, views, flushed, row)
+                    writer.hand_over(self._ranges(sinks, flushed, row))
                     flushed = row
                 for fn, every in monitors:
                     if j % every == 0:
@@ -1192,26 +1203,19 @@ class FleetLoop:
                     break
         finally:
             rows = np.where(self.fl.active, self.row, self._rows_run)
-            for k, fleet_sinks in sinks.items():
-                for sink in fleet_sinks:
-                    sink.write_block(views[k], min(flushed, int(rows[k])), int(rows[k]))
-                    sink.close(self.events[k])
+            last = {k: (min(flushed, int(rows[k])), int(rows[k])) for k in sinks}
+            writer.finish(last, self.events)
         out = self.results()
         if interrupted:
             for res in out:
                 res.aborted = "interrupted"
         return out
 
-    def _flush(self, sinks: dict[int, tuple], views: dict[int, Result], start: int,
-               stop: int) -> None:
-        """Rows [start, stop) of each fleet that has sinks (a fleet that stopped earlier
-        has no rows past its own end)."""
+    def _ranges(self, sinks: dict[int, tuple], start: int, stop: int) -> dict[int, tuple[int, int]]:
+        """Rows [start, stop) of each fleet that has sinks (a fleet that stopped earlier has
+        no rows past its own end)."""
         rows = np.where(self.fl.active, self.row, self._rows_run)
-        for k, fleet_sinks in sinks.items():
-            a, b = min(start, int(rows[k])), min(stop, int(rows[k]))
-            if b > a:
-                for sink in fleet_sinks:
-                    sink.write_block(views[k], a, b)
+        return {k: (min(start, int(rows[k])), min(stop, int(rows[k]))) for k in sinks}
 
     def results(self) -> list[Result]:
         """One Result per fleet (what it ran so far; copies)."""
@@ -1262,3 +1266,82 @@ class _Log:
         self.arrays = tuple(self.layout.view(self.buffers, name) for name in FIELD_NAMES)
         for name, value in zip(FIELD_NAMES, self.arrays, strict=True):
             setattr(self, name, value)
+
+
+class _SinkWriter:
+    """Hands the loop's blocks to the sinks: in a thread of their own (``threaded``), one
+    block at a time, or in the caller's thread."""
+
+    def __init__(self, sinks: dict[int, tuple], views: dict[int, Result], threaded: bool) -> None:
+        self.sinks, self.views = sinks, views
+        self.error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        self._task: dict[int, tuple[int, int]] | None = None
+        self._idle = threading.Event()
+        self._idle.set()
+        self._ready = threading.Event()
+        self._stop = False
+        self._interval = sys.getswitchinterval()
+        if threaded:
+            # the loop comes back to Python at every yield and must get the GIL back from the
+            # sinks' thread: CPython hands it over only every switch interval (5 ms by
+            # default, which at ~1000 yields per run cost seconds)
+            sys.setswitchinterval(SINK_SWITCH_INTERVAL_S)
+            self._thread = threading.Thread(target=self._work, name="rover_mj-sinks", daemon=True)
+            self._thread.start()
+
+    def _write(self, ranges: dict[int, tuple[int, int]]) -> None:
+        for k, (a, b) in ranges.items():
+            if b > a:
+                log = self.views[k].head(b)  # the rows written so far, no further
+                for sink in self.sinks[k]:
+                    sink.write_block(log, a, b)
+
+    def _work(self) -> None:
+        while True:
+            self._ready.wait()
+            self._ready.clear()
+            if self._stop:
+                return
+            try:
+                if self.error is None and self._task is not None:
+                    self._write(self._task)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the loop's thread
+                self.error = exc
+            self._task = None
+            self._idle.set()
+
+    def _raise(self) -> None:
+        if self.error is not None:
+            err, self.error = self.error, None
+            raise err
+
+    def hand_over(self, ranges: dict[int, tuple[int, int]]) -> None:
+        """Give the sinks their next block (waits until the previous one is written)."""
+        if self._thread is None:
+            self._write(ranges)
+            return
+        self._idle.wait()
+        self._raise()
+        self._idle.clear()
+        self._task = ranges
+        self._ready.set()
+
+    def finish(self, last: dict[int, tuple[int, int]], events: list) -> None:
+        """The last rows and ``close(events)`` of every sink, in the caller's thread, after
+        the block in flight is written; a sink's error is raised then."""
+        if self._thread is not None:
+            self._idle.wait()
+            self._stop = True
+            self._ready.set()
+            self._thread.join()
+            sys.setswitchinterval(self._interval)
+        pending, self.error = self.error, None
+        for k, (a, b) in last.items():
+            log = self.views[k].head(b)
+            for sink in self.sinks[k]:
+                if pending is None:
+                    sink.write_block(log, a, b)
+                sink.close(events[k])
+        if pending is not None:
+            raise pending

@@ -185,6 +185,13 @@ class Result:
                                   for name, _, _, dtype, _, _ in FIELDS}
         return cls(names=tuple(names), zone_names=tuple(zone_names), **arrays)
 
+    def head(self, rows: int) -> Result:
+        """This log's first ``rows`` rows as views (metadata and the event list shared): what a
+        sink is handed, so that it never reads a row the loop has not written yet."""
+        arrays = {name: getattr(self, name)[:rows] for name in FIELD_NAMES}
+        return Result(names=self.names, events=self.events, phase_kinds=self.phase_kinds,
+                      zone_names=self.zone_names, aborted=self.aborted, **arrays)
+
     def speed_m_s(self) -> np.ndarray:
         """(T, N) speeds."""
         return np.hypot(self.v_m_s[..., 0], self.v_m_s[..., 1])

@@ -187,15 +187,17 @@ def save_figures(res, terrain, masses, f_max, out: Path) -> list[Path]:
     return made
 
 
-def write_outputs(res, sc, sim, out: Path, wall_s: float, timing_s: dict | None = None) -> dict:
+def write_outputs(res, sc, sim, out: Path, wall_s: float, timing_s: dict | None = None,
+                  extra: dict | None = None) -> dict:
     """Figures (PNG), results.json and results.md of a finished run. ``timing_s``: wall time
-    by phase so far (s); the figures' and the results' own are added to it."""
+    by phase so far (s); the figures' and the results' own are added to it. ``extra``: more
+    entries for results.json."""
     import time
 
     t0 = time.perf_counter()
     save_figures(res, sim.terrain, list(sim.mass), list(sim.fmax), out)
     t1 = time.perf_counter()
-    summary = summarize(res, sc) | {"wall_time_s": wall_s}
+    summary = summarize(res, sc) | {"wall_time_s": wall_s} | (extra or {})
     md = [f"# {sc.name}", "", f"{summary['duration_s']:.1f} s simulated in {wall_s:.1f} s wall.", ""]
     if is_paper_timeline(sc):
         rows = paper_metrics(res)
