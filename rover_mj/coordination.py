@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .laws._jit import njit
+from .laws._jit import njit, njit_hot
 
 
 @njit
@@ -40,7 +40,7 @@ def signal_update(start_ok: np.ndarray, keep_ok: np.ndarray, speed: np.ndarray,
                     on, report_speed)
 
 
-@njit
+@njit_hot
 def _signal_row(i: int, start_ok: bool, keep_ok: bool, speed: np.ndarray, tau_s: np.ndarray,
                 hold_s: float, dt: float, sat_time: np.ndarray, free_time: np.ndarray,
                 on: np.ndarray, report_speed: np.ndarray) -> None:
@@ -67,7 +67,7 @@ MIN_SLOT_SPEED_M_S = 0.05
 IMPASSABLE_LAMBDA = 0.02
 
 
-@njit
+@njit_hot
 def regulator_kernel(reports_on: np.ndarray, report_speed: np.ndarray, slot_speed: np.ndarray,
                      min_slot_speed: float, latched: np.ndarray, active: np.ndarray, lam: float,
                      restore_per_s: float, dt: float, enabled: bool) -> float:
@@ -139,7 +139,7 @@ class SpeedRegulator:
 STARTUP_ACCEL_M_S2 = 0.05
 
 
-@njit
+@njit_hot
 def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
                  speed: np.ndarray, speed_prev: np.ndarray, e: np.ndarray, e_dot: np.ndarray,
                  v_cmd: float,

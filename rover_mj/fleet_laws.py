@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from .formations import _path_at
-from .laws._jit import njit
+from .formations import _path_point
+from .laws._jit import njit, njit_hot
 from .laws.follower import (
     estimator_rates_into,
     follower_adaptive_into,
@@ -28,7 +28,7 @@ OMEGA_SPEED_GUARD_M_S = 0.05
 LAMBDA_DROP_PER_S = 2.0
 
 
-@njit
+@njit_hot
 def leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
                    integral: np.ndarray, k_p: np.ndarray, k_i: np.ndarray,
                    f_max_per_kg: np.ndarray, dt: float, sense: np.ndarray,
@@ -62,7 +62,7 @@ def leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
     return sat
 
 
-@njit
+@njit_hot
 def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.ndarray,
                      q: np.ndarray, q_d: np.ndarray, q_dd: np.ndarray,
                      rn: np.ndarray, vn: np.ndarray, psin: np.ndarray, theta: np.ndarray,
@@ -95,18 +95,32 @@ def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.nda
 
 @njit
 def convoy_kernel(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarray,
-                   v0: np.ndarray, a0: np.ndarray, psi0: float, q_s: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  v0: np.ndarray, a0: np.ndarray, psi0: float, q_s: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Convoy separation q, q_dot, q_ddot (F, 2): the tailgate point at arc distance Q_n
     behind the leader on its travelled path (recorded in ``s``, ``xy``, ``psi``)."""
+    nf = q_s.shape[0]
+    q, q_d, q_dd = np.empty((nf, 2)), np.empty((nf, 2)), np.empty((nf, 2))
+    pos, hk = np.empty((nf, 2)), np.empty((nf, 2))
+    convoy_into(s, xy, psi, r0, v0, a0, psi0, q_s, q, q_d, q_dd, pos, hk)
+    return q, q_d, q_dd
+
+
+@njit_hot
+def convoy_into(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarray,
+                v0: np.ndarray, a0: np.ndarray, psi0: float, q_s: np.ndarray, q: np.ndarray,
+                q_d: np.ndarray, q_dd: np.ndarray, pos: np.ndarray, hk: np.ndarray) -> None:
+    """:func:`convoy_kernel` into ``q``, ``q_d``, ``q_dd`` (F, 2); ``pos``, ``hk`` (F, 2)
+    are work space (the path points, their heading and curvature)."""
     n = s.shape[0] - 1
     head_arc = s[n] + math.hypot(r0[0, 0] - xy[n, 0], r0[0, 1] - xy[n, 1])
-    pos, head, kappa = _path_at(s, xy, psi, head_arc - q_s, 0.05)
+    head, kappa = hk[:, 0], hk[:, 1]
+    nf = q_s.shape[0]
+    for f in range(nf):
+        _path_point(s, xy, psi, head_arc - q_s[f], 0.05, pos, head, kappa, f)
     speed = math.hypot(v0[0, 0], v0[0, 1])
     s0x, s0y = math.cos(psi0), math.sin(psi0)
     a_s = a0[0, 0] * s0x + a0[0, 1] * s0y  # the leader's acceleration along its heading
-    nf = q_s.shape[0]
-    q, q_d, q_dd = np.empty((nf, 2)), np.empty((nf, 2)), np.empty((nf, 2))
     for f in range(nf):
         tx, ty = math.cos(head[f]), math.sin(head[f])
         c = kappa[f] * speed * speed
@@ -116,4 +130,3 @@ def convoy_kernel(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarray
         # a_nd = v0_dot t + kappa v0^2 n (the path's curvature in the feed-forward)
         q_dd[f, 0] = a_s * tx + c * -ty - a0[0, 0]
         q_dd[f, 1] = a_s * ty + c * tx - a0[0, 1]
-    return q, q_d, q_dd

@@ -40,9 +40,9 @@ import numpy as np
 
 from .channels import stream_seed
 from .coordination import IMPASSABLE_LAMBDA, MIN_SLOT_SPEED_M_S, flags_kernel, regulator_kernel
-from .fleet_laws import LAMBDA_DROP_PER_S, convoy_kernel, follower_kernel, leader_kernel
+from .fleet_laws import LAMBDA_DROP_PER_S, convoy_into, follower_kernel, leader_kernel
 from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
-from .laws._jit import njit
+from .laws._jit import njit_hot
 from .laws.follower import estimators_inplace
 from .mission import Mission
 from .plant_kernel import data_time, physics_step
@@ -355,7 +355,7 @@ class Columns:
                 off += width
 
 
-@njit
+@njit_hot
 def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarray,
          RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
          up_buf: np.ndarray) -> bool:
@@ -406,7 +406,7 @@ def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarra
     return any_due
 
 
-@njit
+@njit_hot
 def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
           RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, theta: np.ndarray, rates: np.ndarray,
           dn_arr: np.ndarray, dn_lead: np.ndarray, dn_conv: np.ndarray, dn_slot: np.ndarray,
@@ -417,7 +417,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
     """After the mission step: slots, regulator, shaper, leader PI, down-link, follower law.
 
     Writes every active fleet's desired forces into ``f_desired`` (N, 2); ``work``
-    (4, max F + 1, 2) is scratch space (q, q_dot, q_ddot, heading vectors). Returns
+    (6, max F + 1, 2) is scratch space (q, q_dot, q_ddot, heading vectors, convoy path points,
+    their heading and curvature). Returns
     POST_IMPASSABLE if a fleet became impassable, | POST_PATH_FULL if a convoy path buffer
     must grow before the next step.
     """
@@ -495,7 +496,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         if not dropped and nf > 0:  # (with no follower, nobody ever receives it)
             if FF[k, F_DN_DELAY] <= 0.0:
                 _pack(msg_lead[k], xy[r0], v[r0], f0[0], heading[r0], sense, a0[0])
-                msg_slot[a:b] = slot
+                _copy2(msg_slot[a:b], slot)
                 FB[k, FB_MSG_CONV] = FB[k, FB_CONVOY]
                 FB[k, FB_MSG_HAS] = True
             else:
@@ -504,15 +505,15 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 i = (FI[k, FI_DN_HEAD] + FI[k, FI_DN_LEN]) % cap
                 dn_arr[k, i] = t + FF[k, F_DN_DELAY]
                 _pack(dn_lead[k, i], xy[r0], v[r0], f0[0], heading[r0], sense, a0[0])
-                dn_slot[a:b, i] = slot
+                _copy2(dn_slot[a:b, i], slot)
                 dn_conv[k, i] = FB[k, FB_CONVOY]
                 FI[k, FI_DN_LEN] += 1
         if nf == 0:
             continue
         while FI[k, FI_DN_LEN] > 0 and dn_arr[k, FI[k, FI_DN_HEAD]] <= t + 1e-12:
             i = FI[k, FI_DN_HEAD]
-            msg_lead[k] = dn_lead[k, i]
-            msg_slot[a:b] = dn_slot[a:b, i]
+            _copy1(msg_lead[k], dn_lead[k, i])
+            _copy2(msg_slot[a:b], dn_slot[a:b, i])
             FB[k, FB_MSG_CONV] = dn_conv[k, i]
             FB[k, FB_MSG_HAS] = True
             FI[k, FI_DN_HEAD] = (i + 1) % cap
@@ -535,8 +536,9 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             FI[k, FI_PATH_N] = n
             if n >= path_s.shape[1] - 1:
                 status |= POST_PATH_FULL
-            q, q_d, q_dd = convoy_kernel(path_s[k, :n], path_xy[k, :n], path_psi[k, :n], m_r0,
-                                          m_v0, m_a0, m[0, 6], ms[:, 1])
+            q, q_d, q_dd = work[0, :nf], work[1, :nf], work[2, :nf]
+            convoy_into(path_s[k, :n], path_xy[k, :n], path_psi[k, :n], m_r0, m_v0, m_a0,
+                        m[0, 6], ms[:, 1], q, q_d, q_dd, work[4, :nf], work[5, :nf])
         f_nd = OF[a:b, O_F_ND:O_F_ND + 2]
         total = follower_kernel(m_r0, m_v0, m_f0, m_psi, q, q_d, q_dd, xy[r0 + 1:re],
                                  v[r0 + 1:re], heading[r0 + 1:re], theta[a:b], OF[a:b, O_K],
@@ -551,7 +553,22 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
     return status
 
 
-@njit
+@njit_hot
+def _copy1(dst: np.ndarray, src: np.ndarray) -> None:
+    """dst[:] = src, 1-D (a loop: array assignment needs numba's runtime)."""
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
+
+
+@njit_hot
+def _copy2(dst: np.ndarray, src: np.ndarray) -> None:
+    """dst[:] = src, 2-D."""
+    for i in range(dst.shape[0]):
+        for j in range(dst.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@njit_hot
 def _pack(row: np.ndarray, r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: float,
           sense: np.ndarray, a0: np.ndarray) -> None:
     """One leader message row (MSG_COLS)."""
@@ -559,7 +576,7 @@ def _pack(row: np.ndarray, r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0:
     row[6], row[7], row[8], row[9], row[10] = psi0, sense[0], sense[1], a0[0], a0[1]
 
 
-@njit
+@njit_hot
 def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
            RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
            theta: np.ndarray, rates: np.ndarray, up_buf: np.ndarray, up_rand: np.ndarray,
@@ -664,13 +681,13 @@ assert FIELD_NAMES == ("t_s", "xy_m", "v_m_s", "heading_rad", "mu", "beta_s_per_
                        "q_s_m"), "the log tuple's indices above follow rover_mj.record.FIELDS"
 
 
-@njit
+@njit_hot
 def _put1(buf: np.ndarray, row: int, off: int, src: np.ndarray) -> None:
     for i in range(src.shape[0]):
         buf[row, off + i] = src[i]
 
 
-@njit
+@njit_hot
 def _put2(buf: np.ndarray, row: int, off: int, src: np.ndarray) -> None:
     w = src.shape[1]
     for i in range(src.shape[0]):
@@ -678,7 +695,7 @@ def _put2(buf: np.ndarray, row: int, off: int, src: np.ndarray) -> None:
             buf[row, off + i * w + j] = src[i, j]
 
 
-@njit
+@njit_hot
 def _put_col(buf: np.ndarray, row: int, off: int, src: np.ndarray, col: int, width: int) -> None:
     """Columns col:col + width of every row of ``src`` (a packed state array)."""
     for i in range(src.shape[0]):
@@ -686,7 +703,7 @@ def _put_col(buf: np.ndarray, row: int, off: int, src: np.ndarray, col: int, wid
             buf[row, off + i * width + j] = src[i, col + j]
 
 
-@njit
+@njit_hot
 def _log_before(log: tuple, off: np.ndarray, row: int, t: float, obs: tuple,
                 theta: np.ndarray) -> None:
     """What step ``row`` acts on: the observation and the estimates it uses (packed row)."""
@@ -706,7 +723,7 @@ def _log_before(log: tuple, off: np.ndarray, row: int, t: float, obs: tuple,
                 lf[row, o + 8 * f + 2 * i + j] = theta[f, i, j]
 
 
-@njit
+@njit_hot
 def _log_after(log: tuple, off: np.ndarray, row: int, f_desired: np.ndarray, obs: tuple,
                FF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray,
                phase: np.ndarray) -> None:
@@ -734,7 +751,7 @@ def _log_after(log: tuple, off: np.ndarray, row: int, f_desired: np.ndarray, obs
     _put_col(lf, row, off[_LQS], OF, O_SLOT + 1, 1)
 
 
-@njit
+@njit_hot
 def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple, P: tuple,
          work: np.ndarray, f_desired: np.ndarray, phase: np.ndarray, rows_run: np.ndarray,
          obs: tuple, yaw_rate: np.ndarray, compiled: bool, abi: np.ndarray, phys: tuple,
@@ -908,7 +925,7 @@ class FleetLoop:
             self.theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]
             self.theta[:, 2:4, :] = np.array([r.beta_hat0_s_per_m for r in fol])[:, None, None]
         self.rates = np.zeros((nf_all, 4, 2))
-        self._work = np.zeros((4, max(nfs, default=0) + 1, 2))
+        self._work = np.zeros((6, max(nfs, default=0) + 1, 2))
         # channels: a down-link ring per fleet, an up-link FIFO per follower, random draws
         cd, cu = _ring_capacity(fl.dn_delay, dt), _ring_capacity(fl.up_delay, dt)
         self.dn_arr, self.dn_lead = np.zeros((kk, cd)), np.zeros((kk, cd, MSG_COLS))

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import InputError
-from .laws._jit import njit
+from .laws._jit import njit, njit_hot
 
 if TYPE_CHECKING:
     from .scenario_types import Formation, Scenario
@@ -83,7 +83,7 @@ def slot_q(q_n: np.ndarray, q_s: np.ndarray, dq_n: np.ndarray, dq_s: np.ndarray,
     return q, q_d, q_dd
 
 
-@njit
+@njit_hot
 def slot_q_into(q_n: np.ndarray, q_s: np.ndarray, dq_n: np.ndarray, dq_s: np.ndarray,
                 ddq_n: np.ndarray, ddq_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarray,
                 omega0_dot: np.ndarray, q: np.ndarray, q_d: np.ndarray, q_dd: np.ndarray) -> None:
@@ -120,7 +120,7 @@ def rigid_q(q_n: np.ndarray, q_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarr
     return slot_q(q_n, q_s, zero, zero, zero, zero, psi0, omega0, omega0_dot)
 
 
-@njit
+@njit_hot
 def smootherstep(tau: float) -> tuple[float, float, float]:
     """C2 profile x(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1] and its first two derivatives."""
     tau = min(1.0, max(0.0, tau))
@@ -130,7 +130,7 @@ def smootherstep(tau: float) -> tuple[float, float, float]:
     return x, xd, xdd
 
 
-@njit
+@njit_hot
 def ladder_slots(t_s: float, t0_s: float, duration_s: float, lad: np.ndarray,
                  slot: np.ndarray) -> None:
     """A ladder's slots at ``t_s`` into ``slot`` (F, 6) = (Q_N, Q_S, dQ_N, dQ_S, ddQ_N, ddQ_S)
@@ -232,7 +232,7 @@ def _remainder(x: float, y: float) -> float:
     return math.copysign(1.0, x) * r
 
 
-@njit
+@njit_hot
 def path_add(xy: np.ndarray, psi: np.ndarray, s: np.ndarray, n: int, x_m: float, y_m: float,
              psi0: float, ds_m: float) -> int:
     """Record the leader's position (x_m, y_m) and heading psi0 after the ``n`` samples of
@@ -254,27 +254,34 @@ def path_add(xy: np.ndarray, psi: np.ndarray, s: np.ndarray, n: int, x_m: float,
 @njit
 def _path_at(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, arc: np.ndarray,
              window_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    n = s.shape[0]
     pos = np.empty((arc.shape[0], 2))
     head = np.empty(arc.shape[0])
     kappa = np.zeros(arc.shape[0])
     for f in range(arc.shape[0]):
-        a = arc[f]
-        if n < 2 or a <= s[0]:  # before the record: straight back along the first heading
-            head[f] = psi[0]
-            pos[f, 0] = xy[0, 0] + (a - s[0]) * math.cos(psi[0])
-            pos[f, 1] = xy[0, 1] + (a - s[0]) * math.sin(psi[0])
-            continue
-        k = min(np.searchsorted(s, a) - 1, n - 2)
-        u = (a - s[k]) / (s[k + 1] - s[k])
-        pos[f, 0] = xy[k, 0] + u * (xy[k + 1, 0] - xy[k, 0])
-        pos[f, 1] = xy[k, 1] + u * (xy[k + 1, 1] - xy[k, 1])
-        head[f] = psi[k] + u * (psi[k + 1] - psi[k])
-        lo = np.searchsorted(s, a - window_m)
-        hi = min(np.searchsorted(s, a + window_m), n - 1)
-        if hi > lo:
-            kappa[f] = (psi[hi] - psi[lo]) / (s[hi] - s[lo])  # kappa = d psi / d s
+        _path_point(s, xy, psi, arc[f], window_m, pos, head, kappa, f)
     return pos, head, kappa
+
+
+@njit_hot
+def _path_point(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, a: float, window_m: float,
+                pos: np.ndarray, head: np.ndarray, kappa: np.ndarray, f: int) -> None:
+    """Row ``f`` of :func:`_path_at`: the point at arc length ``a`` (no allocation)."""
+    n = s.shape[0]
+    kappa[f] = 0.0
+    if n < 2 or a <= s[0]:  # before the record: straight back along the first heading
+        head[f] = psi[0]
+        pos[f, 0] = xy[0, 0] + (a - s[0]) * math.cos(psi[0])
+        pos[f, 1] = xy[0, 1] + (a - s[0]) * math.sin(psi[0])
+        return
+    k = min(np.searchsorted(s, a) - 1, n - 2)
+    u = (a - s[k]) / (s[k + 1] - s[k])
+    pos[f, 0] = xy[k, 0] + u * (xy[k + 1, 0] - xy[k, 0])
+    pos[f, 1] = xy[k, 1] + u * (xy[k + 1, 1] - xy[k, 1])
+    head[f] = psi[k] + u * (psi[k + 1] - psi[k])
+    lo = np.searchsorted(s, a - window_m)
+    hi = min(np.searchsorted(s, a + window_m), n - 1)
+    if hi > lo:
+        kappa[f] = (psi[hi] - psi[lo]) / (s[hi] - s[lo])  # kappa = d psi / d s
 
 
 def slot_velocity_path(q_n: np.ndarray, q_s: np.ndarray, v0: float, omega0: float

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cabi import call_mj, load_f64, load_i32, load_i64
-from .laws._jit import njit
+from .laws._jit import njit_hot
 from .laws.saturation import saturate_row
 from .rovers.point_mass_kernels import read_kernel, snap_kernel, terrain_kernel
 from .rovers.wheeled_kernels import (
@@ -37,13 +37,13 @@ _STEP1, _STEP2, _MODEL, _DATA, _OFF_TIME, _OFF_NCON, _OFF_CONTACT = 0, 1, 2, 3, 
 _STRIDE, _OFF_G1, _OFF_G2 = 7, 8, 9
 
 
-@njit
+@njit_hot
 def data_time(abi: np.ndarray) -> float:
     """mjData.time (s)."""
     return load_f64(abi[_DATA] + abi[_OFF_TIME])
 
 
-@njit
+@njit_hot
 def obstacle_contacts(abi: np.ndarray, geom_rover: np.ndarray, geom_obstacle: np.ndarray,
                       now: np.ndarray) -> bool:
     """Which rovers touch an obstacle now, into ``now`` (N,) (Plant.contacts); returns
@@ -64,7 +64,7 @@ def obstacle_contacts(abi: np.ndarray, geom_rover: np.ndarray, geom_obstacle: np
     return True
 
 
-@njit
+@njit_hot
 def _point_mass_actuate(idx: np.ndarray, pm: tuple, f_desired: np.ndarray, mu: np.ndarray,
                         beta: np.ndarray, f_applied: np.ndarray, saturated: np.ndarray,
                         g_mu: np.ndarray, g_beta: np.ndarray) -> None:
@@ -80,7 +80,7 @@ def _point_mass_actuate(idx: np.ndarray, pm: tuple, f_desired: np.ndarray, mu: n
     terrain_kernel(g_mu, g_beta, m_g, m_eff, dt, ctrl, qvel, qfrc, f_terrain, stop)
 
 
-@njit
+@njit_hot
 def _point_mass_read(idx: np.ndarray, pm: tuple, xy: np.ndarray, v: np.ndarray,
                      heading_out: np.ndarray, g_xy: np.ndarray, g_v: np.ndarray,
                      g_h: np.ndarray) -> None:
@@ -94,7 +94,7 @@ def _point_mass_read(idx: np.ndarray, pm: tuple, xy: np.ndarray, v: np.ndarray,
         heading_out[i] = g_h[g]
 
 
-@njit
+@njit_hot
 def _wheeled_actuate(idx: np.ndarray, wh: tuple, probe: tuple, f_desired: np.ndarray,
                      f_applied: np.ndarray, saturated: np.ndarray, zones: tuple,
                      tables: tuple) -> None:
@@ -126,7 +126,7 @@ def _wheeled_actuate(idx: np.ndarray, wh: tuple, probe: tuple, f_desired: np.nda
                           damping)
 
 
-@njit
+@njit_hot
 def _wheeled_read(idx: np.ndarray, wh: tuple, xy: np.ndarray, v: np.ndarray,
                   heading: np.ndarray, yaw_rate: np.ndarray, g_xy: np.ndarray,
                   g_v: np.ndarray, g_h: np.ndarray) -> None:
@@ -142,7 +142,7 @@ def _wheeled_read(idx: np.ndarray, wh: tuple, xy: np.ndarray, v: np.ndarray,
         heading[i], yaw_rate[i] = g_h[g], wz[g]
 
 
-@njit
+@njit_hot
 def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, wh_idx: np.ndarray,
                  wh: tuple, probe: tuple, scratch: tuple, f_desired: np.ndarray, obs: tuple,
                  yaw_rate: np.ndarray, zones: tuple, tables: tuple, geoms: tuple) -> bool:

@@ -37,7 +37,7 @@ from typing import Any, cast
 import numpy as np
 
 from rover_mj.errors import InputError
-from rover_mj.laws._jit import njit
+from rover_mj.laws._jit import njit_hot
 
 KINDS: tuple[str, ...] = ("easy", "difficult", "saturating", "impassable", "obstacle")
 SHAPES: tuple[str, ...] = ("polygon", "rectangle", "circle")
@@ -256,7 +256,7 @@ class TerrainMap:
 # --------------------------------------------------------------------------------------------
 
 
-@njit
+@njit_hot
 def _lookup_kernel(xy: np.ndarray, shape: np.ndarray, bbox: np.ndarray, circle: np.ndarray,
                    edge_start: np.ndarray, edges: np.ndarray, mu_z: np.ndarray,
                    beta_z: np.ndarray, mu_out: np.ndarray, beta_out: np.ndarray,

@@ -16,12 +16,12 @@ import math
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, njit_hot
 
 MU_N, MU_0N, BETA_N, BETA_0N = 0, 1, 2, 3
 
 
-@njit
+@njit_hot
 def _row(a: np.ndarray, f: int) -> int:
     """Row of a leader-side array for follower f ((1, ...) arrays broadcast)."""
     return 0 if a.shape[0] == 1 else f
@@ -37,7 +37,7 @@ def tracking_errors(r0: np.ndarray, v0: np.ndarray, rn: np.ndarray, vn: np.ndarr
     return e, e_dot
 
 
-@njit
+@njit_hot
 def tracking_errors_into(r0: np.ndarray, v0: np.ndarray, rn: np.ndarray, vn: np.ndarray,
                          q: np.ndarray, q_dot: np.ndarray, e: np.ndarray,
                          e_dot: np.ndarray) -> None:
@@ -81,7 +81,7 @@ def follower_adaptive(
     return f_nd
 
 
-@njit
+@njit_hot
 def follower_adaptive_into(f0: np.ndarray, s0: np.ndarray, v0: np.ndarray, sn: np.ndarray,
                            vn: np.ndarray, e: np.ndarray, e_dot: np.ndarray, q_dd: np.ndarray,
                            theta: np.ndarray, k: np.ndarray, c: np.ndarray, g: float,
@@ -107,7 +107,7 @@ def estimator_rates(e: np.ndarray, e_dot: np.ndarray, p: np.ndarray, s0: np.ndar
     return rates
 
 
-@njit
+@njit_hot
 def estimator_rates_into(e: np.ndarray, e_dot: np.ndarray, p: np.ndarray, s0: np.ndarray,
                          v0: np.ndarray, sn: np.ndarray, vn: np.ndarray,
                          rates: np.ndarray) -> None:
@@ -133,7 +133,7 @@ def estimators(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, dt: flo
     return out
 
 
-@njit
+@njit_hot
 def estimators_inplace(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray,
                        dt: float) -> None:
     """:func:`estimators` on ``theta`` itself."""
@@ -160,7 +160,7 @@ def lyapunov(e: np.ndarray, e_dot: np.ndarray, theta: np.ndarray, mu_n: np.ndarr
     return v, v_dot
 
 
-@njit
+@njit_hot
 def lyapunov_into(e: np.ndarray, e_dot: np.ndarray, theta: np.ndarray, mu_n: np.ndarray,
                   mu_0: np.ndarray, beta_n: np.ndarray, beta_0: np.ndarray, k: np.ndarray,
                   c: np.ndarray, p: np.ndarray, g: float, v: np.ndarray,

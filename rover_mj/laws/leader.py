@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, njit_hot
 
 
 @njit
@@ -50,7 +50,7 @@ def leader_pi(
     return f0d, integral_new, saturated
 
 
-@njit
+@njit_hot
 def leader_pi_row(v0d: float, psi0d: float, v0x: float, v0y: float, ix0: float, iy0: float,
                   k_p: float, k_i: float, f_max_per_kg: float, dt: float
                   ) -> tuple[float, float, float, float, bool]:

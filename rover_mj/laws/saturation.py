@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit_hot
 
 _ULP_GUARD = 1.0 - 4.0 * np.finfo(np.float64).eps
 
 
-@njit
+@njit_hot
 def saturate_norm_into(f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray,
                        saturated: np.ndarray) -> None:
     """In-place form of :func:`saturate_norm`: writes ``out`` (N, 2) and ``saturated`` (N,)."""
@@ -20,7 +20,7 @@ def saturate_norm_into(f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray
                                                           f_max[i])
 
 
-@njit
+@njit_hot
 def saturate_row(fx: float, fy: float, f_max: float) -> tuple[float, float, bool]:
     """One force vector: (F_x, F_y, saturated) (Eqs. 9-10)."""
     norm = math.hypot(fx, fy)

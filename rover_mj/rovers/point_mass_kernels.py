@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ..laws._jit import njit
+from ..laws._jit import njit_hot
 
 #: speed below which a rover keeps its last heading (m/s)
 HEADING_HOLD_SPEED_M_S = 1e-3
@@ -19,7 +19,7 @@ HEADING_HOLD_SPEED_M_S = 1e-3
 REVERSE_HOLD_SPEED_M_S = 0.05
 
 
-@njit
+@njit_hot
 def read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading: np.ndarray,
                  xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
     for i in range(qpos.shape[0]):
@@ -35,7 +35,7 @@ def read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading:
         heading_rad[i] = heading[i]
 
 
-@njit
+@njit_hot
 def terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.ndarray,
                     dt: float, ctrl: np.ndarray, qvel: np.ndarray, qfrc: np.ndarray,
                     f_terrain: np.ndarray, stop: np.ndarray) -> None:
@@ -62,7 +62,7 @@ def terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.
         qfrc[i, 0], qfrc[i, 1] = f_terrain[i, 0], f_terrain[i, 1]  # overwrite, never accumulate
 
 
-@njit
+@njit_hot
 def snap_kernel(qvel: np.ndarray, stop: np.ndarray) -> None:
     """Exact stop: the stopped rovers' velocity is set to exactly 0 after the step."""
     for i in range(qvel.shape[0]):

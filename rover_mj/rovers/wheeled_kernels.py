@@ -11,13 +11,13 @@ import math
 
 import numpy as np
 
-from ..laws._jit import njit
+from ..laws._jit import njit_hot
 
 #: torques are kept this far inside their limits so that MuJoCo's own clamps never act
 _ULP_GUARD = 1.0 - 4.0 * np.finfo(np.float64).eps
 
 
-@njit
+@njit_hot
 def _yaw_and_rate(qpos: np.ndarray, qvel: np.ndarray, a: int, b: int) -> tuple[float, float]:
     """Heading (the chassis +X axis on the ground plane) and yaw rate from the free joint."""
     qw, qx, qy, qz = qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]
@@ -28,7 +28,7 @@ def _yaw_and_rate(qpos: np.ndarray, qvel: np.ndarray, a: int, b: int) -> tuple[f
     return psi, wz
 
 
-@njit
+@njit_hot
 def _axle(qpos: np.ndarray, qvel: np.ndarray, a: int, b: int, ax: float, ay: float
           ) -> tuple[float, float, float, float, float, float]:
     """Axle midpoint P, its velocity, heading and yaw rate (chassis levelled)."""
@@ -38,7 +38,7 @@ def _axle(qpos: np.ndarray, qvel: np.ndarray, a: int, b: int, ax: float, ay: flo
     return (qpos[a] + rx, qpos[a + 1] + ry, qvel[b] - wz * ry, qvel[b + 1] + wz * rx, psi, wz)
 
 
-@njit
+@njit_hot
 def _read_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np.ndarray,
                  axle: np.ndarray, d: np.ndarray, xy_m: np.ndarray, v_m_s: np.ndarray,
                  heading_rad: np.ndarray) -> None:
@@ -53,14 +53,14 @@ def _read_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np.
         heading_rad[i] = psi
 
 
-@njit
+@njit_hot
 def _yaw_rate_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np.ndarray,
                      out: np.ndarray) -> None:
     for i in range(qadr.shape[0]):
         out[i] = _yaw_and_rate(qpos, qvel, qadr[i], dadr[i])[1]
 
 
-@njit
+@njit_hot
 def _probe_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np.ndarray,
                   axle: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """Ground points of the right (column 0) and left (column 1) wheels, (n, 2, 2)."""
@@ -71,7 +71,7 @@ def _probe_kernel(qpos: np.ndarray, qvel: np.ndarray, qadr: np.ndarray, dadr: np
         out[i, 1, 0], out[i, 1, 1] = px - b[i] * s, py + b[i] * c  # left:  P + b n
 
 
-@njit
+@njit_hot
 def _clip_sd(t_sum: float, t_diff: float, tau_w: float, alpha: np.ndarray, gamma: np.ndarray,
              u_max: np.ndarray) -> tuple[float, float, bool]:
     """Clip D first, then S, into |S +- D| <= 2 tau_w and |alpha_k S + gamma_k D| <= U_k."""
@@ -100,7 +100,7 @@ def _clip_sd(t_sum: float, t_diff: float, tau_w: float, alpha: np.ndarray, gamma
     return t_sum, t_diff, clipped
 
 
-@njit
+@njit_hot
 def _actuate_kernel(f_desired: np.ndarray, f_max: np.ndarray, qpos: np.ndarray,
                     qvel: np.ndarray, qadr: np.ndarray, dadr: np.ndarray, axle: np.ndarray,
                     mass: np.ndarray, m_v: np.ndarray, i_p: np.ndarray, m_c: np.ndarray,
@@ -143,7 +143,7 @@ def _actuate_kernel(f_desired: np.ndarray, f_max: np.ndarray, qpos: np.ndarray,
             f_out[i, 0], f_out[i, 1] = fx, fy
 
 
-@njit
+@njit_hot
 def _terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, r: np.ndarray,
                     dofs: np.ndarray, base_friction: np.ndarray, base_damping: np.ndarray,
                     frictionloss: np.ndarray, damping: np.ndarray) -> None:
