@@ -40,34 +40,21 @@ def call_mj(typingctx, fn, m, d):  # noqa: ARG001 - numba's intrinsic signature
     return sig, codegen
 
 
-@intrinsic  # type: ignore[no-redef]
-def load_i32(typingctx, addr):  # noqa: ARG001
-    """The C ``int`` at address ``addr``."""
-    sig = types.int32(types.int64)
+def _loader(nb_type, ir_type, what: str):
+    """An intrinsic that loads ``what`` at an address (one per C type below)."""
 
-    def codegen(context, builder, signature, args):  # noqa: ARG001
-        return builder.load(builder.inttoptr(args[0], ir.IntType(32).as_pointer()))
+    def load(typingctx, addr):  # noqa: ARG001 - numba's intrinsic signature
+        sig = nb_type(types.int64)
 
-    return sig, codegen
+        def codegen(context, builder, signature, args):  # noqa: ARG001
+            return builder.load(builder.inttoptr(args[0], ir_type.as_pointer()))
 
+        return sig, codegen
 
-@intrinsic  # type: ignore[no-redef]
-def load_i64(typingctx, addr):  # noqa: ARG001
-    """The 64-bit integer (a pointer) at address ``addr``."""
-    sig = types.int64(types.int64)
-
-    def codegen(context, builder, signature, args):  # noqa: ARG001
-        return builder.load(builder.inttoptr(args[0], ir.IntType(64).as_pointer()))
-
-    return sig, codegen
+    load.__doc__ = f"The {what} at address ``addr``."
+    return intrinsic(load)
 
 
-@intrinsic  # type: ignore[no-redef]
-def load_f64(typingctx, addr):  # noqa: ARG001
-    """The C ``double`` at address ``addr``."""
-    sig = types.float64(types.int64)
-
-    def codegen(context, builder, signature, args):  # noqa: ARG001
-        return builder.load(builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
-
-    return sig, codegen
+load_i32 = _loader(types.int32, ir.IntType(32), "C ``int``")  # type: ignore[no-redef]
+load_i64 = _loader(types.int64, ir.IntType(64), "64-bit integer (a pointer)")  # type: ignore[no-redef]
+load_f64 = _loader(types.float64, ir.DoubleType(), "C ``double``")  # type: ignore[no-redef]
