@@ -116,7 +116,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         batch_fn = functools.partial(run_batch, fleets_per_world=args.fleets_per_world,
-                                     record=record, record_dir=str(out))
+                                     record=record, record_dir=str(out.resolve()))
         rep = run_sweep(spec, missions, out, engine, args.batch_size, progress,
                         should_stop=lambda: stop["requested"], batch_fn=batch_fn)
     except RuntimeError as exc:

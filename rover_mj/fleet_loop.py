@@ -32,6 +32,7 @@ message is a row of floats.
 from __future__ import annotations
 
 import math
+import queue
 import sys
 import threading
 from collections.abc import Callable, Sequence
@@ -1285,80 +1286,98 @@ class _Log:
             setattr(self, name, value)
 
 
+#: threads whose sinks write beside a loop right now, and the switch interval before the first
+_SWITCH = {"users": 0, "interval": 0.0}
+_SWITCH_LOCK = threading.Lock()
+
+
+def _fast_switch(on: bool) -> None:
+    """Shorten CPython's GIL switch interval while any loop's sinks write in a thread (the
+    setting is process-wide: counted, restored when the last one finishes)."""
+    with _SWITCH_LOCK:
+        if on:
+            if _SWITCH["users"] == 0:
+                _SWITCH["interval"] = sys.getswitchinterval()
+                sys.setswitchinterval(SINK_SWITCH_INTERVAL_S)
+            _SWITCH["users"] += 1
+        else:
+            _SWITCH["users"] -= 1
+            if _SWITCH["users"] == 0:
+                sys.setswitchinterval(_SWITCH["interval"])
+
+
 class _SinkWriter:
     """Hands the loop's blocks to the sinks: in a thread of their own (``threaded``), one
-    block at a time, or in the caller's thread."""
+    block at a time, or in the caller's thread.
+
+    The first error of a sink stops every further write (no sink gets rows after a block
+    that some sink failed on, so no file has a gap); at :meth:`finish` every sink is still
+    closed, each on its own, and that first error is raised.
+    """
 
     def __init__(self, sinks: dict[int, tuple], views: dict[int, Result], threaded: bool) -> None:
         self.sinks, self.views = sinks, views
         self.error: BaseException | None = None
         self._thread: threading.Thread | None = None
-        self._task: dict[int, tuple[int, int]] | None = None
-        self._idle = threading.Event()
-        self._idle.set()
-        self._ready = threading.Event()
-        self._stop = False
-        self._interval = sys.getswitchinterval()
+        self._queue: queue.Queue = queue.Queue(maxsize=1)
         if threaded:
             # the loop comes back to Python at every yield and must get the GIL back from the
             # sinks' thread: CPython hands it over only every switch interval (5 ms by
             # default, which at ~1000 yields per run cost seconds)
-            sys.setswitchinterval(SINK_SWITCH_INTERVAL_S)
+            _fast_switch(True)
             self._thread = threading.Thread(target=self._work, name="rover_mj-sinks", daemon=True)
             self._thread.start()
 
     def _write(self, ranges: dict[int, tuple[int, int]]) -> None:
-        for k, (a, b) in ranges.items():
-            if b > a:
-                log = self.views[k].head(b)  # the rows written so far, no further
-                for sink in self.sinks[k]:
-                    sink.write_block(log, a, b)
+        if self.error is not None:
+            return
+        try:
+            for k, (a, b) in ranges.items():
+                if b > a:
+                    log = self.views[k].head(b)  # the rows written so far, no further
+                    for sink in self.sinks[k]:
+                        sink.write_block(log, a, b)
+        except BaseException as exc:  # noqa: BLE001 - kept, raised in the loop's thread
+            self.error = exc
 
     def _work(self) -> None:
         while True:
-            self._ready.wait()
-            self._ready.clear()
-            if self._stop:
-                return
+            task = self._queue.get()
             try:
-                if self.error is None and self._task is not None:
-                    self._write(self._task)
-            except BaseException as exc:  # noqa: BLE001 - re-raised in the loop's thread
-                self.error = exc
-            self._task = None
-            self._idle.set()
-
-    def _raise(self) -> None:
-        if self.error is not None:
-            err, self.error = self.error, None
-            raise err
+                if task is None:
+                    return
+                self._write(task)
+            finally:
+                self._queue.task_done()
 
     def hand_over(self, ranges: dict[int, tuple[int, int]]) -> None:
-        """Give the sinks their next block (waits until the previous one is written)."""
+        """Give the sinks their next block (waits until the previous one is written); a
+        sink's error is raised here, in the loop's thread."""
         if self._thread is None:
             self._write(ranges)
-            return
-        self._idle.wait()
-        self._raise()
-        self._idle.clear()
-        self._task = ranges
-        self._ready.set()
+        else:
+            self._queue.join()
+            if self.error is None:
+                self._queue.put(ranges)
+        if self.error is not None:
+            raise self.error
 
     def finish(self, last: dict[int, tuple[int, int]], events: list) -> None:
-        """The last rows and ``close(events)`` of every sink, in the caller's thread, after
-        the block in flight is written; a sink's error is raised then."""
+        """The last rows (unless a sink failed) and ``close(events)`` of every sink, in the
+        caller's thread, after the block in flight is written; then the first error."""
         if self._thread is not None:
-            self._idle.wait()
-            self._stop = True
-            self._ready.set()
-            self._thread.join()
-            sys.setswitchinterval(self._interval)
-        pending, self.error = self.error, None
-        for k, (a, b) in last.items():
-            log = self.views[k].head(b)
+            try:
+                self._queue.join()
+                self._queue.put(None)
+                self._thread.join()
+            finally:
+                _fast_switch(False)
+        self._write(last)
+        for k in last:
             for sink in self.sinks[k]:
-                if pending is None:
-                    sink.write_block(log, a, b)
-                sink.close(events[k])
-        if pending is not None:
-            raise pending
+                try:
+                    sink.close(events[k])
+                except BaseException as exc:  # noqa: BLE001 - every sink is closed first
+                    self.error = self.error or exc
+        if self.error is not None:
+            raise self.error

@@ -94,12 +94,17 @@ def _layout() -> tuple[int, ...]:
         raise RuntimeError("mjData layout probe: expected contacts")
     g1, g2 = d.contact.geom1, d.contact.geom2
     stride = int(g1.strides[0])
-    # the pointer field d->contact holds the address of contact[0]
+    # the pointer field d->contact holds the address of contact[0]. MuJoCo puts the contacts
+    # at the start of the arena, so the arena pointer (after time, energy[2] and buffer) has
+    # the same value: it is left out, and the contact field must then be found exactly once
+    arena = off_time + 8 * 4
     off_g1 = None
     for cand in range(0, stride, 4):
         first = g1.ctypes.data - cand
-        hits = _find(base, start, ctypes.c_uint64, first)
+        hits = [h for h in _find(base, start, ctypes.c_uint64, first) if h != arena]
         if hits:
+            if len(hits) != 1:
+                raise RuntimeError(f"mjData layout: the contact list pointer at {hits}")
             off_g1, off_contact = cand, hits[0]
             break
     if off_g1 is None:

@@ -142,3 +142,26 @@ def test_the_shipped_adapters_step_inside_compiled_code(models):
     assert sim.loop.python_steps == 0 and res.t_s.size == 2500
     assert np.abs(res.v_m_s[-1, 0]).max() > 0.05  # the fleet moved
     assert_same(res, OracleSimulation(sc).run())
+
+
+class _Failing(_Blocks):
+    """Fails on its second block."""
+
+    def write_block(self, log, start: int, stop: int) -> None:
+        if self.rows:
+            raise OSError("disk full")
+        super().write_block(log, start, stop)
+
+
+@pytest.mark.parametrize("threaded", [True, False])
+def test_a_failing_sink_stops_every_sink_without_a_gap_and_all_are_closed(threaded):
+    """A sink's error ends the run with that error; no sink gets rows past the failed block
+    (a file with a hole would look complete), and every sink is closed."""
+    sc = load_scenario(PAPER)
+    good, bad = _Blocks(), _Failing()
+    sim = Simulation(sc)
+    with pytest.raises(OSError, match="disk full"):
+        sim.loop.drive(5.0, 1, {0: (bad, good)}, 0.5, threaded=threaded)
+    assert bad.closed and good.closed
+    assert bad.rows == good.rows > 0  # both stopped after the first block
+    assert good.rows < 5000

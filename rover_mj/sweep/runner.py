@@ -130,9 +130,10 @@ def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8,
         t0 = time.perf_counter()
         if len(group) > 1:
             try:
+                batch = BatchSimulation([jobs[i] for i in group])
                 sinks = {k: sinks_of(i) for k, i in enumerate(group) if paths[i] is not None}
-                results = BatchSimulation([jobs[i] for i in group]).run(
-                    log_every=_log_every(jobs[group[0]][0]), sinks=sinks)
+                # (the run closes every sink it was given, also when it fails)
+                results = batch.run(log_every=_log_every(jobs[group[0]][0]), sinks=sinks)
             except Exception as exc:  # noqa: BLE001 - fall back to one world per mission
                 import warnings
 
