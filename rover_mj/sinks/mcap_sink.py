@@ -33,7 +33,17 @@ from mcap.well_known import MessageEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from .schemas import FleetEvent, FormationError, LeaderCommand, RoverControl, RoverState, Tracking
+from .schemas import (
+    MESSAGES,
+    FixedEncoder,
+    FleetEvent,
+    FormationError,
+    LeaderCommand,
+    RoverControl,
+    RoverState,
+    Tracking,
+    field_bytes,
+)
 
 METADATA_NAME = "rover_mj"
 
@@ -122,6 +132,9 @@ class McapSink:
         self._closed = False
         self._channels: dict[str, Any] = {}
         self._schemas: dict[str, Any] = {}
+        self._enc: dict[str, FixedEncoder] | None = None
+        self._zones: dict[tuple, list[bytes]] = {}
+        self._phases: dict[int, bytes] = {}
         self._events_written = 0
         import mujoco
 
@@ -153,11 +166,14 @@ class McapSink:
         self._w.attach(log_time=0, create_time=t_ns, name=name, media_type=media_type, data=data)
 
     def _write(self, topic: str, msg: Any, t_s: float) -> None:
+        self._channel(topic, type(msg)).log(msg.SerializeToString(), _ns(t_s), None)
+
+    def _channel(self, topic: str, cls: Any) -> Any:
+        """The (compiled) channel of ``topic``, made on first use with ``cls``'s schema."""
         ch = self._channels.get(topic)
         if ch is None:
             import foxglove
 
-            cls = type(msg)
             name = cls.DESCRIPTOR.full_name
             if name not in self._schemas:  # protobuf schemas embedded as FileDescriptorSets
                 self._schemas[name] = foxglove.Schema(
@@ -165,9 +181,8 @@ class McapSink:
                     data=build_file_descriptor_set(cls).SerializeToString())
             ch = foxglove.Channel(topic, schema=self._schemas[name],
                                   message_encoding=MessageEncoding.Protobuf, context=self._ctx)
-            self._channels[topic] = ch.base  # the compiled channel (bytes in, no checks)
-            ch = ch.base
-        ch.log(msg.SerializeToString(), _ns(t_s), None)
+            self._channels[topic] = ch = ch.base  # the compiled channel (bytes in, no checks)
+        return ch
 
     def rows(self, log: Any, start: int, stop: int) -> np.ndarray:
         """Row indices of [start, stop) to write: every ``decim``-th, plus every row where a
@@ -183,65 +198,107 @@ class McapSink:
         return idx[keep]
 
     def write_block(self, log: Any, start: int, stop: int) -> None:
-        """Write rows [start, stop) of ``log`` and flush them to disk as a chunk."""
-        names, nf = self.names, self.nf
+        """Write rows [start, stop) of ``log`` and flush them to disk as a chunk.
+
+        rover_mj's own messages are encoded for the whole block at once from the arrays
+        (schemas.FixedEncoder: the same fields and values as protobuf's encoder, zeros
+        written out); the Foxglove poses go through protobuf."""
+        names, nf, n = self.names, self.nf, len(self.names)
         zn = log.zone_names
         rows = self.rows(log, start, stop)
-        # the rows' values as Python floats (the same doubles; numpy scalar access and
-        # conversion per field cost most of the sink's time)
-        t_s = log.t_s[rows].tolist()
-        xy, v, psi = log.xy_m[rows].tolist(), log.v_m_s[rows].tolist(), log.heading_rad[rows].tolist()
-        mu, beta, zone = log.mu[rows].tolist(), log.beta_s_per_m[rows].tolist(), log.zone[rows].tolist()
-        speeds = np.hypot(log.v_m_s[rows, :, 0], log.v_m_s[rows, :, 1]).tolist()
-        forces = np.hypot(log.f_applied_n[rows, :, 0], log.f_applied_n[rows, :, 1]).tolist()
-        fds, fas = log.f_desired_n[rows].tolist(), log.f_applied_n[rows].tolist()
-        sats, sigs = log.saturated[rows].tolist(), log.signal[rows].tolist()
-        es, eds, ths = log.e_m[rows].tolist(), log.e_dot_m_s[rows].tolist(), log.theta[rows].tolist()
-        ests, infs = log.estimating[rows].tolist(), log.in_formation[rows].tolist()
-        lyap, lyap_rate = log.lyapunov[rows].tolist(), log.lyapunov_rate[rows].tolist()
-        q_n, q_s = log.q_n_m[rows].tolist(), log.q_s_m[rows].tolist()
-        v_cmd, w_cmd = log.v_cmd_m_s[rows].tolist(), log.omega_cmd_rad_s[rows].tolist()
-        psi_cmd, v_mis = log.psi_cmd_rad[rows].tolist(), log.v_mission_m_s[rows].tolist()
-        w_mis, lams = log.omega_mission_rad_s[rows].tolist(), log.speed_factor[rows].tolist()
-        phases, errs = log.phase[rows].tolist(), log.formation_error[rows].tolist()
-        kinds = getattr(log, "phase_kinds", {})
-        write = self._write
-        for r in range(len(t_s)):
-            t = t_s[r]
-            poses = PosesInFrame(timestamp=_stamp(t), frame_id="world")
-            for n, name in enumerate(names):
-                p, vn = xy[r][n], v[r][n]
-                write(f"/rovers/{name}/state", RoverState(
-                    t=t, x=p[0], y=p[1], vx=vn[0], vy=vn[1], speed=speeds[r][n],
-                    heading=psi[r][n], mu=mu[r][n], beta=beta[r][n],
-                    zone=zn[zone[r][n]] if zn else str(zone[r][n])), t)
-                fd, fa = fds[r][n], fas[r][n]
-                write(f"/rovers/{name}/control", RoverControl(
-                    fx_desired=fd[0], fy_desired=fd[1], fx=fa[0], fy=fa[1],
-                    force=forces[r][n], saturated=sats[r][n], signal=sigs[r][n]), t)
-                h = psi[r][n] / 2.0
-                poses.poses.append(Pose(position=Vector3(x=p[0], y=p[1], z=0.0),
-                                        orientation=Quaternion(z=math.sin(h), w=math.cos(h))))
-            for f in range(nf):
-                e, ed, th = es[r][f], eds[r][f], ths[r][f]
-                write(f"/rovers/{names[f + 1]}/tracking", Tracking(
-                    ex=e[0], ey=e[1], ex_dot=ed[0], ey_dot=ed[1], mu_hat_x=th[0][0],
-                    mu_hat_y=th[0][1], mu0_hat_x=th[1][0], mu0_hat_y=th[1][1],
-                    beta_hat_x=th[2][0], beta_hat_y=th[2][1], beta0_hat_x=th[3][0],
-                    beta0_hat_y=th[3][1], estimating=ests[r][f], lyapunov=lyap[r][f],
-                    lyapunov_rate=lyap_rate[r][f], in_formation=infs[r][f], q_n=q_n[r][f],
-                    q_s=q_s[r][f]), t)
-            lam, ph = lams[r], phases[r]
-            write("/leader/command", LeaderCommand(
-                v_desired=v_cmd[r], omega_desired=w_cmd[r], heading_desired=psi_cmd[r],
-                v_mission=v_mis[r], omega_mission=w_mis[r], speed_adapted=lam < 1.0,
-                speed_factor=lam, phase=kinds.get(ph, str(ph)), phase_index=ph), t)
-            write("/fleet/formation_error", FormationError(value=errs[r]), t)
-            write("/rovers/poses", poses, t)
+        k = rows.size
+        if k:
+            enc = self._encoders()
+            t_rows = log.t_s[rows]
+            ns = [_ns(t) for t in t_rows.tolist()]
+            rep = np.repeat(t_rows, n)  # rows x rovers, row-major
+            xy, v = log.xy_m[rows].reshape(-1, 2), log.v_m_s[rows].reshape(-1, 2)
+            fd, fa = log.f_desired_n[rows].reshape(-1, 2), log.f_applied_n[rows].reshape(-1, 2)
+            state = enc["state"].encode({
+                "t": rep, "x": xy[:, 0], "y": xy[:, 1], "vx": v[:, 0], "vy": v[:, 1],
+                "speed": np.hypot(v[:, 0], v[:, 1]), "heading": log.heading_rad[rows].ravel(),
+                "mu": log.mu[rows].ravel(), "beta": log.beta_s_per_m[rows].ravel()})
+            zones = log.zone[rows].ravel().tolist()
+            zone_tail = self._zone_bytes(zn)
+            control = enc["control"].encode({
+                "fx_desired": fd[:, 0], "fy_desired": fd[:, 1], "fx": fa[:, 0], "fy": fa[:, 1],
+                "force": np.hypot(fa[:, 0], fa[:, 1]), "saturated": log.saturated[rows].ravel(),
+                "signal": log.signal[rows].ravel()})
+            th = log.theta[rows].reshape(-1, 4, 2)
+            e, ed = log.e_m[rows].reshape(-1, 2), log.e_dot_m_s[rows].reshape(-1, 2)
+            tracking = enc["tracking"].encode({
+                "ex": e[:, 0], "ey": e[:, 1], "ex_dot": ed[:, 0], "ey_dot": ed[:, 1],
+                "mu_hat_x": th[:, 0, 0], "mu_hat_y": th[:, 0, 1], "mu0_hat_x": th[:, 1, 0],
+                "mu0_hat_y": th[:, 1, 1], "beta_hat_x": th[:, 2, 0], "beta_hat_y": th[:, 2, 1],
+                "beta0_hat_x": th[:, 3, 0], "beta0_hat_y": th[:, 3, 1],
+                "estimating": log.estimating[rows].ravel(), "lyapunov": log.lyapunov[rows].ravel(),
+                "lyapunov_rate": log.lyapunov_rate[rows].ravel(),
+                "in_formation": log.in_formation[rows].ravel(), "q_n": log.q_n_m[rows].ravel(),
+                "q_s": log.q_s_m[rows].ravel()}) if nf else []
+            lam = log.speed_factor[rows]
+            command = enc["command"].encode({
+                "v_desired": log.v_cmd_m_s[rows], "omega_desired": log.omega_cmd_rad_s[rows],
+                "heading_desired": log.psi_cmd_rad[rows], "v_mission": log.v_mission_m_s[rows],
+                "omega_mission": log.omega_mission_rad_s[rows], "speed_adapted": lam < 1.0,
+                "speed_factor": lam})
+            phases = log.phase[rows].tolist()
+            kinds = getattr(log, "phase_kinds", {})
+            error = enc["error"].encode({"value": log.formation_error[rows]})
+            psi_half = (log.heading_rad[rows] / 2.0).tolist()
+            xy_rows = log.xy_m[rows].tolist()
+            ch_state = [self._channel(f"/rovers/{nm}/state", RoverState) for nm in names]
+            ch_control = [self._channel(f"/rovers/{nm}/control", RoverControl) for nm in names]
+            ch_track = [self._channel(f"/rovers/{nm}/tracking", Tracking) for nm in names[1:]]
+            ch_cmd = self._channel("/leader/command", LeaderCommand)
+            ch_err = self._channel("/fleet/formation_error", FormationError)
+            ch_poses = self._channel("/rovers/poses", PosesInFrame)
+            for r in range(k):
+                t, when = float(t_rows[r]), ns[r]
+                poses = PosesInFrame(timestamp=_stamp(t), frame_id="world")
+                for i in range(n):
+                    j = r * n + i
+                    ch_state[i].log(state[j] + zone_tail[zones[j]], when, None)
+                    ch_control[i].log(control[j], when, None)
+                    h, p = psi_half[r][i], xy_rows[r][i]
+                    poses.poses.append(Pose(position=Vector3(x=p[0], y=p[1], z=0.0),
+                                            orientation=Quaternion(z=math.sin(h), w=math.cos(h))))
+                for f in range(nf):
+                    ch_track[f].log(tracking[r * nf + f], when, None)
+                ph = phases[r]
+                ch_cmd.log(command[r] + self._phase_bytes(kinds, ph), when, None)
+                ch_err.log(error[r], when, None)
+                ch_poses.log(poses.SerializeToString(), when, None)
         t_end = float(log.t_s[stop - 1]) if stop > 0 else 0.0
         self.write_events(log.events, t_end)
         self._w.flush()  # a chunk per block: a killed run loses at most this block
         os.fsync(self._fd)
+
+    def _encoders(self) -> dict[str, FixedEncoder]:
+        if self._enc is None:
+            def fixed(name: str) -> FixedEncoder:
+                return FixedEncoder(name, [f for f, k in MESSAGES[name] if k in ("double", "bool")])
+
+            self._enc = {"state": fixed("RoverState"), "control": fixed("RoverControl"),
+                         "tracking": fixed("Tracking"), "command": fixed("LeaderCommand"),
+                         "error": fixed("FormationError")}
+        return self._enc
+
+    def _zone_bytes(self, zone_names: tuple) -> list[bytes]:
+        """The zone field of RoverState per zone index (names, or the index as text)."""
+        key = tuple(zone_names)
+        if key not in self._zones:
+            labels = list(zone_names) or [str(z) for z in range(256)]  # unnamed: the index
+            self._zones[key] = [field_bytes("RoverState", "zone", z) for z in labels]
+        return self._zones[key]
+
+    def _phase_bytes(self, kinds: dict, phase: int) -> bytes:
+        """LeaderCommand's phase name and index fields."""
+        out = self._phases.get(phase)
+        if out is None:
+            out = (field_bytes("LeaderCommand", "phase", kinds.get(phase, str(phase)))
+                   + field_bytes("LeaderCommand", "phase_index", phase))
+            self._phases[phase] = out
+        return out
 
     def write_events(self, events: list, t_until: float = math.inf) -> None:
         """Write the events not yet written with t <= t_until (exact times)."""

@@ -7,6 +7,7 @@ See docs/log-format.md for the topics that carry them.
 
 from __future__ import annotations
 
+import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 _T = descriptor_pb2.FieldDescriptorProto
@@ -57,3 +58,68 @@ Tracking = CLASSES["Tracking"]
 LeaderCommand = CLASSES["LeaderCommand"]
 FormationError = CLASSES["FormationError"]
 FleetEvent = CLASSES["FleetEvent"]
+
+
+# -- encoding many messages at once ------------------------------------------------------
+#: protobuf wire types of the field types (varint, 64-bit, length-delimited)
+_WIRE = {"double": 1, "bool": 0, "int32": 0, "string": 2}
+
+
+def _varint(value: int) -> bytes:
+    """Protobuf varint of ``value`` (an int32 below 0 takes ten bytes, as protobuf has it)."""
+    value &= (1 << 64) - 1
+    out = bytearray()
+    while True:
+        byte, value = value & 0x7F, value >> 7
+        out.append(byte | (0x80 if value else 0))
+        if not value:
+            return bytes(out)
+
+
+def field_bytes(message: str, field: str, value) -> bytes:
+    """One field of ``message`` as protobuf bytes (tag and value): for the string and int32
+    fields, whose values come from small tables (zone names, phases)."""
+    names = [f for f, _ in MESSAGES[message]]
+    number, kind = names.index(field) + 1, dict(MESSAGES[message])[field]
+    tag = _varint((number << 3) | _WIRE[kind])
+    if kind == "string":
+        data = str(value).encode()
+        return tag + _varint(len(data)) + data
+    if kind == "int32":
+        return tag + _varint(int(value))
+    raise ValueError(f"{message}.{field} is {kind}: encode it with FixedEncoder")
+
+
+class FixedEncoder:
+    """The double and bool fields of a message, encoded for many messages at once.
+
+    Every listed field is written, zeros included (proto3 may leave those out; a decoder
+    reads the same values either way), so each message has the same length and a block of
+    messages is one numpy structured array: ``encode(columns)`` returns one ``bytes`` per
+    row, to which the caller appends any string or int32 fields (:func:`field_bytes`).
+    """
+
+    def __init__(self, message: str, fields: list[str]) -> None:
+        kinds = dict(MESSAGES[message])
+        names = [f for f, _ in MESSAGES[message]]
+        self.fields = fields
+        layout, self._tags = [], {}
+        for f in fields:
+            kind = kinds[f]
+            if kind not in ("double", "bool"):
+                raise ValueError(f"{message}.{f} is {kind}, not double or bool")
+            tag = _varint(((names.index(f) + 1) << 3) | _WIRE[kind])
+            layout.append((f"tag_{f}", f"V{len(tag)}"))
+            layout.append((f, "<f8" if kind == "double" else "u1"))
+            self._tags[f] = tag
+        self.dtype = np.dtype(layout)  # packed: no padding between the fields
+
+    def encode(self, columns: dict[str, np.ndarray]) -> list[bytes]:
+        """One message per row; ``columns``: field -> (R,) values."""
+        rows = len(next(iter(columns.values())))
+        arr = np.empty(rows, dtype=self.dtype)
+        for f in self.fields:
+            arr[f"tag_{f}"] = np.frombuffer(self._tags[f], dtype=f"V{len(self._tags[f])}")[0]
+            arr[f] = columns[f]
+        buf, size = arr.tobytes(), self.dtype.itemsize
+        return [buf[i * size:(i + 1) * size] for i in range(rows)]
