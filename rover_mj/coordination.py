@@ -19,7 +19,6 @@ Pure logic over fleet arrays (no mujoco). See docs/coordination.md for the rules
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -94,47 +93,6 @@ def regulator_kernel(reports_on: np.ndarray, report_speed: np.ndarray, slot_spee
     return min(target, lam + restore_per_s * dt)  # restored at a bounded rate
 
 
-@dataclass
-class SpeedRegulator:
-    """The leader's formation-speed regulator (Eqs. 68-71 as one scale factor lambda)."""
-
-    n_rovers: int
-    restore_per_s: float = 0.5  # rate at which lambda returns towards 1 (1/s)
-    min_slot_speed_m_s: float = MIN_SLOT_SPEED_M_S  # slots slower than this: no ratio (m/s)
-    impassable_lambda: float = IMPASSABLE_LAMBDA  # a report ratio below this: impassable
-
-    def __post_init__(self) -> None:
-        self.lam = 1.0
-        self.latched = np.full(self.n_rovers, np.inf)  # per-rover ratio, min over its episode
-        self.active = np.zeros(self.n_rovers, dtype=bool)
-
-    def reset(self) -> None:
-        """Forget every report (at a formation change)."""
-        self.latched[:] = np.inf
-        self.active[:] = False
-
-    def update(self, reports_on: np.ndarray, report_speed: np.ndarray, slot_speed: np.ndarray,
-               dt: float, enabled: bool = True) -> float:
-        """One step: active reports (N,) with speeds, slot mission speeds (N,) -> lambda.
-
-        Disabled (rendezvous, formation switches, ablation): reports are ignored and
-        lambda returns to 1 at the restore rate.
-        """
-        self.lam = regulator_kernel(reports_on, report_speed, slot_speed, self.min_slot_speed_m_s,
-                                    self.latched, self.active, self.lam, self.restore_per_s, dt,
-                                    enabled)
-        return self.lam
-
-    @property
-    def impassable(self) -> bool:
-        """True when the most limiting report says the fleet cannot move."""
-        return bool(self.active.any()) and float(self.latched.min()) < self.impassable_lambda
-
-    def limiting(self) -> int:
-        """Index of the most limiting rover (-1 if none)."""
-        return int(np.argmin(self.latched)) if self.active.any() else -1
-
-
 #: a rover speeding up faster than this is in a start-up transient, not a report (m/s^2)
 STARTUP_ACCEL_M_S2 = 0.05
 
@@ -181,5 +139,5 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
     return changed
 
 
-__all__ = ["SpeedRegulator", "flags_kernel", "regulator_kernel", "signal_update",
+__all__ = ["flags_kernel", "regulator_kernel", "signal_update",
            "slot_mission_speed"]

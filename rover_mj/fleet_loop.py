@@ -18,14 +18,14 @@ Python runs only where something happens, and only for those fleets:
 * an event (a signal or flag changed, a contact began, a follower stalled, impassable
   terrain): the event text;
 * a lossy channel's random draws run low: refilled in blocks from that fleet's own
-  Generator (the same numbers, in the same order, as Channel's one draw per message and
-  LinkBank's one per report row);
+  Generator (the same numbers, in the same order, as one draw per message down and one
+  per report row up: tests/oracle_parts.py's Channel and LinkBank);
 * a convoy path's buffer is full: doubled.
 
 Channels keep their semantics: the down-link (leader state, every step) and the up-links
 (follower reports, on change and every ``resend_s``) are FIFO ring buffers with the
 fleet's delay and loss; a zero-delay lossless link delivers in the same step (down) or
-the next (up), as :class:`rover_mj.channels.Channel` does. No object is exchanged: a
+the next (up), as the oracle's channels do (tests/oracle_parts.py). No object is exchanged: a
 message is a row of floats.
 """
 
@@ -465,7 +465,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             FF[k, F_LAM] = max(lam_reg, FF[k, F_LAM] - LAMBDA_DROP_PER_S * dt)
         else:
             FF[k, F_LAM] = lam_reg
-        # command shaper (mission.CommandShaper.step)
+        # command shaper: speed rate-limited, turn rate blended by a smoothstep
         acc = FF[k, F_ACCEL]
         dv = v_t - FF[k, F_V_SHAPED]
         FF[k, F_V_SHAPED] += max(-acc * dt, min(acc * dt, dv))
@@ -489,7 +489,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                        f0d, f0, a0, yaw_rate[r0])
         for j in range(2):
             f_desired[r0, j] = f0d[0, j] * RF[r0, R_MASS]
-        # down-link: the leader's state and the slots in force (channels.Channel)
+        # down-link: the leader's state and the slots in force (a FIFO ring per fleet)
         dropped = False
         if FF[k, F_DN_P] > 0.0:
             dropped = dn_rand[k, FI[k, FI_DN_POS]] < FF[k, F_DN_P]
@@ -934,7 +934,7 @@ class FleetLoop:
         self.msg_lead, self.msg_slot = np.zeros((kk, MSG_COLS)), np.zeros((nf_all, SLOT_COLS))
         self.up_buf = np.zeros((nf_all, cu, REP_COLS))
         self.dn_rand, self.up_rand = np.zeros((kk, rand_block)), np.zeros((kk, rand_block))
-        # each lossy channel draws from its fleet's own Generator, as Channel/LinkBank do
+        # each lossy channel draws from its fleet's own Generator (one stream per link)
         self._rng = [(np.random.default_rng(stream_seed(sc.seed, 0))
                       if cms[i].leader_to_followers.drop_probability > 0 else None,
                       np.random.default_rng(stream_seed(sc.seed, 1))

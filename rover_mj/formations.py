@@ -182,41 +182,6 @@ class Ladder:
         return t_s >= self.t0 + self.T
 
 
-class LeaderPath:
-    """The leader's travelled path as the followers record it from its messages (convoy).
-
-    Samples are kept every ``ds_m`` of arc; positions are interpolated linearly, the
-    heading and the curvature kappa = d psi / d s from the stored headings.
-    """
-
-    def __init__(self, ds_m: float = 0.01, capacity: int = 4096) -> None:
-        self.ds = ds_m
-        self.xy = np.zeros((capacity, 2))
-        self.psi = np.zeros(capacity)  # unwrapped heading
-        self.s = np.zeros(capacity)  # arc length
-        self.n = 0
-
-    def add(self, r0: np.ndarray, psi0: float) -> None:
-        """Record the leader's position (2,) and heading (rad)."""
-        if self.n == self.xy.shape[0]:
-            self.xy = np.concatenate([self.xy, np.zeros_like(self.xy)])
-            self.psi = np.concatenate([self.psi, np.zeros_like(self.psi)])
-            self.s = np.concatenate([self.s, np.zeros_like(self.s)])
-        self.n = path_add(self.xy, self.psi, self.s, self.n, float(r0[0]), float(r0[1]),
-                          float(psi0), self.ds)
-
-    def head_arc(self, r0: np.ndarray) -> float:
-        """Arc length of the leader's current position r0 (beyond the last sample)."""
-        n = self.n - 1
-        return self.s[n] + math.hypot(r0[0] - self.xy[n, 0], r0[1] - self.xy[n, 1])
-
-    def at(self, arc: np.ndarray, window_m: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Position (F, 2), heading (F,) and curvature (F,) at arc lengths (F,)."""
-        n = self.n
-        return _path_at(self.s[:n], self.xy[:n], self.psi[:n], np.asarray(arc, dtype=float),
-                        window_m)
-
-
 @njit
 def _remainder(x: float, y: float) -> float:
     """IEEE 754 remainder of x by y > 0: CPython's math.remainder, step for step."""

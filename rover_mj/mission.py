@@ -150,36 +150,3 @@ class Mission:
         return ev
 
 
-class CommandShaper:
-    """Shapes target speed and turn rate into smooth leader commands."""
-
-    def __init__(self, accel_m_s2: float, turn_ramp_s: float, psi0d_rad: float) -> None:
-        self.accel = accel_m_s2
-        self.ramp = turn_ramp_s
-        self.v_shaped = 0.0  # shaped mission speed (m/s)
-        self.w_shaped = 0.0  # shaped mission turn rate (rad/s)
-        self.v_cmd = 0.0  # v_0d = scale * v_shaped (m/s)
-        self.w_cmd = 0.0  # omega_0d = scale * w_shaped (rad/s)
-        self.psi_cmd = psi0d_rad  # psi_0d (rad)
-        self._w_from = 0.0
-        self._w_to = 0.0
-        self._w_t0 = -math.inf
-
-    def step(self, t_s: float, dt: float, v_target: float, w_target: float,
-             scale: float = 1.0) -> tuple[float, float, float]:
-        """Advance one step; returns (v_0d, omega_0d, psi_0d) for the PI.
-
-        ``scale`` is the speed regulator's factor lambda, applied to both the speed
-        and the turn rate (Eqs. 70-71: the turn radius is kept).
-        """
-        dv = v_target - self.v_shaped
-        self.v_shaped += max(-self.accel * dt, min(self.accel * dt, dv))
-        if w_target != self._w_to:
-            self._w_from, self._w_to, self._w_t0 = self.w_shaped, w_target, t_s
-        x = 1.0 if self.ramp <= 0 else min(1.0, max(0.0, (t_s - self._w_t0) / self.ramp))
-        self.w_shaped = self._w_from + (self._w_to - self._w_from) * x * x * (3.0 - 2.0 * x)
-        self.v_cmd = scale * self.v_shaped  # v_bar_0d = lambda v_0d   (Eqs. 69, 71)
-        self.w_cmd = scale * self.w_shaped  # omega_bar_0d = lambda omega_0d   (Eq. 70)
-        # psi_0d = psi_0d^preturn + int omega_0d dt   (Eq. 28)
-        self.psi_cmd += self.w_cmd * dt
-        return self.v_cmd, self.w_cmd, self.psi_cmd

@@ -18,17 +18,25 @@ flags reach the leader as :class:`FollowerReport` messages.
 from __future__ import annotations
 
 import numpy as np
+from oracle_parts import (
+    Channel,
+    CommandShaper,
+    FollowerReports,
+    LeaderPath,
+    LeaderState,
+    LinkBank,
+    SpeedRegulator,
+)
 
-from rover_mj.channels import Channel, FollowerReports, LeaderState, LinkBank
 from rover_mj.channels import stream_seed as _seed
-from rover_mj.coordination import SpeedRegulator, flags_kernel, slot_mission_speed
+from rover_mj.coordination import flags_kernel, slot_mission_speed
 from rover_mj.fleet_laws import LAMBDA_DROP_PER_S
 from rover_mj.fleet_laws import convoy_kernel as _convoy_kernel
 from rover_mj.fleet_laws import follower_kernel as _follower_kernel
 from rover_mj.fleet_laws import leader_kernel as _leader_kernel
-from rover_mj.formations import Ladder, LeaderPath, formation_size_m, slot_q, slots
+from rover_mj.formations import Ladder, formation_size_m, slot_q, slots
 from rover_mj.laws.follower import estimators_inplace
-from rover_mj.mission import CommandShaper, Mission
+from rover_mj.mission import Mission
 from rover_mj.plant import Plant
 from rover_mj.record import Event, Result, rover_event
 from rover_mj.scenario import Scenario

@@ -38,8 +38,8 @@ from coordination_helpers import (
     turn_patch,
     v_bar,
 )
+from oracle_parts import Channel
 
-from rover_mj.channels import Channel
 from rover_mj.config import read_toml
 from rover_mj.errors import InputError
 from rover_mj.scenario import Comms, Coordination, load_scenario, scenario_from_dict
