@@ -212,7 +212,7 @@ class BatchSimulation:
         ``duration_s``); a fleet that is done gets zero force (and coasts to rest) while the
         others go on. ``sinks``: fleet index -> its sinks (an archive of chosen missions),
         fed block by block as a lone run feeds its own (FleetLoop.drive).
-        A BatchSimulation runs once (``loop`` holds its state: ``loop.begin``/``loop.step``/
+        A BatchSimulation runs once (``loop`` holds its state: ``loop.begin``/``loop.run_to``/
         ``loop.results`` step it by hand).
         """
         return self.loop.drive(duration_s, log_every, sinks, block_s)

@@ -1109,16 +1109,6 @@ class FleetLoop:
         """Log rows written so far."""
         return int(self.LI[L_ROW])
 
-    @property
-    def log(self) -> _Log:
-        """The log of the run under way (all fleets' rows, see :class:`_Log`)."""
-        return self._log
-
-    def step(self) -> bool:
-        """One control step of every active fleet and one physics step of the world;
-        returns whether any fleet is still active."""
-        return self.run_to(self.k + 1)
-
     def run_to(self, k_end: int) -> bool:
         """Run until ``k_end`` steps are done or every fleet has stopped; returns whether
         any fleet is still active. Python runs only where :func:`_run` asks for it."""
@@ -1220,7 +1210,7 @@ class FleetLoop:
                     interrupted = True
                     break
         finally:
-            rows = np.where(self.fl.active, self.row, self._rows_run)
+            rows = self._fleet_rows()
             last = {k: (min(flushed, int(rows[k])), int(rows[k])) for k in sinks}
             writer.finish(last, self.events)
         out = self.results()
@@ -1232,12 +1222,16 @@ class FleetLoop:
     def _ranges(self, sinks: dict[int, tuple], start: int, stop: int) -> dict[int, tuple[int, int]]:
         """Rows [start, stop) of each fleet that has sinks (a fleet that stopped earlier has
         no rows past its own end)."""
-        rows = np.where(self.fl.active, self.row, self._rows_run)
+        rows = self._fleet_rows()
         return {k: (min(start, int(rows[k])), min(stop, int(rows[k]))) for k in sinks}
+
+    def _fleet_rows(self) -> np.ndarray:
+        """(K,) rows each fleet has logged so far (a fleet that stopped: up to its end)."""
+        return np.where(self.fl.active, self.row, self._rows_run)
 
     def results(self) -> list[Result]:
         """One Result per fleet (what it ran so far; copies)."""
-        rows = np.where(self.fl.active, self.row, self._rows_run)
+        rows = self._fleet_rows()
         return [self._result(i, int(rows[i])) for i in range(self.kk)]
 
     def result_view(self, k: int) -> Result:
@@ -1274,16 +1268,14 @@ class FleetLoop:
 
 class _Log:
     """The logged rows of all fleets at once: packed row buffers (rover_mj.record.LogLayout)
-    and each field of rover_mj.record.FIELDS as a (T, N | K | F, ...) view of them; split
-    per fleet by FleetLoop.results."""
+    and ``arrays``, each field of rover_mj.record.FIELDS (in order) as a (T, N | K | F, ...)
+    view of them; split per fleet by FleetLoop.results."""
 
     def __init__(self, rows: int, n: int, kk: int, nf: int) -> None:
         self.rows = rows
         self.layout = LogLayout(n, nf, kk)
         self.buffers = self.layout.allocate(rows)
         self.arrays = tuple(self.layout.view(self.buffers, name) for name in FIELD_NAMES)
-        for name, value in zip(FIELD_NAMES, self.arrays, strict=True):
-            setattr(self, name, value)
 
 
 #: threads whose sinks write beside a loop right now, and the switch interval before the first

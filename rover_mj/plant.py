@@ -170,7 +170,7 @@ class Plant:
             fleet, mu_tab, beta_tab, _ = self._zone_tables
             self.mu[:] = mu_tab[fleet, self.zone]
             self.beta_s_per_m[:] = beta_tab[fleet, self.zone]
-        self._obs.t_s = float(self.data.time)
+        self.sync()
 
     def observe(self) -> Observation:
         """The fleet's state and the terrain truth under each rover, now."""
