@@ -24,12 +24,15 @@ from .laws.saturation import saturate_row
 
 #: below this speed the leader's turn rate f0.n0 / v0 is computed with v0 = this (m/s)
 OMEGA_SPEED_GUARD_M_S = 0.05
+#: a rover at most this fast is at rest: its friction is stiction, not Eq. 12's sliding
+#: Coulomb term (the point mass's stiction law stops it at exactly 0) (m/s)
+REST_SPEED_M_S = 1e-3
 #: the commanded speed factor follows the regulator's lambda down at most this fast (1/s)
 LAMBDA_DROP_PER_S = 2.0
 
 
 @njit_hot
-def leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
+def leader_kernel(v_cmd: float, w_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
                    integral: np.ndarray, k_p: np.ndarray, k_i: np.ndarray,
                    f_max_per_kg: np.ndarray, dt: float, sense: np.ndarray,
                    f0d_out: np.ndarray, f0_out: np.ndarray, a0_out: np.ndarray,
@@ -38,9 +41,24 @@ def leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
 
     Writes f_0d and f_0 (after saturation) per unit mass and the measured
     acceleration a_0 (backward difference) into (1, 2) outputs, the integral in
-    place, and ``sense`` = [omega_0, omega_0_dot, v0x_prev, v0y_prev]; returns
+    place, and ``sense`` = [omega_0, omega_0_dot, v0x_prev, v0y_prev, at_rest]; returns
     whether the PI output is saturated.
+
+    At rest (commanded v_0d = omega_0d = 0 and |v_0| <= REST_SPEED_M_S) the leader holds
+    by stiction without a force: the PI's integral is released, f_0 = 0, and it senses
+    omega_0 = omega_0_dot = 0 (docs/coordination.md, "A leader at rest").
     """
+    a0_out[0, 0] = (v0[0, 0] - sense[2]) / dt
+    a0_out[0, 1] = (v0[0, 1] - sense[3]) / dt
+    sense[2], sense[3] = v0[0, 0], v0[0, 1]
+    at_rest = (v_cmd == 0.0 and w_cmd == 0.0
+               and math.hypot(v0[0, 0], v0[0, 1]) <= REST_SPEED_M_S)
+    sense[4] = 1.0 if at_rest else 0.0
+    if at_rest:
+        integral[0, 0] = integral[0, 1] = 0.0  # released: stiction holds the rover
+        f0d_out[0, 0] = f0d_out[0, 1] = f0_out[0, 0] = f0_out[0, 1] = 0.0
+        sense[0] = sense[1] = 0.0  # omega_0 = omega_0_dot = 0: a rover at rest does not turn
+        return False
     fx, fy, ix, iy, sat = leader_pi_row(v_cmd, psi_cmd, v0[0, 0], v0[0, 1], integral[0, 0],
                                         integral[0, 1], k_p[0], k_i[0], f_max_per_kg[0], dt)
     integral[0, 0], integral[0, 1] = ix, iy
@@ -56,15 +74,12 @@ def leader_kernel(v_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
         omega0 = yaw_rate
     sense[1] = (omega0 - sense[0]) / dt  # omega_0_dot: backward difference
     sense[0] = omega0
-    a0_out[0, 0] = (v0[0, 0] - sense[2]) / dt
-    a0_out[0, 1] = (v0[0, 1] - sense[3]) / dt
-    sense[2], sense[3] = v0[0, 0], v0[0, 1]
     return sat
 
 
 @njit_hot
 def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.ndarray,
-                     q: np.ndarray, q_d: np.ndarray, q_dd: np.ndarray,
+                     rest0: bool, a0: np.ndarray, q: np.ndarray, q_d: np.ndarray, q_dd: np.ndarray,
                      rn: np.ndarray, vn: np.ndarray, psin: np.ndarray, theta: np.ndarray,
                      k: np.ndarray, c: np.ndarray, p: np.ndarray, g: float,
                      mu_n: np.ndarray, mu_0: np.ndarray, beta_n: np.ndarray, beta_0: np.ndarray,
@@ -75,17 +90,29 @@ def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.nda
 
     Writes f_nd (F, 2, per unit mass), e, e_dot, V, V_dot and the estimator rates
     (Eqs. 45-48, applied after the step once saturation is known); returns the
-    formation error sum_n |e_n| (not yet divided by L, Eq. 36). ``scratch``: (>= F + 1, 2)
+    formation error sum_n |e_n| (not yet divided by L, Eq. 36). ``scratch``: (>= F + 2, 2)
     work space (the heading vectors).
+
+    ``rest0``: the message says the leader is at rest (leader_kernel). Its acceleration is
+    then known, a_0 (``a0``, (1, 2)), and is the feed-forward in place of
+    f_0 - (M_0n s_0 + B_0n v_0) g: the leader's friction is stiction, which Eq. 12 does not
+    model, so its regressors are 0 and mu_hat_0n, beta_hat_0n hold (docs/coordination.md).
     """
     e, e_dot = e_out, e_dot_out
     tracking_errors_into(r0, v0, rn, vn, q, q_d, e, e_dot)
-    s0, sn = scratch[:1], scratch[1:rn.shape[0] + 1]  # heading vectors (cos, sin psi)
-    s0[0, 0], s0[0, 1] = math.cos(psi0[0]), math.sin(psi0[0])
+    s0, sn = scratch[:1], scratch[2:rn.shape[0] + 2]  # heading vectors (cos, sin psi)
+    v0_reg = v0  # the leader's viscous regressor (Eq. 48)
+    if rest0:
+        f0 = a0  # the leader's acceleration, known at rest
+        s0[0, 0] = s0[0, 1] = 0.0
+        v0_reg = scratch[1:2]
+        v0_reg[0, 0] = v0_reg[0, 1] = 0.0
+    else:
+        s0[0, 0], s0[0, 1] = math.cos(psi0[0]), math.sin(psi0[0])
     for f in range(sn.shape[0]):
         sn[f, 0], sn[f, 1] = math.cos(psin[f]), math.sin(psin[f])
-    follower_adaptive_into(f0, s0, v0, sn, vn, e, e_dot, q_dd, theta, k, c, g, f_nd_out)
-    estimator_rates_into(e, e_dot, p, s0, v0, sn, vn, rates_out)
+    follower_adaptive_into(f0, s0, v0_reg, sn, vn, e, e_dot, q_dd, theta, k, c, g, f_nd_out)
+    estimator_rates_into(e, e_dot, p, s0, v0_reg, sn, vn, rates_out)
     lyapunov_into(e, e_dot, theta, mu_n, mu_0, beta_n, beta_0, k, c, p, g, v_out, v_dot_out)
     total = 0.0
     for f in range(e.shape[0]):

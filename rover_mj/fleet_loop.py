@@ -41,7 +41,13 @@ import numpy as np
 
 from .channels import stream_seed
 from .coordination import IMPASSABLE_LAMBDA, MIN_SLOT_SPEED_M_S, flags_kernel, regulator_kernel
-from .fleet_laws import LAMBDA_DROP_PER_S, convoy_into, follower_kernel, leader_kernel
+from .fleet_laws import (
+    LAMBDA_DROP_PER_S,
+    REST_SPEED_M_S,
+    convoy_into,
+    follower_kernel,
+    leader_kernel,
+)
 from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
 from .laws._jit import njit_hot
 from .laws.follower import estimators_inplace
@@ -53,8 +59,9 @@ from .terrain import TerrainMap
 
 #: mission states of the compiled due test (mirrors Mission.advance's conditions)
 M_NEW, M_MOVING, M_RENDEZVOUS, M_DONE = 0, 1, 2, 3
-#: columns of a leader message row: r0 (2), v0 (2), f0 (2), psi0, omega0, omega0_dot, a0 (2)
-MSG_COLS = 11
+#: columns of a leader message row: r0 (2), v0 (2), f0 (2), psi0, omega0, omega0_dot, a0 (2),
+#: at rest (1.0 or 0.0)
+MSG_COLS = 12
 #: columns of a follower's slot row in a message: Q_N, Q_S, their rates and accelerations
 SLOT_COLS = 6
 #: columns of a follower report in an up-link FIFO: arrival, t_s, saturated, speed, in_formation
@@ -83,7 +90,7 @@ FLEET_FLOAT = (
     ('k_i', 1),  # leader k_I (1/s^2)
     ('fmax_per_kg', 1),  # leader F_max / m (N/kg)
     ('integral', 2),  # PI integral (m)
-    ('sense', 4),  # omega_0, omega_0_dot, previous v_0 (x, y)
+    ('sense', 5),  # omega_0, omega_0_dot, previous v_0 (x, y), at rest (1.0 / 0.0)
     ('a0', 2),  # measured leader acceleration (m/s^2)
     ('f0d', 2),  # leader force per kg before saturation
     ('f0', 2),  # after saturation
@@ -204,6 +211,7 @@ FOLLOWER_BOOL = (
     ('stall_new', 1),  # out: stalled this step
     ('frozen', 1),  # estimates halted this step
     ('estimating', 1),  # estimates integrating
+    ('at_rest', 1),  # the follower was at rest when the law ran (its estimates hold)
 )
 
 FOLLOWER_INT = (
@@ -217,43 +225,43 @@ F_K_I = 1
 F_FMAX_PER_KG = 2
 F_INTEGRAL = 3
 F_SENSE = 5
-F_A0 = 9
-F_F0D = 11
-F_F0 = 13
-F_ACCEL = 15
-F_RAMP = 16
-F_V_SHAPED = 17
-F_W_SHAPED = 18
-F_V_CMD = 19
-F_W_CMD = 20
-F_PSI_CMD = 21
-F_W_FROM = 22
-F_W_TO = 23
-F_W_T0 = 24
-F_M_T0 = 25
-F_M_T1 = 26
-F_M_TIMEOUT = 27
-F_M_TURN_TO = 28
-F_M_PSI_START = 29
-F_V_T = 30
-F_W_T = 31
-F_LAD_T0 = 32
-F_LAD_LEN_S = 33
-F_SIZE_M = 34
-F_E_FORMATION = 35
-F_REG_LAM = 36
-F_RESTORE = 37
-F_LAM = 38
-F_HOLD_S = 39
-F_TOL = 40
-F_STALL_S = 43
-F_RESEND_S = 44
-F_EXPIRY_S = 45
-F_LAST_SENT = 46
-F_DN_DELAY = 47
-F_DN_P = 48
-F_UP_DELAY = 49
-F_UP_P = 50
+F_A0 = 10
+F_F0D = 12
+F_F0 = 14
+F_ACCEL = 16
+F_RAMP = 17
+F_V_SHAPED = 18
+F_W_SHAPED = 19
+F_V_CMD = 20
+F_W_CMD = 21
+F_PSI_CMD = 22
+F_W_FROM = 23
+F_W_TO = 24
+F_W_T0 = 25
+F_M_T0 = 26
+F_M_T1 = 27
+F_M_TIMEOUT = 28
+F_M_TURN_TO = 29
+F_M_PSI_START = 30
+F_V_T = 31
+F_W_T = 32
+F_LAD_T0 = 33
+F_LAD_LEN_S = 34
+F_SIZE_M = 35
+F_E_FORMATION = 36
+F_REG_LAM = 37
+F_RESTORE = 38
+F_LAM = 39
+F_HOLD_S = 40
+F_TOL = 41
+F_STALL_S = 44
+F_RESEND_S = 45
+F_EXPIRY_S = 46
+F_LAST_SENT = 47
+F_DN_DELAY = 48
+F_DN_P = 49
+F_UP_DELAY = 50
+F_UP_P = 51
 FB_ACTIVE = 0
 FB_SEG_ADAPT = 1
 FB_ALL_INFORM = 2
@@ -319,6 +327,7 @@ OB_STALL_REPORTED = 5
 OB_STALL_NEW = 6
 OB_FROZEN = 7
 OB_ESTIMATING = 8
+OB_AT_REST = 9
 OI_UP_HEAD = 0
 OI_UP_LEN = 1
 
@@ -409,9 +418,9 @@ def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarra
 
 @njit_hot
 def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
-          RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, theta: np.ndarray, rates: np.ndarray,
-          dn_arr: np.ndarray, dn_lead: np.ndarray, dn_conv: np.ndarray, dn_slot: np.ndarray,
-          msg_lead: np.ndarray, msg_slot: np.ndarray, dn_rand: np.ndarray,
+          RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, theta: np.ndarray,
+          rates: np.ndarray, dn_arr: np.ndarray, dn_lead: np.ndarray, dn_conv: np.ndarray,
+          dn_slot: np.ndarray, msg_lead: np.ndarray, msg_slot: np.ndarray, dn_rand: np.ndarray,
           path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray,
           xy: np.ndarray, v: np.ndarray, heading: np.ndarray, yaw_rate: np.ndarray,
           mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray, work: np.ndarray) -> int:
@@ -480,10 +489,10 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         FF[k, F_W_CMD] = lam * FF[k, F_W_SHAPED]  # omega_bar_0d = lambda omega_0d   (Eq. 70)
         FF[k, F_PSI_CMD] += FF[k, F_W_CMD] * dt  # psi_0d = psi_0d^pre + int omega_0d dt (Eq. 28)
         # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30), own turn rate
-        sense = FF[k, F_SENSE:F_SENSE + 4]
+        sense = FF[k, F_SENSE:F_SENSE + 5]
         f0d, f0, a0 = (FF[k:k + 1, F_F0D:F_F0D + 2], FF[k:k + 1, F_F0:F_F0 + 2],
                        FF[k:k + 1, F_A0:F_A0 + 2])
-        leader_kernel(FF[k, F_V_CMD], FF[k, F_PSI_CMD], v[r0:r0 + 1], heading[r0],
+        leader_kernel(FF[k, F_V_CMD], FF[k, F_W_CMD], FF[k, F_PSI_CMD], v[r0:r0 + 1], heading[r0],
                        FF[k:k + 1, F_INTEGRAL:F_INTEGRAL + 2], FF[k, F_K_P:F_K_P + 1],
                        FF[k, F_K_I:F_K_I + 1], FF[k, F_FMAX_PER_KG:F_FMAX_PER_KG + 1], dt, sense,
                        f0d, f0, a0, yaw_rate[r0])
@@ -541,7 +550,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             convoy_into(path_s[k, :n], path_xy[k, :n], path_psi[k, :n], m_r0, m_v0, m_a0,
                         m[0, 6], ms[:, 1], q, q_d, q_dd, work[4, :nf], work[5, :nf])
         f_nd = OF[a:b, O_F_ND:O_F_ND + 2]
-        total = follower_kernel(m_r0, m_v0, m_f0, m_psi, q, q_d, q_dd, xy[r0 + 1:re],
+        total = follower_kernel(m_r0, m_v0, m_f0, m_psi, m[0, 11] != 0.0, m_a0, q, q_d, q_dd, xy[r0 + 1:re],
                                  v[r0 + 1:re], heading[r0 + 1:re], theta[a:b], OF[a:b, O_K],
                                  OF[a:b, O_C], OF[a:b, O_P], g, mu[r0 + 1:re], mu[r0:r0 + 1],
                                  beta[r0 + 1:re], beta[r0:r0 + 1], f_nd, OF[a:b, O_E:O_E + 2],
@@ -549,6 +558,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                                  rates[a:b], work[3])
         FF[k, F_E_FORMATION] = total / FF[k, F_SIZE_M]  # Eq. 36
         for f in range(nf):
+            r = r0 + 1 + f
+            OB[a + f, OB_AT_REST] = np.hypot(v[r, 0], v[r, 1]) <= REST_SPEED_M_S
             for j in range(2):
                 f_desired[r0 + 1 + f, j] = f_nd[f, j] * RF[r0 + 1 + f, R_MASS]
     return status
@@ -575,6 +586,7 @@ def _pack(row: np.ndarray, r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0:
     """One leader message row (MSG_COLS)."""
     row[0], row[1], row[2], row[3], row[4], row[5] = r0[0], r0[1], v0[0], v0[1], f0[0], f0[1]
     row[6], row[7], row[8], row[9], row[10] = psi0, sense[0], sense[1], a0[0], a0[1]
+    row[11] = sense[4]
 
 
 @njit_hot
@@ -648,8 +660,9 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
                 oldest = min(oldest, OF[f, O_LAST_SENT_EACH])
             FF[k, F_LAST_SENT] = oldest
         if FB[k, FB_MSG_HAS]:
-            for f in range(a, b):  # halted while saturated (Sec. VI.A)
-                OB[f, OB_FROZEN] = (FB[k, FB_FREEZE] and sat[r0 + 1 + f - a]) or OB[f, OB_NO_ESTIMATE]
+            for f in range(a, b):  # halted while saturated (Sec. VI.A) and at rest
+                OB[f, OB_FROZEN] = ((FB[k, FB_FREEZE] and sat[r0 + 1 + f - a])
+                                    or OB[f, OB_NO_ESTIMATE] or OB[f, OB_AT_REST])
                 OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
             estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt)
     for k in range(FF.shape[0]):
@@ -793,7 +806,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                 return Y_DUE
         elif stage == 1:
             LI[L_STAGE] = 2
-            status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, theta, rates, dn_arr, dn_lead,
+            status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, OB, theta, rates, dn_arr, dn_lead,
                            dn_conv, dn_slot, msg_lead, msg_slot, dn_rand, path_xy, path_psi,
                            path_s, xy, v, heading, yaw_rate, mu, beta, f_desired, work)
             if status:
@@ -926,7 +939,7 @@ class FleetLoop:
             self.theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]
             self.theta[:, 2:4, :] = np.array([r.beta_hat0_s_per_m for r in fol])[:, None, None]
         self.rates = np.zeros((nf_all, 4, 2))
-        self._work = np.zeros((6, max(nfs, default=0) + 1, 2))
+        self._work = np.zeros((6, max(nfs, default=0) + 2, 2))
         # channels: a down-link ring per fleet, an up-link FIFO per follower, random draws
         cd, cu = _ring_capacity(fl.dn_delay, dt), _ring_capacity(fl.up_delay, dt)
         self.dn_arr, self.dn_lead = np.zeros((kk, cd)), np.zeros((kk, cd, MSG_COLS))

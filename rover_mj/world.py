@@ -126,6 +126,14 @@ def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -
     if jacobian is not None:
         world.option.jacobian = jacobian
     world.option.gravity = [0.0, 0.0, -scenario.physics.g_m_s2]
+    if all(r.model == "point_mass" for r in scenario.rovers):
+        # Point masses meet constraints only against obstacles, one island at a time. MuJoCo
+        # then decides between the warm start and the smooth acceleration on the whole
+        # model's cost, so other fleets' free rovers in a batch's world changed a touching
+        # rover's contact solution (by ~1e-11 m/s, docs/sweeps.md). Without the warm start
+        # each island starts from the smooth acceleration, the same alone and in a batch;
+        # the solve converges to the same tolerance, and costs nothing without a contact.
+        world.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
     xmin, ymin, xmax, ymax = terrain.bounds_m()
     for r in scenario.rovers:
         xmin, ymin = min(xmin, r.start_xy_m[0]), min(ymin, r.start_xy_m[1])

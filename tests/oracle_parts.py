@@ -144,6 +144,7 @@ class LeaderState:
     omega0_rad_s: np.ndarray  # (L,) turn rate
     omega0_dot_rad_s2: np.ndarray  # (L,) rate of the turn rate
     a0_m_s2: np.ndarray  # (L, 2) measured acceleration (convoy feed-forward)
+    at_rest: bool  # the leader is at rest (rover_mj.fleet_laws.leader_kernel)
     q_n_m: np.ndarray  # (F,) each follower's slot Q_N (formation separations)
     q_s_m: np.ndarray  # (F,) each follower's slot Q_S
     dq_n_m_s: np.ndarray  # (F,) slot rates (a ladder transition moves the slots)

@@ -30,7 +30,7 @@ from oracle_parts import (
 
 from rover_mj.channels import stream_seed as _seed
 from rover_mj.coordination import flags_kernel, slot_mission_speed
-from rover_mj.fleet_laws import LAMBDA_DROP_PER_S
+from rover_mj.fleet_laws import LAMBDA_DROP_PER_S, REST_SPEED_M_S
 from rover_mj.fleet_laws import convoy_kernel as _convoy_kernel
 from rover_mj.fleet_laws import follower_kernel as _follower_kernel
 from rover_mj.fleet_laws import leader_kernel as _leader_kernel
@@ -141,7 +141,7 @@ class OracleSimulation:
         self._xy_f, self._v_f, self._psi_f = o.xy_m[1:], o.v_m_s[1:], o.heading_rad[1:]
         self._mu_f, self._mu_l = o.mu[1:], o.mu[:1]
         self._beta_f, self._beta_l = o.beta_s_per_m[1:], o.beta_s_per_m[:1]
-        self._sense = np.zeros(4)  # leader: omega_0, omega_0_dot, previous v_0 (x, y)
+        self._sense = np.zeros(5)  # leader: omega_0, omega_0_dot, previous v_0 (x, y), at rest
         self._a0 = np.zeros((1, 2))
         self._mass_f = self.mass[1:, None]
         self.f_desired = np.zeros((n, 2))
@@ -156,7 +156,8 @@ class OracleSimulation:
         self._f0 = np.zeros((1, 2))
         self._f_nd = np.zeros((nf, 2))
         self._rates = np.zeros((nf, 4, 2))
-        self._scratch = np.zeros((nf + 1, 2))
+        self._scratch = np.zeros((nf + 2, 2))
+        self._at_rest = np.zeros(nf, dtype=bool)
         self._frozen = np.zeros(nf, dtype=bool)
         self.commands = (0.0, 0.0, 0.0)  # (v_0d, omega_0d, psi_0d) the PI gets
         self.targets = (0.0, 0.0)  # mission (v_0d, omega_0d) before shaping and adaptation
@@ -247,14 +248,14 @@ class OracleSimulation:
         v_cmd, _, psi_cmd = self.commands = self.shaper.step(t, dt, v_t, w_t, self.lam)
         # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30), own turn rate
         sense = self._sense
-        _leader_kernel(v_cmd, psi_cmd, self._v_lead, float(obs.heading_rad[0]), self.integral,
-                       self.k_p, self.k_i, self.fmax_per_kg0, dt, sense, self._f0d, self._f0,
+        _leader_kernel(v_cmd, self.commands[1], psi_cmd, self._v_lead, float(obs.heading_rad[0]),
+                       self.integral, self.k_p, self.k_i, self.fmax_per_kg0, dt, sense, self._f0d, self._f0,
                        self._a0, float(plant.yaw_rate_rad_s[0]))
         # the slot arrays are replaced, never mutated, so the message may share them
         self.to_followers.send(LeaderState(
             t, self._xy_lead.copy(), self._v_lead.copy(), self._f0.copy(), self._psi_lead.copy(),
-            sense[0:1].copy(), sense[1:2].copy(), self._a0.copy(), self.q_n, self.q_s, self.dq_n,
-            self.dq_s, self.ddq_n, self.ddq_s, self.convoy), t)
+            sense[0:1].copy(), sense[1:2].copy(), self._a0.copy(), bool(sense[4]), self.q_n,
+            self.q_s, self.dq_n, self.dq_s, self.ddq_n, self.ddq_s, self.convoy), t)
         np.multiply(self._f0d, self.mass[:1, None], out=self.f_desired[:1])
         msg = self.to_followers.receive(t) if nf else None  # followers see only the message
         if msg is None and nf:
@@ -262,11 +263,14 @@ class OracleSimulation:
         if msg is not None:
             q, q_d, q_dd = self._separation(msg)
             total = _follower_kernel(
-                msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, q, q_d, q_dd, self._xy_f,
+                msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, msg.at_rest, msg.a0_m_s2, q, q_d,
+                q_dd, self._xy_f,
                 self._v_f, self._psi_f, self.theta, self.k, self.c, self.p, self.g, self._mu_f,
                 self._mu_l, self._beta_f, self._beta_l, self._f_nd, self.e, self.e_dot, self.V,
                 self.V_dot, self._rates, self._scratch)
             self.e_formation = total / self.size_m  # Eq. 36
+            np.less_equal(np.hypot(self._v_f[:, 0], self._v_f[:, 1]), REST_SPEED_M_S,
+                          out=self._at_rest)
             np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
         self._t, self._obs, self._msg, self._v_cmd = t, obs, msg, v_cmd
 
@@ -288,6 +292,7 @@ class OracleSimulation:
                 np.logical_or(sat[1:], self.no_estimate, out=frozen)  # halted (Sec. VI.A)
             else:
                 frozen[:] = self.no_estimate
+            frozen |= self._at_rest  # and at rest
             np.logical_not(frozen, out=self.estimating)
             estimators_inplace(self.theta, self._rates, frozen, dt)
 

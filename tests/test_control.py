@@ -36,6 +36,7 @@ from hypothesis import strategies as st
 
 from rover_mj import scenario as scenario_mod
 from rover_mj.errors import InputError
+from rover_mj.fleet_laws import REST_SPEED_M_S
 from rover_mj.formations import rigid_q, slots
 from rover_mj.laws.follower import (
     estimator_rates,
@@ -413,8 +414,11 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 def test_estimates_exactly_constant_while_saturated(saturation_run):
     r, _ = saturation_run
     sat = r.saturated[:, 1:]
-    # estimation runs exactly on the unsaturated steps of each follower
-    assert np.array_equal(r.estimating, ~sat)
+    # estimation runs exactly on the unsaturated steps of each follower that moves (at rest,
+    # |v_n| <= REST_SPEED_M_S, friction is stiction and the estimates hold too)
+    rest = np.hypot(r.v_m_s[:, 1:, 0], r.v_m_s[:, 1:, 1]) <= REST_SPEED_M_S
+    assert np.array_equal(r.estimating, ~(sat | rest))
+    assert rest[0].all() and not rest[100:].any(), "the followers start at rest, then move"
     assert np.any(r.zone[:, 1] == 1) and not np.any(r.zone[:, [0, 2]] == 1)
     for f in range(2):
         runs = _runs(sat[:, f])
