@@ -157,3 +157,33 @@ def convoy_into(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarray,
         # a_nd = v0_dot t + kappa v0^2 n (the path's curvature in the feed-forward)
         q_dd[f, 0] = a_s * tx + c * -ty - a0[0, 0]
         q_dd[f, 1] = a_s * ty + c * tx - a0[0, 1]
+
+
+@njit_hot
+def true_error_sum(r0: np.ndarray, psi0: float, rn: np.ndarray, q_n: np.ndarray,
+                   q_s: np.ndarray, convoy: bool, s: np.ndarray, xy: np.ndarray,
+                   psi: np.ndarray, pos: np.ndarray, hk: np.ndarray) -> float:
+    """sum_n |r_0 - r_n + q_n| on true positions (Eq. 36 before dividing by L, m).
+
+    ``r0`` (2,), ``psi0``: the leader's true position and heading; ``rn`` (F, 2) the
+    followers'. Rigid formations: q_n = -Q_N n_0 - Q_S s_0 (Eq. 23) for the slots in force
+    (``q_n``, ``q_s``, (F,)). A convoy (``convoy``): the point Q_S (``q_s``) behind the
+    leader's true position along its recorded path (``s``, ``xy``, ``psi``; rover_mj.formations).
+    ``pos``, ``hk`` (F, 2): work space.
+    """
+    total = 0.0
+    nf = rn.shape[0]
+    if convoy:
+        n = s.shape[0] - 1
+        head_arc = s[n] + math.hypot(r0[0] - xy[n, 0], r0[1] - xy[n, 1])
+        for f in range(nf):
+            _path_point(s, xy, psi, head_arc - q_s[f], 0.05, pos, hk[:, 0], hk[:, 1], f)
+            total += math.hypot(pos[f, 0] - rn[f, 0], pos[f, 1] - rn[f, 1])
+        return total
+    c, sn = math.cos(psi0), math.sin(psi0)
+    for f in range(nf):
+        # e_n = r_0 - r_n + q_n,  q_n = -Q_N n_0 - Q_S s_0   (Eqs. 23, 32)
+        ex = r0[0] - rn[f, 0] + q_n[f] * sn - q_s[f] * c
+        ey = r0[1] - rn[f, 1] - q_n[f] * c - q_s[f] * sn
+        total += math.hypot(ex, ey)
+    return total

@@ -47,6 +47,7 @@ from .fleet_laws import (
     convoy_into,
     follower_kernel,
     leader_kernel,
+    true_error_sum,
 )
 from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
 from .laws._jit import njit_hot
@@ -114,7 +115,9 @@ FLEET_FLOAT = (
     ('lad_t0', 1),  # ladder start (s)
     ('lad_len_s', 1),  # ladder duration (s)
     ('size_m', 1),  # L = max slot distance (Eq. 36)
-    ('e_formation', 1),  # Eq. 36, fraction
+    ('e_formation', 1),  # Eq. 36 on true positions, fraction
+    ('e_perceived', 1),  # Eq. 36 as the followers perceive it (received leader state)
+    ('omega0', 1),  # the leader's sensed turn rate omega_0, as broadcast (rad/s)
     ('reg_lam', 1),  # the regulator's lambda
     ('restore', 1),  # lambda restore rate (1/s)
     ('lam', 1),  # commanded speed factor
@@ -249,19 +252,21 @@ F_LAD_T0 = 33
 F_LAD_LEN_S = 34
 F_SIZE_M = 35
 F_E_FORMATION = 36
-F_REG_LAM = 37
-F_RESTORE = 38
-F_LAM = 39
-F_HOLD_S = 40
-F_TOL = 41
-F_STALL_S = 44
-F_RESEND_S = 45
-F_EXPIRY_S = 46
-F_LAST_SENT = 47
-F_DN_DELAY = 48
-F_DN_P = 49
-F_UP_DELAY = 50
-F_UP_P = 51
+F_E_PERCEIVED = 37
+F_OMEGA0 = 38
+F_REG_LAM = 39
+F_RESTORE = 40
+F_LAM = 41
+F_HOLD_S = 42
+F_TOL = 43
+F_STALL_S = 46
+F_RESEND_S = 47
+F_EXPIRY_S = 48
+F_LAST_SENT = 49
+F_DN_DELAY = 50
+F_DN_P = 51
+F_UP_DELAY = 52
+F_UP_P = 53
 FB_ACTIVE = 0
 FB_SEG_ADAPT = 1
 FB_ALL_INFORM = 2
@@ -427,8 +432,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
     """After the mission step: slots, regulator, shaper, leader PI, down-link, follower law.
 
     Writes every active fleet's desired forces into ``f_desired`` (N, 2); ``work``
-    (6, max F + 1, 2) is scratch space (q, q_dot, q_ddot, heading vectors, convoy path points,
-    their heading and curvature). Returns
+    (8, max F + 2, 2) is scratch space (q, q_dot, q_ddot, heading vectors, convoy path points,
+    their heading and curvature, twice: the followers' and the true error's). Returns
     POST_IMPASSABLE if a fleet became impassable, | POST_PATH_FULL if a convoy path buffer
     must grow before the next step.
     """
@@ -499,10 +504,12 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         for j in range(2):
             f_desired[r0, j] = f0d[0, j] * RF[r0, R_MASS]
         # down-link: the leader's state and the slots in force (a FIFO ring per fleet)
+        FF[k, F_OMEGA0] = sense[0]
         dropped = False
         if FF[k, F_DN_P] > 0.0:
             dropped = dn_rand[k, FI[k, FI_DN_POS]] < FF[k, F_DN_P]
             FI[k, FI_DN_POS] += 1
+        fresh = not dropped and FF[k, F_DN_DELAY] <= 0.0  # delivered in this very step
         if not dropped and nf > 0:  # (with no follower, nobody ever receives it)
             if FF[k, F_DN_DELAY] <= 0.0:
                 _pack(msg_lead[k], xy[r0], v[r0], f0[0], heading[r0], sense, a0[0])
@@ -556,7 +563,17 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                                  beta[r0 + 1:re], beta[r0:r0 + 1], f_nd, OF[a:b, O_E:O_E + 2],
                                  OF[a:b, O_E_DOT:O_E_DOT + 2], OF[a:b, O_V], OF[a:b, O_V_DOT],
                                  rates[a:b], work[3])
-        FF[k, F_E_FORMATION] = total / FF[k, F_SIZE_M]  # Eq. 36
+        FF[k, F_E_PERCEIVED] = total / FF[k, F_SIZE_M]  # Eq. 36 on the received state
+        if fresh:  # the message is this step's true state: the same error
+            FF[k, F_E_FORMATION] = FF[k, F_E_PERCEIVED]
+        elif not FB[k, FB_CONVOY] or FB[k, FB_MSG_CONV]:  # Eq. 36 on true positions
+            n = FI[k, FI_PATH_N]
+            FF[k, F_E_FORMATION] = true_error_sum(
+                xy[r0], heading[r0], xy[r0 + 1:re], slot[:, 0], slot[:, 1],
+                FB[k, FB_CONVOY], path_s[k, :n], path_xy[k, :n], path_psi[k, :n],
+                work[6, :nf], work[7, :nf]) / FF[k, F_SIZE_M]
+        else:  # a convoy the followers have not heard of yet: no path to measure on
+            FF[k, F_E_FORMATION] = FF[k, F_E_PERCEIVED]
         for f in range(nf):
             r = r0 + 1 + f
             OB[a + f, OB_AT_REST] = np.hypot(v[r, 0], v[r, 1]) <= REST_SPEED_M_S
@@ -686,13 +703,14 @@ L_LEN = 8
 # the log tuple's order (rover_mj.record.FIELDS)
 _LT, _LXY, _LV, _LH, _LMU, _LBETA, _LZONE, _LTHETA, _LFD, _LFA, _LSAT, _LSIG = range(12)
 _LVC, _LWC, _LPSI, _LVM, _LWM, _LLAM, _LPHASE, _LERR, _LE, _LED, _LEST, _LINF = range(12, 24)
-_LV_N, _LVD, _LQN, _LQS = range(24, 28)
+_LV_N, _LVD, _LQN, _LQS, _LERR_P, _LW0 = range(24, 30)
 assert FIELD_NAMES == ("t_s", "xy_m", "v_m_s", "heading_rad", "mu", "beta_s_per_m", "zone",
                        "theta", "f_desired_n", "f_applied_n", "saturated", "signal", "v_cmd_m_s",
                        "omega_cmd_rad_s", "psi_cmd_rad", "v_mission_m_s", "omega_mission_rad_s",
                        "speed_factor", "phase", "formation_error", "e_m", "e_dot_m_s",
                        "estimating", "in_formation", "lyapunov", "lyapunov_rate", "q_n_m",
-                       "q_s_m"), "the log tuple's indices above follow rover_mj.record.FIELDS"
+                       "q_s_m", "formation_error_perceived", "omega_0_rad_s"), \
+    "the log tuple's indices above follow rover_mj.record.FIELDS"
 
 
 @njit_hot
@@ -763,6 +781,8 @@ def _log_after(log: tuple, off: np.ndarray, row: int, f_desired: np.ndarray, obs
     _put_col(lf, row, off[_LVD], OF, O_V_DOT, 1)
     _put_col(lf, row, off[_LQN], OF, O_SLOT, 1)
     _put_col(lf, row, off[_LQS], OF, O_SLOT + 1, 1)
+    _put_col(lf, row, off[_LERR_P], FF, F_E_PERCEIVED, 1)
+    _put_col(lf, row, off[_LW0], FF, F_OMEGA0, 1)
 
 
 @njit_hot
@@ -939,7 +959,7 @@ class FleetLoop:
             self.theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]
             self.theta[:, 2:4, :] = np.array([r.beta_hat0_s_per_m for r in fol])[:, None, None]
         self.rates = np.zeros((nf_all, 4, 2))
-        self._work = np.zeros((6, max(nfs, default=0) + 2, 2))
+        self._work = np.zeros((8, max(nfs, default=0) + 2, 2))
         # channels: a down-link ring per fleet, an up-link FIFO per follower, random draws
         cd, cu = _ring_capacity(fl.dn_delay, dt), _ring_capacity(fl.up_delay, dt)
         self.dn_arr, self.dn_lead = np.zeros((kk, cd)), np.zeros((kk, cd, MSG_COLS))

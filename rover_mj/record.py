@@ -38,7 +38,8 @@ FIELDS: tuple[tuple[str, str, tuple[int, ...], type, str, str], ...] = (
     ("omega_mission_rad_s", "k", (), np.float64, "rad/s", "mission target turn rate"),
     ("speed_factor", "k", (), np.float64, "-", "lambda applied to the commands (Eq. 71)"),
     ("phase", "k", (), np.int32, "-", "phase index (-1 after the last)"),
-    ("formation_error", "k", (), np.float64, "-", "formation error, fraction (Eq. 36)"),
+    ("formation_error", "k", (), np.float64, "-",
+     "formation error on true positions, fraction (Eq. 36)"),
     ("e_m", "f", (2,), np.float64, "m", "tracking error e_n (Eq. 32)"),
     ("e_dot_m_s", "f", (2,), np.float64, "m/s", "e_n dot (Eq. 33)"),
     ("estimating", "f", (), np.bool_, "-", "estimates integrating this step (Sec. VI.A)"),
@@ -47,6 +48,10 @@ FIELDS: tuple[tuple[str, str, tuple[int, ...], type, str, str], ...] = (
     ("lyapunov_rate", "f", (), np.float64, "m^2/s^3", "analytic V_n dot (Eq. 59)"),
     ("q_n_m", "f", (), np.float64, "m", "slot Q_N in force"),
     ("q_s_m", "f", (), np.float64, "m", "slot Q_S in force (convoy: arc distance)"),
+    ("formation_error_perceived", "k", (), np.float64, "-",
+     "formation error the followers perceive: Eq. 36 on the leader state they received"),
+    ("omega_0_rad_s", "k", (), np.float64, "rad/s",
+     "the leader's sensed turn rate omega_0, as broadcast (0 at rest)"),
 )
 #: the field names, in FIELDS order (the compiled loop's log tuple has this order)
 FIELD_NAMES = tuple(f[0] for f in FIELDS)
@@ -172,6 +177,8 @@ class Result:
     phase: np.ndarray  # (T,) int
     q_n_m: np.ndarray  # (T, F)
     q_s_m: np.ndarray  # (T, F)
+    formation_error_perceived: np.ndarray  # (T,)
+    omega_0_rad_s: np.ndarray  # (T,)
     events: list = field(default_factory=list)  # list[Event]
     phase_kinds: dict = field(default_factory=dict)  # phase index -> kind
     zone_names: tuple[str, ...] = field(default=())

@@ -114,7 +114,7 @@ def fig_commands(res):
 
 
 def fig_error(res):
-    """Fig. 4: percent overall formation error (Eq. 36)."""
+    """Fig. 4: percent overall formation error (Eq. 36 on true positions)."""
     fig, ax = plt.subplots(figsize=(8, 3.5))
     _plot(ax, res.t_s, 100 * res.formation_error, color="k", lw=1)
     ax.set_yscale("symlog", linthresh=1.0)
@@ -198,7 +198,9 @@ def write_outputs(res, sc, sim, out: Path, wall_s: float, timing_s: dict | None 
     save_figures(res, sim.terrain, list(sim.mass), list(sim.fmax), out)
     t1 = time.perf_counter()
     summary = summarize(res, sc) | {"wall_time_s": wall_s} | (extra or {})
-    md = [f"# {sc.name}", "", f"{summary['duration_s']:.1f} s simulated in {wall_s:.1f} s wall.", ""]
+    md = [f"# {sc.name}", "", f"{summary['duration_s']:.1f} s simulated in {wall_s:.1f} s wall.", "",
+          "Formation errors are Eq. 36 on the rovers' true positions (the error the followers "
+          "perceive from the leader state they receive is logged beside it).", ""]
     if is_paper_timeline(sc):
         rows = paper_metrics(res)
         summary["paper_table"] = rows_json(rows)

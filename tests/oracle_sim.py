@@ -34,6 +34,7 @@ from rover_mj.fleet_laws import LAMBDA_DROP_PER_S, REST_SPEED_M_S
 from rover_mj.fleet_laws import convoy_kernel as _convoy_kernel
 from rover_mj.fleet_laws import follower_kernel as _follower_kernel
 from rover_mj.fleet_laws import leader_kernel as _leader_kernel
+from rover_mj.fleet_laws import true_error_sum as _true_error_sum
 from rover_mj.formations import Ladder, formation_size_m, slot_q, slots
 from rover_mj.laws.follower import estimators_inplace
 from rover_mj.mission import Mission
@@ -150,6 +151,8 @@ class OracleSimulation:
         self.V = np.zeros(nf)
         self.V_dot = np.zeros(nf)
         self.e_formation = 0.0
+        self.e_perceived = 0.0
+        self._work_true = np.zeros((2, nf, 2))
         self.saturated = np.zeros(n, dtype=bool)
         self.estimating = np.zeros(nf, dtype=bool)
         self._f0d = np.zeros((1, 2))
@@ -268,7 +271,17 @@ class OracleSimulation:
                 self._v_f, self._psi_f, self.theta, self.k, self.c, self.p, self.g, self._mu_f,
                 self._mu_l, self._beta_f, self._beta_l, self._f_nd, self.e, self.e_dot, self.V,
                 self.V_dot, self._rates, self._scratch)
-            self.e_formation = total / self.size_m  # Eq. 36
+            self.e_perceived = total / self.size_m  # Eq. 36 on the received state
+            if msg.t_s == t:  # this step's true state
+                self.e_formation = self.e_perceived
+            elif not self.convoy or msg.convoy:  # Eq. 36 on true positions
+                n = self.path.n
+                self.e_formation = _true_error_sum(
+                    self._xy_lead[0], float(self._psi_lead[0]), self._xy_f, self.q_n, self.q_s,
+                    self.convoy, self.path.s[:n], self.path.xy[:n], self.path.psi[:n],
+                    self._work_true[0], self._work_true[1]) / self.size_m
+            else:
+                self.e_formation = self.e_perceived
             np.less_equal(np.hypot(self._v_f[:, 0], self._v_f[:, 1]), REST_SPEED_M_S,
                           out=self._at_rest)
             np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
@@ -429,6 +442,7 @@ class OracleSimulation:
             log.v_cmd_m_s[row], log.omega_cmd_rad_s[row], log.psi_cmd_rad[row] = self.commands
             log.v_mission_m_s[row], log.omega_mission_rad_s[row] = self.targets
             log.speed_factor[row] = self.lam
+            log.omega_0_rad_s[row] = self._sense[0]
             log.phase[row] = self.segment.index if self.segment is not None else -1
             if self.nf:
                 log.e_m[row], log.e_dot_m_s[row] = self.e, self.e_dot
@@ -436,6 +450,7 @@ class OracleSimulation:
                 log.estimating[row] = self.estimating
                 log.in_formation[row] = self.flags_in_formation
                 log.formation_error[row] = self.e_formation
+                log.formation_error_perceived[row] = self.e_perceived
                 log.lyapunov[row], log.lyapunov_rate[row] = self.V, self.V_dot
                 log.q_n_m[row], log.q_s_m[row] = self.q_n, self.q_s
             row += 1

@@ -60,7 +60,9 @@ def result_from_archive(path: str | Path):
         res.psi_cmd_rad[i] = m.heading_desired
         res.v_mission_m_s[i], res.omega_mission_rad_s[i] = m.v_mission, m.omega_mission
         res.speed_factor[i], res.phase[i] = m.speed_factor, m.phase_index
+        res.omega_0_rad_s[i] = m.omega_0
     res.formation_error[:] = [m.value for _, m in fe]
+    res.formation_error_perceived[:] = [m.perceived for _, m in fe]
     res.events = [Event(t / 1e9, m.kind, m.rover, m.value, m.text)
                   for t, m in arch.topics.get("/fleet/events", [])]
     return sc, terrain, res

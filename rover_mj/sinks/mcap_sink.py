@@ -240,10 +240,11 @@ class McapSink:
                 "v_desired": log.v_cmd_m_s[rows], "omega_desired": log.omega_cmd_rad_s[rows],
                 "heading_desired": log.psi_cmd_rad[rows], "v_mission": log.v_mission_m_s[rows],
                 "omega_mission": log.omega_mission_rad_s[rows], "speed_adapted": lam < 1.0,
-                "speed_factor": lam})
+                "speed_factor": lam, "omega_0": log.omega_0_rad_s[rows]})
             phases = log.phase[rows].tolist()
             kinds = getattr(log, "phase_kinds", {})
-            error = enc["error"].encode({"value": log.formation_error[rows]})
+            error = enc["error"].encode({"value": log.formation_error[rows],
+                                         "perceived": log.formation_error_perceived[rows]})
             psi_half = (log.heading_rad[rows] / 2.0).tolist()
             xy_rows = log.xy_m[rows].tolist()
             ch_state = [self._channel(f"/rovers/{nm}/state", RoverState) for nm in names]

@@ -37,7 +37,8 @@ Time series (``Scalars``, with static ``SeriesLines`` names and colours):
 
 * Fig. 3, leader speed commands: ``/plots/commands/speed/{v_cmd,v_mission,speed_factor}``
   (m/s, and lambda, -) and ``/plots/commands/turn_rate/{omega_cmd,omega_mission}`` (rad/s).
-* Fig. 4: ``/plots/formation_error/percent`` (100 x Eq. 36).
+* Fig. 4: ``/plots/formation_error/percent`` (100 x Eq. 36 on true positions) and
+  ``.../perceived_percent`` (on the leader state the followers received).
 * Fig. 5: ``/plots/force/<rover>`` (|F| delivered, N) and ``/plots/speed/<rover>`` (m/s).
 * Fig. 6, estimates against true values per follower:
   ``/plots/estimates/<follower>/mu/{mu_n_x,mu_n_y,mu_0n_x,mu_0n_y,true_mu_n,true_mu_0}``
@@ -323,10 +324,13 @@ class RerunSink:
                                 ("speed_factor", "speed factor lambda (-)", (30, 110, 220))):
             rec.log(f"{p}/commands/speed/{key}", _series(label, rgb), static=True)
         for key, label, rgb in (("omega_cmd", "omega_0d command (rad/s)", (220, 40, 40)),
-                                ("omega_mission", "mission turn rate (rad/s)", (120, 120, 120))):
+                                ("omega_mission", "mission turn rate (rad/s)", (120, 120, 120)),
+                                ("omega_0", "omega_0 broadcast (rad/s)", (30, 110, 220))):
             rec.log(f"{p}/commands/turn_rate/{key}", _series(label, rgb), static=True)
         rec.log(f"{p}/formation_error/percent", _series("formation error (%)", (220, 40, 40)),
                 static=True)
+        rec.log(f"{p}/formation_error/perceived_percent",
+                _series("as the followers perceive it (%)", (120, 120, 120)), static=True)
         for i, nm in enumerate(self.names):
             rgb = rover_color(i)
             rec.log(f"{p}/force/{_part(nm)}", _series(f"|F| {nm} (N)", rgb), static=True)
@@ -476,7 +480,10 @@ class RerunSink:
         scalars(f"{p}/commands/speed/speed_factor", log.speed_factor[rows])
         scalars(f"{p}/commands/turn_rate/omega_cmd", log.omega_cmd_rad_s[rows])
         scalars(f"{p}/commands/turn_rate/omega_mission", log.omega_mission_rad_s[rows])
+        scalars(f"{p}/commands/turn_rate/omega_0", log.omega_0_rad_s[rows])
         scalars(f"{p}/formation_error/percent", 100.0 * log.formation_error[rows])
+        scalars(f"{p}/formation_error/perceived_percent",
+                100.0 * log.formation_error_perceived[rows])
         force = np.hypot(log.f_applied_n[rows, :, 0], log.f_applied_n[rows, :, 1])
         speed = np.hypot(log.v_m_s[rows, :, 0], log.v_m_s[rows, :, 1])
         for i, nm in enumerate(self.names):

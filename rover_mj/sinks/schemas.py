@@ -31,8 +31,9 @@ MESSAGES: dict[str, list[tuple[str, str]]] = {
     "LeaderCommand": [("v_desired", "double"), ("omega_desired", "double"),
                       ("heading_desired", "double"), ("v_mission", "double"),
                       ("omega_mission", "double"), ("speed_adapted", "bool"),
-                      ("speed_factor", "double"), ("phase", "string"), ("phase_index", "int32")],
-    "FormationError": [("value", "double")],
+                      ("speed_factor", "double"), ("phase", "string"), ("phase_index", "int32"),
+                      ("omega_0", "double")],
+    "FormationError": [("value", "double"), ("perceived", "double")],
     "FleetEvent": [("kind", "string"), ("rover", "string"), ("value", "double"),
                    ("text", "string")],
 }

@@ -184,7 +184,7 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
       scenario follows the paper mission's timeline (``metrics.is_paper_timeline``);
     * ``summarize()``'s ``max_formation_error``, ``max_formation_error_after_rendezvous``,
       ``max_formation_error_outside_step_switches`` and ``final_formation_error`` (fractions,
-      Eq. 36);
+      Eq. 36 on true positions, not the followers' perceived error);
     * after the rendezvous (if the mission starts with one) and outside phases that begin with
       a step switch of formation (where the error restarts by design): ``peak_error_saturated`` /
       ``peak_error_unsaturated``, the largest formation error (fraction) over the steps
