@@ -60,6 +60,12 @@ def _parser() -> argparse.ArgumentParser:
     view = sub.add_parser("view", help="open an MCAP archive in the Rerun viewer (same layout)")
     view.add_argument("archive", help="a run.mcap")
     view.add_argument("--rrd", help="write the recording here instead of opening a viewer")
+    again = sub.add_parser("rerun", help="run an archived run again from its MCAP alone "
+                           "(its resolved scenario, map and model files are attachments)")
+    again.add_argument("archive", help="a run.mcap")
+    again.add_argument("--out", required=True, help="output folder (the inputs go to OUT/inputs/)")
+    again.add_argument("--no-rrd", action="store_true", help="do not write the Rerun recording")
+    again.add_argument("--progress", choices=("auto", "bar", "lines", "off"), default="auto")
     rec = sub.add_parser("recover", help="turn a truncated MCAP (a killed run) into a valid file")
     rec.add_argument("broken", help="the truncated file (e.g. run.mcap.part)")
     rec.add_argument("fixed", help="the valid, indexed file to write")
@@ -224,7 +230,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     from .experiment import recording_sinks
 
-    sinks = recording_sinks(sc, sim, out, args.log_rate, rrd=not args.no_rrd, spawn=args.spawn)
+    sinks = recording_sinks(sc, sim, out, args.log_rate, rrd=not args.no_rrd, spawn=args.spawn,
+                            duration_s=args.duration)
     mode = args.progress
     if mode == "auto":
         mode = "bar" if sys.stderr.isatty() else "off"
@@ -306,6 +313,21 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_rerun(args: argparse.Namespace) -> int:
+    from .inputs import write_inputs
+    from .sinks.archive import archived_inputs
+
+    src = Path(args.archive)
+    if not src.is_file():
+        raise InputError(str(src), "", "file not found")
+    files, duration, rate = archived_inputs(src)
+    out = Path(args.out)
+    scenario = write_inputs(files, out / "inputs")
+    argv = ["run", str(scenario), "--out", str(out), "--log-rate", repr(rate),
+            "--progress", args.progress] + (["--duration", repr(duration)] if duration else [])
+    return cmd_run(_parser().parse_args(argv + (["--no-rrd"] if args.no_rrd else [])))
+
+
 def cmd_recover(args: argparse.Namespace) -> int:
     from .sinks.mcap_sink import recover
 
@@ -326,6 +348,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_run(args)
         if args.command == "world":
             return cmd_world(args)
+        if args.command == "rerun":
+            return cmd_rerun(args)
         if args.command == "recover":
             return cmd_recover(args)
         if args.command == "view":

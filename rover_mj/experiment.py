@@ -27,7 +27,7 @@ def run_recorded(sc: Scenario, out: Path, duration_s: float | None = None,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulation(sc, terrain=terrain)
-    sinks = recording_sinks(sc, sim, out)
+    sinks = recording_sinks(sc, sim, out, duration_s=duration_s)
     t0 = time.perf_counter()
     res = sim.run(duration_s, sinks=sinks, monitors=monitors)
     summary = write_outputs(res, sc, sim, out, time.perf_counter() - t0)
@@ -35,12 +35,16 @@ def run_recorded(sc: Scenario, out: Path, duration_s: float | None = None,
 
 
 def recording_sinks(sc: Scenario, sim: Simulation, out: Path, rate_hz: float = 100.0,
-                    rrd: bool = True, spawn: bool = False) -> list:
+                    rrd: bool = True, spawn: bool = False,
+                    duration_s: float | None = None) -> list:
     """The archive sink (out/run.mcap at ``rate_hz``) and, when ``rrd`` or ``spawn``, the Rerun
-    sink (out/run.rrd, and/or a spawned viewer) for a run of ``sim``."""
+    sink (out/run.rrd, and/or a spawned viewer) for a run of ``sim`` for ``duration_s``
+    (None: the scenario's; archived so that ``rover-mj rerun`` runs as long)."""
+    run = {"run_duration_s": "" if duration_s is None else repr(float(duration_s)),
+           "run_log_rate_hz": repr(float(rate_hz))}
     sinks: list = [McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names,
                             sim.plant.world.to_xml(), sc.physics.dt_s, seed=sc.seed,
-                            rate_hz=rate_hz)]
+                            rate_hz=rate_hz, extra_metadata=run)]
     if rrd or spawn:
         from .sinks.rerun_sink import RerunSink  # imported only when recording
 

@@ -124,6 +124,7 @@ FLEET_FLOAT = (
     ('hold_s', 1),  # signal hold (s)
     ('tol', 3),  # in-formation tolerances (m, m/s, hold s)
     ('stall_s', 1),  # rendezvous stall time (s)
+    ('resume_s', 1),  # estimates resume after this long unsaturated (s)
     ('resend_s', 1),  # report resend period (s)
     ('expiry_s', 1),  # flag expiry (s)
     ('last_sent', 1),  # oldest of the followers' last sends (s)
@@ -202,6 +203,7 @@ FOLLOWER_FLOAT = (
     ('V', 1),  # V_n (Eq. 54)
     ('V_dot', 1),  # Eq. 59
     ('f_nd', 2),  # f_nd (Eq. 38, N/kg)
+    ('unsat_time', 1),  # unsaturated for (s; inf: never saturated)
 )
 
 FOLLOWER_BOOL = (
@@ -260,13 +262,14 @@ F_LAM = 41
 F_HOLD_S = 42
 F_TOL = 43
 F_STALL_S = 46
-F_RESEND_S = 47
-F_EXPIRY_S = 48
-F_LAST_SENT = 49
-F_DN_DELAY = 50
-F_DN_P = 51
-F_UP_DELAY = 52
-F_UP_P = 53
+F_RESUME_S = 47
+F_RESEND_S = 48
+F_EXPIRY_S = 49
+F_LAST_SENT = 50
+F_DN_DELAY = 51
+F_DN_P = 52
+F_UP_DELAY = 53
+F_UP_P = 54
 FB_ACTIVE = 0
 FB_SEG_ADAPT = 1
 FB_ALL_INFORM = 2
@@ -323,6 +326,7 @@ O_E_DOT = 20
 O_V = 22
 O_V_DOT = 23
 O_F_ND = 24
+O_UNSAT_TIME = 26
 OB_NO_ESTIMATE = 0
 OB_INFORM = 1
 OB_LV_INFORM = 2
@@ -678,7 +682,13 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
             FF[k, F_LAST_SENT] = oldest
         if FB[k, FB_MSG_HAS]:
             for f in range(a, b):  # halted while saturated (Sec. VI.A) and at rest
-                OB[f, OB_FROZEN] = ((FB[k, FB_FREEZE] and sat[r0 + 1 + f - a])
+                if sat[r0 + 1 + f - a]:
+                    OF[f, O_UNSAT_TIME] = 0.0
+                else:
+                    OF[f, O_UNSAT_TIME] += dt
+                # resumed only after estimate_resume_s unsaturated (0: the paper's rule)
+                held = sat[r0 + 1 + f - a] or OF[f, O_UNSAT_TIME] < FF[k, F_RESUME_S] - 1e-12
+                OB[f, OB_FROZEN] = ((FB[k, FB_FREEZE] and held)
                                     or OB[f, OB_NO_ESTIMATE] or OB[f, OB_AT_REST])
                 OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
             estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt)
@@ -937,6 +947,7 @@ class FleetLoop:
                      for c in co]
         fl.freeze[:] = [c.freeze_estimates for c in co]
         fl.stall_s[:] = [c.stall_s for c in co]
+        fl.resume_s[:] = [c.estimate_resume_s for c in co]
         fl.resend_s[:] = [c.resend_s for c in cms]
         fl.expiry_s[:] = [c.expiry_s for c in cms]
         fl.last_sent[:] = -np.inf
@@ -954,6 +965,7 @@ class FleetLoop:
             fo.p[:] = [r.p_s1 for r in fol]
             fo.no_estimate[:] = [not r.estimate for r in fol]
         fo.lv_time[:], fo.last_sent_each[:], fo.best_err[:] = -np.inf, -np.inf, np.inf
+        fo.unsat_time[:] = np.inf  # never saturated: estimating from the first step
         self.theta = np.zeros((nf_all, 4, 2))  # estimates (see rover_mj.laws.follower)
         if fol:
             self.theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]

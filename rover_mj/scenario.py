@@ -184,6 +184,7 @@ def validate_scenario(sc: Scenario) -> None:
     for name in ("hold_s", "restore_per_s", "in_formation_tol_m", "in_formation_tol_m_s", "stall_s"):
         _positive(f, f"coordination.{name}", getattr(co, name))
     _positive(f, "coordination.in_formation_hold_s", co.in_formation_hold_s, strict=False)
+    _positive(f, "coordination.estimate_resume_s", co.estimate_resume_s, strict=False)
     # formation feasibility needs the formation module (pure numpy)
     from .formations import check_feasible, slots
 

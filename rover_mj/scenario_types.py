@@ -124,6 +124,9 @@ class Coordination:
 
     speed_adaptation: bool = True  # False: the leader ignores saturation signals (ablation)
     freeze_estimates: bool = True  # halt a follower's estimates while it is saturated (Sec. VI.A)
+    # ... and resume them only once it has been unsaturated for this long (s); 0 = the
+    # paper's exact rule (resume on the first unsaturated step); docs/coordination.md
+    estimate_resume_s: float = 0.25
     hold_s: float = 0.5  # a signal clears after this long free of drive-limited saturation (s)
     restore_per_s: float = 0.5  # rate at which the speed factor returns towards 1 (1/s)
     in_formation_tol_m: float = 0.05  # in formation: |e_n| below this (m) ...

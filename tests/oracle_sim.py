@@ -81,6 +81,8 @@ class OracleSimulation:
         self.p = np.array([r.p_s1 for r in fol])
         self.no_estimate = ~np.array([r.estimate for r in fol], dtype=bool)
         self.freeze = sc.coordination.freeze_estimates
+        self.resume_s = sc.coordination.estimate_resume_s
+        self._unsat_time = np.full(nf, np.inf)  # unsaturated for (s)
         self.theta = np.zeros((nf, 4, 2))
         self.theta[:, 0:2, :] = np.array([r.mu_hat0 for r in fol])[:, None, None]
         self.theta[:, 2:4, :] = np.array([r.beta_hat0_s_per_m for r in fol])[:, None, None]
@@ -301,8 +303,10 @@ class OracleSimulation:
         self._signals(t, obs, sat, v_cmd)
         if msg is not None:
             frozen = self._frozen
-            if self.freeze:
-                np.logical_or(sat[1:], self.no_estimate, out=frozen)  # halted (Sec. VI.A)
+            self._unsat_time = np.where(sat[1:], 0.0, self._unsat_time + dt)
+            if self.freeze:  # halted (Sec. VI.A) until resume_s unsaturated
+                held = sat[1:] | (self._unsat_time < self.resume_s - 1e-12)
+                np.logical_or(held, self.no_estimate, out=frozen)
             else:
                 frozen[:] = self.no_estimate
             frozen |= self._at_rest  # and at rest

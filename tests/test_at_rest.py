@@ -121,3 +121,67 @@ def test_the_logged_formation_error_is_on_true_positions_beside_the_perceived_on
     sc.pop("comms")
     r = run(sc, [], 4.0)
     assert np.array_equal(r.formation_error, r.formation_error_perceived)
+
+
+def _edge_run(resume_s: float):
+    """follower1 (30 kg, 45 N) on a strip where holding 1 m/s takes 98 % of F_max, speed
+    adaptation off: it rides the saturation boundary, dipping in and out of saturation."""
+    need = 0.98 * FLEET[1]["f_max_n"] / (FLEET[1]["mass_kg"] * 3.7)  # (mu + beta v) = F / m g
+    strip = {"name": "edge", "kind": "saturating", "mu": 0.15, "beta_s_per_m": need - 0.15,
+             "shape": "rectangle", "center_m": [2.5, 15.0], "size_m": [3.0, 12.0]}
+    sc = {"physics": {"g_m_s2": 3.7}, "formation": {"shape": "line", "spacing_m": 2.5},
+          "coordination": {"speed_adaptation": False, "estimate_resume_s": resume_s},
+          "rovers": fleet([2.5], [0.0], rovers=FLEET[:2]),
+          "phases": [{"kind": "straight", "duration_s": 16.0, "speed_m_s": 1.0}]}
+    return run(sc, [strip], 16.0)
+
+
+def test_estimates_stay_frozen_along_the_saturation_boundary():
+    """The paper's rule resumes the estimates on the first unsaturated step: along the
+    boundary, 1-3 ms dips let them leak. The dwell (coordination.estimate_resume_s,
+    0.25 s by default) resumes them only after 0.25 s unsaturated."""
+    paper, dwell = _edge_run(0.0), _edge_run(0.25)
+    sat = paper.saturated[:, 1]
+    starts = np.flatnonzero(np.diff(sat.astype(int)) == 1) + 1
+    ends = np.flatnonzero(np.diff(sat.astype(int)) == -1)
+    short = starts[1:][starts[1:] - ends[:len(starts) - 1] <= 10]  # re-saturated within 10 ms
+    assert short.size >= 20, "the follower rides the boundary (many short dips)"
+    a, b = int(np.flatnonzero(sat)[0]), int(short[-1])  # the episode: first to last re-entry
+    assert np.all(paper.zone[a:b + 1, 1] == 1), "on the strip throughout"
+    leak = np.ptp(paper.theta[a:b + 2, 0], axis=0).max()
+    held = np.ptp(dwell.theta[a:b + 2, 0], axis=0).max()
+    assert leak > 3e-3, "with the paper's rule the frozen estimates leak"
+    assert held < 1e-3
+    # the dwell changes nothing until the first saturation (the same run up to there)
+    assert np.array_equal(paper.xy_m[:a + 1], dwell.xy_m[:a + 1])
+    # and it is exactly the rule: estimating iff unsaturated for >= 0.25 s (and moving)
+    sat = dwell.saturated[:, 1]
+    free_s, since = np.zeros(sat.size), np.inf
+    for i, s in enumerate(sat):
+        since = 0.0 if s else since + 1e-3
+        free_s[i] = since
+    moving = np.hypot(dwell.v_m_s[:, 1, 0], dwell.v_m_s[:, 1, 1]) > REST_SPEED_M_S
+    assert np.array_equal(dwell.estimating[:, 0], ~sat & (free_s >= 0.25 - 1e-9) & moving)
+
+
+@pytest.mark.parametrize("tau_s", [0.0, 0.3])
+def test_a_zero_saturation_delay_raises_the_signal_on_the_first_saturated_step(tau_s):
+    """tau_n = 0 (docs/coordination.md): the signal rises on the first step of drive-limited
+    saturation, as with tau_n = dt; a longer tau_n delays it by exactly tau_n - dt."""
+    strip = {"name": "sand", "kind": "saturating", "mu": 0.3, "beta_s_per_m": 0.28,
+             "shape": "rectangle", "center_m": [2.5, 6.0], "size_m": [3.0, 6.0]}
+
+    def onset(tau: float) -> float:
+        rovers = fleet([2.5], [0.0], rovers=FLEET[:2])
+        rovers[1]["saturation_delay_s"] = tau
+        sc = {"physics": {"g_m_s2": 3.7}, "formation": {"shape": "line", "spacing_m": 2.5},
+              "rovers": rovers,
+              "phases": [{"kind": "straight", "duration_s": 8.0, "speed_m_s": 1.0}]}
+        r = run(sc, [strip], 8.0)
+        return min(e.t_s for e in r.events if e.kind == "saturation_reported")
+
+    dt = 1e-3
+    if tau_s == 0.0:
+        assert onset(0.0) == onset(dt)
+    else:
+        assert abs(onset(tau_s) - onset(0.0) - (tau_s - dt)) < dt / 2

@@ -399,7 +399,9 @@ def saturation_run():
         "zones": [{"name": "sand", "kind": "saturating", "mu": SATURATING[0],
                    "beta_s_per_m": SATURATING[1], "shape": "rectangle", "center_m": [2.5, 4.5],
                    "size_m": [1.4, 3.0]}]})
+    # the paper's rule: estimates resume on the first unsaturated step (no dwell)
     sc = scenario_from_dict({"rovers": rovers, "formation": {"shape": "line", "spacing_m": 2.5},
+                             "coordination": {"estimate_resume_s": 0.0},
                              "phases": [{"kind": "straight", "duration_s": 9.0, "speed_m_s": 1.0}]})
     r = Simulation(sc, terrain=tm).run(9.0, log_every=1)
     return r, followers

@@ -198,3 +198,49 @@ def test_view_rebuilds_the_run_from_the_archive(demo_run, tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert rrd.stat().st_size > 10000
+
+
+def test_an_archive_reruns_alone_bit_identical(tmp_path, monkeypatch):
+    """A scenario in a subfolder that ``extends`` a base in another, whose map lies in a
+    third: its archive attaches the resolved scenario (extends merged, map pointing at the
+    attached terrain.toml), and ``rover-mj rerun`` rebuilds the run from the archive alone,
+    in an empty folder, after the original files are gone."""
+    import shutil
+
+    from rover_mj.cli import main
+    from rover_mj.sinks.archive import result_from_archive
+
+    paper = experiments_dir() / "paper_mission"
+    for d in ("base", "maps", "sub", "empty"):
+        (tmp_path / d).mkdir()
+    shutil.copy(paper / "terrain.toml", tmp_path / "maps" / "x.toml")
+    text = (paper / "scenario.toml").read_text()
+    assert 'terrain_map = "terrain.toml"' in text
+    (tmp_path / "base" / "base.toml").write_text(
+        text.replace('terrain_map = "terrain.toml"', 'terrain_map = "../maps/x.toml"'))
+    (tmp_path / "sub" / "child.toml").write_text(
+        'extends = "../base/base.toml"\nname = "child"\nseed = 3\n'
+        '[comms.leader_to_followers]\ndelay_s = 0.02\ndrop_probability = 0.1\n')
+    first = tmp_path / "first"
+    assert main(["run", str(tmp_path / "sub" / "child.toml"), "--out", str(first),
+                 "--duration", "6", "--no-rrd", "--progress", "off"]) == 0
+    for d in ("base", "maps", "sub"):
+        shutil.rmtree(tmp_path / d)
+    monkeypatch.chdir(tmp_path / "empty")
+    assert main(["rerun", str(first / "run.mcap"), "--out", "again", "--no-rrd",
+                 "--progress", "off"]) == 0
+    again = tmp_path / "empty" / "again"
+    assert (again / "inputs" / "scenario.toml").is_file()
+    assert (again / "inputs" / "terrain.toml").is_file()
+    sc_a, tm_a, a = result_from_archive(first / "run.mcap")
+    sc_b, tm_b, b = result_from_archive(again / "run.mcap")
+    assert sc_a == sc_b and tm_a.to_dict() == tm_b.to_dict()
+    assert sc_a.name == "child" and sc_a.comms.leader_to_followers.drop_probability == 0.1
+    assert a.t_s.size > 500 and a.t_s[-1] > 5.9
+    for name, value in vars(a).items():
+        if isinstance(value, np.ndarray):
+            assert np.array_equal(value, getattr(b, name)), name
+    assert [(e.t_s, e.kind, e.rover) for e in a.events] == [(e.t_s, e.kind, e.rover)
+                                                             for e in b.events]
+    # an archive without its inputs is refused in one line (exit status 2)
+    assert main(["rerun", str(first / "results.json"), "--out", "x"]) == 2

@@ -66,3 +66,23 @@ def result_from_archive(path: str | Path):
     res.events = [Event(t / 1e9, m.kind, m.rover, m.value, m.text)
                   for t, m in arch.topics.get("/fleet/events", [])]
     return sc, terrain, res
+
+
+def archived_inputs(path: str | Path) -> tuple[dict[str, bytes], float | None, float]:
+    """The input files an archive attached (rover_mj.inputs.resolved_inputs), the run's
+    duration (s; None: the scenario's own) and its archive rate (Hz): what ``rover-mj rerun``
+    needs to run it again, from the archive alone."""
+    from ..errors import InputError
+    from ..inputs import ORIGINAL_FILE, SCENARIO_FILE
+    from .mcap_sink import read_inputs
+
+    try:
+        meta, att = read_inputs(path)
+    except Exception as exc:  # noqa: BLE001 - the mcap reader raises several kinds
+        raise InputError(str(path), "", f"not a readable MCAP archive: {exc}") from None
+    if "run_duration_s" not in meta or SCENARIO_FILE not in att:
+        raise InputError(str(path), "attachments", "this archive does not carry its resolved "
+                         "inputs (written by an older rover_mj): it cannot be rerun on its own")
+    files = {k: v for k, v in att.items() if k != "model.xml" and k != ORIGINAL_FILE}
+    duration = float(meta["run_duration_s"]) if meta["run_duration_s"] else None
+    return files, duration, float(meta.get("run_log_rate_hz", "100.0"))

@@ -33,6 +33,7 @@ from mcap.well_known import MessageEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from ..inputs import resolved_inputs
 from .schemas import (
     MESSAGES,
     FixedEncoder,
@@ -152,13 +153,10 @@ class McapSink:
         self._w.write_metadata(METADATA_NAME, meta)
         now = time.time_ns()
         self._attach(now, "model.xml", "application/xml", world_xml.encode())
-        src = Path(str(scenario.source))
-        if src.is_file():
-            self._attach(now, "scenario.toml", "application/toml", src.read_bytes())
-        tpath = scenario.terrain_path()
-        if tpath is not None and Path(tpath).is_file():
-            self._attach(now, "terrain" + Path(tpath).suffix, "application/toml",
-                         Path(tpath).read_bytes())
+        # the run's inputs, self-contained: `rover-mj rerun` rebuilds the run from them alone
+        for name, data in resolved_inputs(scenario, terrain).items():
+            kind = "application/toml" if name.endswith(".toml") else "application/octet-stream"
+            self._attach(now, name, "application/xml" if name.endswith(".xml") else kind, data)
         self._write("/terrain/map", terrain_scene(terrain), 0.0)
         self._w.flush()
 
@@ -342,6 +340,17 @@ class Archive:
 
     def terrain_dict(self) -> dict:
         return json.loads(self.metadata["terrain_json"])
+
+
+def read_inputs(path: str | Path) -> tuple[dict[str, str], dict[str, bytes]]:
+    """An archive's metadata and attachments only (no messages are decoded)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        meta = next((dict(m.metadata) for m in reader.iter_metadata() if m.name == METADATA_NAME),
+                    {})
+        return meta, {a.name: a.data for a in reader.iter_attachments()}
 
 
 def read_archive(path: str | Path) -> Archive:
