@@ -21,6 +21,7 @@ from .laws.follower import (
 )
 from .laws.leader import leader_pi_row
 from .laws.saturation import saturate_row
+from .rovers.point_mass_kernels import REVERSE_HOLD_SPEED_M_S
 
 #: below this speed the leader's turn rate f0.n0 / v0 is computed with v0 = this (m/s)
 OMEGA_SPEED_GUARD_M_S = 0.05
@@ -118,6 +119,19 @@ def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.nda
     for f in range(e.shape[0]):
         total += math.hypot(e[f, 0], e[f, 1])
     return total
+
+
+@njit_hot
+def travel_heading(v0x: float, v0y: float, psi0: float) -> float:
+    """The direction the leader's tracked point travels (rad): atan2(v_0) above
+    REVERSE_HOLD_SPEED_M_S, else its heading psi0. A convoy's path is the path of that point,
+    so its tangent is this, not the chassis heading: a wheeled rover's look-ahead point
+    p = P + d s moves at atan(d omega / v) off the chassis heading in a turn (4 deg in the
+    paper mission's 4 m convoy turn). For a point mass the two are the same number: its
+    heading is atan2(v) above that speed (Eq. 5, rover_mj.rovers.point_mass_kernels)."""
+    if math.hypot(v0x, v0y) > REVERSE_HOLD_SPEED_M_S:
+        return math.atan2(v0y, v0x)
+    return psi0
 
 
 @njit

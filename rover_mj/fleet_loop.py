@@ -47,6 +47,7 @@ from .fleet_laws import (
     convoy_into,
     follower_kernel,
     leader_kernel,
+    travel_heading,
     true_error_sum,
 )
 from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
@@ -552,14 +553,15 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             slot_q_into(ms[:, 0], ms[:, 1], ms[:, 2], ms[:, 3], ms[:, 4], ms[:, 5], m_psi, m_w,
                         m_wd, q, q_d, q_dd)
         else:
+            psi_path = travel_heading(m[0, 2], m[0, 3], m[0, 6])
             n = path_add(path_xy[k], path_psi[k], path_s[k], FI[k, FI_PATH_N], m[0, 0], m[0, 1],
-                         m[0, 6], 0.01)
+                         psi_path, 0.01)
             FI[k, FI_PATH_N] = n
             if n >= path_s.shape[1] - 1:
                 status |= POST_PATH_FULL
             q, q_d, q_dd = work[0, :nf], work[1, :nf], work[2, :nf]
             convoy_into(path_s[k, :n], path_xy[k, :n], path_psi[k, :n], m_r0, m_v0, m_a0,
-                        m[0, 6], ms[:, 1], q, q_d, q_dd, work[4, :nf], work[5, :nf])
+                        psi_path, ms[:, 1], q, q_d, q_dd, work[4, :nf], work[5, :nf])
         f_nd = OF[a:b, O_F_ND:O_F_ND + 2]
         total = follower_kernel(m_r0, m_v0, m_f0, m_psi, m[0, 11] != 0.0, m_a0, q, q_d, q_dd, xy[r0 + 1:re],
                                  v[r0 + 1:re], heading[r0 + 1:re], theta[a:b], OF[a:b, O_K],

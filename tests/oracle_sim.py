@@ -34,6 +34,7 @@ from rover_mj.fleet_laws import LAMBDA_DROP_PER_S, REST_SPEED_M_S
 from rover_mj.fleet_laws import convoy_kernel as _convoy_kernel
 from rover_mj.fleet_laws import follower_kernel as _follower_kernel
 from rover_mj.fleet_laws import leader_kernel as _leader_kernel
+from rover_mj.fleet_laws import travel_heading as _travel_heading
 from rover_mj.fleet_laws import true_error_sum as _true_error_sum
 from rover_mj.formations import Ladder, formation_size_m, slot_q, slots
 from rover_mj.laws.follower import estimators_inplace
@@ -320,10 +321,12 @@ class OracleSimulation:
                           msg.ddq_s_m_s2, msg.psi0_rad, msg.omega0_rad_s, msg.omega0_dot_rad_s2)
         r0 = msg.r0_m[0]
         path = self.path
-        path.add(r0, float(msg.psi0_rad[0]))
+        v0 = msg.v0_m_s[0]
+        psi_path = _travel_heading(float(v0[0]), float(v0[1]), float(msg.psi0_rad[0]))
+        path.add(r0, psi_path)
         n = path.n
         return _convoy_kernel(path.s[:n], path.xy[:n], path.psi[:n], msg.r0_m, msg.v0_m_s,
-                              msg.a0_m_s2, float(msg.psi0_rad[0]), msg.q_s_m)
+                              msg.a0_m_s2, psi_path, msg.q_s_m)
 
     def _signals(self, t: float, obs, sat: np.ndarray, v_cmd: float) -> None:
         """Saturation signals, in-formation flags, and the followers' reports to the leader."""

@@ -71,17 +71,34 @@ def test_bounded_error_no_tipping_no_contact(mission):
     assert np.all(np.isfinite(res.xy_m))
 
 
-def test_ultimate_bound_within_the_notes_estimate():
-    """Uniform easy ground, the first turn's motion (1 m/s, -0.1 rad/s) for 40 s: the error
-    settles to an ultimate bound (Theorem 1 no longer gives 0 for a wheeled rover). It must
-    stay below WHEELED-NOTES' estimate for d = 0.3 m, ~1.3 mm (measured 0.09 mm / 0.51 mm;
-    the point mass 0.04 / 0.19 mm). Before the leader took omega_0 from its yaw rate it was
-    6.4 / 29 mm: this test catches that regression."""
+def _experiment():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
         "pmw_run", experiments_dir() / "paper_mission_wheeled" / "run.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    err = mod.steady_turn_error_mm("diff_drive", 40.0)
+    return mod
+
+
+def test_the_wheeled_table_bounds_hold(mission):
+    """The bounds the experiment's table states for the wheeled fleet, with their reasons
+    (run.wheeled_bounds: the table and this test use the same rows)."""
+    _, res, m, _ = mission
+    bounds = _experiment().wheeled_bounds(res, list(m.values()))
+    assert {k for k, *_ in bounds} == {"omega_adapted", "error_convoy", "signal_reports_patch"}
+    for key, value, bound, holds, _ in bounds:
+        assert holds, (key, value, bound)
+    # the point-mass rule the wheeled fleet no longer meets exactly: Eq. 70 with Eq. 68's
+    # v_bar would give -0.0502 rad/s; the wheeled turn rate is 3-4 % slower, for its reason
+    assert 0.02 < abs(m["omega_adapted"].ours / -0.0502 - 1) < 0.06
+
+
+def test_ultimate_bound_within_the_notes_estimate():
+    """Uniform easy ground, the first turn's motion (1 m/s, -0.1 rad/s) for 40 s: the error
+    settles to an ultimate bound (Theorem 1 no longer gives 0 for a wheeled rover). It must
+    stay below WHEELED-NOTES' estimate for d = 0.3 m, ~1.3 mm (measured 0.09 mm / 0.51 mm;
+    the point mass 0.04 / 0.19 mm). Before the leader took omega_0 from its yaw rate it was
+    6.4 / 29 mm: this test catches that regression."""
+    err = _experiment().steady_turn_error_mm("diff_drive", 40.0)
     assert max(err.values()) < 1.3, err

@@ -70,6 +70,44 @@ def ultimate_bound_mm(sc) -> dict[str, float]:
             for r in sc.rovers[1:]}
 
 
+def wheeled_bounds(res, rows) -> list[tuple[str, float, str, bool, str]]:
+    """The wheeled fleet's own bounds, where a wheeled rover differs from the point mass:
+    (row key, measured, bound, whether it holds, reason) (docs/wheeled-notes.md, "The
+    wheeled mission's table"). tests/test_paper_mission_wheeled.py asserts every one."""
+    m = {r.key: r for r in rows}
+    f = res.names.index("follower1")
+    t_on = m["t_saturation"].ours
+    t_turn_end = next((e.t_s for e in res.events
+                       if e.kind == "phase_start" and e.text.startswith("phase 2:")), math.nan)
+    w = (res.t_s >= t_on + 2.0) & (res.t_s < t_turn_end)  # the omega_adapted row's window
+    if not w.any():  # a short run (--duration): no saturated turn to measure
+        return []
+    v_bar_turn = float(np.median(res.speed_m_s()[w, f]))
+    v_m, w_m = res.v_mission_m_s[w], res.omega_mission_rad_s[w]
+    q_n, q_s = res.q_n_m[w, f - 1], res.q_s_m[w, f - 1]
+    slot = float(np.median(np.hypot(v_m + w_m * q_n, w_m * q_s)))  # |v_nd| (Eq. 22)
+    expected = float(np.median(w_m)) * v_bar_turn / slot  # lambda omega_0d (Eqs. 70-71)
+    omega = m["omega_adapted"].ours
+    reports = m["signal_reports_patch"].ours
+    return [
+        ("omega_adapted", omega,
+         f"lambda omega_0d = {expected:.5f} rad/s within 1 % (lambda = v_bar / slot speed = "
+         f"{v_bar_turn:.4f} / {slot:.3f}: follower 1's own saturated speed in the turn)",
+         abs(omega - expected) <= 0.01 * abs(expected),
+         "a wheeled follower saturates slower in a turn than on the straight (0.362 against "
+         "0.376 m/s): the yaw moment takes part of its wheels' torque box, which Eq. 68's "
+         "point mass does not have; the regulator slows the fleet to the measured speed, as "
+         "it should, so Eq. 70 holds with that v_bar, not Eq. 68's"),
+        ("error_convoy", m["error_convoy"].ours, "< 1 %", m["error_convoy"].ours < 1.0,
+         "the convoy path is the path of the leader's look-ahead point (its direction of "
+         "travel, fleet_laws.travel_heading), not of its chassis heading: 1.92 % before"),
+        ("signal_reports_patch", reports, "<= 2", reports <= 2,
+         "the turn-to-straight transition frees a wheeled follower for ~1.5 s (it can now go "
+         "4 % faster and is ahead of its decelerating slot): the signal clears and rises "
+         "again; a hold long enough to bridge it (2 s) would delay the clear at 30 s as much"),
+    ]
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=f"runs/paper_mission_wheeled-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -107,6 +145,13 @@ def main(argv: list[str] | None = None) -> dict:
         p = rows_p.get(r.key)
         paper = "" if r.paper is None else f"{r.paper:g}"
         md.append(f"| {r.quantity} | {r.unit} | {paper} | {p.ours:.4g} | {r.ours:.4g} |")
+    bounds = wheeled_bounds(res, rows_w)
+    summary["wheeled_bounds"] = [{"key": k, "measured": v, "bound": b, "holds": ok, "reason": why}
+                                 for k, v, b, ok, why in bounds]
+    md += ["", "## The wheeled fleet's own bounds (where a wheeled rover differs)", "",
+           "| quantity | wheeled | bound | holds | reason |", "|---|---|---|---|---|"]
+    md += [f"| {k} | {v:.4g} | {b} | {'yes' if ok else 'NO'} | {why} |"
+           for k, v, b, ok, why in bounds]
     md += ["", "## Checks of the wheeled fleet", "",
            f"- largest chassis tilt: {checks['max_tilt_deg']:.2f} deg (no tipping)",
            f"- obstacle contacts: {len(contacts)}",
