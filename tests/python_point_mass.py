@@ -57,17 +57,21 @@ class PythonPointMassGroup(PointMassGroup):
         for i in range(self.n):
             vx, vy = float(self._qvel[i, 0]), float(self._qvel[i, 1])
             m_g, mx, my = float(self._m_g[i]), float(self._m_eff[i, 0]), float(self._m_eff[i, 1])
-            fvx, fvy = -float(beta_s_per_m[i]) * m_g * vx, -float(beta_s_per_m[i]) * m_g * vy
-            px = vx + dt * (float(self._ctrl[i, 0]) + fvx) / mx
-            py = vy + dt * (float(self._ctrl[i, 1]) + fvy) / my
+            qx = vx + dt * float(self._ctrl[i, 0]) / mx
+            qy = vy + dt * float(self._ctrl[i, 1]) / my
             coulomb = float(mu[i]) * m_g
-            speed = _hypot(px, py)
+            speed = _hypot(qx, qy)
             if speed * mx <= dt * coulomb:
                 self._stop[i] = True
-                fcx, fcy = -mx / dt * px, -my / dt * py
+                fcx, fcy = -mx / dt * qx, -my / dt * qy
+                fvx = fvy = 0.0
             else:
                 self._stop[i] = False
-                fcx, fcy = -coulomb * px / speed, -coulomb * py / speed
+                fcx, fcy = -coulomb * qx / speed, -coulomb * qy / speed
+                kx = dt * float(beta_s_per_m[i]) * m_g / mx
+                ky = dt * float(beta_s_per_m[i]) * m_g / my
+                fvx = -mx / dt * (kx / (1.0 + kx)) * (qx + dt * fcx / mx)
+                fvy = -my / dt * (ky / (1.0 + ky)) * (qy + dt * fcy / my)
             self._f_terrain[i, 0], self._f_terrain[i, 1] = fvx + fcx, fvy + fcy
             self._qfrc[i, 0], self._qfrc[i, 1] = self._f_terrain[i, 0], self._f_terrain[i, 1]
 

@@ -217,3 +217,28 @@ def test_worlds_compile_and_step(n):
     run(p, [40.0, 0.0], 100)
     assert np.all(p.observe().v_m_s[:, 0] > 0)
     assert np.all(np.isfinite(p.data.qpos))
+
+
+@pytest.mark.parametrize("beta", [1e4, 1e300])
+def test_a_stiff_viscous_patch_is_stable(beta):
+    """beta g dt = 37 and 3.7e297, far beyond an explicit step's limit of 2 (beta > 540 s/m
+    here): the implicit viscous force (docs/physics.md) holds the rover to Eq. 68's crawl on
+    the patch, never accelerates it, and keeps MuJoCo's state sane (no warning, no reset).
+    Explicitly, beta = 1e4 threw a rover off the patch at 20 m/s and 1e300 reset the data."""
+    m, fmax, mu = 30.0, 45.0, 0.1
+    v_bar = (fmax - mu * m * G) / (beta * m * G)  # Eq. 68: 3.0e-5 m/s, 3.0e-301 m/s
+    p = make_plant(one_rover(m, fmax, xy=(1.5, 0.0)), patch_map(2.0, mu, beta))
+    speeds, t = [], []
+    for _ in range(4000):  # 4 s at F_max east: 0.5 s to the border, then onto the patch
+        obs = p.observe()
+        speeds.append(obs.speed_m_s[0])
+        t.append(obs.t_s)
+        p.step(np.array([[3 * fmax, 0.0]]))
+    speeds, t = np.array(speeds), np.array(t)
+    assert np.all(np.diff(t) > 0), "time never jumps back (no MuJoCo reset)"
+    assert np.all(np.isfinite(speeds)) and speeds.max() < 1.0  # 0.97 m/s at the border
+    obs = p.observe()
+    assert obs.zone[0] == 1, "it entered the patch"
+    assert obs.speed_m_s[0] == pytest.approx(v_bar, rel=1e-6)  # steady: exactly Eq. 68
+    warnings = p.world.data.warning
+    assert all(w.number == 0 for w in warnings)

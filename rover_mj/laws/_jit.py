@@ -8,7 +8,32 @@ Dependencies). They stay pure functions of arrays, callable from Python and test
 
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
+
+import numba
 from numba import njit as _njit
+
+
+def _source_hash() -> str:
+    """A hash of every source file of the package."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+# numba's disk cache checks only the stamp of a function's own file, not of the functions it
+# calls in other files: after an edit of rover_mj/rovers/point_mass_kernels.py the compiled
+# loop in plant_kernel.py kept the old terrain law. So the cache lives in a folder named by
+# a hash of the whole package's source: any edit recompiles everything (once, ~60 s), and
+# an unchanged package reuses it. A NUMBA_CACHE_DIR set by the user is respected as it is.
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    _base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    numba.config.CACHE_DIR = str(_base / "rover_mj" / "numba" / _source_hash())
 
 
 def njit(fn):

@@ -39,25 +39,36 @@ def read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading:
 def terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.ndarray,
                     dt: float, ctrl: np.ndarray, qvel: np.ndarray, qfrc: np.ndarray,
                     f_terrain: np.ndarray, stop: np.ndarray) -> None:
-    """Viscous (Eq. 13) + implicit Coulomb with stiction (Eq. 12) as qfrc_applied."""
+    """Viscous (Eq. 13) and Coulomb with stiction (Eq. 12), both implicit, as qfrc_applied.
+
+    MuJoCo integrates qfrc_applied explicitly: v' = v + dt F / m. An explicit viscous force
+    -beta m g v is unstable above beta g dt = 2 (beta > 540 s/m on Mars at 1 ms), so the
+    forces are those of the implicit step v' (1 + k) = v + dt (F_act + F_c) / m,
+    k = dt beta m g / m, with the viscous force taken at v': stable for any beta, and at
+    steady state exactly Eq. 68 (docs/physics.md).
+    """
     for i in range(qvel.shape[0]):
-        vx, vy = qvel[i, 0], qvel[i, 1]
-        # F_viscous = -beta m g v   (Eq. 13)
-        fvx, fvy = -beta[i] * m_g[i] * vx, -beta[i] * m_g[i] * vy
-        # predicted end-of-step velocity without Coulomb: v + dt (F_act + F_visc) / m_eff
+        # end-of-step velocity from the actuator alone: q = v + dt F_act / m
         # (F_act = ctrl: gear 1, within both ranges, see actuate)
-        px = vx + dt * (ctrl[i, 0] + fvx) / m_eff[i, 0]
-        py = vy + dt * (ctrl[i, 1] + fvy) / m_eff[i, 1]
+        qx = qvel[i, 0] + dt * ctrl[i, 0] / m_eff[i, 0]
+        qy = qvel[i, 1] + dt * ctrl[i, 1] / m_eff[i, 1]
         coulomb = mu[i] * m_g[i]  # |F_Coulomb| = mu m g   (Eq. 12)
-        speed = math.hypot(px, py)
+        speed = math.hypot(qx, qy)
         if speed * m_eff[i, 0] <= dt * coulomb:
-            # Coulomb can stop the rover within this step: cancel the predicted velocity
+            # Coulomb can stop the rover within this step: cancel q, no viscous force left
             stop[i] = True
-            fcx, fcy = -m_eff[i, 0] / dt * px, -m_eff[i, 1] / dt * py
+            fcx, fcy = -m_eff[i, 0] / dt * qx, -m_eff[i, 1] / dt * qy
+            fvx = fvy = 0.0
         else:
-            # F_Coulomb = -mu m g s, s along the predicted velocity   (Eq. 12)
+            # F_Coulomb = -mu m g s, s along the motion   (Eq. 12)
             stop[i] = False
-            fcx, fcy = -coulomb * px / speed, -coulomb * py / speed
+            fcx, fcy = -coulomb * qx / speed, -coulomb * qy / speed
+            # F_viscous = -beta m g v' (Eq. 13) at v' = (q + dt F_c / m) / (1 + k): written
+            # as -(m / dt) (k / (1 + k)) (q + dt F_c / m), which never overflows
+            kx = dt * beta[i] * m_g[i] / m_eff[i, 0]
+            ky = dt * beta[i] * m_g[i] / m_eff[i, 1]
+            fvx = -m_eff[i, 0] / dt * (kx / (1.0 + kx)) * (qx + dt * fcx / m_eff[i, 0])
+            fvy = -m_eff[i, 1] / dt * (ky / (1.0 + ky)) * (qy + dt * fcy / m_eff[i, 1])
         f_terrain[i, 0], f_terrain[i, 1] = fvx + fcx, fvy + fcy
         qfrc[i, 0], qfrc[i, 1] = f_terrain[i, 0], f_terrain[i, 1]  # overwrite, never accumulate
 
