@@ -33,7 +33,7 @@ def _source_hash() -> str:
 # an unchanged package reuses it. A NUMBA_CACHE_DIR set by the user is respected as it is.
 if not os.environ.get("NUMBA_CACHE_DIR"):
     _base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    numba.config.CACHE_DIR = str(_base / "rover_mj" / "numba" / _source_hash())
+    numba.config.CACHE_DIR = str(_base / "rover_mj" / "numba" / _source_hash())  # type: ignore[attr-defined]
 
 
 def njit(fn):
