@@ -56,6 +56,9 @@ def _convert(tp: Any, value: Any, file: str, key: str) -> Any:
         args = get_args(tp)
         if value is None and type(None) in args:
             return None
+        kinds = [a for a in args if a is not type(None)]
+        if len(kinds) == 1:  # an optional value: its own error, with its own key
+            return _convert(kinds[0], value, file, key)
         errors = []
         for arg in args:
             if arg is type(None):

@@ -56,7 +56,7 @@ from .laws.follower import estimators_inplace
 from .mission import Mission
 from .plant_kernel import data_time, physics_step
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
-from .scenario import Scenario
+from .scenario import Scenario, follower_links
 from .terrain import TerrainMap
 
 #: mission states of the compiled due test (mirrors Mission.advance's conditions)
@@ -70,7 +70,7 @@ SLOT_COLS = 6
 REP_COLS = 5
 #: random draws kept per fleet and channel (refilled in blocks)
 RAND_BLOCK = 4096
-#: convoy path samples kept per fleet before the buffer doubles (41 m at 1 cm)
+#: convoy path samples kept per follower before the buffer doubles (41 m at 1 cm)
 PATH_CAPACITY = 4096
 #: a stop request is polled after every this many steps (FleetLoop.drive)
 STOP_POLL_STEPS = 100
@@ -129,10 +129,6 @@ FLEET_FLOAT = (
     ('resend_s', 1),  # report resend period (s)
     ('expiry_s', 1),  # flag expiry (s)
     ('last_sent', 1),  # oldest of the followers' last sends (s)
-    ('dn_delay', 1),  # down-link delay (s)
-    ('dn_p', 1),  # down-link drop probability
-    ('up_delay', 1),  # up-link delay (s)
-    ('up_p', 1),  # up-link drop probability
 )
 
 FLEET_BOOL = (
@@ -148,8 +144,6 @@ FLEET_BOOL = (
     ('freeze', 1),  # estimates halt while saturated
     ('rendezvous', 1),  # the segment is a rendezvous
     ('changed', 1),  # a signal or flag changed this step
-    ('msg_has', 1),  # a leader message has been delivered
-    ('msg_conv', 1),  # the delivered message's convoy flag
     ('until_end', 1),  # the run ends with the mission
     ('finished', 1),  # the mission's last phase is over
     ('aborted', 1),  # the mission aborted (rendezvous timeout)
@@ -162,11 +156,9 @@ FLEET_INT = (
     ('fs', 1),  # first follower
     ('fe', 1),  # one past the last follower
     ('m_state', 1),  # M_NEW / M_MOVING / M_RENDEZVOUS / M_DONE
-    ('dn_head', 1),  # down-link ring head
-    ('dn_len', 1),  # messages in flight
+    ('dn_seq', 1),  # down-link messages sent (ring index: seq % capacity)
     ('dn_pos', 1),  # next unused down-link draw
     ('up_pos', 1),  # next unused up-link draw
-    ('path_n', 1),  # convoy path samples
     ('steps', 1),  # steps the fleet runs
 )
 
@@ -205,6 +197,10 @@ FOLLOWER_FLOAT = (
     ('V_dot', 1),  # Eq. 59
     ('f_nd', 2),  # f_nd (Eq. 38, N/kg)
     ('unsat_time', 1),  # unsaturated for (s; inf: never saturated)
+    ('dn_delay', 1),  # this follower's down-link delay (s)
+    ('dn_p', 1),  # ... drop probability
+    ('up_delay', 1),  # its up-link delay (s)
+    ('up_p', 1),  # ... drop probability
 )
 
 FOLLOWER_BOOL = (
@@ -218,11 +214,15 @@ FOLLOWER_BOOL = (
     ('frozen', 1),  # estimates halted this step
     ('estimating', 1),  # estimates integrating
     ('at_rest', 1),  # the follower was at rest when the law ran (its estimates hold)
+    ('msg_has', 1),  # a leader message has been delivered to it
+    ('msg_conv', 1),  # the delivered message's convoy flag
 )
 
 FOLLOWER_INT = (
     ('up_head', 1),  # up-link FIFO head
     ('up_len', 1),  # reports in flight
+    ('dn_seq', 1),  # the next down-link message it has not yet received (or lost)
+    ('path_n', 1),  # convoy path samples it recorded
 )
 
 # column indices (checked against the schemas at import)
@@ -267,10 +267,6 @@ F_RESUME_S = 47
 F_RESEND_S = 48
 F_EXPIRY_S = 49
 F_LAST_SENT = 50
-F_DN_DELAY = 51
-F_DN_P = 52
-F_UP_DELAY = 53
-F_UP_P = 54
 FB_ACTIVE = 0
 FB_SEG_ADAPT = 1
 FB_ALL_INFORM = 2
@@ -283,23 +279,19 @@ FB_IMPASSABLE_NEW = 8
 FB_FREEZE = 9
 FB_RENDEZVOUS = 10
 FB_CHANGED = 11
-FB_MSG_HAS = 12
-FB_MSG_CONV = 13
-FB_UNTIL_END = 14
-FB_FINISHED = 15
-FB_ABORTED = 16
-FB_STOPPED = 17
+FB_UNTIL_END = 12
+FB_FINISHED = 13
+FB_ABORTED = 14
+FB_STOPPED = 15
 FI_RS = 0
 FI_RE = 1
 FI_FS = 2
 FI_FE = 3
 FI_M_STATE = 4
-FI_DN_HEAD = 5
-FI_DN_LEN = 6
-FI_DN_POS = 7
-FI_UP_POS = 8
-FI_PATH_N = 9
-FI_STEPS = 10
+FI_DN_SEQ = 5
+FI_DN_POS = 6
+FI_UP_POS = 7
+FI_STEPS = 8
 R_TAU = 0
 R_SAT_TIME = 1
 R_FREE_TIME = 2
@@ -328,6 +320,10 @@ O_V = 22
 O_V_DOT = 23
 O_F_ND = 24
 O_UNSAT_TIME = 26
+O_DN_DELAY = 27
+O_DN_P = 28
+O_UP_DELAY = 29
+O_UP_P = 30
 OB_NO_ESTIMATE = 0
 OB_INFORM = 1
 OB_LV_INFORM = 2
@@ -338,8 +334,12 @@ OB_STALL_NEW = 6
 OB_FROZEN = 7
 OB_ESTIMATING = 8
 OB_AT_REST = 9
+OB_MSG_HAS = 10
+OB_MSG_CONV = 11
 OI_UP_HEAD = 0
 OI_UP_LEN = 1
+OI_DN_SEQ = 2
+OI_PATH_N = 3
 
 
 def _check_columns() -> None:
@@ -428,9 +428,10 @@ def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarra
 
 @njit_hot
 def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
-          RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, theta: np.ndarray,
-          rates: np.ndarray, dn_arr: np.ndarray, dn_lead: np.ndarray, dn_conv: np.ndarray,
-          dn_slot: np.ndarray, msg_lead: np.ndarray, msg_slot: np.ndarray, dn_rand: np.ndarray,
+          RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
+          theta: np.ndarray, rates: np.ndarray, dn_arr: np.ndarray, dn_lead: np.ndarray,
+          dn_conv: np.ndarray, dn_slot: np.ndarray, dn_lost: np.ndarray, msg_lead: np.ndarray,
+          msg_slot: np.ndarray, dn_rand: np.ndarray,
           path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray,
           xy: np.ndarray, v: np.ndarray, heading: np.ndarray, yaw_rate: np.ndarray,
           mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray, work: np.ndarray) -> int:
@@ -508,83 +509,85 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                        f0d, f0, a0, yaw_rate[r0])
         for j in range(2):
             f_desired[r0, j] = f0d[0, j] * RF[r0, R_MASS]
-        # down-link: the leader's state and the slots in force (a FIFO ring per fleet)
         FF[k, F_OMEGA0] = sense[0]
-        dropped = False
-        if FF[k, F_DN_P] > 0.0:
-            dropped = dn_rand[k, FI[k, FI_DN_POS]] < FF[k, F_DN_P]
-            FI[k, FI_DN_POS] += 1
-        fresh = not dropped and FF[k, F_DN_DELAY] <= 0.0  # delivered in this very step
-        if not dropped and nf > 0:  # (with no follower, nobody ever receives it)
-            if FF[k, F_DN_DELAY] <= 0.0:
-                _pack(msg_lead[k], xy[r0], v[r0], f0[0], heading[r0], sense, a0[0])
-                _copy2(msg_slot[a:b], slot)
-                FB[k, FB_MSG_CONV] = FB[k, FB_CONVOY]
-                FB[k, FB_MSG_HAS] = True
-            else:
-                if FI[k, FI_DN_LEN] == cap:
-                    raise RuntimeError("down-link ring full")
-                i = (FI[k, FI_DN_HEAD] + FI[k, FI_DN_LEN]) % cap
-                dn_arr[k, i] = t + FF[k, F_DN_DELAY]
-                _pack(dn_lead[k, i], xy[r0], v[r0], f0[0], heading[r0], sense, a0[0])
-                _copy2(dn_slot[a:b, i], slot)
-                dn_conv[k, i] = FB[k, FB_CONVOY]
-                FI[k, FI_DN_LEN] += 1
         if nf == 0:
-            continue
-        while FI[k, FI_DN_LEN] > 0 and dn_arr[k, FI[k, FI_DN_HEAD]] <= t + 1e-12:
-            i = FI[k, FI_DN_HEAD]
-            _copy1(msg_lead[k], dn_lead[k, i])
-            _copy2(msg_slot[a:b], dn_slot[a:b, i])
-            FB[k, FB_MSG_CONV] = dn_conv[k, i]
-            FB[k, FB_MSG_HAS] = True
-            FI[k, FI_DN_HEAD] = (i + 1) % cap
-            FI[k, FI_DN_LEN] -= 1
-        if not FB[k, FB_MSG_HAS]:
-            f_desired[r0 + 1:re] = 0.0  # nothing received yet (delay, loss): followers wait
-            continue
-        # followers see only the message
-        m = msg_lead[k:k + 1]
-        m_r0, m_v0, m_f0 = m[:, 0:2], m[:, 2:4], m[:, 4:6]
-        m_psi, m_w, m_wd, m_a0 = m[:, 6], m[:, 7], m[:, 8], m[:, 9:11]
-        ms = msg_slot[a:b]
-        if not FB[k, FB_MSG_CONV]:
-            q, q_d, q_dd = work[0, :nf], work[1, :nf], work[2, :nf]
-            slot_q_into(ms[:, 0], ms[:, 1], ms[:, 2], ms[:, 3], ms[:, 4], ms[:, 5], m_psi, m_w,
-                        m_wd, q, q_d, q_dd)
-        else:
-            psi_path = travel_heading(m[0, 2], m[0, 3], m[0, 6])
-            n = path_add(path_xy[k], path_psi[k], path_s[k], FI[k, FI_PATH_N], m[0, 0], m[0, 1],
-                         psi_path, 0.01)
-            FI[k, FI_PATH_N] = n
-            if n >= path_s.shape[1] - 1:
-                status |= POST_PATH_FULL
-            q, q_d, q_dd = work[0, :nf], work[1, :nf], work[2, :nf]
-            convoy_into(path_s[k, :n], path_xy[k, :n], path_psi[k, :n], m_r0, m_v0, m_a0,
-                        psi_path, ms[:, 1], q, q_d, q_dd, work[4, :nf], work[5, :nf])
-        f_nd = OF[a:b, O_F_ND:O_F_ND + 2]
-        total = follower_kernel(m_r0, m_v0, m_f0, m_psi, m[0, 11] != 0.0, m_a0, q, q_d, q_dd, xy[r0 + 1:re],
-                                 v[r0 + 1:re], heading[r0 + 1:re], theta[a:b], OF[a:b, O_K],
-                                 OF[a:b, O_C], OF[a:b, O_P], g, mu[r0 + 1:re], mu[r0:r0 + 1],
-                                 beta[r0 + 1:re], beta[r0:r0 + 1], f_nd, OF[a:b, O_E:O_E + 2],
-                                 OF[a:b, O_E_DOT:O_E_DOT + 2], OF[a:b, O_V], OF[a:b, O_V_DOT],
-                                 rates[a:b], work[3])
-        FF[k, F_E_PERCEIVED] = total / FF[k, F_SIZE_M]  # Eq. 36 on the received state
-        if fresh:  # the message is this step's true state: the same error
-            FF[k, F_E_FORMATION] = FF[k, F_E_PERCEIVED]
-        elif not FB[k, FB_CONVOY] or FB[k, FB_MSG_CONV]:  # Eq. 36 on true positions
-            n = FI[k, FI_PATH_N]
-            FF[k, F_E_FORMATION] = true_error_sum(
-                xy[r0], heading[r0], xy[r0 + 1:re], slot[:, 0], slot[:, 1],
-                FB[k, FB_CONVOY], path_s[k, :n], path_xy[k, :n], path_psi[k, :n],
-                work[6, :nf], work[7, :nf]) / FF[k, F_SIZE_M]
-        else:  # a convoy the followers have not heard of yet: no path to measure on
-            FF[k, F_E_FORMATION] = FF[k, F_E_PERCEIVED]
+            continue  # nobody to tell
+        # down-link: the leader broadcasts its state and the slots in force into a ring per
+        # fleet; each follower receives it after its own delay, or loses it (its own draw)
+        seq = FI[k, FI_DN_SEQ]
+        i = seq % cap
+        dn_arr[k, i] = t  # sent at
+        _pack(dn_lead[k, i], xy[r0], v[r0], f0[0], heading[r0], sense, a0[0])
+        _copy2(dn_slot[a:b, i], slot)
+        dn_conv[k, i] = FB[k, FB_CONVOY]
+        for o in range(a, b):
+            lost = False
+            if OF[o, O_DN_P] > 0.0:
+                lost = dn_rand[k, FI[k, FI_DN_POS]] < OF[o, O_DN_P]
+                FI[k, FI_DN_POS] += 1
+            dn_lost[o, i] = lost
+        FI[k, FI_DN_SEQ] = seq + 1
+        # followers see only their last delivered message
+        total, total_true, heard = 0.0, 0.0, False
         for f in range(nf):
-            r = r0 + 1 + f
-            OB[a + f, OB_AT_REST] = np.hypot(v[r, 0], v[r, 1]) <= REST_SPEED_M_S
+            o, r = a + f, r0 + 1 + f
+            fresh = False
+            while (OI[o, OI_DN_SEQ] <= seq
+                   and dn_arr[k, OI[o, OI_DN_SEQ] % cap] + OF[o, O_DN_DELAY] <= t + 1e-12):
+                j = OI[o, OI_DN_SEQ] % cap
+                if not dn_lost[o, j]:
+                    _copy1(msg_lead[o], dn_lead[k, j])
+                    _copy1(msg_slot[o], dn_slot[o, j])
+                    OB[o, OB_MSG_CONV] = dn_conv[k, j]
+                    OB[o, OB_MSG_HAS] = True
+                    fresh = OI[o, OI_DN_SEQ] == seq  # this step's: the true state
+                OI[o, OI_DN_SEQ] += 1
+            if seq + 1 - OI[o, OI_DN_SEQ] >= cap:
+                raise RuntimeError("down-link ring full")
+            if not OB[o, OB_MSG_HAS]:
+                f_desired[r, 0] = f_desired[r, 1] = 0.0  # nothing received yet: it waits
+                continue
+            m = msg_lead[o:o + 1]
+            m_r0, m_v0, m_f0 = m[:, 0:2], m[:, 2:4], m[:, 4:6]
+            m_psi, m_w, m_wd, m_a0 = m[:, 6], m[:, 7], m[:, 8], m[:, 9:11]
+            ms = msg_slot[o:o + 1]
+            q, q_d, q_dd = work[0, :1], work[1, :1], work[2, :1]
+            if not OB[o, OB_MSG_CONV]:
+                slot_q_into(ms[:, 0], ms[:, 1], ms[:, 2], ms[:, 3], ms[:, 4], ms[:, 5], m_psi,
+                            m_w, m_wd, q, q_d, q_dd)
+            else:
+                psi_path = travel_heading(m[0, 2], m[0, 3], m[0, 6])
+                n = path_add(path_xy[o], path_psi[o], path_s[o], OI[o, OI_PATH_N], m[0, 0],
+                             m[0, 1], psi_path, 0.01)
+                OI[o, OI_PATH_N] = n
+                if n >= path_s.shape[1] - 1:
+                    status |= POST_PATH_FULL
+                convoy_into(path_s[o, :n], path_xy[o, :n], path_psi[o, :n], m_r0, m_v0, m_a0,
+                            psi_path, ms[:, 1], q, q_d, q_dd, work[4, :1], work[5, :1])
+            f_nd = OF[o:o + 1, O_F_ND:O_F_ND + 2]
+            e_f = follower_kernel(m_r0, m_v0, m_f0, m_psi, m[0, 11] != 0.0, m_a0, q, q_d, q_dd,
+                                  xy[r:r + 1], v[r:r + 1], heading[r:r + 1], theta[o:o + 1],
+                                  OF[o:o + 1, O_K], OF[o:o + 1, O_C], OF[o:o + 1, O_P], g,
+                                  mu[r:r + 1], mu[r0:r0 + 1], beta[r:r + 1], beta[r0:r0 + 1],
+                                  f_nd, OF[o:o + 1, O_E:O_E + 2], OF[o:o + 1, O_E_DOT:O_E_DOT + 2],
+                                  OF[o:o + 1, O_V], OF[o:o + 1, O_V_DOT], rates[o:o + 1], work[3])
+            total += e_f
+            heard = True
+            if fresh or (FB[k, FB_CONVOY] and not OB[o, OB_MSG_CONV]):
+                # this step's true state (or a convoy it has not heard of: no path yet)
+                total_true += e_f
+            else:  # Eq. 36 on true positions
+                n = OI[o, OI_PATH_N]
+                total_true += true_error_sum(
+                    xy[r0], heading[r0], xy[r:r + 1], slot[f:f + 1, 0], slot[f:f + 1, 1],
+                    FB[k, FB_CONVOY], path_s[o, :n], path_xy[o, :n], path_psi[o, :n],
+                    work[6, :1], work[7, :1])
+            OB[o, OB_AT_REST] = np.hypot(v[r, 0], v[r, 1]) <= REST_SPEED_M_S
             for j in range(2):
-                f_desired[r0 + 1 + f, j] = f_nd[f, j] * RF[r0 + 1 + f, R_MASS]
+                f_desired[r, j] = f_nd[0, j] * RF[r, R_MASS]
+        if heard:
+            FF[k, F_E_PERCEIVED] = total / FF[k, F_SIZE_M]  # Eq. 36 on the received states
+            FF[k, F_E_FORMATION] = total_true / FF[k, F_SIZE_M]  # Eq. 36 on true positions
     return status
 
 
@@ -665,14 +668,14 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
                            or OB[f, OB_INFORM] != OB[f, OB_SENT_INF])
                 if due:
                     keep = True
-                    if FF[k, F_UP_P] > 0.0:
-                        keep = up_rand[k, FI[k, FI_UP_POS]] >= FF[k, F_UP_P]
+                    if OF[f, O_UP_P] > 0.0:
+                        keep = up_rand[k, FI[k, FI_UP_POS]] >= OF[f, O_UP_P]
                         FI[k, FI_UP_POS] += 1
                     if keep:
                         if OI[f, OI_UP_LEN] == cap:
                             raise RuntimeError("up-link FIFO full")
                         row = up_buf[f, (OI[f, OI_UP_HEAD] + OI[f, OI_UP_LEN]) % cap]
-                        row[0], row[1] = t + FF[k, F_UP_DELAY], t
+                        row[0], row[1] = t + OF[f, O_UP_DELAY], t
                         row[2] = 1.0 if RB[r, RB_SIGNAL_ON] else 0.0
                         row[3] = RF[r, R_REPORT_SPEED]
                         row[4] = 1.0 if OB[f, OB_INFORM] else 0.0
@@ -682,18 +685,20 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
                     OB[f, OB_SENT_INF] = OB[f, OB_INFORM]
                 oldest = min(oldest, OF[f, O_LAST_SENT_EACH])
             FF[k, F_LAST_SENT] = oldest
-        if FB[k, FB_MSG_HAS]:
-            for f in range(a, b):  # halted while saturated (Sec. VI.A) and at rest
-                if sat[r0 + 1 + f - a]:
-                    OF[f, O_UNSAT_TIME] = 0.0
-                else:
-                    OF[f, O_UNSAT_TIME] += dt
-                # resumed only after estimate_resume_s unsaturated (0: the paper's rule)
-                held = sat[r0 + 1 + f - a] or OF[f, O_UNSAT_TIME] < FF[k, F_RESUME_S] - 1e-12
-                OB[f, OB_FROZEN] = ((FB[k, FB_FREEZE] and held)
-                                    or OB[f, OB_NO_ESTIMATE] or OB[f, OB_AT_REST])
-                OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
-            estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt)
+        for f in range(a, b):  # halted while saturated (Sec. VI.A) and at rest
+            if not OB[f, OB_MSG_HAS]:
+                OB[f, OB_FROZEN] = True  # nothing received yet: no law ran, nothing to learn
+                continue
+            if sat[r0 + 1 + f - a]:
+                OF[f, O_UNSAT_TIME] = 0.0
+            else:
+                OF[f, O_UNSAT_TIME] += dt
+            # resumed only after estimate_resume_s unsaturated (0: the paper's rule)
+            held = sat[r0 + 1 + f - a] or OF[f, O_UNSAT_TIME] < FF[k, F_RESUME_S] - 1e-12
+            OB[f, OB_FROZEN] = ((FB[k, FB_FREEZE] and held)
+                                or OB[f, OB_NO_ESTIMATE] or OB[f, OB_AT_REST])
+            OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
+        estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt)
     for k in range(FF.shape[0]):
         if FB[k, FB_ACTIVE] and (step + 1 >= FI[k, FI_STEPS] or FB[k, FB_ABORTED]
                                  or (FB[k, FB_UNTIL_END] and FB[k, FB_FINISHED])):
@@ -815,7 +820,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
     stage to resume, so after Python's part the next call goes on where this one stopped.
     """
     FF, FB, FI, RF, RB, OF, OB, OI, theta, rates = S
-    dn_arr, dn_lead, dn_conv, dn_slot, msg_lead, msg_slot, dn_rand, up_buf, up_rand = C
+    dn_arr, dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand, up_buf, up_rand = C
     path_xy, path_psi, path_s = P
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
     pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms = phys
@@ -838,9 +843,10 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                 return Y_DUE
         elif stage == 1:
             LI[L_STAGE] = 2
-            status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, OB, theta, rates, dn_arr, dn_lead,
-                           dn_conv, dn_slot, msg_lead, msg_slot, dn_rand, path_xy, path_psi,
-                           path_s, xy, v, heading, yaw_rate, mu, beta, f_desired, work)
+            status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, OB, OI, theta, rates, dn_arr,
+                           dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand,
+                           path_xy, path_psi, path_s, xy, v, heading, yaw_rate, mu, beta,
+                           f_desired, work)
             if status:
                 LI[L_STATUS] = status
                 return Y_POST
@@ -953,10 +959,15 @@ class FleetLoop:
         fl.resend_s[:] = [c.resend_s for c in cms]
         fl.expiry_s[:] = [c.expiry_s for c in cms]
         fl.last_sent[:] = -np.inf
-        fl.dn_delay[:] = [c.leader_to_followers.delay_s for c in cms]
-        fl.dn_p[:] = [c.leader_to_followers.drop_probability for c in cms]
-        fl.up_delay[:] = [c.followers_to_leader.delay_s for c in cms]
-        fl.up_p[:] = [c.followers_to_leader.drop_probability for c in cms]
+        links = [lk for sc in scs for lk in follower_links(sc.comms, sc.rovers)]
+        lossy = [(any(d.drop_probability > 0 for d, _ in follower_links(sc.comms, sc.rovers)),
+                  any(u.drop_probability > 0 for _, u in follower_links(sc.comms, sc.rovers)))
+                 for sc in scs]
+        if links:
+            fo.dn_delay[:] = [d.delay_s for d, _ in links]
+            fo.dn_p[:] = [d.drop_probability for d, _ in links]
+            fo.up_delay[:] = [u.delay_s for _, u in links]
+            fo.up_p[:] = [u.drop_probability for _, u in links]
         self._block = rand_block
         fl.dn_pos[:], fl.up_pos[:] = rand_block, rand_block
         rv.tau[:] = [r.saturation_delay_s for sc in scs for r in sc.rovers]
@@ -975,24 +986,24 @@ class FleetLoop:
         self.rates = np.zeros((nf_all, 4, 2))
         self._work = np.zeros((8, max(nfs, default=0) + 2, 2))
         # channels: a down-link ring per fleet, an up-link FIFO per follower, random draws
-        cd, cu = _ring_capacity(fl.dn_delay, dt), _ring_capacity(fl.up_delay, dt)
+        cd, cu = _ring_capacity(fo.dn_delay, dt), _ring_capacity(fo.up_delay, dt)
         self.dn_arr, self.dn_lead = np.zeros((kk, cd)), np.zeros((kk, cd, MSG_COLS))
         self.dn_conv, self.dn_slot = np.zeros((kk, cd), bool), np.zeros((nf_all, cd, SLOT_COLS))
-        self.msg_lead, self.msg_slot = np.zeros((kk, MSG_COLS)), np.zeros((nf_all, SLOT_COLS))
+        self.dn_lost = np.zeros((nf_all, cd), bool)  # each follower's own losses
+        self.msg_lead, self.msg_slot = np.zeros((nf_all, MSG_COLS)), np.zeros((nf_all, SLOT_COLS))
         self.up_buf = np.zeros((nf_all, cu, REP_COLS))
         self.dn_rand, self.up_rand = np.zeros((kk, rand_block)), np.zeros((kk, rand_block))
-        # each lossy channel draws from its fleet's own Generator (one stream per link)
-        self._rng = [(np.random.default_rng(stream_seed(sc.seed, 0))
-                      if cms[i].leader_to_followers.drop_probability > 0 else None,
-                      np.random.default_rng(stream_seed(sc.seed, 1))
-                      if cms[i].followers_to_leader.drop_probability > 0 else None)
-                     for i, sc in enumerate(scs)]
+        # each fleet's lossy direction draws from its own Generator (one stream per direction,
+        # one draw per lossy link and message, followers in order)
+        self._rng = [(np.random.default_rng(stream_seed(sc.seed, 0)) if dn else None,
+                      np.random.default_rng(stream_seed(sc.seed, 1)) if up else None)
+                     for (dn, up), sc in zip(lossy, scs, strict=True)]
         self.refills = 0  # block refills of lossy channels' draws so far
         self._refill(0)
-        # the leader's path as each fleet's followers record it (convoy)
-        cap = path_capacity
-        self.path_xy, self.path_psi, self.path_s = (np.zeros((kk, cap, 2)), np.zeros((kk, cap)),
-                                                    np.zeros((kk, cap)))
+        # the leader's path as each follower records it from its messages (convoy)
+        cap, nfa = path_capacity, max(nf_all, 1)
+        self.path_xy, self.path_psi, self.path_s = (np.zeros((nfa, cap, 2)), np.zeros((nfa, cap)),
+                                                    np.zeros((nfa, cap)))
         # Python-side state, touched only when something happens
         self.missions = [Mission(sc) for sc in scs]
         self.segment: list = [None] * kk
@@ -1014,7 +1025,7 @@ class FleetLoop:
         fl = self.fl
         nf = fl.fe - fl.fs
         for k, (dn, up) in enumerate(self._rng):
-            for gen, buf, pos, need in ((dn, self.dn_rand, fl.dn_pos, 1),
+            for gen, buf, pos, need in ((dn, self.dn_rand, fl.dn_pos, max(1, int(nf[k]))),
                                         (up, self.up_rand, fl.up_pos, max(1, int(nf[k])))):
                 if gen is None or pos[k] + need <= self._block:
                     continue
@@ -1025,8 +1036,8 @@ class FleetLoop:
                 pos[k] = 0
         # steps until some lossy channel could run out again (a step takes at most one
         # down-link draw and one up-link draw per follower)
-        left: list[int] = [int(self._block - fl.dn_pos[k]) for k, (dn, _) in enumerate(self._rng)
-                           if dn is not None]
+        left: list[int] = [int(self._block - fl.dn_pos[k]) // int(nf[k])
+                           for k, (dn, _) in enumerate(self._rng) if dn is not None and nf[k]]
         left += [int(self._block - fl.up_pos[k]) // int(nf[k])
                  for k, (_, up) in enumerate(self._rng) if up is not None and nf[k]]
         self._next_refill = step + min(left, default=1 << 62)
@@ -1167,7 +1178,7 @@ class FleetLoop:
                plant.beta_s_per_m, plant.zone, plant.f_applied_n, plant.saturated)
         S = (self.FF, self.FB, self.FI, self.RF, self.RB, self.OF, self.OB, self.OI, self.theta,
              self.rates)
-        C = (self.dn_arr, self.dn_lead, self.dn_conv, self.dn_slot, self.msg_lead,
+        C = (self.dn_arr, self.dn_lead, self.dn_conv, self.dn_slot, self.dn_lost, self.msg_lead,
              self.msg_slot, self.dn_rand, self.up_buf, self.up_rand)
         log = self._log.buffers
         while True:

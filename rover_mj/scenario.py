@@ -25,6 +25,7 @@ from .scenario_types import (
     Rover,
     Scenario,
     Shaping,
+    follower_links,
     turn_rate,
 )
 
@@ -121,6 +122,13 @@ def merge_overrides(data: dict, overrides: dict, file: str = "<overrides>") -> d
     return out
 
 
+def _check_link(file: str, key: str, ch: ChannelSpec) -> None:
+    _positive(file, f"{key}.delay_s", ch.delay_s, strict=False)
+    if not 0.0 <= ch.drop_probability < 1.0:
+        raise InputError(file, f"{key}.drop_probability",
+                         f"must be in [0, 1), got {ch.drop_probability}")
+
+
 def _positive(file: str, key: str, value: float, strict: bool = True) -> None:
     if not (value > 0.0 if strict else value >= 0.0):
         raise InputError(file, key, f"must be {'>' if strict else '>='} 0, got {value!r}")
@@ -168,18 +176,23 @@ def validate_scenario(sc: Scenario) -> None:
             validate_follower_gains(r, f, key)
         _positive(f, f"{key}.mu_hat0", r.mu_hat0, strict=False)
         _positive(f, f"{key}.beta_hat0_s_per_m", r.beta_hat0_s_per_m, strict=False)
+        for name in ("downlink", "uplink"):
+            ch = getattr(r, name)
+            if ch is not None and i == 0:
+                raise InputError(f, f"{key}.{name}", "the leader has no link of its own: "
+                                 "a follower's downlink/uplink override [comms] for that follower")
+            if ch is not None:
+                _check_link(f, f"{key}.{name}", ch)
     for i, ph in enumerate(sc.phases):
         _validate_phase(sc, ph, f, f"phases[{i}]")
     for name in ("leader_to_followers", "followers_to_leader"):
-        ch = getattr(sc.comms, name)
-        _positive(f, f"comms.{name}.delay_s", ch.delay_s, strict=False)
-        if not 0.0 <= ch.drop_probability < 1.0:
-            raise InputError(f, f"comms.{name}.drop_probability",
-                             f"must be in [0, 1), got {ch.drop_probability}")
+        _check_link(f, f"comms.{name}", getattr(sc.comms, name))
     _positive(f, "comms.resend_s", sc.comms.resend_s)
-    if not sc.comms.expiry_s > sc.comms.resend_s + sc.comms.followers_to_leader.delay_s:
-        raise InputError(f, "comms.expiry_s", "must exceed resend_s + the follower->leader delay, "
-                         "or flags expire between two resends")
+    up_delay = max((up.delay_s for _, up in follower_links(sc.comms, sc.rovers)),
+                   default=sc.comms.followers_to_leader.delay_s)
+    if not sc.comms.expiry_s > sc.comms.resend_s + up_delay:
+        raise InputError(f, "comms.expiry_s", "must exceed resend_s + the follower->leader delay "
+                         f"({up_delay:g} s, the largest), or flags expire between two resends")
     co = sc.coordination
     for name in ("hold_s", "restore_per_s", "in_formation_tol_m", "in_formation_tol_m_s", "stall_s"):
         _positive(f, f"coordination.{name}", getattr(co, name))
@@ -246,5 +259,5 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
 __all__ = [
     "ChannelSpec", "Comms", "Coordination", "ExternalModel", "Formation", "Phase", "Physics",
     "Rover", "Scenario", "Shaping", "load_scenario",
-    "scenario_from_dict", "turn_rate", "validate_follower_gains",
+    "follower_links", "scenario_from_dict", "turn_rate", "validate_follower_gains",
 ]

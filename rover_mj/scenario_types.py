@@ -63,6 +63,9 @@ class Rover:
     mu_hat0: float = 0.1  # initial value of the four Coulomb estimates (-)
     beta_hat0_s_per_m: float = 0.07  # initial value of the four viscous estimates (s/m)
     estimate: bool = True  # False: estimates stay at their initial values (a PD follower)
+    # followers only: this follower's own links, in place of [comms]' (None: the fleet's)
+    downlink: ChannelSpec | None = None  # leader -> this follower
+    uplink: ChannelSpec | None = None  # this follower -> leader
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,13 @@ class Comms:
     followers_to_leader: ChannelSpec = field(default_factory=ChannelSpec)  # event signals
     resend_s: float = 0.25  # followers resend their flags this often (s), and on change
     expiry_s: float = 1.0  # the leader drops a flag not refreshed for this long (s)
+
+
+def follower_links(comms: Comms, rovers: tuple) -> list[tuple[ChannelSpec, ChannelSpec]]:
+    """Each follower's (down-link, up-link): its own ``downlink``/``uplink`` where set, else
+    the fleet's ``[comms]`` links (docs/coordination.md)."""
+    return [(r.downlink or comms.leader_to_followers, r.uplink or comms.followers_to_leader)
+            for r in rovers[1:]]
 
 
 @dataclass(frozen=True)

@@ -202,33 +202,58 @@ class Channel(Generic[M]):
         return self._last
 
 
-class LinkBank:
-    """N parallel one-way links (one per follower) with the same delay and loss.
+class Broadcast(Generic[M]):
+    """The leader's down-link: one broadcast that each follower receives after its own delay,
+    or loses (its own draw: one per lossy follower and message, followers in order, from one
+    stream). ``receive(f, t)`` -> follower f's last delivered message."""
 
-    ``send(reports, t)`` drops each row independently with ``drop_probability``;
-    ``receive(t)`` returns the batches delivered by ``t`` since the last call, oldest first.
+    def __init__(self, delays_s, drop_probabilities, seed: int = 0) -> None:
+        self.delay = [float(d) for d in delays_s]
+        self.p = [float(q) for q in drop_probabilities]
+        self._rng = np.random.default_rng(seed)
+        self._queues: list[deque[tuple[float, M]]] = [deque() for _ in self.delay]
+        self._last: list[M | None] = [None] * len(self.delay)
+
+    def send(self, msg: M, t_s: float) -> None:
+        for f, q in enumerate(self._queues):
+            if self.p[f] > 0.0 and self._rng.random() < self.p[f]:
+                continue
+            q.append((t_s + self.delay[f], msg))
+
+    def receive(self, f: int, t_s: float) -> M | None:
+        q = self._queues[f]
+        while q and q[0][0] <= t_s + 1e-12:
+            self._last[f] = q.popleft()[1]
+        return self._last[f]
+
+
+class LinkBank:
+    """One one-way link per follower, each with its own delay and loss.
+
+    ``send(reports, t)`` drops each row with its follower's ``drop_probability`` (one draw per
+    row of a lossy link, in row order, from one stream); ``receive(t)`` returns the reports
+    delivered by ``t`` since the last call, one row each, in the order they were sent.
     """
 
-    def __init__(self, delay_s: float = 0.0, drop_probability: float = 0.0, seed: int = 0) -> None:
-        self.delay_s = float(delay_s)
-        self.drop_probability = float(drop_probability)
+    def __init__(self, delays_s, drop_probabilities, seed: int = 0) -> None:
+        self.delay = np.asarray(delays_s, dtype=float)
+        self.p = np.asarray(drop_probabilities, dtype=float)
         self._rng = np.random.default_rng(seed)
-        self._queue: deque[tuple[float, FollowerReports]] = deque()
+        self._queue: list[tuple[float, FollowerReports]] = []
 
     def send(self, msg: FollowerReports, t_s: float) -> None:
         """Offer a batch at time ``t_s``."""
-        if self.drop_probability > 0.0:
-            keep = self._rng.random(msg.follower.size) >= self.drop_probability
-            if not keep.all():
-                msg = FollowerReports(msg.t_s, msg.follower[keep], msg.saturated[keep],
-                                      msg.speed_m_s[keep], msg.in_formation[keep])
-        if msg.follower.size:
-            self._queue.append((t_s + self.delay_s, msg))
+        for i, f in enumerate(msg.follower):
+            if self.p[f] > 0.0 and self._rng.random() < self.p[f]:
+                continue
+            row = slice(i, i + 1)
+            self._queue.append((t_s + self.delay[f], FollowerReports(
+                msg.t_s, msg.follower[row], msg.saturated[row], msg.speed_m_s[row],
+                msg.in_formation[row])))
 
     def receive(self, t_s: float) -> list[FollowerReports]:
-        """Batches delivered by ``t_s`` (each once)."""
-        out = []
-        q = self._queue
-        while q and q[0][0] <= t_s + 1e-12:
-            out.append(q.popleft()[1])
+        """Reports delivered by ``t_s`` (each once)."""
+        out = [m for a, m in self._queue if a <= t_s + 1e-12]
+        if out:
+            self._queue = [(a, m) for a, m in self._queue if a > t_s + 1e-12]
         return out

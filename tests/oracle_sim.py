@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 from oracle_parts import (
-    Channel,
+    Broadcast,
     CommandShaper,
     FollowerReports,
     LeaderPath,
@@ -41,7 +41,7 @@ from rover_mj.laws.follower import estimators_inplace
 from rover_mj.mission import Mission
 from rover_mj.plant import Plant
 from rover_mj.record import Event, Result, rover_event
-from rover_mj.scenario import Scenario
+from rover_mj.scenario import Scenario, follower_links
 from rover_mj.sim import terrain_of
 from rover_mj.terrain import TerrainMap
 
@@ -93,18 +93,21 @@ class OracleSimulation:
         self.segment = None
         self.formation = None
         self.ladder: Ladder | None = None
-        self.path = LeaderPath()
+        self.paths = [LeaderPath() for _ in range(nf)]  # each follower's record (convoy)
         zeros = np.zeros(nf)
         self.q_n, self.q_s = zeros.copy(), zeros.copy()
         self.dq_n, self.dq_s, self.ddq_n, self.ddq_s = (zeros.copy() for _ in range(4))
         self.size_m = 1.0
         self._set_formation(sc.formation)
-        # channels (Fig. 1): one broadcast link down, one link up per follower
+        # channels (Fig. 1): one broadcast down, each follower with its own delay and loss,
+        # and one link up per follower
         co, cm = sc.coordination, sc.comms
-        down, up = cm.leader_to_followers, cm.followers_to_leader
-        self.to_followers: Channel[LeaderState] = Channel(down.delay_s, down.drop_probability,
-                                                          seed=_seed(sc.seed, 0))
-        self.to_leader = LinkBank(up.delay_s, up.drop_probability, seed=_seed(sc.seed, 1))
+        links = follower_links(cm, sc.rovers)
+        self.to_followers: Broadcast[LeaderState] = Broadcast(
+            [d.delay_s for d, _ in links], [d.drop_probability for d, _ in links],
+            seed=_seed(sc.seed, 0))
+        self.to_leader = LinkBank([u.delay_s for _, u in links],
+                                  [u.drop_probability for _, u in links], seed=_seed(sc.seed, 1))
         self.resend_s, self.expiry_s = cm.resend_s, cm.expiry_s
         self._last_sent_each = np.full(nf, -np.inf)
         self._last_sent = -np.inf  # the oldest of the followers' last sends
@@ -263,31 +266,36 @@ class OracleSimulation:
             sense[0:1].copy(), sense[1:2].copy(), self._a0.copy(), bool(sense[4]), self.q_n,
             self.q_s, self.dq_n, self.dq_s, self.ddq_n, self.ddq_s, self.convoy), t)
         np.multiply(self._f0d, self.mass[:1, None], out=self.f_desired[:1])
-        msg = self.to_followers.receive(t) if nf else None  # followers see only the message
-        if msg is None and nf:
-            self.f_desired[1:] = 0.0  # nothing received yet (delay, loss): followers wait
-        if msg is not None:
-            q, q_d, q_dd = self._separation(msg)
-            total = _follower_kernel(
+        msgs = [self.to_followers.receive(f, t) for f in range(nf)]  # each sees only its own
+        total, total_true = 0.0, 0.0
+        for f, msg in enumerate(msgs):
+            one = slice(f, f + 1)
+            if msg is None:
+                self.f_desired[1 + f] = 0.0  # nothing received yet (delay, loss): it waits
+                continue
+            q, q_d, q_dd = self._separation(msg, f)
+            e_f = _follower_kernel(
                 msg.r0_m, msg.v0_m_s, msg.f0_n_kg, msg.psi0_rad, msg.at_rest, msg.a0_m_s2, q, q_d,
-                q_dd, self._xy_f,
-                self._v_f, self._psi_f, self.theta, self.k, self.c, self.p, self.g, self._mu_f,
-                self._mu_l, self._beta_f, self._beta_l, self._f_nd, self.e, self.e_dot, self.V,
-                self.V_dot, self._rates, self._scratch)
-            self.e_perceived = total / self.size_m  # Eq. 36 on the received state
-            if msg.t_s == t:  # this step's true state
-                self.e_formation = self.e_perceived
-            elif not self.convoy or msg.convoy:  # Eq. 36 on true positions
-                n = self.path.n
-                self.e_formation = _true_error_sum(
-                    self._xy_lead[0], float(self._psi_lead[0]), self._xy_f, self.q_n, self.q_s,
-                    self.convoy, self.path.s[:n], self.path.xy[:n], self.path.psi[:n],
-                    self._work_true[0], self._work_true[1]) / self.size_m
-            else:
-                self.e_formation = self.e_perceived
-            np.less_equal(np.hypot(self._v_f[:, 0], self._v_f[:, 1]), REST_SPEED_M_S,
-                          out=self._at_rest)
-            np.multiply(self._f_nd, self._mass_f, out=self.f_desired[1:])
+                q_dd, self._xy_f[one], self._v_f[one], self._psi_f[one], self.theta[one],
+                self.k[one], self.c[one], self.p[one], self.g, self._mu_f[one], self._mu_l,
+                self._beta_f[one], self._beta_l, self._f_nd[one], self.e[one], self.e_dot[one],
+                self.V[one], self.V_dot[one], self._rates[one], self._scratch)
+            total += e_f
+            if msg.t_s == t or (self.convoy and not msg.convoy):  # this step's true state
+                total_true += e_f
+            else:  # Eq. 36 on true positions
+                path = self.paths[f]
+                n = path.n
+                total_true += _true_error_sum(
+                    self._xy_lead[0], float(self._psi_lead[0]), self._xy_f[one], self.q_n[one],
+                    self.q_s[one], self.convoy, path.s[:n], path.xy[:n], path.psi[:n],
+                    self._work_true[0, :1], self._work_true[1, :1])
+            self._at_rest[f] = np.hypot(self._v_f[f, 0], self._v_f[f, 1]) <= REST_SPEED_M_S
+            np.multiply(self._f_nd[one], self._mass_f[one], out=self.f_desired[1 + f:2 + f])
+        if any(m is not None for m in msgs):
+            self.e_perceived = total / self.size_m  # Eq. 36 on the received states
+            self.e_formation = total_true / self.size_m  # Eq. 36 on true positions
+        msg = msgs
         self._t, self._obs, self._msg, self._v_cmd = t, obs, msg, v_cmd
 
     def after_physics(self, sat: np.ndarray) -> None:
@@ -302,31 +310,36 @@ class OracleSimulation:
                 self.events.append(rover_event(t, "collision", plant.names[i], obs.speed_m_s[i]))
             self._touching = now
         self._signals(t, obs, sat, v_cmd)
-        if msg is not None:
+        if self.nf:
+            heard = np.array([m is not None for m in msg])
             frozen = self._frozen
-            self._unsat_time = np.where(sat[1:], 0.0, self._unsat_time + dt)
+            self._unsat_time = np.where(heard, np.where(sat[1:], 0.0, self._unsat_time + dt),
+                                        self._unsat_time)
             if self.freeze:  # halted (Sec. VI.A) until resume_s unsaturated
                 held = sat[1:] | (self._unsat_time < self.resume_s - 1e-12)
                 np.logical_or(held, self.no_estimate, out=frozen)
             else:
                 frozen[:] = self.no_estimate
             frozen |= self._at_rest  # and at rest
-            np.logical_not(frozen, out=self.estimating)
+            self.estimating[heard] = ~frozen[heard]
+            frozen |= ~heard  # nothing received yet: no law ran
             estimators_inplace(self.theta, self._rates, frozen, dt)
 
-    def _separation(self, msg: LeaderState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """q, q_dot, q_ddot (F, 2) from the leader's message (rigid, ladder or convoy)."""
+    def _separation(self, msg: LeaderState, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Follower f's q, q_dot, q_ddot (1, 2) from its message (rigid, ladder or convoy)."""
+        one = slice(f, f + 1)
         if not msg.convoy:
-            return slot_q(msg.q_n_m, msg.q_s_m, msg.dq_n_m_s, msg.dq_s_m_s, msg.ddq_n_m_s2,
-                          msg.ddq_s_m_s2, msg.psi0_rad, msg.omega0_rad_s, msg.omega0_dot_rad_s2)
+            return slot_q(msg.q_n_m[one], msg.q_s_m[one], msg.dq_n_m_s[one], msg.dq_s_m_s[one],
+                          msg.ddq_n_m_s2[one], msg.ddq_s_m_s2[one], msg.psi0_rad,
+                          msg.omega0_rad_s, msg.omega0_dot_rad_s2)
         r0 = msg.r0_m[0]
-        path = self.path
+        path = self.paths[f]
         v0 = msg.v0_m_s[0]
         psi_path = _travel_heading(float(v0[0]), float(v0[1]), float(msg.psi0_rad[0]))
         path.add(r0, psi_path)
         n = path.n
         return _convoy_kernel(path.s[:n], path.xy[:n], path.psi[:n], msg.r0_m, msg.v0_m_s,
-                              msg.a0_m_s2, psi_path, msg.q_s_m)
+                              msg.a0_m_s2, psi_path, msg.q_s_m[one])
 
     def _signals(self, t: float, obs, sat: np.ndarray, v_cmd: float) -> None:
         """Saturation signals, in-formation flags, and the followers' reports to the leader."""

@@ -129,9 +129,10 @@ def feature_scenarios():
          "formation": LINE, "coordination": {"stall_s": 3.0},
          "phases": [{"kind": "rendezvous", "timeout_s": 8.0},
                     {"kind": "straight", "duration_s": 3.0, "speed_m_s": 1.0}]}
-    # b: every phase kind; lossy, delayed links both ways
+    # b: every phase kind; lossy, delayed links both ways, f2 with links of its own
     b = {"rovers": [_rover("l", (10, 0)), _rover("f1", (12.3, -0.2)), _rover("f2", (14.9, 0.1),
-                    estimate=False)],
+                    estimate=False, downlink={"delay_s": 0.05, "drop_probability": 0.4},
+                    uplink={"delay_s": 0.2, "drop_probability": 0.1})],
          "formation": LINE, "seed": 3,
          "comms": {"leader_to_followers": {"delay_s": 0.02, "drop_probability": 0.2},
                    "followers_to_leader": {"delay_s": 0.1, "drop_probability": 0.3}},
@@ -154,7 +155,7 @@ def feature_scenarios():
          "formation": {"shape": "line", "spacing_m": 2.5},
          "coordination": {"freeze_estimates": False},
          "phases": [{"kind": "straight", "duration_s": 20.0, "speed_m_s": 0.5}]}
-    # e: b without speed adaptation, its links ideal
+    # e: b without speed adaptation, its [comms] ideal (f2 keeps its own links)
     e = dict(b, comms={}, coordination={"speed_adaptation": False}, seed=1)
     return [scenario_from_dict(x) for x in (a, b, c, d, e)], terrain_from_dict(FEATURE_MAP)
 
