@@ -223,6 +223,8 @@ FOLLOWER_INT = (
     ('up_len', 1),  # reports in flight
     ('dn_seq', 1),  # the next down-link message it has not yet received (or lost)
     ('path_n', 1),  # convoy path samples it recorded
+    ('group', 1),  # first of a group: its size (followers whose down-links are the same and
+    # lossless hear the same messages: one law call serves them); 0 for the other members
 )
 
 # column indices (checked against the schemas at import)
@@ -340,6 +342,7 @@ OI_UP_HEAD = 0
 OI_UP_LEN = 1
 OI_DN_SEQ = 2
 OI_PATH_N = 3
+OI_GROUP = 4
 
 
 def _check_columns() -> None:
@@ -527,31 +530,37 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 FI[k, FI_DN_POS] += 1
             dn_lost[o, i] = lost
         FI[k, FI_DN_SEQ] = seq + 1
-        # followers see only their last delivered message
+        # followers see only their last delivered message; a group of followers with the
+        # same lossless down-link hears the same messages, so one law call serves it
         total, total_true, heard = 0.0, 0.0, False
-        for f in range(nf):
-            o, r = a + f, r0 + 1 + f
+        f = 0
+        while f < nf:
+            o, r, gs = a + f, r0 + 1 + f, OI[a + f, OI_GROUP]
             fresh = False
             while (OI[o, OI_DN_SEQ] <= seq
                    and dn_arr[k, OI[o, OI_DN_SEQ] % cap] + OF[o, O_DN_DELAY] <= t + 1e-12):
                 j = OI[o, OI_DN_SEQ] % cap
                 if not dn_lost[o, j]:
                     _copy1(msg_lead[o], dn_lead[k, j])
-                    _copy1(msg_slot[o], dn_slot[o, j])
+                    for u in range(o, o + gs):
+                        _copy1(msg_slot[u], dn_slot[u, j])
                     OB[o, OB_MSG_CONV] = dn_conv[k, j]
                     OB[o, OB_MSG_HAS] = True
                     fresh = OI[o, OI_DN_SEQ] == seq  # this step's: the true state
                 OI[o, OI_DN_SEQ] += 1
             if seq + 1 - OI[o, OI_DN_SEQ] >= cap:
                 raise RuntimeError("down-link ring full")
+            for u in range(o + 1, o + gs):
+                OB[u, OB_MSG_HAS], OB[u, OB_MSG_CONV] = OB[o, OB_MSG_HAS], OB[o, OB_MSG_CONV]
             if not OB[o, OB_MSG_HAS]:
-                f_desired[r, 0] = f_desired[r, 1] = 0.0  # nothing received yet: it waits
+                f_desired[r:r + gs] = 0.0  # nothing received yet (delay, loss): they wait
+                f += gs
                 continue
             m = msg_lead[o:o + 1]
             m_r0, m_v0, m_f0 = m[:, 0:2], m[:, 2:4], m[:, 4:6]
             m_psi, m_w, m_wd, m_a0 = m[:, 6], m[:, 7], m[:, 8], m[:, 9:11]
-            ms = msg_slot[o:o + 1]
-            q, q_d, q_dd = work[0, :1], work[1, :1], work[2, :1]
+            ms = msg_slot[o:o + gs]
+            q, q_d, q_dd = work[0, :gs], work[1, :gs], work[2, :gs]
             if not OB[o, OB_MSG_CONV]:
                 slot_q_into(ms[:, 0], ms[:, 1], ms[:, 2], ms[:, 3], ms[:, 4], ms[:, 5], m_psi,
                             m_w, m_wd, q, q_d, q_dd)
@@ -563,28 +572,32 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 if n >= path_s.shape[1] - 1:
                     status |= POST_PATH_FULL
                 convoy_into(path_s[o, :n], path_xy[o, :n], path_psi[o, :n], m_r0, m_v0, m_a0,
-                            psi_path, ms[:, 1], q, q_d, q_dd, work[4, :1], work[5, :1])
-            f_nd = OF[o:o + 1, O_F_ND:O_F_ND + 2]
-            e_f = follower_kernel(m_r0, m_v0, m_f0, m_psi, m[0, 11] != 0.0, m_a0, q, q_d, q_dd,
-                                  xy[r:r + 1], v[r:r + 1], heading[r:r + 1], theta[o:o + 1],
-                                  OF[o:o + 1, O_K], OF[o:o + 1, O_C], OF[o:o + 1, O_P], g,
-                                  mu[r:r + 1], mu[r0:r0 + 1], beta[r:r + 1], beta[r0:r0 + 1],
-                                  f_nd, OF[o:o + 1, O_E:O_E + 2], OF[o:o + 1, O_E_DOT:O_E_DOT + 2],
-                                  OF[o:o + 1, O_V], OF[o:o + 1, O_V_DOT], rates[o:o + 1], work[3])
-            total += e_f
+                            psi_path, ms[:, 1], q, q_d, q_dd, work[4, :gs], work[5, :gs])
+            ge = o + gs
+            f_nd = OF[o:ge, O_F_ND:O_F_ND + 2]
+            follower_kernel(m_r0, m_v0, m_f0, m_psi, m[0, 11] != 0.0, m_a0, q, q_d, q_dd,
+                            xy[r:r + gs], v[r:r + gs], heading[r:r + gs], theta[o:ge],
+                            OF[o:ge, O_K], OF[o:ge, O_C], OF[o:ge, O_P], g, mu[r:r + gs],
+                            mu[r0:r0 + 1], beta[r:r + gs], beta[r0:r0 + 1], f_nd,
+                            OF[o:ge, O_E:O_E + 2], OF[o:ge, O_E_DOT:O_E_DOT + 2], OF[o:ge, O_V],
+                            OF[o:ge, O_V_DOT], rates[o:ge], work[3])
             heard = True
-            if fresh or (FB[k, FB_CONVOY] and not OB[o, OB_MSG_CONV]):
-                # this step's true state (or a convoy it has not heard of: no path yet)
-                total_true += e_f
-            else:  # Eq. 36 on true positions
-                n = OI[o, OI_PATH_N]
-                total_true += true_error_sum(
-                    xy[r0], heading[r0], xy[r:r + 1], slot[f:f + 1, 0], slot[f:f + 1, 1],
-                    FB[k, FB_CONVOY], path_s[o, :n], path_xy[o, :n], path_psi[o, :n],
-                    work[6, :1], work[7, :1])
-            OB[o, OB_AT_REST] = np.hypot(v[r, 0], v[r, 1]) <= REST_SPEED_M_S
-            for j in range(2):
-                f_desired[r, j] = f_nd[0, j] * RF[r, R_MASS]
+            n = OI[o, OI_PATH_N]
+            for u in range(gs):  # each follower's error, in follower order (Eq. 36)
+                e_f = np.hypot(OF[o + u, O_E], OF[o + u, O_E + 1])
+                total += e_f
+                if fresh or (FB[k, FB_CONVOY] and not OB[o, OB_MSG_CONV]):
+                    # this step's true state (or a convoy it has not heard of: no path yet)
+                    total_true += e_f
+                else:  # Eq. 36 on true positions
+                    total_true += true_error_sum(
+                        xy[r0], heading[r0], xy[r + u:r + u + 1], slot[f + u:f + u + 1, 0],
+                        slot[f + u:f + u + 1, 1], FB[k, FB_CONVOY], path_s[o, :n],
+                        path_xy[o, :n], path_psi[o, :n], work[6, :1], work[7, :1])
+                OB[o + u, OB_AT_REST] = np.hypot(v[r + u, 0], v[r + u, 1]) <= REST_SPEED_M_S
+                for j in range(2):
+                    f_desired[r + u, j] = f_nd[u, j] * RF[r + u, R_MASS]
+            f += gs
         if heard:
             FF[k, F_E_PERCEIVED] = total / FF[k, F_SIZE_M]  # Eq. 36 on the received states
             FF[k, F_E_FORMATION] = total_true / FF[k, F_SIZE_M]  # Eq. 36 on true positions
@@ -886,6 +899,25 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             LI[L_STAGE] = 0
 
 
+def _groups(scs: Sequence[Scenario]) -> list[int]:
+    """Per follower of every fleet: at the first of a run of followers whose down-links have
+    the same delay and no loss, the run's length; 0 at its other members (they hear the
+    same messages, so one law call serves them all: as fast as one call per fleet)."""
+    out: list[int] = []
+    for sc in scs:
+        downs = [d for d, _ in follower_links(sc.comms, sc.rovers)]
+        f = 0
+        while f < len(downs):
+            e = f + 1
+            if downs[f].drop_probability == 0.0:
+                while (e < len(downs) and downs[e].drop_probability == 0.0
+                       and downs[e].delay_s == downs[f].delay_s):
+                    e += 1
+            out += [e - f] + [0] * (e - f - 1)
+            f = e
+    return out
+
+
 def _ring_capacity(delays_s: np.ndarray, dt: float) -> int:
     """Entries a FIFO with these delays can hold in flight (one message per step)."""
     return int(math.ceil(float(np.max(delays_s, initial=0.0)) / dt)) + 4
@@ -964,6 +996,7 @@ class FleetLoop:
                   any(u.drop_probability > 0 for _, u in follower_links(sc.comms, sc.rovers)))
                  for sc in scs]
         if links:
+            fo.group[:] = _groups(scs)
             fo.dn_delay[:] = [d.delay_s for d, _ in links]
             fo.dn_p[:] = [d.drop_probability for d, _ in links]
             fo.up_delay[:] = [u.delay_s for _, u in links]
