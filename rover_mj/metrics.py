@@ -187,17 +187,19 @@ def ablation_table(base: list[Row], variants: dict[str, list[Row]]) -> str:
 def summarize(res, sc) -> dict:
     """Headline numbers of a run (JSON-ready)."""
     speed = res.speed_m_s()
+    rows = int(res.t_s.size)  # 0 for a run of no step (no phases, or a duration below dt)
     return {
         "scenario": sc.name,
-        "duration_s": float(res.t_s[-1]),
-        "steps": int(res.t_s.size),
-        "max_formation_error": float(res.formation_error.max()) if res.formation_error.size else 0.0,
+        "duration_s": float(res.t_s[-1]) if rows else 0.0,
+        "steps": rows,
+        "max_formation_error": float(res.formation_error.max()) if rows else 0.0,
         "max_formation_error_after_rendezvous": _after_rendezvous_max(res, sc),
         "max_formation_error_outside_step_switches": _outside_step_switches_max(res, sc),
-        "final_formation_error": float(res.formation_error[-1]),
-        "final_speed_m_s": {n: float(s) for n, s in zip(res.names, speed[-1], strict=True)},
-        "saturated_fraction": {n: float(s) for n, s in
-                               zip(res.names, res.saturated.mean(axis=0), strict=True)},
+        "final_formation_error": float(res.formation_error[-1]) if rows else 0.0,
+        "final_speed_m_s": {n: float(speed[-1, i]) if rows else 0.0
+                            for i, n in enumerate(res.names)},
+        "saturated_fraction": {n: float(res.saturated[:, i].mean()) if rows else 0.0
+                               for i, n in enumerate(res.names)},
     }
 
 

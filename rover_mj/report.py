@@ -145,6 +145,12 @@ def fig_force_speed(res, f_max):
 def fig_estimates(res):
     """Fig. 6: estimated against true friction per follower (columns: followers)."""
     nf = len(res.names) - 1
+    if nf == 0:  # a leader alone: no follower, no estimate
+        fig, ax = plt.subplots(figsize=(4.5, 2.0))
+        ax.axis("off")
+        ax.text(0.5, 0.5, "a leader alone: no follower estimates friction", ha="center",
+                va="center")
+        return fig
     fig, axes = plt.subplots(2, nf, figsize=(4.5 * nf, 5.5), sharex=True, squeeze=False)
     for f in range(nf):
         a, b = axes[0, f], axes[1, f]

@@ -26,11 +26,12 @@ def result_from_archive(path: str | Path):
     terrain = terrain_from_dict(arch.terrain_dict(), source=str(path))
     names = tuple(r["name"] for r in scen["rovers"])
     n, nf = len(names), len(names) - 1
-    st = [arch.topics[f"/rovers/{name}/state"] for name in names]
-    ctl = [arch.topics[f"/rovers/{name}/control"] for name in names]
+    # (a run of no step, e.g. a scenario without phases, has none of these topics)
+    st = [arch.topics.get(f"/rovers/{name}/state", []) for name in names]
+    ctl = [arch.topics.get(f"/rovers/{name}/control", []) for name in names]
     trk = [arch.topics.get(f"/rovers/{name}/tracking", []) for name in names[1:]]
-    cmd = arch.topics["/leader/command"]
-    fe = arch.topics["/fleet/formation_error"]
+    cmd = arch.topics.get("/leader/command", [])
+    fe = arch.topics.get("/fleet/formation_error", [])
     rows = len(cmd)
     zone_names = terrain.zone_names()
     res = Result.empty(names, rows, zone_names)
