@@ -263,6 +263,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     timing = {"imports": t_imported - IMPORTED_AT, "setup": t0 - t_imported, "run": wall}
     summary = write_outputs(res, sc, sim, out, wall, timing, {"sinks_busy_s": timed.wall_s})
+    warned = res.events_of("mujoco_warning")
+    if warned:  # the outputs are written (up to the warning), the run is not a success
+        print(f"rover-mj: error: {sc.source}: {warned[0].text}; outputs up to there in {out}",
+              file=sys.stderr)
+        return 1
     timing = summary["timing_s"]
     print("rover-mj: wall time by phase: " + ", ".join(f"{k} {v:.1f} s" for k, v in timing.items())
           + f" ({time.perf_counter() - IMPORTED_AT:.1f} s in all from the package import; the "

@@ -54,7 +54,7 @@ from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q
 from .laws._jit import njit_hot
 from .laws.follower import estimators_inplace
 from .mission import Mission
-from .plant_kernel import data_time, physics_step
+from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
 from .scenario import Scenario, follower_links
 from .terrain import TerrainMap
@@ -723,13 +723,13 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
 
 # -- the compiled mission loop: many steps per call -------------------------------------
 #: why :func:`_run` returned to Python (one reason at a time; the stage to resume is saved)
-Y_DONE, Y_YIELD, Y_REFILL, Y_DUE, Y_POST, Y_PHYSICS, Y_CONTACT, Y_NEWS = range(8)
+Y_DONE, Y_YIELD, Y_REFILL, Y_DUE, Y_POST, Y_PHYSICS, Y_CONTACT, Y_NEWS, Y_WARNING = range(9)
 #: the loop's own integer state (LI): the stage of the step under way (0 top, 1 after the
 #: mission step, 2 physics, 3 after the physics, 4 end of step), the step index, the log
 #: row, active fleets, the step of the next draw refill, the step to yield at, the logging
-#: decimation, the status bits of the last _post/_after
-L_STAGE, L_K, L_ROW, L_N_ACTIVE, L_NEXT_REFILL, L_K_END, L_LOG_EVERY, L_STATUS = range(8)
-L_LEN = 8
+#: decimation, the status bits of the last _post/_after, MuJoCo's warnings seen so far
+L_STAGE, L_K, L_ROW, L_N_ACTIVE, L_NEXT_REFILL, L_K_END, L_LOG_EVERY, L_STATUS, L_WARN = range(9)
+L_LEN = 9
 # the log tuple's order (rover_mj.record.FIELDS)
 _LT, _LXY, _LV, _LH, _LMU, _LBETA, _LZONE, _LTHETA, _LFD, _LFA, _LSAT, _LSIG = range(12)
 _LVC, _LWC, _LPSI, _LVM, _LWM, _LLAM, _LPHASE, _LERR, _LE, _LED, _LEST, _LINF = range(12, 24)
@@ -869,6 +869,10 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                 return Y_PHYSICS  # Python: Plant.step and the collision events
             physics_step(abi, pm_idx, pm, wh_idx, wh, probe, scratch, f_desired, obs, yaw_rate,
                          zones, tables, geoms)
+            warned = warning_count(abi)
+            if warned != LI[L_WARN]:  # instability, a reset, an overflow: Python stops the run
+                LI[L_WARN] = warned
+                return Y_WARNING
             new = False
             for i in range(touching.shape[0]):
                 if touching_now[i] != touching[i]:
@@ -1129,6 +1133,24 @@ class FleetLoop:
                                               rv.lv_speed[sl][i]))
         fl.impassable_new[:] = False
 
+    def _warning_events(self, t: float) -> None:
+        """MuJoCo warned during the step at ``t`` (a non-finite or huge state or control, a
+        reset, a contact or constraint overflow): the world's state can no longer be
+        trusted, so every active fleet stops here with a ``mujoco_warning`` event naming the
+        rover where MuJoCo says one (docs/mission-loop.md). Nothing is swallowed."""
+        fl = self.fl
+        for _kind, rover, what in self.plant.new_warnings():
+            for k in np.flatnonzero(fl.active):
+                sl = self.slices[k]
+                name = self.names[k][rover - sl.start] if sl.start <= rover < sl.stop else ""
+                who = f" at {name}" if name else ""
+                text = (f"MuJoCo warned {what}{who} at t = {t:.3f} s: the simulation is "
+                        "unstable, the run stops")
+                self.events[k].append(Event(t, "mujoco_warning", name, t, text))
+                if not self.missions[k].aborted:
+                    self.missions[k].aborted = text
+                fl.aborted[k] = True
+
     def _collision_events(self, t: float) -> None:
         plant = self.plant
         if not (plant.n_contacts or self._touching.any()):
@@ -1187,6 +1209,7 @@ class FleetLoop:
         LI[:] = 0
         LI[L_N_ACTIVE] = int(fl.active.sum())
         LI[L_LOG_EVERY] = log_every
+        LI[L_WARN] = self.plant.warning_count()  # warnings before the run are not its own
         LI[L_NEXT_REFILL] = self._next_refill
         self._plant_args = self.plant.kernel()
 
@@ -1240,7 +1263,13 @@ class FleetLoop:
             elif why == Y_PHYSICS:  # the per-step fallback (a plain-Python rover adapter)
                 self.python_steps += 1
                 plant.step(self.f_desired)
+                if plant.warning_count() != LI[L_WARN]:
+                    LI[L_WARN] = plant.warning_count()
+                    self._warning_events(t)
                 self._collision_events(t)
+            elif why == Y_WARNING:
+                plant.sync()
+                self._warning_events(t)
             elif why == Y_CONTACT:
                 plant.sync()
                 self._collision_events(t)

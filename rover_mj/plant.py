@@ -91,6 +91,38 @@ class Plant:
         self._contacts_t, self._contacts = -1.0, np.zeros(n, dtype=bool)
         mujoco.mj_step1(self.model, self.data)
         self._read()
+        self._warnings_seen = np.array(self.data.warning.number, dtype=np.int64)
+
+    def warning_count(self) -> int:
+        """MuJoCo's warnings so far, all kinds (mjData.warning[].number summed)."""
+        return int(np.sum(self.data.warning.number))
+
+    def new_warnings(self) -> list[tuple[str, int, str]]:
+        """MuJoCo's warnings since the last call: (kind, rover index or -1, what MuJoCo says).
+
+        The rover is found from the warning's index (a dof, joint, actuator) where the kind
+        has one (a non-finite or huge qacc, qvel, qpos or control)."""
+        now = np.array(self.data.warning.number, dtype=np.int64)
+        out = []
+        m = self.model
+        for i in np.flatnonzero(now != self._warnings_seen):
+            kind = mujoco.mjtWarning(int(i)).name.removeprefix("mjWARN_")
+            info = int(self.data.warning[i].lastinfo)
+            body = -1
+            if kind in ("BADQACC", "BADQVEL") and 0 <= info < m.nv:
+                body = int(m.dof_bodyid[info])
+            elif kind == "BADQPOS" and 0 <= info < m.nq:
+                body = int(m.jnt_bodyid[np.searchsorted(m.jnt_qposadr, info, side="right") - 1])
+            elif kind == "BADCTRL" and 0 <= info < m.nu:
+                body = int(m.jnt_bodyid[m.actuator_trnid[info, 0]])
+            rover = -1
+            if body >= 0:
+                name = m.body(body).name
+                rover = next((r for r, nm in enumerate(self.names) if name.startswith(f"{nm}/")),
+                             -1)
+            out.append((kind, rover, f"{kind} (index {info})"))
+        self._warnings_seen = now
+        return out
 
     def set_zone_tables(self, fleet_of_rover: np.ndarray, mu: np.ndarray, beta: np.ndarray) -> None:
         """Give each rover its own fleet's friction: K fleets on maps of one geometry.

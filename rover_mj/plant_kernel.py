@@ -35,12 +35,23 @@ KIND_POINT_MASS, KIND_WHEELED = 1, 2
 #: indices into the ABI array (rover_mj.mjc)
 _STEP1, _STEP2, _MODEL, _DATA, _OFF_TIME, _OFF_NCON, _OFF_CONTACT = 0, 1, 2, 3, 4, 5, 6
 _STRIDE, _OFF_G1, _OFF_G2 = 7, 8, 9
+_OFF_WARNING, _WARNING_STRIDE, _N_WARNING = 10, 11, 12
 
 
 @njit_hot
 def data_time(abi: np.ndarray) -> float:
     """mjData.time (s)."""
     return load_f64(abi[_DATA] + abi[_OFF_TIME])
+
+
+@njit_hot
+def warning_count(abi: np.ndarray) -> int:
+    """MuJoCo's warnings so far, all kinds (mjData.warning[].number summed)."""
+    d = abi[_DATA]
+    total = 0
+    for i in range(abi[_N_WARNING]):
+        total += load_i32(d + abi[_OFF_WARNING] + i * abi[_WARNING_STRIDE])
+    return total
 
 
 @njit_hot

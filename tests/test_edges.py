@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from rover_mj.cli import main
@@ -36,3 +37,23 @@ def test_degenerate_runs_report_what_exists(tmp_path, text, extra, steps):
     assert summary["duration_s"] == pytest.approx(steps * 1e-3 - (1e-3 if steps else 0.0))
     _, _, res = result_from_archive(out / "run.mcap")
     assert res.names[0] == "leader"
+
+
+def test_a_mujoco_warning_stops_the_run_with_an_error(tmp_path, capsys):
+    """An absurd F_max (1e300 N) makes MuJoCo find a huge qacc and reset its data. Before,
+    the run went on from t = 0 each step and exited 0 after "0.001 s simulated". Now the
+    step's warning stops every fleet with a mujoco_warning event naming the rover, the
+    outputs up to there are written, and the CLI says so in one line, exit status 1."""
+    sc = tmp_path / "huge.toml"
+    sc.write_text('name = "huge"\n[[rovers]]\nname = "leader"\nf_max_n = 1e300\n'
+                  'k_p_s1 = 1e290\n[[phases]]\nkind = "straight"\nduration_s = 3.0\n'
+                  'speed_m_s = 0.5\n')
+    out = tmp_path / "out"
+    assert main(["run", str(sc), "--out", str(out), "--progress", "off", "--no-rrd"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "MuJoCo warned" in err[0] and "at leader" in err[0]
+    _, _, res = result_from_archive(out / "run.mcap")
+    warned = res.events_of("mujoco_warning")
+    assert warned and warned[0].rover == "leader"
+    assert res.t_s.size <= 1 and np.all(np.diff(res.t_s) > 0)  # stopped in the first step
+    assert json.loads((out / "results.json").read_text())["steps"] <= 1
