@@ -23,14 +23,28 @@ from .errors import InputError
 T = TypeVar("T")
 
 
+#: the largest scenario or terrain file read (bytes): larger is refused, not read
+MAX_INPUT_BYTES = 16 * 1024 * 1024
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; a missing file or a syntax error is an InputError."""
+    """Read a TOML file; a missing, special, huge or non-UTF-8 file or a syntax error is an
+    InputError (at most MAX_INPUT_BYTES are read: /dev/zero is refused, not read forever)."""
     path = Path(path)
     try:
+        if path.exists() and not path.is_file():
+            raise InputError(str(path), "", "not a regular file")
         with path.open("rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read(MAX_INPUT_BYTES + 1)
+        if len(data) > MAX_INPUT_BYTES:
+            raise InputError(str(path), "", f"larger than {MAX_INPUT_BYTES >> 20} MB: not a "
+                             "scenario or terrain file")
+        return tomllib.loads(data.decode("utf-8"))
     except FileNotFoundError:
         raise InputError(str(path), "", "file not found") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(str(path), "", f"not UTF-8 text (byte {exc.start}): TOML files are "
+                         "UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(str(path), "", f"TOML syntax error: {exc}") from None
     except OSError as exc:

@@ -122,6 +122,11 @@ def merge_overrides(data: dict, overrides: dict, file: str = "<overrides>") -> d
     return out
 
 
+#: the largest start coordinate accepted (m): beyond it float32 rendering and MuJoCo's
+#: contact tolerances lose the centimetres the laws work in
+MAX_COORDINATE_M = 1e6
+
+
 def _check_link(file: str, key: str, ch: ChannelSpec) -> None:
     _positive(file, f"{key}.delay_s", ch.delay_s, strict=False)
     if not 0.0 <= ch.drop_probability < 1.0:
@@ -150,6 +155,8 @@ def validate_scenario(sc: Scenario) -> None:
     _positive(f, "shaping.turn_ramp_s", sc.shaping.turn_ramp_s, strict=False)
     if not sc.rovers:
         raise InputError(f, "rovers", "at least one rover is required")
+    if not 0 <= sc.seed < 2**63:
+        raise InputError(f, "seed", f"must be in [0, 2^63), got {sc.seed}")
     if sc.terrain_path() is not None:
         from .terrain import load_terrain_map
 
@@ -157,8 +164,17 @@ def validate_scenario(sc: Scenario) -> None:
     names: set[str] = set()
     for i, r in enumerate(sc.rovers):
         key = f"rovers[{i}]"
-        if not r.name or r.name in names:
-            raise InputError(f, f"{key}.name", f"rover names must be unique and non-empty: {r.name!r}")
+        if not r.name.strip() or r.name in names:
+            raise InputError(f, f"{key}.name", f"rover names must be unique and non-blank: {r.name!r}")
+        if not r.name.isprintable():
+            raise InputError(f, f"{key}.name", f"control characters are not allowed in a rover "
+                             f"name: {r.name!r}")
+        if max(abs(r.start_xy_m[0]), abs(r.start_xy_m[1])) > MAX_COORDINATE_M:
+            raise InputError(f, f"{key}.start_xy_m", f"beyond +-{MAX_COORDINATE_M:g} m: "
+                             f"{list(r.start_xy_m)}")
+        if r.model != "external_diff_drive" and r.external != ExternalModel():
+            raise InputError(f, f"{key}.external", f"an [external] table is only read for "
+                             f"model = \"external_diff_drive\", not {r.model!r}")
         if "/" in r.name:
             raise InputError(f, f"{key}.name", f"'/' is not allowed in a rover name: {r.name!r}")
         names.add(r.name)

@@ -38,6 +38,12 @@ def write(tmp_path, text, name="scenario.toml"):
     ('terrain_map = "missing.toml"\n' + GOOD_ROVER, "", "No such file"),
     ('name = "x"\nrovers = 3\n', "rovers", "must be a list"),
     ('name = \n', "", "TOML syntax error"),
+    ('seed = -1\n' + GOOD_ROVER, "seed", "[0, 2^63)"),
+    ('[[rovers]]\nname = "a\\u0000b"\n', "rovers[0].name", "control characters"),
+    ('[[rovers]]\nname = "  "\n', "rovers[0].name", "non-blank"),
+    ('[[rovers]]\nname = "a"\nstart_xy_m = [1e300, 0.0]\n', "rovers[0].start_xy_m", "beyond"),
+    ('[[rovers]]\nname = "a"\n[rovers.external]\nfile = "car.xml"\n', "rovers[0].external",
+     "only read for"),
 ])
 def test_scenario_errors_name_file_key_and_reason(tmp_path, body, key, words):
     path = write(tmp_path, body)
@@ -165,3 +171,20 @@ def test_extends_merges_over_the_base_and_keeps_its_relative_paths(tmp_path):
     sc = load_scenario(child)
     assert sc.seed == 4 and [r.mass_kg for r in sc.rovers] == [30.0, 25.0]
     assert sc.terrain_path().resolve() == (tmp_path / "base" / "t.toml").resolve()
+
+
+def test_files_that_are_not_toml_text_are_refused_in_one_line(tmp_path):
+    """Non-UTF-8 bytes, a special file and a file beyond the size limit: refused naming the
+    file, before anything is read in full (/dev/zero would otherwise be read forever)."""
+    from rover_mj.config import MAX_INPUT_BYTES
+
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes('name = "caf\xe9"\n'.encode("latin-1"))
+    with pytest.raises(InputError, match="not UTF-8"):
+        load_scenario(bad)
+    with pytest.raises(InputError, match="not a regular file"):
+        load_scenario("/dev/zero")
+    big = tmp_path / "big.toml"
+    big.write_bytes(b"#" * (MAX_INPUT_BYTES + 1))
+    with pytest.raises(InputError, match="larger than 16 MB"):
+        load_scenario(big)
