@@ -27,28 +27,41 @@ T = TypeVar("T")
 MAX_INPUT_BYTES = 16 * 1024 * 1024
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; a missing, special, huge or non-UTF-8 file or a syntax error is an
-    InputError (at most MAX_INPUT_BYTES are read: /dev/zero is refused, not read forever)."""
+def read_input_bytes(path: str | Path, what: str = "") -> bytes:
+    """An input file's bytes: a regular file of at most MAX_INPUT_BYTES (at most that many
+    are read: /dev/zero is refused, not read forever); else an InputError. ``what`` (e.g.
+    "terrain map") words the error of a file that cannot be read."""
     path = Path(path)
     try:
         if path.exists() and not path.is_file():
             raise InputError(str(path), "", "not a regular file")
         with path.open("rb") as fh:
             data = fh.read(MAX_INPUT_BYTES + 1)
-        if len(data) > MAX_INPUT_BYTES:
-            raise InputError(str(path), "", f"larger than {MAX_INPUT_BYTES >> 20} MB: not a "
-                             "scenario or terrain file")
-        return tomllib.loads(data.decode("utf-8"))
-    except FileNotFoundError:
+    except FileNotFoundError as exc:
+        if what:
+            raise InputError(str(path), "", f"cannot read {what}: {exc.strerror}") from None
         raise InputError(str(path), "", "file not found") from None
+    except OSError as exc:
+        raise InputError(str(path), "", f"cannot read{' ' + what if what else ''}: "
+                         f"{exc.strerror or exc}") from None
+    if len(data) > MAX_INPUT_BYTES:
+        raise InputError(str(path), "", f"larger than {MAX_INPUT_BYTES >> 20} MB: not a "
+                         "scenario or terrain file")
+    return data
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file (:func:`read_input_bytes`); non-UTF-8 text or a syntax error is an
+    InputError."""
+    path = Path(path)
+    data = read_input_bytes(path)
+    try:
+        return tomllib.loads(data.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise InputError(str(path), "", f"not UTF-8 text (byte {exc.start}): TOML files are "
                          "UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(str(path), "", f"TOML syntax error: {exc}") from None
-    except OSError as exc:
-        raise InputError(str(path), "", f"cannot read: {exc}") from None
 
 
 def _join(key: str, sub: str | int) -> str:

@@ -36,6 +36,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from rover_mj.config import read_input_bytes
 from rover_mj.errors import InputError
 from rover_mj.laws._jit import njit_hot
 
@@ -659,11 +660,7 @@ def load_terrain_map(path: str | os.PathLike) -> TerrainMap:
         InputError: missing/unreadable file, syntax error or invalid content.
     """
     file = os.fspath(path)
-    try:
-        with open(file, "rb") as fh:
-            raw = fh.read()
-    except OSError as exc:
-        raise InputError(file, "", f"cannot read terrain map: {exc.strerror or exc}") from None
+    raw = read_input_bytes(file, "terrain map")
     try:
         if file.lower().endswith(".json"):
             data = json.loads(raw)

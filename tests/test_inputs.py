@@ -188,3 +188,14 @@ def test_files_that_are_not_toml_text_are_refused_in_one_line(tmp_path):
     big.write_bytes(b"#" * (MAX_INPUT_BYTES + 1))
     with pytest.raises(InputError, match="larger than 16 MB"):
         load_scenario(big)
+
+
+def test_terrain_files_that_are_not_text_are_refused_too(tmp_path):
+    from rover_mj.terrain import load_terrain_map
+
+    with pytest.raises(InputError, match="not a regular file"):
+        load_terrain_map("/dev/zero")
+    bad = tmp_path / "map.toml"
+    bad.write_bytes(b"\xff\xfe")
+    with pytest.raises(InputError, match="not UTF-8"):
+        load_terrain_map(bad)
