@@ -18,14 +18,16 @@ Python runs only where something happens, and only for those fleets:
 * an event (a signal or flag changed, a contact began, a follower stalled, impassable
   terrain): the event text;
 * a lossy channel's random draws run low: refilled in blocks from that fleet's own
-  Generator (the same numbers, in the same order, as one draw per message down and one
-  per report row up: tests/oracle_parts.py's Channel and LinkBank);
+  Generator (the same numbers, in the same order, as one draw per lossy follower and
+  message down and one per lossy report row up: tests/oracle_parts.py's Broadcast and
+  LinkBank);
 * a convoy path's buffer is full: doubled.
 
-Channels keep their semantics: the down-link (leader state, every step) and the up-links
-(follower reports, on change and every ``resend_s``) are FIFO ring buffers with the
-fleet's delay and loss; a zero-delay lossless link delivers in the same step (down) or
-the next (up), as the oracle's channels do (tests/oracle_parts.py). No object is exchanged: a
+Channels keep their semantics: the down-link (leader state, every step: one ring per fleet,
+each follower reading it after its own delay, or losing a message on its own draw) and the
+up-links (follower reports, on change and every ``resend_s``: a FIFO per follower with its
+own delay and loss); a zero-delay lossless link delivers in the same step (down) or the
+next (up), as the oracle's channels do (tests/oracle_parts.py). No object is exchanged: a
 message is a row of floats.
 """
 
@@ -197,6 +199,7 @@ FOLLOWER_FLOAT = (
     ('V_dot', 1),  # Eq. 59
     ('f_nd', 2),  # f_nd (Eq. 38, N/kg)
     ('unsat_time', 1),  # unsaturated for (s; inf: never saturated)
+    ('true_err', 1),  # |e_n| on true positions when it equals the law's (else -1): this step
     ('dn_delay', 1),  # this follower's down-link delay (s)
     ('dn_p', 1),  # ... drop probability
     ('up_delay', 1),  # its up-link delay (s)
@@ -322,10 +325,11 @@ O_V = 22
 O_V_DOT = 23
 O_F_ND = 24
 O_UNSAT_TIME = 26
-O_DN_DELAY = 27
-O_DN_P = 28
-O_UP_DELAY = 29
-O_UP_P = 30
+O_TRUE_ERR = 27
+O_DN_DELAY = 28
+O_DN_P = 29
+O_UP_DELAY = 30
+O_UP_P = 31
 OB_NO_ESTIMATE = 0
 OB_INFORM = 1
 OB_LV_INFORM = 2
@@ -532,7 +536,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         FI[k, FI_DN_SEQ] = seq + 1
         # followers see only their last delivered message; a group of followers with the
         # same lossless down-link hears the same messages, so one law call serves it
-        total, total_true, heard = 0.0, 0.0, False
+        total, heard = 0.0, False
         f = 0
         while f < nf:
             o, r, gs = a + f, r0 + 1 + f, OI[a + f, OI_GROUP]
@@ -554,6 +558,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 OB[u, OB_MSG_HAS], OB[u, OB_MSG_CONV] = OB[o, OB_MSG_HAS], OB[o, OB_MSG_CONV]
             if not OB[o, OB_MSG_HAS]:
                 f_desired[r:r + gs] = 0.0  # nothing received yet (delay, loss): they wait
+                for u in range(o, o + gs):
+                    OF[u, O_TRUE_ERR] = -1.0  # (measured on true positions below)
                 f += gs
                 continue
             m = msg_lead[o:o + 1]
@@ -582,25 +588,36 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                             OF[o:ge, O_E:O_E + 2], OF[o:ge, O_E_DOT:O_E_DOT + 2], OF[o:ge, O_V],
                             OF[o:ge, O_V_DOT], rates[o:ge], work[3])
             heard = True
-            n = OI[o, OI_PATH_N]
             for u in range(gs):  # each follower's error, in follower order (Eq. 36)
                 e_f = np.hypot(OF[o + u, O_E], OF[o + u, O_E + 1])
                 total += e_f
-                if fresh or (FB[k, FB_CONVOY] and not OB[o, OB_MSG_CONV]):
-                    # this step's true state (or a convoy it has not heard of: no path yet)
-                    total_true += e_f
-                else:  # Eq. 36 on true positions
-                    total_true += true_error_sum(
-                        xy[r0], heading[r0], xy[r + u:r + u + 1], slot[f + u:f + u + 1, 0],
-                        slot[f + u:f + u + 1, 1], FB[k, FB_CONVOY], path_s[o, :n],
-                        path_xy[o, :n], path_psi[o, :n], work[6, :1], work[7, :1])
+                # on this step's true state and the formation in force: the same number
+                same = fresh and OB[o, OB_MSG_CONV] == FB[k, FB_CONVOY]
+                OF[o + u, O_TRUE_ERR] = e_f if same else -1.0
                 OB[o + u, OB_AT_REST] = np.hypot(v[r + u, 0], v[r + u, 1]) <= REST_SPEED_M_S
                 for j in range(2):
                     f_desired[r + u, j] = f_nd[u, j] * RF[r + u, R_MASS]
             f += gs
         if heard:
             FF[k, F_E_PERCEIVED] = total / FF[k, F_SIZE_M]  # Eq. 36 on the received states
-            FF[k, F_E_FORMATION] = total_true / FF[k, F_SIZE_M]  # Eq. 36 on true positions
+        # Eq. 36 on true positions, every follower, heard or not: the slots in force at the
+        # leader's true heading, a convoy's along the path the follower recorded (rigid
+        # slots, i.e. straight behind the leader, while it has no convoy path yet)
+        total_true = 0.0
+        for f in range(nf):
+            o, r = a + f, r0 + 1 + f
+            if OF[o, O_TRUE_ERR] >= 0.0:
+                total_true += OF[o, O_TRUE_ERR]
+                continue
+            h = o
+            while OI[h, OI_GROUP] == 0:  # the group's head keeps the path
+                h -= 1
+            on_path = FB[k, FB_CONVOY] and OB[h, OB_MSG_CONV]
+            n = OI[h, OI_PATH_N] if on_path else 0
+            total_true += true_error_sum(
+                xy[r0], heading[r0], xy[r:r + 1], slot[f:f + 1, 0], slot[f:f + 1, 1], on_path,
+                path_s[h, :n], path_xy[h, :n], path_psi[h, :n], work[6, :1], work[7, :1])
+        FF[k, F_E_FORMATION] = total_true / FF[k, F_SIZE_M]
     return status
 
 
@@ -655,6 +672,10 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
                                RF[r0:re, R_FREE_TIME], RB[r0:re, RB_SIGNAL_ON],
                                RF[r0:re, R_REPORT_SPEED], FF[k, F_TOL], FF[k, F_TOL + 1],
                                FF[k, F_TOL + 2], OF[a:b, O_INFORM_TIME], OB[a:b, OB_INFORM])
+        for f in range(a, b):  # a follower that has heard nothing has no error to be small
+            if not OB[f, OB_MSG_HAS]:
+                OB[f, OB_INFORM] = False
+                OF[f, O_INFORM_TIME] = 0.0
         FB[k, FB_CHANGED] = changed
         news = news or changed
         if b == a:
@@ -1209,7 +1230,8 @@ class FleetLoop:
         LI[:] = 0
         LI[L_N_ACTIVE] = int(fl.active.sum())
         LI[L_LOG_EVERY] = log_every
-        LI[L_WARN] = self.plant.warning_count()  # warnings before the run are not its own
+        self.plant.reset_warnings()  # the run counts only its own
+        LI[L_WARN] = 0
         LI[L_NEXT_REFILL] = self._next_refill
         self._plant_args = self.plant.kernel()
 

@@ -33,14 +33,14 @@ def _drop_none(value: Any) -> Any:
 
 def resolved_inputs(sc: Scenario, terrain: TerrainMap) -> dict[str, bytes]:
     """{file name: bytes} of the run's inputs: ``scenario.toml`` (resolved), ``terrain.toml``
-    (when the scenario has a map), each external rover's model file under ``rovers/``, and
+    (the terrain the run used, wherever it came from), each external rover's model file under ``rovers/``, and
     ``scenario_original.toml`` (the file as the user wrote it, for provenance only)."""
     data = to_dict(sc)
     data.pop("source", None)
-    files: dict[str, bytes] = {}
-    if sc.terrain_map:
-        data["terrain_map"] = TERRAIN_FILE
-        files[TERRAIN_FILE] = tomli_w.dumps(_drop_none(terrain.to_dict())).encode()
+    # the terrain the run used, always: it may come from the scenario's map file, from
+    # code (experiments/wedge_random, a sweep's terrain_data) or be the uniform default
+    data["terrain_map"] = TERRAIN_FILE
+    files: dict[str, bytes] = {TERRAIN_FILE: tomli_w.dumps(_drop_none(terrain.to_dict())).encode()}
     for rover, table in zip(sc.rovers, data["rovers"], strict=True):
         ext = table.get("external")
         if isinstance(ext, dict) and ext.get("file"):

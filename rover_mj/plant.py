@@ -93,6 +93,12 @@ class Plant:
         self._read()
         self._warnings_seen = np.array(self.data.warning.number, dtype=np.int64)
 
+    def reset_warnings(self) -> None:
+        """Zero MuJoCo's warning counters: a run counts only its own (MuJoCo's automatic
+        reset also zeroes them and then counts 1, which a non-zero start would hide)."""
+        self.data.warning.number[:] = 0
+        self._warnings_seen[:] = 0
+
     def warning_count(self) -> int:
         """MuJoCo's warnings so far, all kinds (mjData.warning[].number summed)."""
         return int(np.sum(self.data.warning.number))
@@ -114,7 +120,11 @@ class Plant:
             elif kind == "BADQPOS" and 0 <= info < m.nq:
                 body = int(m.jnt_bodyid[np.searchsorted(m.jnt_qposadr, info, side="right") - 1])
             elif kind == "BADCTRL" and 0 <= info < m.nu:
-                body = int(m.jnt_bodyid[m.actuator_trnid[info, 0]])
+                trn, tid = int(m.actuator_trntype[info]), int(m.actuator_trnid[info, 0])
+                if trn == int(mujoco.mjtTrn.mjTRN_JOINT):
+                    body = int(m.jnt_bodyid[tid])
+                elif trn == int(mujoco.mjtTrn.mjTRN_SITE):
+                    body = int(m.site_bodyid[tid])  # (a tendon's rover is not looked for)
             rover = -1
             if body >= 0:
                 name = m.body(body).name

@@ -267,7 +267,8 @@ class OracleSimulation:
             self.q_s, self.dq_n, self.dq_s, self.ddq_n, self.ddq_s, self.convoy), t)
         np.multiply(self._f0d, self.mass[:1, None], out=self.f_desired[:1])
         msgs = [self.to_followers.receive(f, t) for f in range(nf)]  # each sees only its own
-        total, total_true = 0.0, 0.0
+        total = 0.0
+        true_err = np.full(nf, -1.0)  # |e_n| where the law's equals the true one
         for f, msg in enumerate(msgs):
             one = slice(f, f + 1)
             if msg is None:
@@ -281,20 +282,27 @@ class OracleSimulation:
                 self._beta_f[one], self._beta_l, self._f_nd[one], self.e[one], self.e_dot[one],
                 self.V[one], self.V_dot[one], self._rates[one], self._scratch)
             total += e_f
-            if msg.t_s == t or (self.convoy and not msg.convoy):  # this step's true state
-                total_true += e_f
-            else:  # Eq. 36 on true positions
-                path = self.paths[f]
-                n = path.n
-                total_true += _true_error_sum(
-                    self._xy_lead[0], float(self._psi_lead[0]), self._xy_f[one], self.q_n[one],
-                    self.q_s[one], self.convoy, path.s[:n], path.xy[:n], path.psi[:n],
-                    self._work_true[0, :1], self._work_true[1, :1])
+            if msg.t_s == t and msg.convoy == self.convoy:  # this step's true state
+                true_err[f] = e_f
             self._at_rest[f] = np.hypot(self._v_f[f, 0], self._v_f[f, 1]) <= REST_SPEED_M_S
             np.multiply(self._f_nd[one], self._mass_f[one], out=self.f_desired[1 + f:2 + f])
         if any(m is not None for m in msgs):
             self.e_perceived = total / self.size_m  # Eq. 36 on the received states
-            self.e_formation = total_true / self.size_m  # Eq. 36 on true positions
+        if nf:  # Eq. 36 on true positions, every follower (rover_mj.fleet_loop._post)
+            total_true = 0.0
+            for f, msg in enumerate(msgs):
+                if true_err[f] >= 0.0:
+                    total_true += true_err[f]
+                    continue
+                one = slice(f, f + 1)
+                on_path = self.convoy and msg is not None and msg.convoy
+                path = self.paths[f]
+                n = path.n if on_path else 0
+                total_true += _true_error_sum(
+                    self._xy_lead[0], float(self._psi_lead[0]), self._xy_f[one], self.q_n[one],
+                    self.q_s[one], on_path, path.s[:n], path.xy[:n], path.psi[:n],
+                    self._work_true[0, :1], self._work_true[1, :1])
+            self.e_formation = total_true / self.size_m
         msg = msgs
         self._t, self._obs, self._msg, self._v_cmd = t, obs, msg, v_cmd
 
@@ -350,6 +358,10 @@ class OracleSimulation:
                                self._sat_time, self._free_time, self.signal_on,
                                self._report_speed, tol_m, tol_v, hold, self._inform_time,
                                self.flags_in_formation)
+        if nf:  # a follower that has heard nothing has no error to be small
+            unheard = np.array([m is None for m in self._msg])
+            self.flags_in_formation[unheard] = False
+            self._inform_time[unheard] = 0.0
         if changed:
             for i in np.flatnonzero(self.signal_on != self._signal_prev):
                 kind = "saturation_reported" if self.signal_on[i] else "saturation_cleared"

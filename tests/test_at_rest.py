@@ -111,8 +111,8 @@ def test_the_logged_formation_error_is_on_true_positions_beside_the_perceived_on
     e = r.xy_m[:, :1] - r.xy_m[:, 1:] + q  # Eq. 32 on the plant's positions
     size_m = 5.0  # L: the farthest slot, 2 x 2.5 m
     true = np.linalg.norm(e, axis=2).sum(axis=1) / size_m  # Eq. 36
+    assert np.abs(r.formation_error - true).max() < 1e-12  # from the first step on
     ok = r.t_s > 0.1  # the first message arrives after the delay
-    assert np.abs(r.formation_error[ok] - true[ok]).max() < 1e-12
     gap = np.abs(r.formation_error_perceived[ok] - r.formation_error[ok])
     assert gap.max() > 2e-3, "the perceived error differs (by 0.2 % of L and more)"
     # followers track the delayed leader: they perceive less error than there is

@@ -57,3 +57,21 @@ def test_a_mujoco_warning_stops_the_run_with_an_error(tmp_path, capsys):
     assert warned and warned[0].rover == "leader"
     assert res.t_s.size <= 1 and np.all(np.diff(res.t_s) > 0)  # stopped in the first step
     assert json.loads((out / "results.json").read_text())["steps"] <= 1
+
+
+def test_an_unstable_mission_does_not_stop_the_missions_sharing_its_world():
+    """In a sweep's shared world MuJoCo's reset stops every fleet; the group then runs again
+    one world per mission, so only the unstable mission carries the warning."""
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sweep.runner import simulate
+
+    good = {"name": "good", "rovers": [{"name": "leader"}],
+            "phases": [{"kind": "straight", "duration_s": 0.5, "speed_m_s": 0.5}]}
+    bad = {"name": "bad", "rovers": [{"name": "leader", "f_max_n": 1e300, "k_p_s1": 1e290}],
+           "phases": [{"kind": "straight", "duration_s": 0.5, "speed_m_s": 0.5}]}
+    out = simulate([(scenario_from_dict(good), None), (scenario_from_dict(bad), None)],
+                   fleets_per_world=2)
+    (res_good, _), (res_bad, _) = out
+    assert not res_good.events_of("mujoco_warning") and not res_good.aborted
+    assert res_good.t_s[-1] == pytest.approx(0.5, abs=0.02)
+    assert res_bad.events_of("mujoco_warning") and res_bad.aborted

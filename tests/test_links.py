@@ -85,3 +85,22 @@ def test_the_expiry_check_uses_the_slowest_up_link():
     with pytest.raises(InputError) as exc:
         scenario_from_dict(sc)
     assert exc.value.key == "comms.expiry_s" and "0.9 s" in exc.value.message
+
+
+def test_a_follower_that_has_heard_nothing_is_not_in_formation():
+    """follower2 starts 4.5 m from its slot behind a 0.6 s down-link. Before, its untouched
+    error (0) made it report "in formation" at 0.5 s and the rendezvous end at once."""
+    sc = _line(f2={"downlink": {"delay_s": 0.6}})
+    sc["rovers"][2]["start_xy_m"] = [5.0, -4.5]
+    sc["phases"] = [{"kind": "rendezvous", "timeout_s": 20.0},
+                    {"kind": "straight", "duration_s": 1.0, "speed_m_s": 0.5}]
+    r = run(sc, [], 12.0)
+    inform = {e.rover: e.t_s for e in r.events if e.kind == "in_formation"}
+    done = [e.t_s for e in r.events if e.kind == "rendezvous_done"]
+    assert inform["follower2"] > 0.6 + 0.5  # heard at 0.6 s, then held 0.5 s at the least
+    assert done and done[0] >= inform["follower2"]
+    i = int(np.searchsorted(r.t_s, inform["follower2"]))
+    assert np.hypot(*r.e_m[i, 1]) < 0.05  # and by then really in its slot
+    # the true error counts it from the first step (4.5 m of 5 m: 90 %), heard or not
+    assert r.formation_error[0] == pytest.approx(np.linalg.norm(_true_e(r)[0], axis=1).sum() / 5.0)
+    assert r.formation_error[0] > 0.85

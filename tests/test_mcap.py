@@ -244,3 +244,21 @@ def test_an_archive_reruns_alone_bit_identical(tmp_path, monkeypatch):
                                                              for e in b.events]
     # an archive without its inputs is refused in one line (exit status 2)
     assert main(["rerun", str(first / "results.json"), "--out", "x"]) == 2
+
+
+def test_the_inputs_carry_a_terrain_given_in_code(tmp_path):
+    """A terrain built in code (experiments/wedge_random, a sweep's terrain_data) has no map
+    file: the resolved inputs still carry it, and load back to the same map."""
+    from rover_mj.inputs import resolved_inputs, write_inputs
+    from rover_mj.terrain import load_terrain_map
+
+    sc = load_scenario(DEMO)
+    tm = terrain_from_dict({"default": {"name": "easy", "kind": "easy", "mu": 0.1,
+                                        "beta_s_per_m": 0.07},
+                            "zones": [{"name": "mud", "kind": "saturating", "mu": 0.3,
+                                       "beta_s_per_m": 0.28, "shape": "circle",
+                                       "center_m": [3.0, 4.0], "radius_m": 2.0}]})
+    path = write_inputs(resolved_inputs(sc, tm), tmp_path)
+    again = load_scenario(path)
+    assert again.terrain_map == "terrain.toml"
+    assert load_terrain_map(again.terrain_path()).to_dict() == tm.to_dict()

@@ -100,7 +100,8 @@ def archive_sink(path: Path, sc: Any, terrain: Any) -> Any:
     path.parent.mkdir(parents=True, exist_ok=True)
     return McapSink(path, sc, tm, tuple(r.name for r in sc.rovers), build_world(sc, tm).to_xml(),
                     sc.physics.dt_s, log_every=_log_every(sc), seed=sc.seed,
-                    extra_metadata={"sweep_mission": path.parent.name})
+                    extra_metadata={"sweep_mission": path.parent.name, "run_duration_s": "",
+                                    "run_log_rate_hz": "100.0"})
 
 
 def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8,
@@ -113,8 +114,9 @@ def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8,
     :class:`~rover_mj.batch.BatchSimulation`, at most ``fleets_per_world`` at a time
     (1 = each mission in its own world), each until its own mission ends; the results are
     those of each mission run alone (bit for bit). ``wall s`` is the group's time / its
-    number of fleets. If a group raises, its missions are rerun one by one, so that one bad
-    mission becomes one failed row.
+    number of fleets. If a group raises, or MuJoCo warned in its world (its reset stops every
+    fleet there), its missions are rerun one by one, so that one bad mission becomes one
+    failed row.
     """
     from ..batch import BatchSimulation, batch_groups
     from ..sim import Simulation
@@ -140,6 +142,11 @@ def simulate(jobs: Sequence[tuple[Any, Any]], fleets_per_world: int = 8,
                 warnings.warn(f"rover_mj sweep: a batch of {len(group)} fleets failed "
                               f"({type(exc).__name__}: {exc}); running its missions one world "
                               "each", RuntimeWarning, stacklevel=2)
+                results = None
+            if results is not None and any(r.events_of("mujoco_warning") for r in results):
+                # MuJoCo reset the shared world: every fleet in it stopped, not only the one
+                # that went unstable. Each mission runs again in a world of its own, so that
+                # a result never depends on the missions it shared a world with
                 results = None
             if results is not None:
                 share = (time.perf_counter() - t0) / len(group)
