@@ -21,12 +21,16 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from . import __version__
-from .atomic import write_text
+from .atomic import FolderLock, output_folder, output_parent, write_text
 from .errors import InputError
 from .paths import experiments_dir
 
 #: the main job: the paper's Sec. VII mission
 DEFAULT_SCENARIO = experiments_dir() / "paper_mission" / "scenario.toml"
+
+
+#: the output-folder locks the command under way holds (released when it returns)
+_LOCKS: list[FolderLock] = []
 
 
 class _Parser(argparse.ArgumentParser):
@@ -112,6 +116,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     missions = expand(spec, limit=args.limit)  # every mission's scenario checked before any runs
     record = _record_ids(args.record, missions)
     engine = make_engine(args.engine, args.workers, args.address)
+    output_folder(out)  # (only now: bad input writes nothing)
+    _LOCKS.append(FolderLock(out))  # held until the command returns: one driver per folder
     tty = sys.stderr.isatty()
     progress = Progress(len(missions), bar=tty) if tty or args.progress else None
     stop = {"requested": False}
@@ -169,8 +175,8 @@ def cmd_world(args: argparse.Namespace) -> int:
     from .world import build_world
 
     sc = load_scenario(args.scenario)
+    out = output_parent(Path(args.xml), "--xml")
     xml = build_world(sc, terrain_of(sc)).to_xml()
-    out = Path(args.xml)
     write_text(out, xml)
     print(f"rover-mj: wrote {out} ({len(sc.rovers)} rovers)")
     return 0
@@ -227,7 +233,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         frames = FrameRenderer(sim, args.render, fps=args.render_fps)
         monitors.append((frames, frames.every))
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
+    output_folder(out)
+    _LOCKS.append(FolderLock(out))  # held until the command returns: one writer per folder
     from .experiment import recording_sinks
 
     sinks = recording_sinks(sc, sim, out, args.log_rate, rrd=not args.no_rrd, spawn=args.spawn,
@@ -310,7 +317,14 @@ def cmd_view(args: argparse.Namespace) -> int:
     src = Path(args.archive)
     if not src.is_file():
         raise InputError(str(src), "", "file not found")
-    sc, terrain, res = result_from_archive(src)
+    _check_mcap(src)
+    if args.rrd:
+        output_parent(Path(args.rrd), "--rrd")
+    try:
+        sc, terrain, res = result_from_archive(src)
+    except KeyError:
+        raise InputError(str(src), "", "an MCAP file, but not a rover_mj archive (no rover_mj "
+                         "metadata)") from None
     sink = RerunSink(sc, terrain, res.names, path=args.rrd, spawn=args.rrd is None)
     sink.write_block(res, 0, res.t_s.size)
     sink.close()
@@ -333,13 +347,22 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     return cmd_run(_parser().parse_args(argv + (["--no-rrd"] if args.no_rrd else [])))
 
 
+def _check_mcap(path: Path) -> None:
+    """Refuse (one line) a file that does not start with MCAP's magic bytes."""
+    with path.open("rb") as fh:
+        head = fh.read(8)
+    if head != b"\x89MCAP0\r\n":
+        raise InputError(str(path), "", "not an MCAP file")
+
+
 def cmd_recover(args: argparse.Namespace) -> int:
     from .sinks.mcap_sink import recover
 
     src = Path(args.broken)
     if not src.is_file():
         raise InputError(str(src), "", "file not found")
-    n = recover(src, args.fixed)
+    _check_mcap(src)
+    n = recover(src, output_parent(Path(args.fixed), "fixed"))
     print(f"rover-mj: recovered {n} messages from {src} into {args.fixed}")
     return 0
 
@@ -367,4 +390,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rover-mj: interrupted", file=sys.stderr)
         return 130
+    finally:
+        while _LOCKS:
+            _LOCKS.pop().close()
     return 1

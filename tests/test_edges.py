@@ -75,3 +75,61 @@ def test_an_unstable_mission_does_not_stop_the_missions_sharing_its_world():
     assert not res_good.events_of("mujoco_warning") and not res_good.aborted
     assert res_good.t_s[-1] == pytest.approx(0.5, abs=0.02)
     assert res_bad.events_of("mujoco_warning") and res_bad.aborted
+
+
+def _err(capsys) -> list[str]:
+    return capsys.readouterr().err.strip().splitlines()
+
+
+def test_outputs_that_cannot_be_written_are_refused_in_one_line(tmp_path, capsys):
+    """An --out that is a file, a recover or world --xml into a missing folder, random bytes
+    to recover or view, an MCAP that is not rover_mj's: exit 2, one line, nothing written."""
+    from mcap.writer import Writer
+
+    sc = tmp_path / "solo.toml"
+    sc.write_text(SOLO)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(bytes(range(256)) * 4)
+    other = tmp_path / "other.mcap"
+    with other.open("wb") as fh:  # a valid MCAP from another tool: no rover_mj metadata
+        w = Writer(fh)
+        w.start()
+        w.finish()
+    cases = [
+        (["run", str(sc), "--out", str(a_file)], "is not a folder"),
+        (["recover", str(junk), str(tmp_path / "fixed.mcap")], "not an MCAP file"),
+        (["recover", str(other), str(tmp_path / "missing" / "fixed.mcap")], "no such folder"),
+        (["world", str(sc), "--xml", str(tmp_path / "missing" / "w.xml")], "no such folder"),
+        (["view", str(junk), "--rrd", str(tmp_path / "v.rrd")], "not an MCAP file"),
+        (["view", str(other), "--rrd", str(tmp_path / "v.rrd")], "not a rover_mj archive"),
+    ]
+    for argv, words in cases:
+        assert main(argv) == 2, argv
+        err = _err(capsys)
+        assert len(err) == 1 and words in err[0], (argv, err)
+    assert not (tmp_path / "missing").exists() and not (tmp_path / "v.rrd").exists()
+
+
+def test_two_writers_on_one_output_folder_are_refused(tmp_path, capsys):
+    """A run or sweep driver holds a lock on its --out: a second one is refused in one line
+    naming the holder (before, two runs on one folder corrupted run.mcap). Released after."""
+    import os
+
+    from rover_mj.atomic import FolderLock
+
+    sc = tmp_path / "solo.toml"
+    sc.write_text(SOLO)
+    out = tmp_path / "out"
+    out.mkdir()
+    held = FolderLock(out)
+    assert main(["run", str(sc), "--out", str(out), "--progress", "off", "--no-rrd"]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and f"pid {os.getpid()}" in err[0] and "in use" in err[0]
+    assert not (out / "run.mcap").exists()
+    held.close()
+    assert main(["run", str(sc), "--out", str(out), "--progress", "off", "--no-rrd",
+                 "--duration", "0.1"]) == 0
+    assert main(["run", str(sc), "--out", str(out), "--progress", "off", "--no-rrd",
+                 "--duration", "0.1"]) == 0  # the lock went with the first run
