@@ -224,3 +224,17 @@ def test_map_bounds_cover_the_mission(setup, run10):
     assert (xy[:, 0] >= x0).all() and (xy[:, 0] <= x1).all()
     assert (xy[:, 1] >= y0).all() and (xy[:, 1] <= y1).all()
     assert x0 <= -7.0 and y1 >= 2.5  # the terrain's zones too
+
+
+def test_the_recording_is_named_rrd_only_once_complete(setup, run10, tmp_path):
+    """Written as run.rrd.part and renamed on close (issue 18): a run killed mid-way leaves
+    no footer-less run.rrd, only the .part (rover-mj view rebuilds it from the archive)."""
+    sc, tm = setup
+    path = tmp_path / "run.rrd"
+    sink = RerunSink(sc, tm, run10.names, path=path)
+    sink.write_block(run10, 0, len(run10.t_s) // 2)
+    assert not path.exists() and path.with_name("run.rrd.part").exists()
+    sink.close()
+    assert path.exists() and not path.with_name("run.rrd.part").exists()
+    _, rec, _ = read(path)
+    assert rec.application_id == "rover_mj"

@@ -258,17 +258,20 @@ class RerunSink:
         self.blueprint = self._blueprint(terrain)
 
         self.rec = rec = rr.RecordingStream(application_id)
+        # written as <path>.part and renamed by close(), as the archive is: a file named
+        # .rrd is always complete (footer written); a killed run leaves only the .part
+        self._part = self.path.with_name(self.path.name + ".part") if self.path else None
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-        if spawn and self.path is not None:
+        if spawn and self._part is not None:
             rr.spawn(connect=False, executable_path=_viewer_executable(), recording=rec)
-            rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(),
+            rec.set_sinks(rr.FileSink(str(self._part)), rr.GrpcSink(),
                           default_blueprint=self.blueprint)
         elif spawn:
             rr.spawn(default_blueprint=self.blueprint, executable_path=_viewer_executable(),
                      recording=rec)
-        elif self.path is not None:
-            rec.save(self.path, default_blueprint=self.blueprint)
+        elif self._part is not None:
+            rec.save(self._part, default_blueprint=self.blueprint)
         rec.send_recording_name(scenario.name)
         self._log_static(scenario, terrain)
 
@@ -528,6 +531,8 @@ class RerunSink:
             self._send_events(log, -math.inf, None)
         self.rec.flush()
         self.rec.disconnect()  # drops the sinks: the file sink writes its footer and closes
+        if self._part is not None and self._part.exists():
+            self._part.replace(cast(Path, self.path))  # complete: now under its own name
 
     def __enter__(self) -> RerunSink:
         return self
