@@ -110,8 +110,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             raise InputError("<cli>", name, f"must be >= 1, got {value}")
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError("<cli>", "--out", f"{out} exists and is not a folder")
     spec = load_sweep(args.spec)
     missions = expand(spec, limit=args.limit)  # every mission's scenario checked before any runs
     record = _record_ids(args.record, missions)

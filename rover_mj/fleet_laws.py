@@ -86,13 +86,13 @@ def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.nda
                      mu_n: np.ndarray, mu_0: np.ndarray, beta_n: np.ndarray, beta_0: np.ndarray,
                      f_nd_out: np.ndarray, e_out: np.ndarray, e_dot_out: np.ndarray,
                      v_out: np.ndarray, v_dot_out: np.ndarray, rates_out: np.ndarray,
-                     scratch: np.ndarray) -> float:
+                     e_norm_out: np.ndarray, scratch: np.ndarray) -> float:
     """Followers' law (Eq. 38) from a received leader message and their own sensing.
 
     Writes f_nd (F, 2, per unit mass), e, e_dot, V, V_dot and the estimator rates
-    (Eqs. 45-48, applied after the step once saturation is known); returns the
-    formation error sum_n |e_n| (not yet divided by L, Eq. 36). ``scratch``: (>= F + 2, 2)
-    work space (the heading vectors).
+    (Eqs. 45-48, applied after the step once saturation is known), and |e_n| into
+    ``e_norm_out`` (F,); returns the formation error sum_n |e_n| (not yet divided by L,
+    Eq. 36). ``scratch``: (>= F + 2, 2) work space (the heading vectors).
 
     ``rest0``: the message says the leader is at rest (leader_kernel). Its acceleration is
     then known, a_0 (``a0``, (1, 2)), and is the feed-forward in place of
@@ -117,7 +117,8 @@ def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.nda
     lyapunov_into(e, e_dot, theta, mu_n, mu_0, beta_n, beta_0, k, c, p, g, v_out, v_dot_out)
     total = 0.0
     for f in range(e.shape[0]):
-        total += math.hypot(e[f, 0], e[f, 1])
+        e_norm_out[f] = math.hypot(e[f, 0], e[f, 1])  # |e_n|
+        total += e_norm_out[f]
     return total
 
 

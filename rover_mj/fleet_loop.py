@@ -581,19 +581,19 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                             psi_path, ms[:, 1], q, q_d, q_dd, work[4, :gs], work[5, :gs])
             ge = o + gs
             f_nd = OF[o:ge, O_F_ND:O_F_ND + 2]
+            # (|e_n| goes into the true-error column: the same number on a fresh message)
             follower_kernel(m_r0, m_v0, m_f0, m_psi, m[0, 11] != 0.0, m_a0, q, q_d, q_dd,
                             xy[r:r + gs], v[r:r + gs], heading[r:r + gs], theta[o:ge],
                             OF[o:ge, O_K], OF[o:ge, O_C], OF[o:ge, O_P], g, mu[r:r + gs],
                             mu[r0:r0 + 1], beta[r:r + gs], beta[r0:r0 + 1], f_nd,
                             OF[o:ge, O_E:O_E + 2], OF[o:ge, O_E_DOT:O_E_DOT + 2], OF[o:ge, O_V],
-                            OF[o:ge, O_V_DOT], rates[o:ge], work[3])
+                            OF[o:ge, O_V_DOT], rates[o:ge], OF[o:ge, O_TRUE_ERR], work[3])
             heard = True
+            same = fresh and OB[o, OB_MSG_CONV] == FB[k, FB_CONVOY]
             for u in range(gs):  # each follower's error, in follower order (Eq. 36)
-                e_f = np.hypot(OF[o + u, O_E], OF[o + u, O_E + 1])
-                total += e_f
-                # on this step's true state and the formation in force: the same number
-                same = fresh and OB[o, OB_MSG_CONV] == FB[k, FB_CONVOY]
-                OF[o + u, O_TRUE_ERR] = e_f if same else -1.0
+                total += OF[o + u, O_TRUE_ERR]
+                if not same:  # not this step's true state and formation: measured below
+                    OF[o + u, O_TRUE_ERR] = -1.0
                 OB[o + u, OB_AT_REST] = np.hypot(v[r + u, 0], v[r + u, 1]) <= REST_SPEED_M_S
                 for j in range(2):
                     f_desired[r + u, j] = f_nd[u, j] * RF[r + u, R_MASS]
@@ -924,13 +924,13 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             LI[L_STAGE] = 0
 
 
-def _groups(scs: Sequence[Scenario]) -> list[int]:
-    """Per follower of every fleet: at the first of a run of followers whose down-links have
-    the same delay and no loss, the run's length; 0 at its other members (they hear the
-    same messages, so one law call serves them all: as fast as one call per fleet)."""
+def _groups(downs_per_fleet: list[list]) -> list[int]:
+    """Per follower of every fleet (``downs_per_fleet``: each fleet's followers' down-link
+    ChannelSpecs): at the first of a run of followers whose down-links have the same delay
+    and no loss, the run's length; 0 at its other members (they hear the same messages, so
+    one law call serves them all: as fast as one call per fleet)."""
     out: list[int] = []
-    for sc in scs:
-        downs = [d for d, _ in follower_links(sc.comms, sc.rovers)]
+    for downs in downs_per_fleet:
         f = 0
         while f < len(downs):
             e = f + 1
@@ -1016,12 +1016,12 @@ class FleetLoop:
         fl.resend_s[:] = [c.resend_s for c in cms]
         fl.expiry_s[:] = [c.expiry_s for c in cms]
         fl.last_sent[:] = -np.inf
-        links = [lk for sc in scs for lk in follower_links(sc.comms, sc.rovers)]
-        lossy = [(any(d.drop_probability > 0 for d, _ in follower_links(sc.comms, sc.rovers)),
-                  any(u.drop_probability > 0 for _, u in follower_links(sc.comms, sc.rovers)))
-                 for sc in scs]
+        per_fleet = [follower_links(sc.comms, sc.rovers) for sc in scs]
+        links = [lk for fleet in per_fleet for lk in fleet]
+        lossy = [(any(d.drop_probability > 0 for d, _ in fleet),
+                  any(u.drop_probability > 0 for _, u in fleet)) for fleet in per_fleet]
         if links:
-            fo.group[:] = _groups(scs)
+            fo.group[:] = _groups([[d for d, _ in fleet] for fleet in per_fleet])
             fo.dn_delay[:] = [d.delay_s for d, _ in links]
             fo.dn_p[:] = [d.drop_probability for d, _ in links]
             fo.up_delay[:] = [u.delay_s for _, u in links]

@@ -169,39 +169,6 @@ class FollowerReports:
     in_formation: np.ndarray  # (k,) in its slot
 
 
-class Channel(Generic[M]):
-    """A one-way link: ``send(msg, t)``, ``receive(t)`` -> last delivered message.
-
-    Args:
-        delay_s: fixed latency (s); 0 = same step.
-        drop_probability: chance that a message is lost (independent draws).
-        seed: seed of the loss draws (bit-identical runs for the same seed).
-    """
-
-    def __init__(self, delay_s: float = 0.0, drop_probability: float = 0.0, seed: int = 0) -> None:
-        self.delay_s = float(delay_s)
-        self.drop_probability = float(drop_probability)
-        self._rng = np.random.default_rng(seed)
-        self._queue: deque[tuple[float, M]] = deque()
-        self._last: M | None = None
-
-    def send(self, msg: M, t_s: float) -> None:
-        """Offer a message at time ``t_s``."""
-        if self.drop_probability > 0.0 and self._rng.random() < self.drop_probability:
-            return
-        if self.delay_s <= 0.0:
-            self._last = msg
-        else:
-            self._queue.append((t_s + self.delay_s, msg))
-
-    def receive(self, t_s: float) -> M | None:
-        """The newest message delivered by ``t_s`` (None before the first)."""
-        q = self._queue
-        while q and q[0][0] <= t_s + 1e-12:
-            self._last = q.popleft()[1]
-        return self._last
-
-
 class Broadcast(Generic[M]):
     """The leader's down-link: one broadcast that each follower receives after its own delay,
     or loses (its own draw: one per lossy follower and message, followers in order, from one

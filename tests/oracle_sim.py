@@ -159,6 +159,7 @@ class OracleSimulation:
         self.e_formation = 0.0
         self.e_perceived = 0.0
         self._work_true = np.zeros((2, nf, 2))
+        self._e_norm = np.zeros(nf)  # |e_n| (the law's output)
         self.saturated = np.zeros(n, dtype=bool)
         self.estimating = np.zeros(nf, dtype=bool)
         self._f0d = np.zeros((1, 2))
@@ -280,7 +281,7 @@ class OracleSimulation:
                 q_dd, self._xy_f[one], self._v_f[one], self._psi_f[one], self.theta[one],
                 self.k[one], self.c[one], self.p[one], self.g, self._mu_f[one], self._mu_l,
                 self._beta_f[one], self._beta_l, self._f_nd[one], self.e[one], self.e_dot[one],
-                self.V[one], self.V_dot[one], self._rates[one], self._scratch)
+                self.V[one], self.V_dot[one], self._rates[one], self._e_norm[one], self._scratch)
             total += e_f
             if msg.t_s == t and msg.convoy == self.convoy:  # this step's true state
                 true_err[f] = e_f

@@ -38,7 +38,7 @@ from coordination_helpers import (
     turn_patch,
     v_bar,
 )
-from oracle_parts import Channel
+from oracle_parts import Broadcast
 
 from rover_mj.config import read_toml
 from rover_mj.errors import InputError
@@ -700,11 +700,11 @@ def test_lossy_runs_are_bit_identical_for_a_seed_and_differ_across_seeds():
 
 def test_channel_drop_pattern_depends_on_the_seed_only():
     def pattern(seed):
-        ch = Channel(delay_s=0.0, drop_probability=0.1, seed=seed)
+        ch = Broadcast([0.0], [0.1], seed=seed)  # one follower's link
         got = []
         for i in range(4000):
             ch.send(i, float(i))
-            got.append(ch.receive(float(i)) == i)
+            got.append(ch.receive(0, float(i)) == i)
         return np.array(got)
 
     p0, p0b, p1 = pattern(7), pattern(7), pattern(8)
