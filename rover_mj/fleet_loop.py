@@ -56,6 +56,7 @@ from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q
 from .laws._jit import njit_hot
 from .laws.follower import estimators_inplace
 from .mission import Mission
+from .route import PIECE_COLS, route_reference
 from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
 from .scenario import Scenario, follower_links
@@ -131,6 +132,12 @@ FLEET_FLOAT = (
     ('resend_s', 1),  # report resend period (s)
     ('expiry_s', 1),  # flag expiry (s)
     ('last_sent', 1),  # oldest of the followers' last sends (s)
+    ('route_s', 1),  # route missions: the leader's arc length along the route (m)
+    ('route_e', 1),  # its cross-track error (m, > 0 left of the route)
+    ('route_look', 1),  # guidance lookahead Delta (m)
+    ('route_ramp', 1),  # curvature blend length (m)
+    ('m_s1', 1),  # the segment ends at this arc length (m; inf: not on the route)
+    ('goal', 3),  # a goto's waypoint (m) and tolerance (m; 0: no goto)
 )
 
 FLEET_BOOL = (
@@ -150,6 +157,7 @@ FLEET_BOOL = (
     ('finished', 1),  # the mission's last phase is over
     ('aborted', 1),  # the mission aborted (rendezvous timeout)
     ('stopped', 1),  # out: the fleet's run ended this step
+    ('arrived', 1),  # the leader is within a goto's tolerance of its waypoint
 )
 
 FLEET_INT = (
@@ -162,6 +170,8 @@ FLEET_INT = (
     ('dn_pos', 1),  # next unused down-link draw
     ('up_pos', 1),  # next unused up-link draw
     ('steps', 1),  # steps the fleet runs
+    ('route_n', 1),  # pieces of its route (0: not a route mission)
+    ('route_i', 1),  # the piece its leader is on
 )
 
 ROVER_FLOAT = (
@@ -272,6 +282,12 @@ F_RESUME_S = 47
 F_RESEND_S = 48
 F_EXPIRY_S = 49
 F_LAST_SENT = 50
+F_ROUTE_S = 51
+F_ROUTE_E = 52
+F_ROUTE_LOOK = 53
+F_ROUTE_RAMP = 54
+F_M_S1 = 55
+F_GOAL = 56
 FB_ACTIVE = 0
 FB_SEG_ADAPT = 1
 FB_ALL_INFORM = 2
@@ -288,6 +304,7 @@ FB_UNTIL_END = 12
 FB_FINISHED = 13
 FB_ABORTED = 14
 FB_STOPPED = 15
+FB_ARRIVED = 16
 FI_RS = 0
 FI_RE = 1
 FI_FS = 2
@@ -297,6 +314,8 @@ FI_DN_SEQ = 5
 FI_DN_POS = 6
 FI_UP_POS = 7
 FI_STEPS = 8
+FI_ROUTE_N = 9
+FI_ROUTE_I = 10
 R_TAU = 0
 R_SAT_TIME = 1
 R_FREE_TIME = 2
@@ -425,7 +444,8 @@ def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarra
         elif st == M_MOVING:
             turned = abs(FF[k, F_PSI_CMD] - FF[k, F_M_PSI_START])
             due = (t >= FF[k, F_M_T1] or turned + abs(FF[k, F_W_CMD]) * FF[k, F_RAMP] / 2.0
-                   >= FF[k, F_M_TURN_TO])
+                   >= FF[k, F_M_TURN_TO] or FF[k, F_ROUTE_S] >= FF[k, F_M_S1]
+                   or (FB[k, FB_ARRIVED] and FF[k, F_GOAL + 2] > 0.0))
         else:
             due = False
         FB[k, FB_DUE] = due
@@ -439,7 +459,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
           theta: np.ndarray, rates: np.ndarray, dn_arr: np.ndarray, dn_lead: np.ndarray,
           dn_conv: np.ndarray, dn_slot: np.ndarray, dn_lost: np.ndarray, msg_lead: np.ndarray,
           msg_slot: np.ndarray, dn_rand: np.ndarray,
-          path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray,
+          path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray, route_pc: np.ndarray,
           xy: np.ndarray, v: np.ndarray, heading: np.ndarray, yaw_rate: np.ndarray,
           mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray, work: np.ndarray) -> int:
     """After the mission step: slots, regulator, shaper, leader PI, down-link, follower law.
@@ -464,6 +484,17 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 FB[k, FB_LAD_ON] = False
                 slot[:, 2:6] = 0.0
         v_t, w_t = FF[k, F_V_T], FF[k, F_W_T]
+        on_route = FI[k, FI_ROUTE_N] > 0
+        kap = 0.0
+        if on_route:  # the leader's reference on its route (rover_mj.route)
+            i, s_ref, e_ct, psi_ff, kap = route_reference(
+                route_pc[k], FI[k, FI_ROUTE_N], FI[k, FI_ROUTE_I], FF[k, F_ROUTE_S], xy[r0, 0],
+                xy[r0, 1], FF[k, F_ROUTE_RAMP])
+            FI[k, FI_ROUTE_I], FF[k, F_ROUTE_S], FF[k, F_ROUTE_E] = i, s_ref, e_ct
+            w_t = v_t * kap  # omega_0d = v_0d kappa: the route's turn rate at the mission speed
+            FF[k, F_W_T] = w_t
+            FB[k, FB_ARRIVED] = (FF[k, F_GOAL + 2] > 0.0 and np.hypot(
+                xy[r0, 0] - FF[k, F_GOAL], xy[r0, 1] - FF[k, F_GOAL + 1]) <= FF[k, F_GOAL + 2])
         # speed regulator (Eqs. 68-71): lambda from the most limiting report
         st = FI[k, FI_M_STATE]
         enabled = (FB[k, FB_ADAPT] and (st == M_MOVING or st == M_RENDEZVOUS)
@@ -496,16 +527,22 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         acc = FF[k, F_ACCEL]
         dv = v_t - FF[k, F_V_SHAPED]
         FF[k, F_V_SHAPED] += max(-acc * dt, min(acc * dt, dv))
-        if w_t != FF[k, F_W_TO]:
-            FF[k, F_W_FROM], FF[k, F_W_TO], FF[k, F_W_T0] = FF[k, F_W_SHAPED], w_t, t
-        ramp = FF[k, F_RAMP]
-        x = 1.0 if ramp <= 0 else min(1.0, max(0.0, (t - FF[k, F_W_T0]) / ramp))
-        w_from = FF[k, F_W_FROM]
-        FF[k, F_W_SHAPED] = w_from + (FF[k, F_W_TO] - w_from) * x * x * (3.0 - 2.0 * x)
         lam = FF[k, F_LAM]
-        FF[k, F_V_CMD] = lam * FF[k, F_V_SHAPED]  # v_bar_0d = lambda v_0d   (Eqs. 69, 71)
-        FF[k, F_W_CMD] = lam * FF[k, F_W_SHAPED]  # omega_bar_0d = lambda omega_0d   (Eq. 70)
-        FF[k, F_PSI_CMD] += FF[k, F_W_CMD] * dt  # psi_0d = psi_0d^pre + int omega_0d dt (Eq. 28)
+        if on_route:  # the route gives the heading; the speed rule scales the speed only
+            FF[k, F_V_CMD] = lam * FF[k, F_V_SHAPED]  # v_bar_0d = lambda v_0d   (Eqs. 69, 71)
+            FF[k, F_W_CMD] = FF[k, F_V_CMD] * kap  # omega_bar_0d = v_bar_0d kappa (radius kept)
+            # line-of-sight guidance: psi_0d = psi_route - atan(e / Delta)   (docs/routes.md)
+            FF[k, F_PSI_CMD] = psi_ff - math.atan(FF[k, F_ROUTE_E] / FF[k, F_ROUTE_LOOK])
+        else:
+            if w_t != FF[k, F_W_TO]:
+                FF[k, F_W_FROM], FF[k, F_W_TO], FF[k, F_W_T0] = FF[k, F_W_SHAPED], w_t, t
+            ramp = FF[k, F_RAMP]
+            x = 1.0 if ramp <= 0 else min(1.0, max(0.0, (t - FF[k, F_W_T0]) / ramp))
+            w_from = FF[k, F_W_FROM]
+            FF[k, F_W_SHAPED] = w_from + (FF[k, F_W_TO] - w_from) * x * x * (3.0 - 2.0 * x)
+            FF[k, F_V_CMD] = lam * FF[k, F_V_SHAPED]  # v_bar_0d = lambda v_0d   (Eqs. 69, 71)
+            FF[k, F_W_CMD] = lam * FF[k, F_W_SHAPED]  # omega_bar_0d = lambda omega_0d (Eq. 70)
+            FF[k, F_PSI_CMD] += FF[k, F_W_CMD] * dt  # psi_0d = psi_0d^pre + int omega_0d dt (28)
         # leader: PI on velocity (Eqs. 26-29), saturation (Eq. 30), own turn rate
         sense = FF[k, F_SENSE:F_SENSE + 5]
         f0d, f0, a0 = (FF[k:k + 1, F_F0D:F_F0D + 2], FF[k:k + 1, F_F0:F_F0 + 2],
@@ -754,13 +791,14 @@ L_LEN = 9
 # the log tuple's order (rover_mj.record.FIELDS)
 _LT, _LXY, _LV, _LH, _LMU, _LBETA, _LZONE, _LTHETA, _LFD, _LFA, _LSAT, _LSIG = range(12)
 _LVC, _LWC, _LPSI, _LVM, _LWM, _LLAM, _LPHASE, _LERR, _LE, _LED, _LEST, _LINF = range(12, 24)
-_LV_N, _LVD, _LQN, _LQS, _LERR_P, _LW0 = range(24, 30)
+_LV_N, _LVD, _LQN, _LQS, _LERR_P, _LW0, _LRS, _LRE = range(24, 32)
 assert FIELD_NAMES == ("t_s", "xy_m", "v_m_s", "heading_rad", "mu", "beta_s_per_m", "zone",
                        "theta", "f_desired_n", "f_applied_n", "saturated", "signal", "v_cmd_m_s",
                        "omega_cmd_rad_s", "psi_cmd_rad", "v_mission_m_s", "omega_mission_rad_s",
                        "speed_factor", "phase", "formation_error", "e_m", "e_dot_m_s",
                        "estimating", "in_formation", "lyapunov", "lyapunov_rate", "q_n_m",
-                       "q_s_m", "formation_error_perceived", "omega_0_rad_s"), \
+                       "q_s_m", "formation_error_perceived", "omega_0_rad_s", "route_s_m",
+                       "cross_track_m"), \
     "the log tuple's indices above follow rover_mj.record.FIELDS"
 
 
@@ -834,6 +872,8 @@ def _log_after(log: tuple, off: np.ndarray, row: int, f_desired: np.ndarray, obs
     _put_col(lf, row, off[_LQS], OF, O_SLOT + 1, 1)
     _put_col(lf, row, off[_LERR_P], FF, F_E_PERCEIVED, 1)
     _put_col(lf, row, off[_LW0], FF, F_OMEGA0, 1)
+    _put_col(lf, row, off[_LRS], FF, F_ROUTE_S, 1)
+    _put_col(lf, row, off[_LRE], FF, F_ROUTE_E, 1)
 
 
 @njit_hot
@@ -855,7 +895,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
     """
     FF, FB, FI, RF, RB, OF, OB, OI, theta, rates = S
     dn_arr, dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand, up_buf, up_rand = C
-    path_xy, path_psi, path_s = P
+    path_xy, path_psi, path_s, route_pc = P
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
     pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms = phys
     touching_now = geoms[2]
@@ -879,8 +919,8 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             LI[L_STAGE] = 2
             status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, OB, OI, theta, rates, dn_arr,
                            dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand,
-                           path_xy, path_psi, path_s, xy, v, heading, yaw_rate, mu, beta,
-                           f_desired, work)
+                           path_xy, path_psi, path_s, route_pc, xy, v, heading, yaw_rate, mu,
+                           beta, f_desired, work)
             if status:
                 LI[L_STATUS] = status
                 return Y_POST
@@ -1064,6 +1104,17 @@ class FleetLoop:
                                                     np.zeros((nfa, cap)))
         # Python-side state, touched only when something happens
         self.missions = [Mission(sc) for sc in scs]
+        # route missions: each fleet's route as piece rows (rover_mj.route)
+        plans = [m.route for m in self.missions]
+        most_pieces = max((p.pieces.shape[0] for p in plans if p is not None), default=1)
+        self.route_pc = np.zeros((kk, most_pieces, PIECE_COLS))
+        for k, (plan, sc) in enumerate(zip(plans, scs, strict=True)):
+            if plan is not None:
+                self.route_pc[k, :plan.pieces.shape[0]] = plan.pieces
+                fl.route_n[k] = plan.pieces.shape[0]
+            fl.route_look[k] = sc.guidance.lookahead_m
+            fl.route_ramp[k] = sc.guidance.curvature_ramp_m
+        fl.m_s1[:] = np.inf
         self.segment: list = [None] * kk
         self.formation: list = [None] * kk
         self.events: list[list[Event]] = [[] for _ in range(kk)]
@@ -1122,7 +1173,7 @@ class FleetLoop:
         """Mission.advance for a due fleet, and what a new segment changes (as Simulation)."""
         fl, m = self.fl, self.missions[k]
         seg = m.advance(t, bool(fl.all_inform[k]), float(fl.psi_cmd[k]), float(fl.w_cmd[k]),
-                        float(fl.ramp[k]))
+                        float(fl.ramp[k]), float(fl.route_s[k]), bool(fl.arrived[k]))
         if m.events:
             for te, kind, text in m.drain_events():
                 self.events[k].append(Event(te, kind, "", -1 if seg is None else seg.index, text))
@@ -1138,7 +1189,11 @@ class FleetLoop:
         if seg is None:
             fl.m_state[k], fl.v_t[k], fl.w_t[k] = M_DONE, 0.0, 0.0
             fl.seg_adapt[k] = fl.rendezvous[k] = False
+            fl.m_s1[k], fl.goal[k] = np.inf, 0.0
             return
+        fl.m_s1[k] = seg.s1_m
+        fl.goal[k] = seg.goal if seg.goal is not None else 0.0
+        fl.arrived[k] = False
         fl.m_state[k] = M_RENDEZVOUS if seg.kind == "rendezvous" else M_MOVING
         fl.m_t0[k], fl.m_t1[k], fl.m_timeout[k] = seg.t0_s, seg.t1_s, seg.timeout_s
         fl.m_turn_to[k], fl.m_psi_start[k] = seg.turn_to_rad, m.psi_start
@@ -1260,7 +1315,7 @@ class FleetLoop:
              self.msg_slot, self.dn_rand, self.up_buf, self.up_rand)
         log = self._log.buffers
         while True:
-            P = (self.path_xy, self.path_psi, self.path_s)  # (replaced when they grow)
+            P = (self.path_xy, self.path_psi, self.path_s, self.route_pc)  # (path: may grow)
             why = _run(LI, LF, self.g, self.dt, S, C, P, self._work, self.f_desired,
                        self._phase, self._rows_run, obs, plant.yaw_rate_rad_s, compiled, abi,
                        phys, self._touching,

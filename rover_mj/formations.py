@@ -270,10 +270,12 @@ def check_feasible(sc: Scenario, file: str) -> None:
     slot) must need at most FEASIBLE_FORCE_FRACTION of its F_max on the easy
     terrain (the scenario's uniform or default zone).
     """
-    from .mission import phase_motion
+    from .route import is_route, plan_route
+    from .scenario_types import phase_motion
 
     if len(sc.rovers) < 1:
         return
+    plan = plan_route(sc) if is_route(sc) else None
     mu, beta = _easy_terrain(sc)
     g = sc.physics.g_m_s2
     mass = np.array([r.mass_kg for r in sc.rovers])
@@ -290,26 +292,38 @@ def check_feasible(sc: Scenario, file: str) -> None:
             continue
         q_n, q_s = slots(formation, len(sc.rovers) - 1, file, key)
         q_n, q_s = np.r_[0.0, q_n], np.r_[0.0, q_s]
-        along, across = slot_velocity_path(q_n, q_s, speed, w)
-        if formation.shape == "convoy":  # every follower runs along the leader's path
-            along, across = np.full_like(q_n, speed), np.zeros_like(q_n)
-        slot_speed = np.hypot(along, across)
-        if speed > 0:
-            bad = np.flatnonzero(along <= 1e-3 * speed)
-            if bad.size:
-                r = sc.rovers[bad[0]]
-                raise InputError(file, key, (
-                    f"infeasible: in this turn (omega = {w:.3f} rad/s at {speed} m/s) the slot of "
-                    f"{r.name!r} (Q_N = {q_n[bad[0]]:.2f} m) would stop or move backwards; "
-                    f"the turn centre is {abs(speed / w) if w else math.inf:.2f} m from the leader"))
-        need = required_force_n(mass, mu, beta, g, slot_speed, abs(w) * slot_speed)
-        over = np.flatnonzero(need > FEASIBLE_FORCE_FRACTION * fmax)
-        if over.size:
-            k = over[0]
+        # a route's phase turns at v kappa on each curved piece it runs on (the piece named)
+        cases = [(key, w)] if plan is None else [(key, 0.0)] + [
+            (f"{key} ({label})", speed * kap) for label, kap in plan.phase_turns(i)]
+        for case_key, w_case in cases:
+            _check_motion(sc, formation, q_n, q_s, speed, w_case, mass, fmax, mu, beta, g, file,
+                          case_key)
+
+
+def _check_motion(sc: Scenario, formation: Formation, q_n: np.ndarray, q_s: np.ndarray,
+                  speed: float, w: float, mass: np.ndarray, fmax: np.ndarray, mu: float,
+                  beta: float, g: float, file: str, key: str) -> None:
+    """check_feasible for one steady motion (speed, turn rate w) of the formation."""
+    along, across = slot_velocity_path(q_n, q_s, speed, w)
+    if formation.shape == "convoy":  # every follower runs along the leader's path
+        along, across = np.full_like(q_n, speed), np.zeros_like(q_n)
+    slot_speed = np.hypot(along, across)
+    if speed > 0:
+        bad = np.flatnonzero(along <= 1e-3 * speed)
+        if bad.size:
+            r = sc.rovers[bad[0]]
             raise InputError(file, key, (
-                f"infeasible: the slot of {sc.rovers[k].name!r} moves at {slot_speed[k]:.2f} m/s "
-                f"(turn rate {w:.3f} rad/s) and needs {need[k]:.1f} N on easy terrain, more than "
-                f"{FEASIBLE_FORCE_FRACTION:.0%} of its F_max = {fmax[k]:.1f} N"))
+                f"infeasible: in this turn (omega = {w:.3f} rad/s at {speed} m/s) the slot of "
+                f"{r.name!r} (Q_N = {q_n[bad[0]]:.2f} m) would stop or move backwards; "
+                f"the turn centre is {abs(speed / w) if w else math.inf:.2f} m from the leader"))
+    need = required_force_n(mass, mu, beta, g, slot_speed, abs(w) * slot_speed)
+    over = np.flatnonzero(need > FEASIBLE_FORCE_FRACTION * fmax)
+    if over.size:
+        k = over[0]
+        raise InputError(file, key, (
+            f"infeasible: the slot of {sc.rovers[k].name!r} moves at {slot_speed[k]:.2f} m/s "
+            f"(turn rate {w:.3f} rad/s) and needs {need[k]:.1f} N on easy terrain, more than "
+            f"{FEASIBLE_FORCE_FRACTION:.0%} of its F_max = {fmax[k]:.1f} N"))
 
 
 def _easy_terrain(sc: Scenario) -> tuple[float, float]:

@@ -32,6 +32,30 @@ class Row:
         return None if self.paper is None else self.ours - self.paper
 
 
+#: the paper timeline's phases by role, as the timed mission numbers them
+_PAPER_ROLES = {"turn": 1, "turn_end": 2, "ladder": 4, "convoy": 5, "switch": 9, "stop": 10}
+
+
+def paper_phases(kinds: dict[int, str]) -> dict[str, int]:
+    """The phase index of each role of the paper timeline (``kinds``: index -> kind): the
+    first turn, the first straight after it (the turn's end), the first switch (the ladder),
+    the first convoy, the last switch and the last stop. The route version of the mission
+    (experiments/paper_mission_path) splits the first turn in two, so roles, not indices."""
+    order = sorted(i for i in kinds if i >= 0)
+    if not order:
+        return dict(_PAPER_ROLES)
+
+    def first(kind: str, after: int = -1) -> int:
+        return next((i for i in order if kinds[i] == kind and i > after), -1)
+
+    def last(kind: str) -> int:
+        return max((i for i in order if kinds[i] == kind), default=-1)
+
+    turn = first("turn")
+    return {"turn": turn, "turn_end": first("straight", turn), "ladder": first("switch"),
+            "convoy": first("convoy"), "switch": last("switch"), "stop": last("stop")}
+
+
 def _phase_t(res, kind_index: int) -> float:
     for e in res.events:
         if e.kind == "phase_start" and e.text.startswith(f"phase {kind_index}:"):
@@ -58,8 +82,9 @@ def paper_metrics(res, follower: str = "follower1") -> list[Row]:
         i = min(int(np.searchsorted(res.t_s, t)), res.t_s.size - 1)
         return bool(res.mu[i, f] > mu_easy)
 
+    role = paper_phases(getattr(res, "phase_kinds", {}) or {})
     on = [e.t_s for e in res.events if e.kind == "saturation_reported" and e.rover == follower
-          and e.t_s > _phase_t(res, 1) and rough(e.t_s)]
+          and e.t_s > _phase_t(res, role["turn"]) and rough(e.t_s)]
     off = [e.t_s for e in res.events if e.kind == "saturation_cleared" and e.rover == follower
            and on and e.t_s > on[0]]
     if on and off and len(on) > 1:  # chatter: the signal off for good after the patch
@@ -67,11 +92,11 @@ def paper_metrics(res, follower: str = "follower1") -> list[Row]:
         off = [t for t in off if t >= exit_t] or off
     t_on = on[0] if on else math.nan
     t_off = off[0] if off else math.nan
-    t_turn_end = _phase_t(res, 2)  # turn ends, straight cruise starts
-    t_ladder = _phase_t(res, 4)
-    t_convoy = _phase_t(res, 5)
-    t_switch = _phase_t(res, 9)
-    t_stop = _phase_t(res, 10)
+    t_turn_end = _phase_t(res, role["turn_end"])  # turn ends, straight cruise starts
+    t_ladder = _phase_t(res, role["ladder"])
+    t_convoy = _phase_t(res, role["convoy"])
+    t_switch = _phase_t(res, role["switch"])
+    t_stop = _phase_t(res, role["stop"])
     speed = res.speed_m_s()
     fe = res.formation_error
     rows: list[Row] = []
@@ -227,4 +252,6 @@ def _outside_step_switches_max(res, sc) -> float:
 def is_paper_timeline(sc) -> bool:
     """The paper mission and its variants (the table's windows follow its phases)."""
     kinds = [p.kind for p in sc.phases]
-    return kinds[:5] == ["rendezvous", "turn", "straight", "straight", "switch"] and len(kinds) >= 11
+    merged = [k for i, k in enumerate(kinds) if i == 0 or not (k == "turn" == kinds[i - 1])]
+    return (merged[:5] == ["rendezvous", "turn", "straight", "straight", "switch"]
+            and len(merged) >= 11)

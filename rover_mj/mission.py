@@ -13,22 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .scenario_types import Formation, Scenario, turn_rate
-
-
-def phase_motion(sc: Scenario) -> list[tuple[float, float]]:
-    """Mission (v_0d, omega_0d) of each phase: speeds carry over, a switch keeps the motion."""
-    out, speed, rate = [], 0.0, 0.0
-    for ph in sc.phases:
-        if ph.kind in ("rendezvous", "stop"):
-            speed, rate = 0.0, 0.0
-        else:
-            if ph.speed_m_s is not None:
-                speed = ph.speed_m_s
-            if ph.kind != "switch":
-                rate = turn_rate(ph, speed)
-        out.append((speed, rate))
-    return out
+from .scenario_types import Formation, Scenario, phase_motion
 
 
 @dataclass(frozen=True)
@@ -45,13 +30,16 @@ class Segment:
     transition: str  # "step" or "ladder" (switch phases)
     timeout_s: float  # rendezvous timeout (s)
     turn_to_rad: float = math.inf  # turn: the angle to turn before the phase ends (rad)
+    s1_m: float = math.inf  # route missions: the arc length at which it ends (m)
+    goal: tuple[float, float, float] | None = None  # a goto's waypoint and tolerance (m)
+    ladder_len_s: float = 0.0  # a ladder's duration when the phase ends on the route (s)
 
     @property
     def ladder_s(self) -> float:
         """How long the ladder transition into this segment's formation takes (s); 0 for
         any other segment (the formation changes in one step)."""
         if self.kind == "switch" and self.transition == "ladder":
-            return self.t1_s - self.t0_s
+            return self.t1_s - self.t0_s if math.isfinite(self.t1_s) else self.ladder_len_s
         return 0.0
 
     @property
@@ -68,8 +56,11 @@ class Mission:
     """
 
     def __init__(self, sc: Scenario) -> None:
+        from .route import is_route, plan_route
+
         self.phases = sc.phases
         self.motion = phase_motion(sc)
+        self.route = plan_route(sc) if is_route(sc) else None
         self.formation = sc.formation
         self.segment: Segment | None = None
         self.finished = not self.phases
@@ -95,8 +86,12 @@ class Mission:
             t1 = math.inf
         else:
             t1 = t_s + ph.duration_s
-        turn_to = math.inf
-        if ph.until_heading_deg is not None:
+        turn_to, s1, goal = math.inf, math.inf, None
+        if self.route is not None:  # the route's geometry ends it, or its clock
+            s1, goal = self.route.end_s[k], self.route.goal[k]
+            if math.isfinite(s1):
+                t1 = math.inf
+        elif ph.until_heading_deg is not None:
             target = math.radians(ph.until_heading_deg)
             d = (target - self._psi) if rate > 0 else (self._psi - target)
             turn_to = d % (2.0 * math.pi)  # the way the turn goes, less than a full circle
@@ -104,16 +99,19 @@ class Mission:
                 t1 = math.inf
         self._psi_start = self._psi
         self.segment = Segment(k, ph.kind, t_s, t1, speed, rate, self.formation, ph.transition,
-                               ph.timeout_s, turn_to)
+                               ph.timeout_s, turn_to, s1, goal, ph.duration_s)
         self.events.append((t_s, "phase_start", f"phase {k}: {ph.kind}"))
 
     def advance(self, t_s: float, all_in_formation: bool, psi_cmd: float = 0.0,
-                omega_cmd: float = 0.0, ramp_s: float = 0.0) -> Segment | None:
+                omega_cmd: float = 0.0, ramp_s: float = 0.0, s_m: float = 0.0,
+                arrived: bool = False) -> Segment | None:
         """The segment in force at ``t_s`` (None once the mission is over).
 
         ``psi_cmd`` (the commanded heading, unwrapped), ``omega_cmd`` and the turn ramp
         time end a turn on its heading: the phase ends when the heading still to come
-        while the turn rate ramps down (|omega| ramp / 2) completes the turn.
+        while the turn rate ramps down (|omega| ramp / 2) completes the turn. On a route,
+        ``s_m`` (the leader's arc length along it) ends a phase at its end, and ``arrived``
+        (the leader within a goto's tolerance of its waypoint) ends a goto.
         """
         self._psi = psi_cmd
         if self._k < 0:
@@ -133,7 +131,9 @@ class Mission:
                     self.segment, self.finished = None, True
                 break
             turned = abs(psi_cmd - self._psi_start)
-            if t_s >= seg.t1_s or turned + abs(omega_cmd) * ramp_s / 2.0 >= seg.turn_to_rad:
+            if (t_s >= seg.t1_s or turned + abs(omega_cmd) * ramp_s / 2.0 >= seg.turn_to_rad
+                    or s_m >= seg.s1_m or (arrived and seg.goal is not None)):
+                arrived = False  # (it ended this goto, not the next phase)
                 self._start(seg.index + 1, t_s)
                 continue
             break

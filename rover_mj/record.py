@@ -52,6 +52,10 @@ FIELDS: tuple[tuple[str, str, tuple[int, ...], type, str, str], ...] = (
      "formation error the followers perceive: Eq. 36 on the leader state they received"),
     ("omega_0_rad_s", "k", (), np.float64, "rad/s",
      "the leader's sensed turn rate omega_0, as broadcast (0 at rest)"),
+    ("route_s_m", "k", (), np.float64, "m",
+     "route missions: the leader's arc length along the route (0 otherwise)"),
+    ("cross_track_m", "k", (), np.float64, "m",
+     "route missions: the leader's cross-track error, > 0 left of the route (0 otherwise)"),
 )
 #: the field names, in FIELDS order (the compiled loop's log tuple has this order)
 FIELD_NAMES = tuple(f[0] for f in FIELDS)
@@ -179,6 +183,8 @@ class Result:
     q_s_m: np.ndarray  # (T, F)
     formation_error_perceived: np.ndarray  # (T,)
     omega_0_rad_s: np.ndarray  # (T,)
+    route_s_m: np.ndarray  # (T,)
+    cross_track_m: np.ndarray  # (T,)
     events: list = field(default_factory=list)  # list[Event]
     phase_kinds: dict = field(default_factory=dict)  # phase index -> kind
     zone_names: tuple[str, ...] = field(default=())

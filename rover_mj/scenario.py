@@ -20,6 +20,8 @@ from .scenario_types import (
     Coordination,
     ExternalModel,
     Formation,
+    Guidance,
+    PathSpec,
     Phase,
     Physics,
     Rover,
@@ -153,6 +155,8 @@ def validate_scenario(sc: Scenario) -> None:
     _positive(f, "uniform_beta_s_per_m", sc.uniform_beta_s_per_m, strict=False)
     _positive(f, "shaping.accel_m_s2", sc.shaping.accel_m_s2)
     _positive(f, "shaping.turn_ramp_s", sc.shaping.turn_ramp_s, strict=False)
+    _positive(f, "guidance.lookahead_m", sc.guidance.lookahead_m)
+    _positive(f, "guidance.curvature_ramp_m", sc.guidance.curvature_ramp_m, strict=False)
     if not sc.rovers:
         raise InputError(f, "rovers", "at least one rover is required")
     if not 0 <= sc.seed < 2**63:
@@ -257,6 +261,8 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
     if ph.kind == "rendezvous" and ph.speed_m_s not in (None, 0.0):
         raise InputError(f, f"{key}.speed_m_s", "the leader waits at rest during a rendezvous")
     _positive(f, f"{key}.timeout_s", ph.timeout_s)
+    if ph.at_m is not None:
+        _positive(f, f"{key}.at_m", ph.at_m, strict=False)
     if ph.kind == "switch":
         if ph.formation is None:
             raise InputError(f, f"{key}.formation", "a switch phase needs the formation to switch to")
@@ -273,7 +279,8 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
 
 
 __all__ = [
-    "ChannelSpec", "Comms", "Coordination", "ExternalModel", "Formation", "Phase", "Physics",
+    "ChannelSpec", "Comms", "Coordination", "ExternalModel", "Formation", "Guidance", "PathSpec",
+    "Phase", "Physics",
     "Rover", "Scenario", "Shaping", "load_scenario",
     "follower_links", "scenario_from_dict", "turn_rate", "validate_follower_gains",
 ]

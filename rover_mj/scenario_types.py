@@ -101,6 +101,29 @@ class Phase:
     formation: Formation | None = None  # the formation from this phase on (step change)
     transition: Literal["step", "ladder"] = "step"  # switch: how the followers change slots
     timeout_s: float = 60.0  # rendezvous: give up (and say why) after this long (s)
+    # route missions (docs/routes.md): where on the route a phase ends or starts
+    distance_m: float | None = None  # end after this length along the route (m)
+    at_m: float | None = None  # start at this arc length from the route's start (m)
+    goto_xy_m: tuple[float, float] | None = None  # straight/convoy: to this waypoint (m) ...
+    tolerance_m: float = 0.1  # ... ending once the leader is this close to it (m)
+
+
+@dataclass(frozen=True)
+class PathSpec:
+    """A route as one table (``[path]``): waypoints joined by lines, each corner rounded by a
+    tangent arc (docs/routes.md). The phases then say where on it things happen (``at_m``)."""
+
+    waypoints_m: tuple[tuple[float, float], ...] = ()  # (x, y) of each waypoint (m), >= 2
+    corner_radius_m: float = 0.0  # radius of every corner's arc (m) ...
+    corner_radii_m: tuple[float, ...] = ()  # ... or one per interior waypoint (m)
+
+
+@dataclass(frozen=True)
+class Guidance:
+    """How the leader follows a route (docs/routes.md): line-of-sight on the cross-track error."""
+
+    lookahead_m: float = 2.0  # Delta (m): psi_0d = psi_route - atan(e / Delta)
+    curvature_ramp_m: float = 1.0  # each curvature jump is blended over this arc length (m)
 
 
 @dataclass(frozen=True)
@@ -170,6 +193,8 @@ class Scenario:
     coordination: Coordination = field(default_factory=Coordination)
     rovers: tuple[Rover, ...] = ()
     phases: tuple[Phase, ...] = ()
+    path: PathSpec | None = None  # a route as one table of waypoints (docs/routes.md)
+    guidance: Guidance = field(default_factory=Guidance)  # route missions: path following
     source: str = field(default="<dict>", compare=False)  # file it came from (set by the loader)
 
     @property
@@ -188,6 +213,11 @@ class Scenario:
         """Simulated time of the run (s)."""
         if self.duration_s > 0:
             return self.duration_s
+        if self.path is not None or any(p.distance_m is not None or p.at_m is not None
+                                        or p.goto_xy_m is not None for p in self.phases):
+            from .route import ROUTE_TIME_MARGIN, nominal_time_s, plan_route  # (no circle)
+
+            return ROUTE_TIME_MARGIN * nominal_time_s(self, plan_route(self))
         return sum(p.timeout_s if p.kind == "rendezvous" else p.duration_s for p in self.phases)
 
 
@@ -199,3 +229,18 @@ def turn_rate(ph: Phase, speed_m_s: float) -> float:
         return ph.turn_rate_rad_s
     sign = 1.0 if ph.turn_direction == "left" else -1.0
     return sign * speed_m_s / cast(float, ph.turn_radius_m)  # omega = v / R
+
+
+def phase_motion(sc: Scenario) -> list[tuple[float, float]]:
+    """Mission (v_0d, omega_0d) of each phase: speeds carry over, a switch keeps the motion."""
+    out, speed, rate = [], 0.0, 0.0
+    for ph in sc.phases:
+        if ph.kind in ("rendezvous", "stop"):
+            speed, rate = 0.0, 0.0
+        else:
+            if ph.speed_m_s is not None:
+                speed = ph.speed_m_s
+            if ph.kind != "switch":
+                rate = turn_rate(ph, speed)
+        out.append((speed, rate))
+    return out

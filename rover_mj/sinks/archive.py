@@ -62,6 +62,9 @@ def result_from_archive(path: str | Path):
         res.v_mission_m_s[i], res.omega_mission_rad_s[i] = m.v_mission, m.omega_mission
         res.speed_factor[i], res.phase[i] = m.speed_factor, m.phase_index
         res.omega_0_rad_s[i] = m.omega_0
+        # (archives written before routes have neither)
+        res.route_s_m[i], res.cross_track_m[i] = (getattr(m, "route_s", 0.0),
+                                                  getattr(m, "cross_track", 0.0))
     res.formation_error[:] = [m.value for _, m in fe]
     res.formation_error_perceived[:] = [m.perceived for _, m in fe]
     res.events = [Event(t / 1e9, m.kind, m.rover, m.value, m.text)

@@ -238,7 +238,8 @@ class McapSink:
                 "v_desired": log.v_cmd_m_s[rows], "omega_desired": log.omega_cmd_rad_s[rows],
                 "heading_desired": log.psi_cmd_rad[rows], "v_mission": log.v_mission_m_s[rows],
                 "omega_mission": log.omega_mission_rad_s[rows], "speed_adapted": lam < 1.0,
-                "speed_factor": lam, "omega_0": log.omega_0_rad_s[rows]})
+                "speed_factor": lam, "omega_0": log.omega_0_rad_s[rows],
+                "route_s": log.route_s_m[rows], "cross_track": log.cross_track_m[rows]})
             phases = log.phase[rows].tolist()
             kinds = getattr(log, "phase_kinds", {})
             error = enc["error"].encode({"value": log.formation_error[rows],

@@ -32,7 +32,7 @@ MESSAGES: dict[str, list[tuple[str, str]]] = {
                       ("heading_desired", "double"), ("v_mission", "double"),
                       ("omega_mission", "double"), ("speed_adapted", "bool"),
                       ("speed_factor", "double"), ("phase", "string"), ("phase_index", "int32"),
-                      ("omega_0", "double")],
+                      ("omega_0", "double"), ("route_s", "double"), ("cross_track", "double")],
     "FormationError": [("value", "double"), ("perceived", "double")],
     "FleetEvent": [("kind", "string"), ("rover", "string"), ("value", "double"),
                    ("text", "string")],

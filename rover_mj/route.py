@@ -1,0 +1,440 @@
+"""Routes: the leader's path as lines and arcs, and the guidance that keeps it on them.
+
+A *route mission* (docs/routes.md) gives the leader geometry instead of a clock: its phases
+end on a distance along the route (``distance_m``), a heading reached on an arc, a waypoint
+(``goto_xy_m``) or the next phase's anchor (``at_m``), or the whole route is one ``[path]``
+table of waypoints with corner radii. :func:`plan_route` lays the route out at load, from
+the leader's start pose, as a table of pieces; the mission loop then follows it:
+
+- the reference s is the leader's projection on the route, never going back;
+- psi_0d = psi_ff(s) - atan(e / Delta): line-of-sight guidance on the cross-track error e
+  (> 0: left of the route) with lookahead Delta (:func:`route_reference`);
+- omega_0d = v_0d kappa_ff(s): the turn rate follows the speed, so a fleet slowed by the
+  speed rule (Eqs. 69-71) keeps the radius;
+- psi_ff and kappa_ff are the route's heading and curvature with each curvature jump
+  blended over ``guidance.curvature_ramp_m`` (a C1 smoothstep in arc length, centred on
+  the joint), as the command shaper blends a turn rate over ``turn_ramp_s``.
+
+No mujoco here: the module sits beside rover_mj.mission.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+from .laws._jit import njit_hot
+from .scenario_types import Phase, Scenario, phase_motion
+
+#: columns of a piece row: start pose (x0, y0, psi0), signed curvature kappa (1/m, > 0 to
+#: the left), arc length at its start and end (m)
+X0, Y0, PSI0, KAPPA, S0, S1 = range(6)
+PIECE_COLS = 6
+#: a curvature below this is a straight line (1/m)
+STRAIGHT_KAPPA = 1e-12
+#: a route mission without duration_s runs until its mission ends, at most this many times
+#: its nominal time (the speed rule may slow it down: docs/routes.md)
+ROUTE_TIME_MARGIN = 3.0
+#: phases that move the leader along the route
+MOVING = ("straight", "turn", "switch", "convoy")
+
+
+def is_route(sc: Scenario) -> bool:
+    """Whether ``sc`` is a route mission: a [path] table, or a phase with a route end."""
+    return sc.path is not None or any(
+        p.distance_m is not None or p.at_m is not None or p.goto_xy_m is not None
+        for p in sc.phases)
+
+
+@dataclass(frozen=True)
+class RoutePlan:
+    """A route laid out: its pieces and where each phase ends on it.
+
+    Attributes:
+        pieces: (P, 6) piece rows (columns X0..S1); the last one is a straight extension
+            to s = inf along the final heading.
+        labels: per piece, the scenario key that drew it (for messages).
+        phase_s: per phase, its nominal (start, end) arc length (m) at the mission speed.
+        end_s: per phase, the arc length it ends at (m); inf for a phase that ends on time,
+            on the rendezvous flags, or never (a final stop).
+        goal: per phase, (x, y, tolerance) of a goto's waypoint (m), or None.
+        length_m: the planned route's length (m), without the extension.
+    """
+
+    pieces: np.ndarray
+    labels: tuple[str, ...]
+    phase_s: tuple[tuple[float, float], ...]
+    end_s: tuple[float, ...]
+    goal: tuple[tuple[float, float, float] | None, ...]
+    length_m: float
+
+    def phase_turns(self, k: int) -> list[tuple[str, float]]:
+        """(label, kappa) of every curved piece phase k runs on (nominally)."""
+        a, b = self.phase_s[k]
+        out = []
+        for row, label in zip(self.pieces, self.labels, strict=True):
+            if row[S0] < b and row[S1] > a and abs(row[KAPPA]) > STRAIGHT_KAPPA:
+                out.append((label, float(row[KAPPA])))
+        return out
+
+
+def piece_end(row: np.ndarray, length: float) -> tuple[float, float, float]:
+    """Pose (x, y, psi) at ``length`` metres along a piece from its start."""
+    x0, y0, psi0, kap = row[X0], row[Y0], row[PSI0], row[KAPPA]
+    return _pose(x0, y0, psi0, kap, length)
+
+
+@njit_hot
+def _pose(x0: float, y0: float, psi0: float, kap: float, ds: float) -> tuple[float, float, float]:
+    if abs(kap) <= STRAIGHT_KAPPA:
+        return x0 + ds * math.cos(psi0), y0 + ds * math.sin(psi0), psi0
+    psi = psi0 + kap * ds
+    return (x0 + (math.sin(psi) - math.sin(psi0)) / kap,
+            y0 - (math.cos(psi) - math.cos(psi0)) / kap, psi)
+
+
+class _Builder:
+    def __init__(self, x: float, y: float, psi: float) -> None:
+        self.rows: list[list[float]] = []
+        self.labels: list[str] = []
+        self.pose = (x, y, psi)
+        self.s = 0.0
+
+    def add(self, kap: float, length: float, label: str) -> None:
+        if not length > 0.0:
+            return
+        x, y, psi = self.pose
+        self.rows.append([x, y, psi, kap, self.s, self.s + length])
+        self.labels.append(label)
+        self.pose = _pose(x, y, psi, kap, length)
+        self.s += length
+
+    def finish(self) -> tuple[np.ndarray, tuple[str, ...]]:
+        x, y, psi = self.pose
+        rows = self.rows + [[x, y, psi, 0.0, self.s, math.inf]]
+        return np.array(rows, dtype=np.float64), tuple(self.labels) + ("(after the route)",)
+
+
+def _turn_angle(psi: float, target: float, left: bool) -> float:
+    """The angle (rad, in [0, 2 pi)) turned from heading psi to ``target`` turning left/right."""
+    d = (target - psi) if left else (psi - target)
+    return d % (2.0 * math.pi)
+
+
+def _goto(b: _Builder, ph: Phase, f: str, key: str) -> float:
+    """Lay a goto: an arc of turn_radius_m towards the waypoint, then the line to it."""
+    x, y, psi = b.pose
+    wx, wy = ph.goto_xy_m  # type: ignore[misc]
+    dx, dy = wx - x, wy - y
+    dist = math.hypot(dx, dy)
+    if dist <= 1e-9:
+        raise InputError(f, f"{key}.goto_xy_m", f"the route is already at {list(ph.goto_xy_m)}")
+    bearing = math.atan2(dy, dx)
+    off = math.remainder(bearing - psi, 2.0 * math.pi)  # heading change a line would need
+    if abs(off) > 1e-9:
+        if ph.turn_radius_m is None:
+            raise InputError(f, f"{key}.turn_radius_m", (
+                f"the waypoint {list(ph.goto_xy_m)} is {math.degrees(off):.1f} deg off the route's "
+                "heading: give the radius of the turn towards it"))
+        r = ph.turn_radius_m
+        left = off > 0.0
+        sgn = 1.0 if left else -1.0
+        cx, cy = x - sgn * r * math.sin(psi), y + sgn * r * math.cos(psi)  # turn centre
+        d = math.hypot(wx - cx, wy - cy)
+        if not d > r:
+            raise InputError(f, f"{key}.goto_xy_m", (
+                f"the waypoint {list(ph.goto_xy_m)} lies inside the {r:g} m turn circle: "
+                "unreachable on that radius"))
+        alpha = math.atan2(wy - cy, wx - cx)
+        phi0 = math.atan2(y - cy, x - cx)
+        phi_t = alpha - sgn * math.acos(r / d)  # tangent point: the line from it meets W
+        turn = ((phi_t - phi0) if left else (phi0 - phi_t)) % (2.0 * math.pi)
+        b.add(sgn / r, r * turn, f"{key} (turn towards the waypoint)")
+        x, y, psi = b.pose
+        dist = math.hypot(wx - x, wy - y)
+    b.add(0.0, dist, f"{key} (line to the waypoint)")
+    b.pose = (wx, wy, b.pose[2])  # exactly on the waypoint (rounding)
+    return b.s
+
+
+def _phase_plan(sc: Scenario, b: _Builder | None, route_end: float) -> tuple[list, list, list]:
+    """Per phase: nominal (start, end) arc length, fixed end (inf: time/flags) and goal."""
+    f = sc.source
+    motion = phase_motion(sc)
+    phase_s, end_s, goals = [], [], []
+    s = 0.0
+    n = len(sc.phases)
+    for k, ph in enumerate(sc.phases):
+        key = f"phases[{k}]"
+        nxt = sc.phases[k + 1] if k + 1 < n else None
+        nxt_at = nxt.at_m if nxt is not None else None
+        if ph.at_m is not None and (k == 0 or sc.phases[k - 1].kind not in MOVING):
+            raise InputError(f, f"{key}.at_m", "at_m ends the phase before, which must move "
+                             "along the route (a rendezvous or stop stays where it is)")
+        if ph.kind not in MOVING:
+            for name in ("distance_m", "goto_xy_m"):
+                if getattr(ph, name) is not None:
+                    raise InputError(f, f"{key}.{name}", f"a {ph.kind} phase does not move")
+            phase_s.append((s, s))
+            end_s.append(math.inf)
+            goals.append(None)
+            continue
+        speed, rate = motion[k]
+        ends = [name for name, on in (("distance_m", ph.distance_m is not None),
+                                      ("until_heading_deg", ph.until_heading_deg is not None),
+                                      ("goto_xy_m", ph.goto_xy_m is not None),
+                                      (f"phases[{k + 1}].at_m", nxt_at is not None)) if on]
+        ladder = ph.kind == "switch" and ph.transition == "ladder"
+        if ph.duration_s > 0 and not ladder:
+            ends.append("duration_s")
+        if len(ends) > 1:
+            raise InputError(f, key, f"a phase ends one way: {' and '.join(ends)} both end it")
+        start = s
+        goal = None
+        if ph.distance_m is not None and not ph.distance_m > 0:
+            raise InputError(f, f"{key}.distance_m", f"must be > 0, got {ph.distance_m}")
+        if b is None:  # a [path] route: the phases only say where on it things happen
+            for name in ("turn_rate_rad_s", "turn_radius_m", "until_heading_deg", "goto_xy_m"):
+                if getattr(ph, name) is not None:
+                    raise InputError(f, f"{key}.{name}", "the [path] table gives the route's "
+                                     "geometry: its phases do not turn")
+            if ph.kind == "turn":
+                raise InputError(f, f"{key}.kind", "the [path] table gives the route's "
+                                 "geometry: use straight (or convoy, switch) phases on it")
+            if ph.distance_m is not None:
+                s_end, fixed = s + ph.distance_m, True
+            elif nxt_at is not None:
+                s_end, fixed = nxt_at, True
+            elif ph.duration_s > 0 and not ladder:
+                s_end, fixed = s + speed * ph.duration_s, False
+            elif ladder:
+                s_end, fixed = s + speed * ph.duration_s, False
+            else:
+                s_end, fixed = route_end, True  # to the route's end
+            if s_end < s:
+                raise InputError(f, f"phases[{k + 1}].at_m", (
+                    f"{nxt_at:g} m comes before {key} starts ({s:g} m along the route): "
+                    "at_m must not decrease"))
+            if fixed and s_end > s and not speed > 0:
+                raise InputError(f, f"{key}.speed_m_s", f"the phase has {s_end - s:g} m to go "
+                                 "at speed 0: it would never end")
+            if fixed and s_end > route_end + 1e-9:
+                what = f"phases[{k + 1}].at_m" if nxt_at is not None and ph.distance_m is None \
+                    else f"{key}.distance_m"
+                raise InputError(f, what, f"ends at {s_end:g} m, past the route's end "
+                                 f"({route_end:g} m)")
+        else:
+            kap = 0.0
+            if ph.goto_xy_m is not None:
+                if ph.kind == "turn":
+                    raise InputError(f, f"{key}.goto_xy_m", "a goto is a straight or convoy "
+                                     "phase (its turn_radius_m turns towards the waypoint)")
+                if not ph.tolerance_m > 0:
+                    raise InputError(f, f"{key}.tolerance_m", f"must be > 0 (a goto would never "
+                                     f"arrive), got {ph.tolerance_m}")
+                s_end = _goto(b, ph, f, key)
+                if not speed > 0:
+                    raise InputError(f, f"{key}.speed_m_s", "a goto at speed 0 never arrives")
+                goal = (float(ph.goto_xy_m[0]), float(ph.goto_xy_m[1]), float(ph.tolerance_m))
+                phase_s.append((start, s_end))
+                end_s.append(s_end)
+                goals.append(goal)
+                s = s_end
+                continue
+            if ph.kind in ("turn", "convoy") and ph.turn_radius_m is not None:
+                kap = (1.0 if ph.turn_direction == "left" else -1.0) / ph.turn_radius_m
+            elif rate != 0.0:
+                if not speed > 0:
+                    raise InputError(f, f"{key}.turn_rate_rad_s", "on a route a turn rate needs "
+                                     "a speed (its radius is v / omega): give turn_radius_m")
+                kap = rate / speed
+            fixed = True
+            if ph.distance_m is not None:
+                length = ph.distance_m
+            elif ph.until_heading_deg is not None:
+                left = kap > 0
+                length = _turn_angle(b.pose[2], math.radians(ph.until_heading_deg), left) / abs(kap)
+            elif nxt_at is not None:
+                length = nxt_at - s
+                if not length >= 0.0:
+                    raise InputError(f, f"phases[{k + 1}].at_m", (
+                        f"{nxt_at:g} m comes before {key} starts ({s:g} m along the route): "
+                        "at_m must not decrease"))
+            else:  # ends on time: planned at the mission speed
+                length, fixed = speed * ph.duration_s, False
+            if fixed and length > 0 and not speed > 0:
+                raise InputError(f, f"{key}.speed_m_s", f"the phase has {length:g} m to go at "
+                                 "speed 0: it would never end")
+            b.add(kap, length, key)
+            s_end = b.s
+        phase_s.append((start, s_end))
+        end_s.append(s_end if fixed else math.inf)
+        goals.append(goal)
+        s = s_end
+    return phase_s, end_s, goals
+
+
+def _path_pieces(sc: Scenario) -> _Builder:
+    """Lines joined by tangent arcs through the [path] waypoints."""
+    f = sc.source
+    p = sc.path
+    assert p is not None
+    w = np.array(p.waypoints_m, dtype=np.float64).reshape(-1, 2)
+    if len(w) < 2:
+        raise InputError(f, "path.waypoints_m", f"a path needs at least two waypoints, got {len(w)}")
+    if not np.isfinite(w).all():
+        raise InputError(f, "path.waypoints_m", "waypoints must be finite")
+    legs = np.diff(w, axis=0)
+    length = np.hypot(legs[:, 0], legs[:, 1])
+    for i in np.flatnonzero(length <= 1e-9):
+        raise InputError(f, f"path.waypoints_m[{i + 1}]", f"equals the waypoint before it: "
+                         f"{w[i + 1].tolist()}")
+    m = len(w) - 2  # interior waypoints (corners)
+    radii = p.corner_radii_m if p.corner_radii_m else (p.corner_radius_m,) * m
+    if len(radii) != m:
+        raise InputError(f, "path.corner_radii_m", f"one radius per interior waypoint ({m}), "
+                         f"got {len(radii)}")
+    heading = np.arctan2(legs[:, 1], legs[:, 0])
+    turn = np.array([math.remainder(heading[i + 1] - heading[i], 2.0 * math.pi)
+                     for i in range(m)])
+    tangent = np.zeros(m + 2)  # tangent length at each waypoint (0 at the ends)
+    for i in range(m):
+        key = (f"path.corner_radii_m[{i}]" if p.corner_radii_m else "path.corner_radius_m")
+        r = radii[i]
+        if abs(turn[i]) <= 1e-12:
+            continue
+        if not r > 0:
+            raise InputError(f, key, f"the corner at waypoint {i + 1} {w[i + 1].tolist()} needs a "
+                             f"radius > 0, got {r}")
+        if abs(turn[i]) >= math.pi - 1e-6:
+            raise InputError(f, f"path.waypoints_m[{i + 2}]", f"the path turns back on itself at "
+                             f"waypoint {i + 1} {w[i + 1].tolist()}")
+        tangent[i + 1] = r * math.tan(abs(turn[i]) / 2.0)
+    for i in range(m + 1):
+        if tangent[i] + tangent[i + 1] > length[i] + 1e-9:
+            key = (f"path.corner_radii_m[{i if tangent[i + 1] else i - 1}]"
+                   if p.corner_radii_m else "path.corner_radius_m")
+            raise InputError(f, key, (
+                f"the corner radius is too large for the leg from waypoint {i} {w[i].tolist()} to "
+                f"{i + 1} {w[i + 1].tolist()}: its arcs need {tangent[i] + tangent[i + 1]:.2f} m "
+                f"of the leg's {length[i]:.2f} m"))
+    b = _Builder(float(w[0, 0]), float(w[0, 1]), float(heading[0]))
+    for i in range(m + 1):
+        b.add(0.0, float(length[i] - tangent[i] - tangent[i + 1]), f"path leg {i}")
+        if i < m and tangent[i + 1] > 0:
+            r = radii[i]
+            b.add(math.copysign(1.0 / r, turn[i]), r * abs(turn[i]),
+                  f"path corner at waypoint {i + 1} {w[i + 1].tolist()} (radius {r:g} m)")
+    return b
+
+
+def plan_route(sc: Scenario) -> RoutePlan:
+    """Lay out a route mission's route and its phases on it (raises InputError, naming the key)."""
+    if sc.path is not None:
+        b = _path_pieces(sc)
+        route_end = b.s
+        phase_s, end_s, goals = _phase_plan(sc, None, route_end)
+    else:
+        lead = sc.rovers[0]
+        b = _Builder(float(lead.start_xy_m[0]), float(lead.start_xy_m[1]),
+                     math.radians(lead.start_heading_deg))
+        phase_s, end_s, goals = _phase_plan(sc, b, math.inf)
+    pieces, labels = b.finish()
+    return RoutePlan(pieces, labels, tuple(phase_s), tuple(end_s), tuple(goals), float(b.s))
+
+
+def nominal_time_s(sc: Scenario, plan: RoutePlan) -> float:
+    """The mission's time at its commanded speeds (s): each phase's length on the route over
+    its speed, a timed phase's duration, a rendezvous's timeout."""
+    total = 0.0
+    for ph, (speed, _), (a, b), end in zip(sc.phases, phase_motion(sc), plan.phase_s,
+                                           plan.end_s, strict=True):
+        if ph.kind == "rendezvous":
+            total += ph.timeout_s
+        elif math.isfinite(end) and ph.kind in MOVING:
+            total += (b - a) / speed if b > a else 0.0
+        else:
+            total += ph.duration_s
+    return total
+
+
+def route_points(plan: RoutePlan, step_m: float = 0.25) -> np.ndarray:
+    """(M, 2) points along the planned route, every ``step_m`` or closer (m)."""
+    pts = []
+    for row in plan.pieces[:-1]:
+        length = row[S1] - row[S0]
+        for ds in np.linspace(0.0, length, max(2, int(math.ceil(length / step_m)) + 1)):
+            pts.append(piece_end(row, float(ds))[:2])
+    if not pts:
+        pts.append((plan.pieces[0, X0], plan.pieces[0, Y0]))
+    return np.array(pts)
+
+
+# -- compiled: the reference and the guidance, once per step ---------------------------------
+@njit_hot
+def _project(row: np.ndarray, s_ref: float, px: float, py: float) -> float:
+    """Arc length of the point of piece ``row`` nearest (px, py), on the branch nearest s_ref."""
+    x0, y0, psi0, kap, s0 = row[X0], row[Y0], row[PSI0], row[KAPPA], row[S0]
+    if abs(kap) <= STRAIGHT_KAPPA:
+        return s0 + (px - x0) * math.cos(psi0) + (py - y0) * math.sin(psi0)
+    cx, cy = x0 - math.sin(psi0) / kap, y0 + math.cos(psi0) / kap  # centre: r0 + n0 / kappa
+    phi_ref = math.atan2(y0 - cy, x0 - cx) + kap * (s_ref - s0)  # the centre angle at s_ref
+    d = math.atan2(py - cy, px - cx) - phi_ref
+    d = d - 2.0 * math.pi * math.floor((d + math.pi) / (2.0 * math.pi))  # wrap to [-pi, pi)
+    return s_ref + d / kap
+
+
+@njit_hot
+def _ramp(u: float, ramp: float) -> tuple[float, float]:
+    """A unit curvature step blended over ``ramp`` (m), centred at u = 0: the blended step
+    H(u) minus the step itself, and its integral G(u) minus max(u, 0) (the heading's part)."""
+    if ramp <= 0.0 or u <= -0.5 * ramp or u >= 0.5 * ramp:
+        return 0.0, 0.0
+    y = (u + 0.5 * ramp) / ramp
+    h = y * y * (3.0 - 2.0 * y)  # smoothstep, as the command shaper's turn-rate blend
+    g = ramp * (y * y * y - 0.5 * y * y * y * y)  # its integral over u
+    return h - (1.0 if u >= 0.0 else 0.0), g - max(u, 0.0)
+
+
+@njit_hot
+def route_reference(pieces: np.ndarray, n: int, i: int, s_prev: float, px: float, py: float,
+                    ramp: float) -> tuple[int, float, float, float, float]:
+    """The leader's reference on its route.
+
+    Args:
+        pieces: (P, 6) piece rows; the first ``n`` are the route (the last is unbounded).
+        i: the piece the reference was on; s_prev: its arc length then (m).
+        px, py: the leader's position (m); ramp: curvature blend length (m).
+
+    Returns:
+        (i, s, e, psi_ff, kappa_ff): the piece and arc length (m) of the leader's projection
+        (never behind s_prev), the cross-track error e (m, > 0 left of the route), and the
+        blended heading (rad, unwrapped) and curvature (1/m) at s.
+    """
+    s = max(s_prev, _project(pieces[i], s_prev, px, py))
+    while s > pieces[i, S1] and i < n - 1:  # past this piece: project on the next one
+        i += 1
+        s = max(pieces[i, S0], _project(pieces[i], pieces[i, S0], px, py))
+    row = pieces[i]
+    x, y, psi = _pose(row[X0], row[Y0], row[PSI0], row[KAPPA], s - row[S0])
+    e = -(px - x) * math.sin(psi) + (py - y) * math.cos(psi)  # e = (r_0 - r_ref) . n_ref
+    kap = row[KAPPA]
+    # blend the curvature jumps within ramp / 2 of s (the joints are the pieces' starts)
+    j = i
+    while j > 0 and pieces[j, S0] > s - 0.5 * ramp:
+        dh, dg = _ramp(s - pieces[j, S0], ramp)
+        jump = pieces[j, KAPPA] - pieces[j - 1, KAPPA]
+        kap += jump * dh
+        psi += jump * dg
+        j -= 1
+    j = i + 1
+    while j < n and pieces[j, S0] < s + 0.5 * ramp:
+        dh, dg = _ramp(s - pieces[j, S0], ramp)
+        jump = pieces[j, KAPPA] - pieces[j - 1, KAPPA]
+        kap += jump * dh
+        psi += jump * dg
+        j += 1
+    return i, s, e, psi, kap
