@@ -367,8 +367,12 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``rover-mj``; returns the exit status."""
+    import warnings
+
     ap = _parser()
     args = ap.parse_args(argv)
+    # a warning about the inputs (a route leaving the map's zones): one line, as errors are
+    warnings.formatwarning = lambda message, *_a, **_k: f"rover-mj: warning: {message}\n"
     try:
         if args.command == "run":
             return cmd_run(args)

@@ -56,9 +56,9 @@ from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q
 from .laws._jit import njit_hot
 from .laws.follower import estimators_inplace
 from .mission import Mission
-from .route import PIECE_COLS, route_reference
 from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
+from .route import PIECE_COLS, route_reference
 from .scenario import Scenario, follower_links
 from .terrain import TerrainMap
 

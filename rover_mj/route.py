@@ -127,17 +127,19 @@ def _turn_angle(psi: float, target: float, left: bool) -> float:
 def _goto(b: _Builder, ph: Phase, f: str, key: str) -> float:
     """Lay a goto: an arc of turn_radius_m towards the waypoint, then the line to it."""
     x, y, psi = b.pose
-    wx, wy = ph.goto_xy_m  # type: ignore[misc]
+    assert ph.goto_xy_m is not None
+    wx, wy = ph.goto_xy_m
+    where = [float(wx), float(wy)]
     dx, dy = wx - x, wy - y
     dist = math.hypot(dx, dy)
     if dist <= 1e-9:
-        raise InputError(f, f"{key}.goto_xy_m", f"the route is already at {list(ph.goto_xy_m)}")
+        raise InputError(f, f"{key}.goto_xy_m", f"the route is already at {where}")
     bearing = math.atan2(dy, dx)
     off = math.remainder(bearing - psi, 2.0 * math.pi)  # heading change a line would need
     if abs(off) > 1e-9:
         if ph.turn_radius_m is None:
             raise InputError(f, f"{key}.turn_radius_m", (
-                f"the waypoint {list(ph.goto_xy_m)} is {math.degrees(off):.1f} deg off the route's "
+                f"the waypoint {where} is {math.degrees(off):.1f} deg off the route's "
                 "heading: give the radius of the turn towards it"))
         r = ph.turn_radius_m
         left = off > 0.0
@@ -146,7 +148,7 @@ def _goto(b: _Builder, ph: Phase, f: str, key: str) -> float:
         d = math.hypot(wx - cx, wy - cy)
         if not d > r:
             raise InputError(f, f"{key}.goto_xy_m", (
-                f"the waypoint {list(ph.goto_xy_m)} lies inside the {r:g} m turn circle: "
+                f"the waypoint {where} lies inside the {r:g} m turn circle: "
                 "unreachable on that radius"))
         alpha = math.atan2(wy - cy, wx - cx)
         phi0 = math.atan2(y - cy, x - cx)
@@ -164,7 +166,9 @@ def _phase_plan(sc: Scenario, b: _Builder | None, route_end: float) -> tuple[lis
     """Per phase: nominal (start, end) arc length, fixed end (inf: time/flags) and goal."""
     f = sc.source
     motion = phase_motion(sc)
-    phase_s, end_s, goals = [], [], []
+    phase_s: list[tuple[float, float]] = []
+    end_s: list[float] = []
+    goals: list[tuple[float, float, float] | None] = []
     s = 0.0
     n = len(sc.phases)
     for k, ph in enumerate(sc.phases):
@@ -289,7 +293,8 @@ def _path_pieces(sc: Scenario) -> _Builder:
         raise InputError(f, "path.waypoints_m", "waypoints must be finite")
     legs = np.diff(w, axis=0)
     length = np.hypot(legs[:, 0], legs[:, 1])
-    for i in np.flatnonzero(length <= 1e-9):
+    for bad in np.flatnonzero(length <= 1e-9):
+        i = int(bad)
         raise InputError(f, f"path.waypoints_m[{i + 1}]", f"equals the waypoint before it: "
                          f"{w[i + 1].tolist()}")
     m = len(w) - 2  # interior waypoints (corners)
@@ -373,6 +378,31 @@ def route_points(plan: RoutePlan, step_m: float = 0.25) -> np.ndarray:
     return np.array(pts)
 
 
+#: a route further than this outside the terrain map's zones gets a warning (m)
+BOUNDS_MARGIN_M = 10.0
+
+
+class RouteWarning(UserWarning):
+    """A route that runs but may not be what was meant (the CLI prints it in one line)."""
+
+
+def bounds_warning(plan: RoutePlan, bounds: tuple[float, float, float, float],
+                   file: str) -> str:
+    """The warning for a route that leaves the map's zones by more than BOUNDS_MARGIN_M
+    (beyond them lies the map's default zone, and the world's ground is grown to hold the
+    route), or "" if it stays inside."""
+    pts = route_points(plan, step_m=1.0)
+    xmin, ymin, xmax, ymax = bounds
+    out = np.maximum.reduce([xmin - pts[:, 0], pts[:, 0] - xmax, ymin - pts[:, 1],
+                             pts[:, 1] - ymax])
+    i = int(np.argmax(out))
+    if out[i] <= BOUNDS_MARGIN_M or xmax <= xmin:
+        return ""
+    return (f"{file}: the route leaves the terrain map's zones ([{xmin:g}, {xmax:g}] x "
+            f"[{ymin:g}, {ymax:g}] m) by {out[i]:.1f} m at {pts[i].round(2).tolist()}: the "
+            "default zone lies there")
+
+
 # -- compiled: the reference and the guidance, once per step ---------------------------------
 @njit_hot
 def _project(row: np.ndarray, s_ref: float, px: float, py: float) -> float:
@@ -388,15 +418,20 @@ def _project(row: np.ndarray, s_ref: float, px: float, py: float) -> float:
 
 
 @njit_hot
-def _ramp(u: float, ramp: float) -> tuple[float, float]:
-    """A unit curvature step blended over ``ramp`` (m), centred at u = 0: the blended step
-    H(u) minus the step itself, and its integral G(u) minus max(u, 0) (the heading's part)."""
-    if ramp <= 0.0 or u <= -0.5 * ramp or u >= 0.5 * ramp:
-        return 0.0, 0.0
-    y = (u + 0.5 * ramp) / ramp
+def _ramp(u: float, ramp: float, included: bool) -> tuple[float, float]:
+    """A unit curvature step at u = 0 blended over ``ramp`` (m), centred on it: what the
+    blend adds to a piece's curvature and heading at u, for a piece whose own curvature and
+    heading already include the step (``included``: the joint is behind the piece's start)
+    or do not. Returns (H(u) - [included], G(u) - u [included]), with H the smoothstep and G
+    its integral."""
+    y = 0.0 if ramp <= 0.0 else min(1.0, max(0.0, (u + 0.5 * ramp) / ramp))
     h = y * y * (3.0 - 2.0 * y)  # smoothstep, as the command shaper's turn-rate blend
-    g = ramp * (y * y * y - 0.5 * y * y * y * y)  # its integral over u
-    return h - (1.0 if u >= 0.0 else 0.0), g - max(u, 0.0)
+    g = ramp * (y * y * y - 0.5 * y * y * y * y)  # its integral over u (y in [0, 1])
+    if y >= 1.0:
+        g = u  # past the blend: the whole step
+    if included:
+        return h - 1.0, g - u
+    return h, g
 
 
 @njit_hot
@@ -425,14 +460,14 @@ def route_reference(pieces: np.ndarray, n: int, i: int, s_prev: float, px: float
     # blend the curvature jumps within ramp / 2 of s (the joints are the pieces' starts)
     j = i
     while j > 0 and pieces[j, S0] > s - 0.5 * ramp:
-        dh, dg = _ramp(s - pieces[j, S0], ramp)
+        dh, dg = _ramp(s - pieces[j, S0], ramp, True)
         jump = pieces[j, KAPPA] - pieces[j - 1, KAPPA]
         kap += jump * dh
         psi += jump * dg
         j -= 1
     j = i + 1
     while j < n and pieces[j, S0] < s + 0.5 * ramp:
-        dh, dg = _ramp(s - pieces[j, S0], ramp)
+        dh, dg = _ramp(s - pieces[j, S0], ramp, False)
         jump = pieces[j, KAPPA] - pieces[j - 1, KAPPA]
         kap += jump * dh
         psi += jump * dg

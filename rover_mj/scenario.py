@@ -34,11 +34,16 @@ from .scenario_types import (
 
 def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     """Build and validate a scenario from a mapping (as read from TOML)."""
-    if "source" in data:
-        raise InputError(source, "source", "unknown key (set by the loader)")
+    for key in ("source", "route_time_s"):
+        if key in data:
+            raise InputError(source, key, "unknown key (set by the loader)")
     sc = from_dict(Scenario, data, source)
     sc = replace(sc, source=source)
     validate_scenario(sc)
+    from .route import ROUTE_TIME_MARGIN, is_route, nominal_time_s, plan_route
+
+    if is_route(sc):
+        sc = replace(sc, route_time_s=ROUTE_TIME_MARGIN * nominal_time_s(sc, plan_route(sc)))
     return sc
 
 
@@ -161,10 +166,11 @@ def validate_scenario(sc: Scenario) -> None:
         raise InputError(f, "rovers", "at least one rover is required")
     if not 0 <= sc.seed < 2**63:
         raise InputError(f, "seed", f"must be in [0, 2^63), got {sc.seed}")
+    tm = None
     if sc.terrain_path() is not None:
         from .terrain import load_terrain_map
 
-        load_terrain_map(cast(Path, sc.terrain_path()))  # a bad map is refused now, naming its file
+        tm = load_terrain_map(cast(Path, sc.terrain_path()))  # a bad map is refused now
     names: set[str] = set()
     for i, r in enumerate(sc.rovers):
         key = f"rovers[{i}]"
@@ -223,7 +229,15 @@ def validate_scenario(sc: Scenario) -> None:
 
     n_f = len(sc.rovers) - 1
     slots(sc.formation, n_f, f, "formation")
-    check_feasible(sc, f)
+    check_feasible(sc, f)  # (a route is laid out here: its errors name their keys)
+    from .route import RouteWarning, bounds_warning, is_route, plan_route
+
+    if tm is not None and is_route(sc):
+        text = bounds_warning(plan_route(sc), tm.bounds_m(), f)
+        if text:
+            import warnings
+
+            warnings.warn(text, RouteWarning, stacklevel=2)
 
 
 def validate_follower_gains(r: Rover, file: str, key: str) -> None:
@@ -252,6 +266,8 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
             raise InputError(f, key, "give turn_rate_rad_s or turn_radius_m, not both")
         if ph.turn_radius_m is not None and not ph.turn_radius_m > 0:
             raise InputError(f, f"{key}.turn_radius_m", f"must be > 0, got {ph.turn_radius_m}")
+    elif ph.goto_xy_m is not None and ph.turn_rate_rad_s is None:
+        pass  # a goto's turn_radius_m: the arc that turns it towards its waypoint
     elif ph.turn_rate_rad_s is not None or ph.turn_radius_m is not None:
         raise InputError(f, key, f"a {ph.kind!r} phase takes no turn rate or radius")
     if ph.until_heading_deg is not None and ph.kind not in ("turn", "convoy"):

@@ -196,6 +196,9 @@ class Scenario:
     path: PathSpec | None = None  # a route as one table of waypoints (docs/routes.md)
     guidance: Guidance = field(default_factory=Guidance)  # route missions: path following
     source: str = field(default="<dict>", compare=False)  # file it came from (set by the loader)
+    # a route mission's longest run without duration_s (s), set by the loader: its nominal
+    # time x rover_mj.route.ROUTE_TIME_MARGIN (None: a clock mission)
+    route_time_s: float | None = field(default=None, compare=False)
 
     @property
     def base_dir(self) -> Path:
@@ -213,11 +216,8 @@ class Scenario:
         """Simulated time of the run (s)."""
         if self.duration_s > 0:
             return self.duration_s
-        if self.path is not None or any(p.distance_m is not None or p.at_m is not None
-                                        or p.goto_xy_m is not None for p in self.phases):
-            from .route import ROUTE_TIME_MARGIN, nominal_time_s, plan_route  # (no circle)
-
-            return ROUTE_TIME_MARGIN * nominal_time_s(self, plan_route(self))
+        if self.route_time_s is not None:
+            return self.route_time_s
         return sum(p.timeout_s if p.kind == "rendezvous" else p.duration_s for p in self.phases)
 
 

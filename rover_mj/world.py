@@ -19,6 +19,7 @@ import numpy as np
 
 from .errors import InputError
 from .paths import models_dir
+from .route import is_route, plan_route, route_points
 from .rovers import REGISTRY, RoverGroup
 from .scenario import Scenario
 from .terrain import TerrainMap, Zone
@@ -135,9 +136,11 @@ def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -
         # the solve converges to the same tolerance, and costs nothing without a contact.
         world.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
     xmin, ymin, xmax, ymax = terrain.bounds_m()
-    for r in scenario.rovers:
-        xmin, ymin = min(xmin, r.start_xy_m[0]), min(ymin, r.start_xy_m[1])
-        xmax, ymax = max(xmax, r.start_xy_m[0]), max(ymax, r.start_xy_m[1])
+    points = [r.start_xy_m for r in scenario.rovers]
+    if is_route(scenario):  # the ground holds the planned route too (wheeled rovers need it)
+        points += [tuple(p) for p in route_points(plan_route(scenario), step_m=1.0)]
+    for x, y in points:
+        xmin, ymin, xmax, ymax = min(xmin, x), min(ymin, y), max(xmax, x), max(ymax, y)
     cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
     half = max(xmax - xmin, ymax - ymin) / 2 + 10.0
     ground = world.geom("ground")

@@ -1,4 +1,8 @@
-"""The Sec. VII mission end to end: the paper's numbers, the error profile, convergence in dt."""
+"""The Sec. VII mission end to end: the paper's numbers, the error profile, convergence in dt.
+
+Every test of the mission's numbers runs twice: on the timed reproduction
+(experiments/paper_mission) and on its route version (experiments/paper_mission_path),
+whose numbers must hold within the same bounds (issue 15)."""
 
 from __future__ import annotations
 
@@ -13,10 +17,11 @@ from rover_mj.scenario import load_scenario
 from rover_mj.sim import Simulation
 
 SCENARIO = experiments_dir() / "paper_mission" / "scenario.toml"
+ROUTE = experiments_dir() / "paper_mission_path" / "scenario.toml"
 
 
-def run(dt_s: float = 0.001):
-    sc = load_scenario(SCENARIO)
+def run(dt_s: float = 0.001, scenario=SCENARIO):
+    sc = load_scenario(scenario)
     sc = dataclasses.replace(sc, physics=dataclasses.replace(sc.physics, dt_s=dt_s))
     sim = Simulation(sc)
     # log every millisecond of simulated time whatever dt is (the windows are 1 ms exact)
@@ -24,9 +29,20 @@ def run(dt_s: float = 0.001):
 
 
 @pytest.fixture(scope="module")
-def mission():
+def timed():
     sim, res = run()
     return sim, res, {r.key: r for r in paper_metrics(res)}
+
+
+@pytest.fixture(scope="module")
+def route():
+    sim, res = run(scenario=ROUTE)
+    return sim, res, {r.key: r for r in paper_metrics(res)}
+
+
+@pytest.fixture(scope="module", params=["timed", "route"])
+def mission(request, timed, route):
+    return timed if request.param == "timed" else route
 
 
 def test_closed_form_quantities_within_2_percent(mission):
@@ -82,8 +98,8 @@ def test_no_rover_touches_an_obstacle(mission):
 
 
 def test_time_step_convergence(mission):
-    _, _, m1 = mission
-    _, res2 = run(0.0005)
+    sim, _, m1 = mission
+    _, res2 = run(0.0005, sim.sc.source)
     m2 = {r.key: r for r in paper_metrics(res2)}
     # halving dt changes no number by more than 1 % of its value; for the ones near
     # zero an absolute tolerance: 0.05 percentage points of formation error, 1 mm/s
@@ -105,8 +121,8 @@ def ablations():
     return out
 
 
-def test_ablations_show_why_each_mechanism_is_there(mission, ablations):
-    _, _, m = mission
+def test_ablations_show_why_each_mechanism_is_there(timed, ablations):
+    _, _, m = timed
     base = {k: r.ours for k, r in m.items()}
     # without speed adaptation the saturated follower falls behind without bound
     assert ablations["no_speed_adaptation"]["error_saturated"] > 10 * base["error_saturated"]
