@@ -209,8 +209,25 @@ def ablation_table(base: list[Row], variants: dict[str, list[Row]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def summarize(res, sc) -> dict:
-    """Headline numbers of a run (JSON-ready)."""
+def clearance(res, sc, terrain) -> dict:
+    """Each rover's smallest clearance to the obstacles over the run (m, its hull radius
+    off; < 0: it overlapped one), the obstacle and the time, and the fleet's smallest; None
+    where there is no obstacle or no step (JSON-ready)."""
+    obstacles = terrain.obstacles() if terrain is not None else ()
+    per: dict[str, dict | None] = {n: None for n in res.names}
+    if not obstacles or res.t_s.size == 0:
+        return {"min_clearance_m": None, "per_rover": per}
+    c, near = terrain.clearance_m(res.xy_m, np.array([r.radius_m for r in sc.rovers]))
+    for i, name in enumerate(res.names):
+        j = int(np.argmin(c[:, i]))
+        per[name] = {"clearance_m": float(c[j, i]), "obstacle": obstacles[near[j, i]].name,
+                     "t_s": float(res.t_s[j])}
+    return {"min_clearance_m": float(c.min()), "per_rover": per}
+
+
+def summarize(res, sc, terrain=None) -> dict:
+    """Headline numbers of a run (JSON-ready); with the run's ``terrain``, the clearance to
+    its obstacles (:func:`clearance`)."""
     speed = res.speed_m_s()
     rows = int(res.t_s.size)  # 0 for a run of no step (no phases, or a duration below dt)
     return {
@@ -225,6 +242,7 @@ def summarize(res, sc) -> dict:
                             for i, n in enumerate(res.names)},
         "saturated_fraction": {n: float(res.saturated[:, i].mean()) if rows else 0.0
                                for i, n in enumerate(res.names)},
+        "clearance": clearance(res, sc, terrain),
     }
 
 

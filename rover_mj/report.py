@@ -203,7 +203,7 @@ def write_outputs(res, sc, sim, out: Path, wall_s: float, timing_s: dict | None 
     t0 = time.perf_counter()
     save_figures(res, sim.terrain, list(sim.mass), list(sim.fmax), out)
     t1 = time.perf_counter()
-    summary = summarize(res, sc) | {"wall_time_s": wall_s} | (extra or {})
+    summary = summarize(res, sc, sim.terrain) | {"wall_time_s": wall_s} | (extra or {})
     md = [f"# {sc.name}", "", f"{summary['duration_s']:.1f} s simulated in {wall_s:.1f} s wall.", "",
           "Formation errors are Eq. 36 on the rovers' true positions (the error the followers "
           "perceive from the leader state they receive is logged beside it).", ""]

@@ -227,6 +227,27 @@ class TerrainMap:
         """The zones of kind ``"obstacle"``, in file order."""
         return tuple(z for z in self.zones if z.kind == "obstacle")
 
+    def clearance_m(self, xy_m: np.ndarray, radius_m: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Each rover's clearance to the obstacles: the distance from its body (a disc of
+        ``radius_m``, its hull) to the nearest obstacle's outline (m; < 0: overlapping).
+
+        Args:
+            xy_m: (T, N, 2) positions (m); radius_m: (N,) hull radii (m).
+
+        Returns:
+            (clearance, nearest): (T, N) clearance (m; inf without obstacles) and the index
+            into :meth:`obstacles` of the nearest obstacle (-1 without obstacles).
+        """
+        xy = np.asarray(xy_m, dtype=np.float64)
+        best = np.full(xy.shape[:-1], np.inf)
+        nearest = np.full(xy.shape[:-1], -1, dtype=np.int64)
+        for i, z in enumerate(self.obstacles()):
+            d = _distance_to_zone(z, xy)
+            closer = d < best
+            best[closer], nearest[closer] = d[closer], i
+        return best - np.asarray(radius_m, dtype=np.float64), nearest
+
     def bounds_m(self) -> tuple[float, float, float, float]:
         """(xmin, ymin, xmax, ymax) over all zones (m); (0, 0, 0, 0) if there are none."""
         if not self.zones:
@@ -255,6 +276,23 @@ class TerrainMap:
 # --------------------------------------------------------------------------------------------
 # The lookup: one compiled loop over the points (numba)
 # --------------------------------------------------------------------------------------------
+
+
+def _distance_to_zone(z: Zone, xy: np.ndarray) -> np.ndarray:
+    """Signed distance (m) from points (..., 2) to a circle's or convex polygon's outline
+    (< 0 inside)."""
+    if z.shape == "circle":
+        c = np.asarray(z.center_m)
+        return np.hypot(xy[..., 0] - c[0], xy[..., 1] - c[1]) - cast(float, z.radius_m)
+    v = cast(np.ndarray, z.vertices_m)
+    a, b = v, np.roll(v, -1, axis=0)  # the edges, counter-clockwise
+    ab = b - a
+    p = xy[..., None, :] - a  # (..., K, 2)
+    t = np.clip((p * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)
+    gap = p - t[..., None] * ab
+    dist = np.hypot(gap[..., 0], gap[..., 1]).min(axis=-1)
+    inside = ((ab[:, 0] * p[..., 1] - ab[:, 1] * p[..., 0]) >= 0.0).all(axis=-1)  # convex
+    return np.where(inside, -dist, dist)
 
 
 @njit_hot

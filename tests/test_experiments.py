@@ -18,7 +18,8 @@ def load(name: str):
     return mod
 
 
-@pytest.mark.parametrize("name", ["paper_mission", "wedge_random", "paper_mission_wheeled"])
+@pytest.mark.parametrize("name", ["paper_mission", "paper_mission_path", "wedge_random",
+                                  "paper_mission_wheeled"])
 def test_experiment_scripts_run_headless(name, tmp_path):
     mod = load(name)
     mod.main(["--out", str(tmp_path), "--duration", "6"])

@@ -50,7 +50,8 @@ def test_leader_converges_to_a_line_as_line_of_sight_predicts():
     length follows the kinematic closed form of the guidance law (in time, de/dt = -v e /
     sqrt(Delta^2 + e^2): the approach is never faster than v). The velocity loop lags the
     heading command (the PI's closed loop, poles at -2.1 and -29.9 1/s, with its zero at -2:
-    a 1/29.9 = 33 ms lag): 33 mm of travel at 1 m/s, so a tolerance of 0.1 m in s (3x)."""
+    a 1/29.9 = 33 ms lag): 33 mm of travel at 1 m/s, so a tolerance of 0.05 m in s (1.5x;
+    measured: 26 mm at 1 % of e0)."""
     delta, e0 = 2.0, 1.0
     sc, res = run(lone([{"kind": "straight", "speed_m_s": 1.0, "distance_m": 30.0}],
                        start=(0.0, e0), guidance={"lookahead_m": delta},
@@ -61,7 +62,7 @@ def test_leader_converges_to_a_line_as_line_of_sight_predicts():
         i = int(np.argmax(e <= level * e0))  # first row at or below this error
         assert e[i] <= level * e0 and (e[:i] > level * e0).all()
         predicted = float(los_arc_length(np.array([level * e0]), e0, delta)[0])
-        assert s[i] == pytest.approx(predicted, abs=0.1), level
+        assert s[i] == pytest.approx(predicted, abs=0.05), level
     # monotone approach, no overshoot beyond 1 mm, and on the line at the end
     assert e.min() > -1e-3
     assert abs(e[-1]) < 1e-3

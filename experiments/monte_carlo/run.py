@@ -1,12 +1,15 @@
 """Monte Carlo of the paper mission: 1000 missions, with and without speed adaptation.
 
-    python experiments/monte_carlo/run.py [--out DIR] [--workers N] [--limit N] [--duration S]
+    python experiments/monte_carlo/run.py [--spec spec.toml] [--out DIR] [--workers N]
+                                          [--limit N] [--duration S]
 
 The same as ``rover-mj sweep experiments/monte_carlo/spec.toml --out DIR`` (Parquet parts,
 summary.md, histograms; resumable), plus ``comparison.png``: the distributions with and
 without speed adaptation side by side on common random numbers (draw i is the same terrain
 and start at both grid points). ``--duration S`` (a quick look, e.g. in the tests) ends each
 mission after S simulated seconds; ``--limit N`` runs only the first N missions.
+``--spec spec_path.toml``: the same study on the route version of the mission (issue 15).
+``paired.json``: the paired comparison (draw i with and without adaptation).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from rover_mj.sweep.spec import expand, load_sweep
 
 HERE = Path(__file__).resolve().parent
 SPEC = HERE / "spec.toml"
+SPECS = {"spec.toml": SPEC, "spec_path.toml": HERE / "spec_path.toml"}
 #: metric -> (label, unit, scale, log axis); the peak errors are fractions (Eq. 36), shown
 #: in % on a log axis (their tails span four decades)
 PANELS = {"peak_error_saturated": ("peak formation error while saturated", "%", 100.0, True),
@@ -32,15 +36,16 @@ PANELS = {"peak_error_saturated": ("peak formation error while saturated", "%", 
                                      True),
           "saturation_time_s": ("followers' saturated time", "s", 1.0, False),
           "mission_time_s": ("mission time", "s", 1.0, False),
-          "collisions": ("obstacle contacts begun", "count", 1.0, False)}
+          "collisions": ("obstacle contacts begun", "count", 1.0, False),
+          "clearance_m": ("smallest clearance to an obstacle", "m", 1.0, False)}
 
 
-def quick_spec(out: Path, duration_s: float) -> Path:
+def quick_spec(out: Path, duration_s: float, spec: Path = SPEC) -> Path:
     """The spec with every mission cut to ``duration_s`` (written into ``out``)."""
     import json
 
-    data = tomllib.loads(SPEC.read_text())
-    data["scenario"] = str((SPEC.parent / data["scenario"]).resolve())
+    data = tomllib.loads(spec.read_text())
+    data["scenario"] = str((spec.parent / data["scenario"]).resolve())
     data.setdefault("grid", {})["duration_s"] = [float(duration_s)]
     lines = []
     for k, v in data.items():
@@ -100,8 +105,40 @@ def comparison(out: Path) -> Path:
     return path
 
 
+def paired(out: Path) -> dict:
+    """The paired comparison, draw i with vs without adaptation (common random numbers),
+    written to ``paired.json``: missions with an obstacle contact per arm; among the draws
+    in which a follower saturates in both arms, how often the adapted peak error while
+    saturated is the lower; the median smallest clearance per arm (m)."""
+    import json
+
+    cols = to_numpy(read_results(out))
+    ok = np.asarray(cols["ok"], dtype=bool)
+    adapt = np.asarray(cols["coordination.speed_adaptation"], dtype=bool)
+    draw = np.asarray(cols["draw"], dtype=np.int64)
+    out_d: dict = {}
+    for arm, mask in (("adapted", adapt), ("not_adapted", ~adapt)):
+        m = ok & mask
+        out_d[f"missions_{arm}"] = int(m.sum())
+        if "collisions" in cols:
+            out_d[f"contact_missions_{arm}"] = int((np.asarray(cols["collisions"])[m] > 0).sum())
+        if "clearance_m" in cols:
+            c = np.asarray(cols["clearance_m"], dtype=float)[m]
+            out_d[f"median_clearance_m_{arm}"] = float(np.nanmedian(c)) if c.size else None
+    if "peak_error_saturated" in cols:
+        pk = np.asarray(cols["peak_error_saturated"], dtype=float)
+        a = {int(d): p for d, p, k in zip(draw, pk, ok & adapt, strict=True) if k}
+        b = {int(d): p for d, p, k in zip(draw, pk, ok & ~adapt, strict=True) if k}
+        both = [d for d in a if d in b and np.isfinite(a[d]) and np.isfinite(b[d])]
+        out_d["paired_saturated_draws"] = len(both)
+        out_d["adapted_lower_peak"] = int(sum(a[d] < b[d] for d in both))
+    (out / "paired.json").write_text(json.dumps(out_d, indent=2) + "\n")
+    return out_d
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--spec", default="spec.toml", choices=sorted(SPECS))
     ap.add_argument("--out", default=f"runs/monte_carlo-{time.strftime('%Y%m%d-%H%M%S')}")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--engine", default="process", choices=("process", "serial", "dask"))
@@ -109,14 +146,17 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--duration", type=float, help="simulated seconds per mission (a quick look)")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    spec_path = quick_spec(out, args.duration) if args.duration else SPEC
+    base = SPECS[args.spec]
+    spec_path = quick_spec(out, args.duration, base) if args.duration else base
     spec = load_sweep(spec_path)
     missions = expand(spec, limit=args.limit)
     rep = run_sweep(spec, missions, out, make_engine(args.engine, args.workers, None))
     fig = comparison(out)
+    pairs = paired(out)
     print(f"monte carlo: {rep.ran} missions run ({rep.failed} failed) in {rep.wall_s:.0f} s; "
-          f"{out / 'summary.md'}, {fig}")
-    return {"ran": rep.ran, "failed": rep.failed, "wall_s": rep.wall_s, "out": str(out)}
+          f"{out / 'summary.md'}, {fig}; paired: {pairs}")
+    return {"ran": rep.ran, "failed": rep.failed, "wall_s": rep.wall_s, "out": str(out),
+            "paired": pairs}
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from ..inputs import resolved_inputs
 from .schemas import (
     MESSAGES,
+    Clearance,
     FixedEncoder,
     FleetEvent,
     FormationError,
@@ -137,6 +138,8 @@ class McapSink:
         self._zones: dict[tuple, list[bytes]] = {}
         self._phases: dict[int, bytes] = {}
         self._events_written = 0
+        self._terrain = terrain
+        self._radius = np.array([r.radius_m for r in scenario.rovers])
         import mujoco
 
         scen = to_dict(scenario)
@@ -269,9 +272,23 @@ class McapSink:
                 ch_err.log(error[r], when, None)
                 ch_poses.log(poses.SerializeToString(), when, None)
         t_end = float(log.t_s[stop - 1]) if stop > 0 else 0.0
+        self._write_clearance(log, start, stop)
         self.write_events(log.events, t_end)
         self._w.flush()  # a chunk per block: a killed run loses at most this block
         os.fsync(self._fd)
+
+    def _write_clearance(self, log: Any, start: int, stop: int) -> None:
+        """``/rovers/<name>/clearance``: each rover's smallest clearance to the obstacles over
+        the block, every row counted (not only the written ones), stamped at its time."""
+        obstacles = self._terrain.obstacles()
+        if not obstacles or stop <= start:
+            return
+        c, near = self._terrain.clearance_m(log.xy_m[start:stop], self._radius)
+        for i, name in enumerate(self.names):
+            j = int(np.argmin(c[:, i]))
+            t = float(log.t_s[start + j])
+            msg = Clearance(clearance=float(c[j, i]), t_min=t, obstacle=obstacles[near[j, i]].name)
+            self._write(f"/rovers/{name}/clearance", msg, t)
 
     def _encoders(self) -> dict[str, FixedEncoder]:
         if self._enc is None:

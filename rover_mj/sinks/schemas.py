@@ -34,6 +34,7 @@ MESSAGES: dict[str, list[tuple[str, str]]] = {
                       ("speed_factor", "double"), ("phase", "string"), ("phase_index", "int32"),
                       ("omega_0", "double"), ("route_s", "double"), ("cross_track", "double")],
     "FormationError": [("value", "double"), ("perceived", "double")],
+    "Clearance": [("clearance", "double"), ("t_min", "double"), ("obstacle", "string")],
     "FleetEvent": [("kind", "string"), ("rover", "string"), ("value", "double"),
                    ("text", "string")],
 }
@@ -59,6 +60,7 @@ Tracking = CLASSES["Tracking"]
 LeaderCommand = CLASSES["LeaderCommand"]
 FormationError = CLASSES["FormationError"]
 FleetEvent = CLASSES["FleetEvent"]
+Clearance = CLASSES["Clearance"]
 
 
 # -- encoding many messages at once ------------------------------------------------------

@@ -64,13 +64,13 @@ def run_batch(missions: Sequence[Mission], fleets_per_world: int = 8,
     for k, row in enumerate(rows):
         if row is not None:
             continue
-        (m, sc, _, build_s), (res, sim_wall_s) = next(done)
+        (m, sc, terrain, build_s), (res, sim_wall_s) = next(done)
         t0 = time.perf_counter()
         if isinstance(res, BaseException):
             rows[k] = failed_row(m, res, build_s + sim_wall_s)
             continue
         try:
-            values = mission_metrics(res, sc)
+            values = mission_metrics(res, sc, terrain)
         except Exception as exc:  # noqa: BLE001
             rows[k] = failed_row(m, exc, build_s + sim_wall_s + time.perf_counter() - t0)
             continue
@@ -184,7 +184,7 @@ def _row(m: Mission, values: dict[str, float], ok: bool, error: str, aborted: st
     return row
 
 
-def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
+def mission_metrics(result: Any, scenario: Any, terrain: Any = None) -> dict[str, float]:
     """Every metric of one finished mission (floats; NaN when undefined).
 
     * the paper table's rows (``metrics.paper_metrics``, keyed by row key), when the
@@ -200,7 +200,9 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
       (times are logged rows x the row interval, exact multiples of the time step)
     * ``mission_time_s``: simulated time (s) until the run ended, NaN if the mission was
       aborted (rendezvous timeout, interrupted);
-    * ``collisions``: how many times a rover began to touch an obstacle (``collision`` events).
+    * ``collisions``: how many times a rover began to touch an obstacle (``collision`` events);
+    * ``clearance_m``: with the mission's ``terrain``, the smallest distance of any rover's
+      hull to any obstacle over the run (m, < 0: overlapping; NaN without obstacles).
     """
     from ..metrics import is_paper_timeline, step_switch_phases, summarize
 
@@ -230,6 +232,9 @@ def mission_metrics(result: Any, scenario: Any) -> dict[str, float]:
     row_dt = float(res.t_s[1] - res.t_s[0]) if res.t_s.size > 1 else dt
     out["saturation_time_s"] = float(sat.sum() * row_dt)
     out["mission_time_s"] = math.nan if res.aborted else res.t_s.size * row_dt
+    if terrain is not None and terrain.obstacles():
+        out["clearance_m"] = float(terrain.clearance_m(
+            res.xy_m, np.array([r.radius_m for r in sc.rovers]))[0].min())
     if is_paper_timeline(sc):
         from ..metrics import paper_metrics
 

@@ -60,7 +60,7 @@ SUMMARY_METRICS: tuple[str, ...] = ("max_formation_error", "max_formation_error_
                                     "final_formation_error")
 #: distribution metrics every mission reports (see runner.mission_metrics)
 DISTRIBUTION_METRICS: tuple[str, ...] = ("peak_error_saturated", "peak_error_unsaturated",
-                                         "saturation_time_s", "mission_time_s")
+                                         "saturation_time_s", "mission_time_s", "clearance_m")
 #: event counts every mission reports (see runner.mission_metrics)
 COUNT_METRICS: tuple[str, ...] = ("collisions",)
 #: scenario fields a sweep may not set
