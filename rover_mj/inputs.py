@@ -37,7 +37,6 @@ def resolved_inputs(sc: Scenario, terrain: TerrainMap) -> dict[str, bytes]:
     ``scenario_original.toml`` (the file as the user wrote it, for provenance only)."""
     data = to_dict(sc)
     data.pop("source", None)
-    data.pop("route_time_s", None)  # (the loader sets it again)
     # the terrain the run used, always: it may come from the scenario's map file, from
     # code (experiments/wedge_random, a sweep's terrain_data) or be the uniform default
     data["terrain_map"] = TERRAIN_FILE

@@ -198,7 +198,7 @@ class Scenario:
     source: str = field(default="<dict>", compare=False)  # file it came from (set by the loader)
     # a route mission's longest run without duration_s (s), set by the loader: its nominal
     # time x rover_mj.route.ROUTE_TIME_MARGIN (None: a clock mission)
-    route_time_s: float | None = field(default=None, compare=False)
+    route_time_s: float | None = field(default=None, compare=False, metadata={"derived": True})
 
     @property
     def base_dir(self) -> Path:

@@ -72,6 +72,17 @@ def test_every_topic_present_and_equal_to_the_run(demo_run):
     assert len(poses.poses) == len(names) and poses.frame_id == "world"
     scene = arch.topics["/terrain/map"][0][1]
     assert {e.id for e in scene.entities} == {f"zone/{z.name}" for z in sim_terrain(sc).zones}
+    # the clearance monitor: per block the smallest clearance over every row, at its time
+    terrain = sim_terrain(sc)
+    c, _ = terrain.clearance_m(res.xy_m, np.array([r.radius_m for r in sc.rovers]))
+    for i, n in enumerate(names):
+        msgs = arch.topics[f"/rovers/{n}/clearance"]
+        assert len(msgs) == 50  # a block each 0.5 s of the 25 s run (block_s = 1: halves)
+        assert min(m.clearance for _, m in msgs) == c[:, i].min()
+        j = int(np.argmin(c[:, i]))
+        best = min(msgs, key=lambda tm: tm[1].clearance)
+        assert best[1].t_min == res.t_s[j] and best[0] == round(res.t_s[j] * 1e9)
+        assert best[1].obstacle == "crater"
 
 
 def sim_terrain(sc):

@@ -224,6 +224,39 @@ def test_route_reference_blends_curvature_symmetrically():
     assert s == pytest.approx(5.6) and kap == pytest.approx(0.25) and psi == pytest.approx(0.15)
 
 
+def test_clearance_against_closed_forms():
+    """Distance from a rover's hull to a square and a circle, outside and inside."""
+    from rover_mj.terrain import terrain_from_dict
+
+    tm = terrain_from_dict({
+        "default": {"name": "plain", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07},
+        "zones": [{"name": "box", "kind": "obstacle", "shape": "polygon",
+                   "vertices_m": [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [0.0, 0.0]],
+                   "height_m": 1.0},
+                  {"name": "rock", "kind": "obstacle", "shape": "circle", "center_m": [10.0, 0.0],
+                   "radius_m": 1.0},
+                  {"name": "sand", "kind": "difficult", "shape": "circle",
+                   "center_m": [3.0, 1.0], "radius_m": 0.5, "mu": 0.3, "beta_s_per_m": 0.1}]})
+    xy = np.array([[[3.0, 1.0], [1.0, 1.5], [3.0, 3.0], [12.5, 0.0]]])  # (T=1, N=4, 2)
+    c, near = tm.clearance_m(xy, np.full(4, 0.25))
+    assert c[0] == pytest.approx([1.0 - 0.25, -0.5 - 0.25, math.sqrt(2) - 0.25, 1.5 - 0.25])
+    assert near[0].tolist() == [0, 0, 0, 1]  # the difficult patch is no obstacle
+    none = terrain_from_dict({"default": {"name": "plain", "kind": "easy", "mu": 0.1,
+                                          "beta_s_per_m": 0.07}})
+    c, near = none.clearance_m(xy, np.zeros(4))
+    assert np.isinf(c).all() and (near == -1).all()
+
+
+def test_route_paper_mission_reports_clearance(paper_route):
+    from rover_mj.metrics import clearance
+    from rover_mj.sim import terrain_of
+
+    sc, res = paper_route
+    out = clearance(res, sc, terrain_of(sc))
+    assert 0.2 < out["min_clearance_m"] < 5.0  # 20 cm at least (the timed mission's bound)
+    assert set(out["per_rover"]) == set(res.names)
+
+
 # -- bad routes ---------------------------------------------------------------------------
 FLEET = [{"name": "leader", "start_xy_m": [0.0, 0.0], "start_heading_deg": 0.0},
          {"name": "f1", "start_xy_m": [0.0, -2.5], "start_heading_deg": 0.0},

@@ -29,6 +29,7 @@ Map, world frame X east, Y north (metres):
 * ``/map/rovers/<rover>/label`` - ``Points2D`` (invisible) just south of the marker,
   carrying the rover's name.
 * ``/map/rovers/<rover>/heading`` - ``Arrows2D`` from the rover along its heading.
+* ``/map/route`` - static ``LineStrips2D``: a route mission's route (docs/routes.md).
 * ``/map/rovers/<rover>/trace`` - ``LineStrips2D``, one 2-point segment per logged
   sample (from the previous sample; the first is degenerate). The blueprint shows it
   over a trailing window of ``trail_s`` seconds before the time cursor.
@@ -151,7 +152,10 @@ def nominal_path(sc: Scenario, step_s: float = 0.5) -> np.ndarray:
     """(K, 2) leader path the mission asks for: each phase's (v_0d, omega_0d) integrated
     from the leader's start (no shaping, no speed adaptation, rendezvous at rest)."""
     from ..mission import phase_motion  # pure Python
+    from ..route import is_route, plan_route, route_points
 
+    if is_route(sc):  # a route mission: the route as laid out
+        return route_points(plan_route(sc))
     lead = sc.rovers[0]
     x, y = lead.start_xy_m
     psi = math.radians(lead.start_heading_deg)
@@ -305,6 +309,12 @@ class RerunSink:
             rec.log(f"{base}/label", rr.Points2D([ring.mean(axis=0)], radii=0.0, colors=[LABEL_RGBA],
                                                  labels=[zone.name], show_labels=True,
                                                  draw_order=50.0), static=True)
+        from ..route import is_route
+
+        if is_route(sc):  # the leader's route, under the rovers
+            rec.log(f"{MAP}/route", rr.LineStrips2D([nominal_path(sc)], radii=0.04,
+                                                    colors=[(230, 230, 230, 160)],
+                                                    draw_order=20.0), static=True)
         r_max = float(self.marker_radius_m.max())
         for i, base in enumerate(self.rover_paths):
             rgb = rover_color(i)
