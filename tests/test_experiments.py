@@ -63,14 +63,21 @@ def test_mixed_fleet_wedge_start_to_stop(tmp_path):
     assert res.speed_m_s()[-1].max() < 0.01
 
 
-def test_monte_carlo_runs_headless(tmp_path):
-    """The Monte Carlo script on its own spec, cut short: 4 missions of 3 s (2 draws x with
-    and without speed adaptation), the comparison figure, one row per mission."""
+@pytest.mark.parametrize("spec", ["spec.toml", "spec_path.toml"])
+def test_monte_carlo_runs_headless(tmp_path, spec):
+    """The Monte Carlo script on each spec (timed, route), cut short: 4 missions of 3 s (2
+    draws x with and without speed adaptation), the comparison figure, the paired
+    comparison, one row per mission."""
+    import json
+
     from rover_mj.sweep.results import read_results
 
     mod = load("monte_carlo")
     rep = mod.main(["--out", str(tmp_path), "--engine", "serial", "--limit", "4",
-                    "--duration", "3"])
+                    "--duration", "3", "--spec", spec])
+    paired = json.loads((tmp_path / "paired.json").read_text())
+    assert paired["missions_adapted"] == paired["missions_not_adapted"] == 2
+    assert paired["contact_missions_adapted"] == 0  # 3 s: still in the rendezvous
     assert rep["ran"] == 4 and rep["failed"] == 0
     table = read_results(tmp_path)
     assert table.num_rows == 4 and len(set(table.column("id").to_pylist())) == 4

@@ -68,7 +68,7 @@ def _toml(v) -> str:
     return json.dumps(v)
 
 
-def comparison(out: Path) -> Path:
+def comparison(out: Path, title: str = "paper mission") -> Path:
     """comparison.png: each panel metric's distribution with vs without speed adaptation."""
     import matplotlib
 
@@ -97,7 +97,7 @@ def comparison(out: Path) -> Path:
         ax.set_xticks([1, 2], ["with adaptation", "without"])
         ax.set_title(label, fontsize=9)
         ax.set_ylabel(unit + (" (log)" if log else ""))
-    fig.suptitle(f"paper mission, {int(ok.sum())} missions: friction +-30 %, starts jittered")
+    fig.suptitle(f"{title}, {int(ok.sum())} missions: friction +-30 %, starts jittered")
     fig.tight_layout()
     path = out / "comparison.png"
     fig.savefig(path, dpi=110)
@@ -151,7 +151,8 @@ def main(argv: list[str] | None = None) -> dict:
     spec = load_sweep(spec_path)
     missions = expand(spec, limit=args.limit)
     rep = run_sweep(spec, missions, out, make_engine(args.engine, args.workers, None))
-    fig = comparison(out)
+    fig = comparison(out, "paper mission as a route" if args.spec == "spec_path.toml"
+                     else "paper mission")
     pairs = paired(out)
     print(f"monte carlo: {rep.ran} missions run ({rep.failed} failed) in {rep.wall_s:.0f} s; "
           f"{out / 'summary.md'}, {fig}; paired: {pairs}")
