@@ -159,11 +159,9 @@ def from_dict(cls: type[T], data: Any, file: str, key: str = "") -> T:
 
 
 def to_dict(obj: Any) -> Any:
-    """Dataclass (nested) -> plain dict/list values, for archiving the resolved scenario
-    (without the fields the loader derives, ``metadata={"derived": True}``)."""
+    """Dataclass (nested) -> plain dict/list values, for archiving the resolved scenario."""
     if dataclasses.is_dataclass(obj):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)
-                if f.init and not f.metadata.get("derived")}
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
     if isinstance(obj, (list, tuple)):
         return [to_dict(v) for v in obj]
     return obj

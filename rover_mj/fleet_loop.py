@@ -58,7 +58,7 @@ from .laws.follower import estimators_inplace
 from .mission import Mission
 from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
-from .route import PIECE_COLS, route_reference
+from .route import PIECE_COLS, route_reference, run_time_s
 from .scenario import Scenario, follower_links
 from .terrain import TerrainMap
 
@@ -1273,7 +1273,7 @@ class FleetLoop:
         """Allocate the log; every fleet with steps to run becomes active."""
         fl = self.fl
         for k, sc in enumerate(self.scs):
-            total = sc.total_duration_s() if duration_s is None else duration_s
+            total = run_time_s(sc) if duration_s is None else duration_s
             fl.until_end[k] = duration_s is None and sc.duration_s <= 0
             fl.steps[k] = int(round(total / self.dt))
         rows_of = np.where(fl.steps > 0, (fl.steps - 1) // log_every + 1, 0)

@@ -281,7 +281,8 @@ def check_feasible(sc: Scenario, file: str) -> None:
     mass = np.array([r.mass_kg for r in sc.rovers])
     fmax = np.array([r.f_max_n for r in sc.rovers])
     formation = sc.formation
-    for i, (ph, (speed, w)) in enumerate(zip(sc.phases, phase_motion(sc), strict=True)):
+    motion = phase_motion(sc)
+    for i, (ph, (speed, w)) in enumerate(zip(sc.phases, motion, strict=True)):
         key = f"phases[{i}]"
         if ph.formation is not None:
             formation = ph.formation
@@ -292,11 +293,16 @@ def check_feasible(sc: Scenario, file: str) -> None:
             continue
         q_n, q_s = slots(formation, len(sc.rovers) - 1, file, key)
         q_n, q_s = np.r_[0.0, q_n], np.r_[0.0, q_s]
-        # a route's phase turns at v kappa on each curved piece it runs on (the piece named)
-        cases = [(key, w)] if plan is None else [(key, 0.0)] + [
-            (f"{key} ({label})", speed * kap) for label, kap in plan.phase_turns(i)]
-        for case_key, w_case in cases:
-            _check_motion(sc, formation, q_n, q_s, speed, w_case, mass, fmax, mu, beta, g, file,
+        # a route's phase turns at v kappa on each curved piece it runs on (the piece named),
+        # v as fast as it may enter the piece (slowing down from the phase before's speed)
+        cases = [(key, speed, w)]
+        if plan is not None:
+            before = motion[i - 1][0] if i > 0 else 0.0
+            cases = [(key, speed, 0.0)] + [
+                (key if label == key else f"{key} ({label})", v, v * kap)
+                for label, kap, v in plan.turn_cases(i, speed, before, sc.shaping.accel_m_s2)]
+        for case_key, v_case, w_case in cases:
+            _check_motion(sc, formation, q_n, q_s, v_case, w_case, mass, fmax, mu, beta, g, file,
                           case_key)
 
 

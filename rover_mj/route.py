@@ -38,6 +38,11 @@ STRAIGHT_KAPPA = 1e-12
 #: a route mission without duration_s runs until its mission ends, at most this many times
 #: its nominal time (the speed rule may slow it down: docs/routes.md)
 ROUTE_TIME_MARGIN = 3.0
+#: a goto's arrival tolerance when the phase gives none (m)
+GOTO_TOLERANCE_M = 0.1
+#: the longest route accepted (m): beyond it float64 arc lengths lose the millimetres
+#: a phase end is measured in, and the run would be years long
+MAX_ROUTE_M = 1e6
 #: phases that move the leader along the route
 MOVING = ("straight", "turn", "switch", "convoy")
 
@@ -71,13 +76,23 @@ class RoutePlan:
     goal: tuple[tuple[float, float, float] | None, ...]
     length_m: float
 
-    def phase_turns(self, k: int) -> list[tuple[str, float]]:
-        """(label, kappa) of every curved piece phase k runs on (nominally)."""
+    def turn_cases(self, k: int, speed: float, speed_before: float, accel: float
+                   ) -> list[tuple[str, float, float]]:
+        """(label, kappa, v) of every curved piece phase k may run on, and the fastest speed
+        v (m/s) it may run it at: its own ``speed``, or, slowing down from the phase before's
+        ``speed_before`` at ``accel`` (m/s^2) from where it starts, the speed it enters the
+        piece with. A phase after one that ends on the clock may start early: it may also
+        run the rest of that phase's pieces."""
         a, b = self.phase_s[k]
+        lo = self.phase_s[k - 1][0] if k > 0 and not math.isfinite(self.end_s[k - 1]) else a
         out = []
         for row, label in zip(self.pieces, self.labels, strict=True):
-            if row[S0] < b and row[S1] > a and abs(row[KAPPA]) > STRAIGHT_KAPPA:
-                out.append((label, float(row[KAPPA])))
+            if row[S0] < b and row[S1] > lo and abs(row[KAPPA]) > STRAIGHT_KAPPA:
+                v = speed
+                if speed_before > speed:
+                    ds = max(0.0, row[S0] - a)
+                    v = math.sqrt(max(speed**2, speed_before**2 - 2.0 * accel * ds))
+                out.append((label, float(row[KAPPA]), v))
         return out
 
 
@@ -198,6 +213,8 @@ def _phase_plan(sc: Scenario, b: _Builder | None, route_end: float) -> tuple[lis
             raise InputError(f, key, f"a phase ends one way: {' and '.join(ends)} both end it")
         start = s
         goal = None
+        if ph.tolerance_m is not None and ph.goto_xy_m is None:
+            raise InputError(f, f"{key}.tolerance_m", "only a goto (goto_xy_m) has a tolerance")
         if ph.distance_m is not None and not ph.distance_m > 0:
             raise InputError(f, f"{key}.distance_m", f"must be > 0, got {ph.distance_m}")
         if b is None:  # a [path] route: the phases only say where on it things happen
@@ -232,23 +249,26 @@ def _phase_plan(sc: Scenario, b: _Builder | None, route_end: float) -> tuple[lis
                                  f"({route_end:g} m)")
         else:
             kap = 0.0
+            tol = GOTO_TOLERANCE_M if ph.tolerance_m is None else ph.tolerance_m
             if ph.goto_xy_m is not None:
                 if ph.kind == "turn":
                     raise InputError(f, f"{key}.goto_xy_m", "a goto is a straight or convoy "
                                      "phase (its turn_radius_m turns towards the waypoint)")
-                if not ph.tolerance_m > 0:
+                if not tol > 0:
                     raise InputError(f, f"{key}.tolerance_m", f"must be > 0 (a goto would never "
-                                     f"arrive), got {ph.tolerance_m}")
+                                     f"arrive), got {tol}")
                 s_end = _goto(b, ph, f, key)
                 if not speed > 0:
                     raise InputError(f, f"{key}.speed_m_s", "a goto at speed 0 never arrives")
-                goal = (float(ph.goto_xy_m[0]), float(ph.goto_xy_m[1]), float(ph.tolerance_m))
+                goal = (float(ph.goto_xy_m[0]), float(ph.goto_xy_m[1]), float(tol))
                 phase_s.append((start, s_end))
                 end_s.append(s_end)
                 goals.append(goal)
                 s = s_end
                 continue
-            if ph.kind in ("turn", "convoy") and ph.turn_radius_m is not None:
+            if ph.kind == "switch":  # keeps the current motion: the last piece's curvature
+                kap = b.rows[-1][KAPPA] if b.rows else 0.0
+            elif ph.kind in ("turn", "convoy") and ph.turn_radius_m is not None:
                 kap = (1.0 if ph.turn_direction == "left" else -1.0) / ph.turn_radius_m
             elif rate != 0.0:
                 if not speed > 0:
@@ -309,14 +329,16 @@ def _path_pieces(sc: Scenario) -> _Builder:
     for i in range(m):
         key = (f"path.corner_radii_m[{i}]" if p.corner_radii_m else "path.corner_radius_m")
         r = radii[i]
+        if r < 0 or not math.isfinite(r):
+            raise InputError(f, key, f"a corner radius must be >= 0 (m), got {r}")
         if abs(turn[i]) <= 1e-12:
             continue
-        if not r > 0:
-            raise InputError(f, key, f"the corner at waypoint {i + 1} {w[i + 1].tolist()} needs a "
-                             f"radius > 0, got {r}")
         if abs(turn[i]) >= math.pi - 1e-6:
             raise InputError(f, f"path.waypoints_m[{i + 2}]", f"the path turns back on itself at "
                              f"waypoint {i + 1} {w[i + 1].tolist()}")
+        if not r > 0:
+            raise InputError(f, key, f"the corner at waypoint {i + 1} {w[i + 1].tolist()} needs a "
+                             f"radius > 0, got {r}")
         tangent[i + 1] = r * math.tan(abs(turn[i]) / 2.0)
     for i in range(m + 1):
         if tangent[i] + tangent[i + 1] > length[i] + 1e-9:
@@ -341,14 +363,35 @@ def plan_route(sc: Scenario) -> RoutePlan:
     if sc.path is not None:
         b = _path_pieces(sc)
         route_end = b.s
+        lead = sc.rovers[0]
+        x0, y0 = sc.path.waypoints_m[0]
+        gap = math.hypot(lead.start_xy_m[0] - x0, lead.start_xy_m[1] - y0)
+        if gap > sc.guidance.lookahead_m:
+            raise InputError(sc.source, "path.waypoints_m[0]", (
+                f"the path starts {gap:.2f} m from the leader's start {list(lead.start_xy_m)}, "
+                f"more than guidance.lookahead_m = {sc.guidance.lookahead_m:g} m: start the "
+                "leader on it (its reference would join the path further on, skipping phases)"))
         phase_s, end_s, goals = _phase_plan(sc, None, route_end)
     else:
         lead = sc.rovers[0]
         b = _Builder(float(lead.start_xy_m[0]), float(lead.start_xy_m[1]),
                      math.radians(lead.start_heading_deg))
         phase_s, end_s, goals = _phase_plan(sc, b, math.inf)
+    if b.s > MAX_ROUTE_M:
+        raise InputError(sc.source, "phases" if sc.path is None else "path",
+                         f"the route is {b.s:g} m long, more than {MAX_ROUTE_M:g} m")
     pieces, labels = b.finish()
     return RoutePlan(pieces, labels, tuple(phase_s), tuple(end_s), tuple(goals), float(b.s))
+
+
+def run_time_s(sc: Scenario) -> float:
+    """Simulated time of a run of ``sc`` (s): ``duration_s`` if set; a route mission's run
+    lasts until its mission ends, at most ROUTE_TIME_MARGIN x its nominal time (the log is
+    allocated for that, but untouched rows cost no memory: the pages are never written); a
+    timed mission's, the sum of its phases (Scenario.total_duration_s)."""
+    if sc.duration_s > 0 or not is_route(sc):
+        return sc.total_duration_s()
+    return ROUTE_TIME_MARGIN * nominal_time_s(sc, plan_route(sc))
 
 
 def nominal_time_s(sc: Scenario, plan: RoutePlan) -> float:
@@ -369,6 +412,7 @@ def nominal_time_s(sc: Scenario, plan: RoutePlan) -> float:
 def route_points(plan: RoutePlan, step_m: float = 0.25) -> np.ndarray:
     """(M, 2) points along the planned route, every ``step_m`` or closer (m)."""
     pts = []
+    step_m = max(step_m, plan.length_m / 100000.0)  # at most ~1e5 points
     for row in plan.pieces[:-1]:
         length = row[S1] - row[S0]
         for ds in np.linspace(0.0, length, max(2, int(math.ceil(length / step_m)) + 1)):

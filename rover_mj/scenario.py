@@ -34,16 +34,11 @@ from .scenario_types import (
 
 def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     """Build and validate a scenario from a mapping (as read from TOML)."""
-    for key in ("source", "route_time_s"):
-        if key in data:
-            raise InputError(source, key, "unknown key (set by the loader)")
+    if "source" in data:
+        raise InputError(source, "source", "unknown key (set by the loader)")
     sc = from_dict(Scenario, data, source)
     sc = replace(sc, source=source)
     validate_scenario(sc)
-    from .route import ROUTE_TIME_MARGIN, is_route, nominal_time_s, plan_route
-
-    if is_route(sc):
-        sc = replace(sc, route_time_s=ROUTE_TIME_MARGIN * nominal_time_s(sc, plan_route(sc)))
     return sc
 
 

@@ -105,7 +105,7 @@ class Phase:
     distance_m: float | None = None  # end after this length along the route (m)
     at_m: float | None = None  # start at this arc length from the route's start (m)
     goto_xy_m: tuple[float, float] | None = None  # straight/convoy: to this waypoint (m) ...
-    tolerance_m: float = 0.1  # ... ending once the leader is this close to it (m)
+    tolerance_m: float | None = None  # ... ending once the leader is this close (m; 0.1)
 
 
 @dataclass(frozen=True)
@@ -196,9 +196,6 @@ class Scenario:
     path: PathSpec | None = None  # a route as one table of waypoints (docs/routes.md)
     guidance: Guidance = field(default_factory=Guidance)  # route missions: path following
     source: str = field(default="<dict>", compare=False)  # file it came from (set by the loader)
-    # a route mission's longest run without duration_s (s), set by the loader: its nominal
-    # time x rover_mj.route.ROUTE_TIME_MARGIN (None: a clock mission)
-    route_time_s: float | None = field(default=None, compare=False, metadata={"derived": True})
 
     @property
     def base_dir(self) -> Path:
@@ -213,11 +210,10 @@ class Scenario:
         return p if p.is_absolute() else self.base_dir / p
 
     def total_duration_s(self) -> float:
-        """Simulated time of the run (s)."""
+        """Simulated time of a timed mission's run (s); a route mission's:
+        rover_mj.route.run_time_s."""
         if self.duration_s > 0:
             return self.duration_s
-        if self.route_time_s is not None:
-            return self.route_time_s
         return sum(p.timeout_s if p.kind == "rendezvous" else p.duration_s for p in self.phases)
 
 

@@ -59,8 +59,8 @@ def test_leader_converges_to_a_line_as_line_of_sight_predicts():
     e, s = res.cross_track_m, res.route_s_m
     assert e[1] == pytest.approx(e0, abs=1e-9)
     for level in (0.8, 0.5, 0.2, 0.1, 0.05):
+        assert (e <= level * e0).any()
         i = int(np.argmax(e <= level * e0))  # first row at or below this error
-        assert e[i] <= level * e0 and (e[:i] > level * e0).all()
         predicted = float(los_arc_length(np.array([level * e0]), e0, delta)[0])
         assert s[i] == pytest.approx(predicted, abs=0.05), level
     # monotone approach, no overshoot beyond 1 mm, and on the line at the end
@@ -202,26 +202,57 @@ def test_timed_phases_mix_with_route_phases():
     assert res.route_s_m[i - 1] == pytest.approx(15.0, abs=2 * DT)
 
 
+def test_goto_turning_right_and_a_switch_that_keeps_the_arc():
+    """A goto whose waypoint lies to the right turns right; a switch after a turn keeps its
+    curvature (the same radius, at a new speed too)."""
+    sc = scenario_from_dict(lone([{"kind": "straight", "speed_m_s": 1.0, "goto_xy_m": [20.0, -20.0],
+                                   "turn_radius_m": 6.0},
+                                  {"kind": "switch", "distance_m": 5.0,
+                                   "formation": {"shape": "line"}},
+                                  {"kind": "turn", "turn_radius_m": 8.0, "distance_m": 4.0},
+                                  {"kind": "switch", "speed_m_s": 0.5, "distance_m": 4.0,
+                                   "formation": {"shape": "line"}}]))
+    pc = plan_route(sc).pieces
+    assert pc[0, 3] == pytest.approx(-1 / 6.0)  # right, towards the waypoint
+    line_end = pc[1]  # the line to the waypoint: ends on it
+    x, y, _ = __import__("rover_mj.route", fromlist=["piece_end"]).piece_end(
+        line_end, line_end[5] - line_end[4])
+    assert (x, y) == pytest.approx((20.0, -20.0), abs=1e-9)
+    assert pc[2, 3] == 0.0  # the switch continues the line ...
+    assert pc[3, 3] == pytest.approx(1 / 8.0) and pc[4, 3] == pytest.approx(1 / 8.0)  # ... the arc
+
+
 def test_clock_missions_do_not_touch_the_route_columns():
     sc, res = run(lone([{"kind": "straight", "speed_m_s": 1.0, "duration_s": 3.0}]))
     assert not np.any(res.route_s_m) and not np.any(res.cross_track_m)
 
 
-def test_route_reference_blends_curvature_symmetrically():
-    """The blended heading equals the route's outside each blend and the blended curvature
-    is a smoothstep (mid-value at the joint)."""
+@pytest.mark.parametrize("u", [-0.6, -0.5, -0.3, -0.1, 0.0, 0.1, 0.25, 0.45, 0.5, 0.7])
+def test_route_reference_blends_curvature_with_a_centred_smoothstep(u):
+    """Line (5 m) -> left arc of 4 m (5 m) -> line: at arc length s = joint + u, with a 1 m
+    blend, the curvature is kappa H(u) and the heading kappa G(u) (H the smoothstep over
+    [-0.5, 0.5] m, G its integral), on the line -> arc joint (a jump of +1/4) and on the arc
+    -> line joint (a jump of -1/4, on the piece before and after the joint)."""
     sc = scenario_from_dict(lone([{"kind": "straight", "speed_m_s": 1.0, "distance_m": 5.0},
-                                  {"kind": "turn", "turn_radius_m": 4.0, "distance_m": 5.0}]))
+                                  {"kind": "turn", "turn_radius_m": 4.0, "distance_m": 5.0},
+                                  {"kind": "straight", "distance_m": 5.0}]))
     pc = plan_route(sc).pieces
-    n = pc.shape[0]
-    # on the route at the joint: half the curvature; 0.6 m either side: exact
-    _, s, e, psi, kap = route_reference(pc, n, 0, 5.0, 5.0, 0.0, 1.0)
-    assert s == pytest.approx(5.0) and kap == pytest.approx(0.125) and abs(e) < 1e-12
-    _, _, _, psi, kap = route_reference(pc, n, 0, 4.4, 4.4, 0.0, 1.0)
-    assert kap == 0.0 and psi == 0.0
-    x, y = 4.0 * math.sin(0.6 / 4.0), 4.0 * (1 - math.cos(0.6 / 4.0))
-    _, s, e, psi, kap = route_reference(pc, n, 1, 5.6, 5.0 + x, y, 1.0)
-    assert s == pytest.approx(5.6) and kap == pytest.approx(0.25) and psi == pytest.approx(0.15)
+    n, k = pc.shape[0], 0.25
+
+    def h(x):  # the smoothstep over [-0.5, 0.5] and its integral from -inf
+        y = min(1.0, max(0.0, x + 0.5))
+        return y * y * (3 - 2 * y), (y**3 - y**4 / 2) if y < 1.0 else x
+
+    for joint, jump, base in ((5.0, k, 0.0), (10.0, -k, k)):
+        s = joint + u
+        i = int(np.searchsorted(pc[:, 4], s, side="right") - 1)  # the piece s lies on
+        x, y, _ = __import__("rover_mj.route", fromlist=["piece_end"]).piece_end(pc[i], s - pc[i, 4])
+        _, s_got, e, psi, kap = route_reference(pc, n, i, s, x, y, 1.0)
+        hh, gg = h(u)
+        psi_joint = 0.0 if joint == 5.0 else 5.0 * k  # heading at the joint
+        assert s_got == pytest.approx(s, abs=1e-12) and abs(e) < 1e-12
+        assert kap == pytest.approx(base + jump * hh, abs=1e-12)
+        assert psi == pytest.approx(psi_joint + base * u + jump * gg, abs=1e-12)
 
 
 def test_clearance_against_closed_forms():
@@ -300,6 +331,22 @@ BAD = {
                           "phases[2].at_m", "must move"),
     # a line of three at 2.5 m spacing cannot turn right on a 4 m corner (the outer... the
     # inner slot at 5 m would move backwards): the corner is named
+    # a lone leader (30 kg, 45 N) can turn on 3 m at 1 m/s (21 N), not at 2 m/s (48 N > 90 %
+    # of 45 N): slowing from 2 m/s at 0.5 m/s^2 it would enter the arc at 2 m/s
+    "entering an arc too fast": ({"rovers": FLEET[:1],
+                                  "phases": [GO | {"speed_m_s": 2.0, "distance_m": 6.0},
+                                             {"kind": "turn", "speed_m_s": 1.0,
+                                              "turn_radius_m": 3.0, "distance_m": 3.0}]},
+                                 "phases[1]", "at 2.00 m/s"),
+    "path far from the leader": ({"path": {"waypoints_m": [[5.0, 5.0], [20.0, 5.0]]},
+                                  "phases": [GO]}, "path.waypoints_m[0]", "skipping phases"),
+    "tolerance without a goto": ({"phases": [GO | {"distance_m": 5.0, "tolerance_m": 0.2}]},
+                                 "phases[0].tolerance_m", "only a goto"),
+    "negative radius on a straight path": ({"path": {"waypoints_m": [[0.0, 0.0], [5.0, 0.0],
+                                                                     [10.0, 0.0]],
+                                                     "corner_radius_m": -5.0}, "phases": [GO]},
+                                           "path.corner_radius_m", ">= 0"),
+    "route too long": ({"phases": [GO | {"distance_m": 2e6}]}, "phases", "more than 1e+06 m"),
     "corner too tight": ({"path": {"waypoints_m": [[0.0, 0.0], [20.0, 0.0], [20.0, -20.0]],
                                    "corner_radius_m": 4.0}, "phases": [GO]},
                          "phases[0] (path corner at waypoint 1 [20.0, 0.0] (radius 4 m))",

@@ -67,7 +67,6 @@ COUNT_METRICS: tuple[str, ...] = ("collisions",)
 _FORBIDDEN = {
     "seed": "set by the sweep from each mission's seed (the spec's top-level `seed`)",
     "source": "set by the loader",
-    "route_time_s": "set by the loader (a route mission's longest run)",
     "terrain_map": "one sweep has one terrain map; vary its zones with terrain.kind.* / terrain.zone.*",
 }
 _TERRAIN_FIELDS: tuple[str, ...] = ("mu", "beta_s_per_m")
