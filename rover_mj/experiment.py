@@ -6,6 +6,7 @@ experiment scripts in ``experiments/`` call :func:`run_recorded` and add their o
 
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
@@ -14,6 +15,15 @@ from .scenario import Scenario
 from .sim import Result, Simulation
 from .sinks.mcap_sink import McapSink
 from .terrain import TerrainMap
+
+
+def script_parser(doc: str, name: str) -> argparse.ArgumentParser:
+    """The command line every experiment script starts from: its docstring's first line,
+    ``--out`` (default ``runs/<name>-<time>``) and ``--duration`` (simulated s, a quick look)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--out", default=f"runs/{name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
+    return ap
 
 
 def run_recorded(sc: Scenario, out: Path, duration_s: float | None = None,

@@ -9,12 +9,10 @@ is run headless and becomes a row of the second table in results.md/json.
 
 from __future__ import annotations
 
-import argparse
 import json
-import time
 from pathlib import Path
 
-from rover_mj.experiment import run_recorded
+from rover_mj.experiment import run_recorded, script_parser
 from rover_mj.metrics import ABLATIONS, ablation_table, paper_metrics, rows_json
 from rover_mj.scenario import load_scenario
 from rover_mj.sim import Simulation
@@ -30,10 +28,8 @@ def run_variant(overrides: dict | None = None):
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=f"runs/paper_mission-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap = script_parser(__doc__, "paper_mission")
     ap.add_argument("--no-ablations", action="store_true")
-    ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
     args = ap.parse_args(argv)
     out = Path(args.out)
     _, res, summary = run_recorded(load_scenario(SCENARIO), out, args.duration)

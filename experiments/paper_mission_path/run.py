@@ -10,14 +10,12 @@ follows its route (cross-track error).
 
 from __future__ import annotations
 
-import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from rover_mj.experiment import run_recorded
+from rover_mj.experiment import run_recorded, script_parser
 from rover_mj.scenario import load_scenario
 from rover_mj.sim import Simulation
 
@@ -43,9 +41,7 @@ def compare(route_res, timed_res, stride: int = 10) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=f"runs/paper_mission_path-{time.strftime('%Y%m%d-%H%M%S')}")
-    ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
+    ap = script_parser(__doc__, "paper_mission_path")
     args = ap.parse_args(argv)
     out = Path(args.out)
     _, res, summary = run_recorded(load_scenario(SCENARIO), out, args.duration)

@@ -11,15 +11,13 @@ contacts.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
 
-from rover_mj.experiment import run_recorded
+from rover_mj.experiment import run_recorded, script_parser
 from rover_mj.metrics import paper_metrics
 from rover_mj.scenario import load_scenario
 from rover_mj.sim import Simulation
@@ -109,9 +107,7 @@ def wheeled_bounds(res, rows) -> list[tuple[str, float, str, bool, str]]:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=f"runs/paper_mission_wheeled-{time.strftime('%Y%m%d-%H%M%S')}")
-    ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
+    ap = script_parser(__doc__, "paper_mission_wheeled")
     args = ap.parse_args(argv)
     out = Path(args.out)
     sc = load_scenario(SCENARIO)

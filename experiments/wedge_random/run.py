@@ -9,14 +9,12 @@ along the fleet's nominal route; everything else is the same code as the paper m
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import time
 from pathlib import Path
 
 import numpy as np
 
-from rover_mj.experiment import run_recorded
+from rover_mj.experiment import run_recorded, script_parser
 from rover_mj.scenario import load_scenario
 from rover_mj.sinks.rerun_sink import nominal_path
 from rover_mj.terrain_gen import random_map
@@ -42,10 +40,8 @@ def build(seed: int | None = None, fleet: str = "point_mass"):
 
 
 def main(argv: list[str] | None = None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = script_parser(__doc__, "wedge_random")
     ap.add_argument("--seed", type=int)
-    ap.add_argument("--out", default=f"runs/wedge_random-{time.strftime('%Y%m%d-%H%M%S')}")
-    ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
     ap.add_argument("--fleet", choices=sorted(FLEETS), default="point_mass")
     args = ap.parse_args(argv)
     sc, terrain = build(args.seed, args.fleet)
