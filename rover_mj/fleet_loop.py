@@ -54,7 +54,7 @@ from .fleet_laws import (
 )
 from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
 from .laws._jit import njit_hot
-from .laws.follower import estimators_inplace
+from .laws.follower import ADAPTATION, robust_estimators_inplace
 from .mission import Mission
 from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
@@ -214,6 +214,10 @@ FOLLOWER_FLOAT = (
     ('dn_p', 1),  # ... drop probability
     ('up_delay', 1),  # its up-link delay (s)
     ('up_p', 1),  # ... drop probability
+    ('est_max', 4),  # projection bounds per estimate kind (mu_n, mu_0n, beta_n, beta_0n)
+    ('est_init', 4),  # the initial estimates per kind (sigma-modification's anchor)
+    ('sigma', 1),  # sigma-modification leakage (1/s)
+    ('dead_zone', 1),  # dead zone on |e_n| (m)
 )
 
 FOLLOWER_BOOL = (
@@ -238,6 +242,7 @@ FOLLOWER_INT = (
     ('path_n', 1),  # convoy path samples it recorded
     ('group', 1),  # first of a group: its size (followers whose down-links are the same and
     # lossless hear the same messages: one law call serves them); 0 for the other members
+    ('adapt', 1),  # robust modification (rover_mj.laws.follower.ADAPTATION)
 )
 
 # column indices (checked against the schemas at import)
@@ -349,6 +354,10 @@ O_DN_DELAY = 28
 O_DN_P = 29
 O_UP_DELAY = 30
 O_UP_P = 31
+O_EST_MAX = 32
+O_EST_INIT = 36
+O_SIGMA = 40
+O_DEAD_ZONE = 41
 OB_NO_ESTIMATE = 0
 OB_INFORM = 1
 OB_LV_INFORM = 2
@@ -366,6 +375,7 @@ OI_UP_LEN = 1
 OI_DN_SEQ = 2
 OI_PATH_N = 3
 OI_GROUP = 4
+OI_ADAPT = 5
 
 
 def _check_columns() -> None:
@@ -769,7 +779,11 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
             OB[f, OB_FROZEN] = ((FB[k, FB_FREEZE] and held)
                                 or OB[f, OB_NO_ESTIMATE] or OB[f, OB_AT_REST])
             OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
-        estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt)
+        # Eqs. 45-48, with each follower's robust modification (docs/robust-adaptation.md)
+        robust_estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt,
+                                  OI[a:b, OI_ADAPT], OF[a:b, O_EST_MAX:O_EST_MAX + 4],
+                                  OF[a:b, O_EST_INIT:O_EST_INIT + 4], OF[a:b, O_SIGMA],
+                                  OF[a:b, O_DEAD_ZONE], OF[a:b, O_E:O_E + 2])
     for k in range(FF.shape[0]):
         if FB[k, FB_ACTIVE] and (step + 1 >= FI[k, FI_STEPS] or FB[k, FB_ABORTED]
                                  or (FB[k, FB_UNTIL_END] and FB[k, FB_FINISHED])):
@@ -1075,6 +1089,13 @@ class FleetLoop:
             fo.k[:], fo.c[:] = [r.k_s2 for r in fol], [r.c_s1 for r in fol]
             fo.p[:] = [r.p_s1 for r in fol]
             fo.no_estimate[:] = [not r.estimate for r in fol]
+            fo.adapt[:] = [ADAPTATION[r.adaptation] for r in fol]
+            fo.est_max[:] = [(r.mu_hat_max, r.mu_hat_max, r.beta_hat_max_s_per_m,
+                              r.beta_hat_max_s_per_m) for r in fol]
+            fo.est_init[:] = [(r.mu_hat0, r.mu_hat0, r.beta_hat0_s_per_m, r.beta_hat0_s_per_m)
+                              for r in fol]
+            fo.sigma[:] = [r.sigma_s1 for r in fol]
+            fo.dead_zone[:] = [r.dead_zone_m for r in fol]
         fo.lv_time[:], fo.last_sent_each[:], fo.best_err[:] = -np.inf, -np.inf, np.inf
         fo.unsat_time[:] = np.inf  # never saturated: estimating from the first step
         self.theta = np.zeros((nf_all, 4, 2))  # estimates (see rover_mj.laws.follower)

@@ -197,6 +197,7 @@ def validate_scenario(sc: Scenario) -> None:
             validate_follower_gains(r, f, key)
         _positive(f, f"{key}.mu_hat0", r.mu_hat0, strict=False)
         _positive(f, f"{key}.beta_hat0_s_per_m", r.beta_hat0_s_per_m, strict=False)
+        _validate_adaptation(r, f, key, leader=i == 0)
         for name in ("downlink", "uplink"):
             ch = getattr(r, name)
             if ch is not None and i == 0:
@@ -233,6 +234,24 @@ def validate_scenario(sc: Scenario) -> None:
             import warnings
 
             warnings.warn(text, RouteWarning, stacklevel=2)
+
+
+def _validate_adaptation(r: Rover, file: str, key: str, leader: bool) -> None:
+    """The robust modification's parameters (docs/robust-adaptation.md)."""
+    if leader and r.adaptation != "none":
+        raise InputError(file, f"{key}.adaptation", "the leader does not estimate (a follower's key)")
+    _positive(file, f"{key}.sigma_s1", r.sigma_s1, strict=r.adaptation == "sigma")
+    _positive(file, f"{key}.dead_zone_m", r.dead_zone_m, strict=r.adaptation == "dead_zone")
+    _positive(file, f"{key}.mu_hat_max", r.mu_hat_max)
+    _positive(file, f"{key}.beta_hat_max_s_per_m", r.beta_hat_max_s_per_m)
+    if r.adaptation == "projection":
+        for name, x0, hi in (("mu_hat", r.mu_hat0, r.mu_hat_max),
+                             ("beta_hat", r.beta_hat0_s_per_m, r.beta_hat_max_s_per_m)):
+            if not x0 <= hi:
+                raise InputError(file, f"{key}.{name}_max" + ("_s_per_m" if name == "beta_hat"
+                                                              else ""),
+                                 f"the projection's bounds [0, {hi:g}] exclude the initial "
+                                 f"estimate {x0:g}")
 
 
 def validate_follower_gains(r: Rover, file: str, key: str) -> None:

@@ -63,6 +63,12 @@ class Rover:
     mu_hat0: float = 0.1  # initial value of the four Coulomb estimates (-)
     beta_hat0_s_per_m: float = 0.07  # initial value of the four viscous estimates (s/m)
     estimate: bool = True  # False: estimates stay at their initial values (a PD follower)
+    # followers only: a robust modification of the estimators (docs/robust-adaptation.md)
+    adaptation: Literal["none", "projection", "sigma", "dead_zone"] = "none"  # none: Eqs. 45-48
+    mu_hat_max: float = 1.0  # projection: the Coulomb estimates are kept in [0, mu_hat_max] (-)
+    beta_hat_max_s_per_m: float = 1.0  # projection: the viscous ones in [0, this] (s/m)
+    sigma_s1: float = 0.05  # sigma-modification: leakage towards the initial estimates (1/s)
+    dead_zone_m: float = 0.02  # dead zone: the estimates hold while |e_n| <= this (m)
     # followers only: this follower's own links, in place of [comms]' (None: the fleet's)
     downlink: ChannelSpec | None = None  # leader -> this follower
     uplink: ChannelSpec | None = None  # this follower -> leader

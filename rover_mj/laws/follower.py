@@ -19,6 +19,9 @@ import numpy as np
 from ._jit import njit, njit_hot
 
 MU_N, MU_0N, BETA_N, BETA_0N = 0, 1, 2, 3
+#: robust modifications of the estimators (docs/robust-adaptation.md), per follower
+ADAPTATION = {"none": 0, "projection": 1, "sigma": 2, "dead_zone": 3}
+ADAPT_NONE, ADAPT_PROJECTION, ADAPT_SIGMA, ADAPT_DEAD_ZONE = 0, 1, 2, 3
 
 
 @njit_hot
@@ -133,15 +136,49 @@ def estimators(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray, dt: flo
     return out
 
 
-@njit_hot
+@njit
 def estimators_inplace(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray,
                        dt: float) -> None:
-    """:func:`estimators` on ``theta`` itself."""
+    """:func:`estimators` on ``theta`` itself (the paper's law: no robust modification)."""
+    n = theta.shape[0]
+    robust_estimators_inplace(theta, rates, frozen, dt, np.zeros(n, np.int64), np.zeros((n, 4)),
+                              np.zeros((n, 4)), np.zeros(n), np.zeros(n), np.zeros((n, 2)))
+
+
+@njit_hot
+def robust_estimators_inplace(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray,
+                              dt: float, mode: np.ndarray, theta_max: np.ndarray,
+                              theta0: np.ndarray, sigma: np.ndarray, dead_zone_m: np.ndarray,
+                              e: np.ndarray) -> None:
+    """Euler step of the estimates with each follower's robust modification, in place.
+
+    Args:
+        theta, rates: (F, 4, 2) estimates and tau, their rates from Eqs. 45-48.
+        frozen: (F,) halted this step (saturated, Sec. VI.A; at rest): unchanged.
+        mode: (F,) ADAPT_NONE (the paper's law: :func:`estimators_inplace` exactly),
+            ADAPT_PROJECTION, ADAPT_SIGMA or ADAPT_DEAD_ZONE.
+        theta_max: (F, 4) projection bounds per estimate kind (mu_n, mu_0n, beta_n, beta_0n).
+        theta0: (F, 4) the initial estimates (sigma-modification leaks towards them).
+        sigma: (F,) leakage rate (1/s); dead_zone_m: (F,) dead-zone radius on |e_n| (m).
+        e: (F, 2) the tracking error e_n of this step (m).
+    """
     for f in range(theta.shape[0]):
-        if not frozen[f]:
-            for a in range(4):
-                for j in range(2):
-                    theta[f, a, j] += rates[f, a, j] * dt
+        if frozen[f]:
+            continue
+        m = mode[f]
+        if m == ADAPT_DEAD_ZONE and math.hypot(e[f, 0], e[f, 1]) <= dead_zone_m[f]:
+            continue  # theta_hat_dot = 0 while |e_n| <= e_0   (dead zone)
+        for a in range(4):
+            for j in range(2):
+                if m == ADAPT_SIGMA:
+                    # theta_hat_dot = tau - sigma (theta_hat - theta_hat_0)   (sigma-modification)
+                    theta[f, a, j] += (rates[f, a, j] - sigma[f] * (theta[f, a, j]
+                                                                    - theta0[f, a])) * dt
+                else:
+                    theta[f, a, j] += rates[f, a, j] * dt  # theta_hat_dot = tau   (Eqs. 45-48)
+                if m == ADAPT_PROJECTION:
+                    # theta_hat <- Proj_[0, theta_max](theta_hat): the box's Euclidean projection
+                    theta[f, a, j] = min(max(theta[f, a, j], 0.0), theta_max[f, a])
 
 
 @njit

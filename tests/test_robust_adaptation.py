@@ -1,0 +1,160 @@
+"""Robust modifications of the followers' estimators (docs/robust-adaptation.md).
+
+Projection keeps Theorem 1 (V non-increasing between terrain changes) with bounds that
+contain the truth; sigma-modification turns it into ultimate boundedness, V_dot <= -alpha V
++ beta, whose comparison solution bounds V; the dead zone holds the estimates while the
+tracking error is inside it. The paper's law ("none") is the default and unchanged
+(tests/test_one_loop.py holds the loop to the oracle, bit for bit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from control_helpers import DT, PAPER_LEADER, G, lyapunov_step_bound
+from test_control import Q_LINE, THEOREM_T, _kcp, theorem_scenario
+
+from rover_mj.errors import InputError
+from rover_mj.scenario import scenario_from_dict
+from rover_mj.sim import Simulation
+
+
+def with_adaptation(sc, **follower):
+    rovers = (sc.rovers[0],) + tuple(dataclasses.replace(r, **follower) for r in sc.rovers[1:])
+    return dataclasses.replace(sc, rovers=rovers)
+
+
+def truth(r) -> np.ndarray:
+    """(T, F, 4, 2) the true coefficients each estimate stands for (Eqs. 41-44)."""
+    nf = r.theta.shape[1]
+    mu0 = np.repeat(r.mu[:, :1], nf, axis=1)
+    b0 = np.repeat(r.beta_s_per_m[:, :1], nf, axis=1)
+    t = np.stack([r.mu[:, 1:], mu0, r.beta_s_per_m[:, 1:], b0], axis=2)
+    return np.repeat(t[..., None], 2, axis=3)
+
+
+@pytest.fixture(scope="module")
+def projection_runs():
+    """The Theorem 1 scenario (tests/test_control.py) with the estimates starting at 0, so
+    that Eqs. 45-48 drive some of them negative: the paper's law and projection onto
+    [0, 0.3] (which contains every true value: 0.1-0.2 and 0.07-0.14)."""
+    sc, tm, followers = theorem_scenario(None)
+    out = {}
+    for mode in ("none", "projection"):
+        s = with_adaptation(sc, mu_hat0=0.0, beta_hat0_s_per_m=0.0, adaptation=mode,
+                            mu_hat_max=0.3, beta_hat_max_s_per_m=0.3)
+        out[mode] = Simulation(s, terrain=tm).run(THEOREM_T)
+    return out, _kcp(followers)
+
+
+def test_projection_keeps_the_estimates_in_their_bounds_and_theorem1(projection_runs):
+    runs, (k, c, p) = projection_runs
+    none, proj = runs["none"], runs["projection"]
+    assert not proj.saturated[:, 1:].any()  # Theorem 1's precondition
+    assert none.theta.min() < -0.04  # the paper's law goes negative here ...
+    assert proj.theta.min() == 0.0 and proj.theta.max() <= 0.3  # ... projection does not
+    assert (proj.theta[1000:] == 0.0).sum() > 10000  # and the bound is active
+    # V never rises beyond the discretisation between terrain changes (the same bound as the
+    # paper's law: clipping onto a box that contains the truth only shortens theta_tilde)
+    dV, bound, valid = lyapunov_step_bound(proj, k, c, p, Q_LINE, np.zeros(2),
+                                           PAPER_LEADER["mass_kg"])
+    assert not (valid[:, None] & (dV > bound)).any()
+    # and it ends no higher than the paper's law's (the same disturbances, shorter errors)
+    assert np.all(proj.lyapunov[-1] <= none.lyapunov[-1])
+
+
+@pytest.fixture(scope="module", params=[0.05, 0.5])
+def sigma_run(request):
+    """One disturbance: the leader drives onto a difficult patch at ~2.5 s and stays on it
+    (mu_0, beta_0: 0.1, 0.07 -> 0.2, 0.14), 60 s; estimates start at the easy truth."""
+    sigma = request.param
+    sc, tm, followers = theorem_scenario(None, duration_s=60.0, turns=False,
+                                         follower_patch=False)
+    s = with_adaptation(sc, adaptation="sigma", sigma_s1=sigma)
+    return sigma, Simulation(s, terrain=tm).run(60.0), _kcp(followers)
+
+
+def test_sigma_modification_is_ultimately_bounded(sigma_run):
+    """V_dot <= -(c - p)|e_dot|^2 - k p |e|^2 - (g sigma / 2)|theta_tilde|^2 + (g sigma / 2)
+    |theta* - theta_0|^2 <= -alpha V + beta, alpha = min(2 min(c - p, k p) / lambda_max(Gamma),
+    sigma), beta = (g sigma / 2)|theta* - theta_0|^2 (docs/robust-adaptation.md). After the
+    terrain change at t_c: V(t) <= beta / alpha + (V(t_c) - beta / alpha) exp(-alpha (t - t_c))."""
+    sigma, r, (k, c, p) = sigma_run
+    assert not r.saturated[:, 1:].any()
+    zc = np.flatnonzero(np.any(np.diff(r.zone, axis=0) != 0, axis=1))
+    assert zc.size == 1  # the one change
+    i0 = zc[0] + 1
+    th_star = truth(r)[i0]  # (F, 4, 2) constant from here on
+    theta0 = r.theta[0]
+    # each step's discretisation beyond dt V_dot (the O(dt^2) terms of tests/test_control.py's
+    # Theorem 1 bound: V may rise by them on a step, e.g. the first after the change)
+    _, step, _ = lyapunov_step_bound(r, k, c, p, Q_LINE, np.zeros(2), PAPER_LEADER["mass_kg"])
+    slack = np.maximum(step - DT * r.lyapunov_rate[:-1], 0.0)
+    for f in range(r.theta.shape[1]):
+        gamma = np.array([[k[f] + p[f] * c[f], p[f]], [p[f], 1.0]])
+        alpha = min(2 * min(c[f] - p[f], k[f] * p[f]) / np.linalg.eigvalsh(gamma).max(), sigma)
+        beta = 0.5 * G * sigma * ((th_star[f] - theta0[f]) ** 2).sum()
+        v = r.lyapunov[i0:, f]
+        # the comparison system w_{i+1} = w_i + dt (beta - alpha w_i) + slack_i, w_0 = V(t_c):
+        # V_i <= w_i by induction (1 - alpha dt > 0); w -> beta / alpha, the ultimate bound
+        w = np.empty_like(v)
+        w[0] = v[0]
+        for i in range(1, v.size):
+            w[i] = w[i - 1] + DT * (beta - alpha * w[i - 1]) + slack[i0 + i - 1, f]
+        assert np.all(v <= w + 1e-12), f
+        assert w[-1] < 1.05 * beta / alpha  # and the bound has settled near beta / alpha
+        # the estimates stay within sup|tau| / sigma of theta_0 (a stable first-order filter)
+    e, ed = r.e_m, r.e_dot_m_s
+    s_n = np.stack([np.cos(r.heading_rad[:, 1:]), np.sin(r.heading_rad[:, 1:])], axis=2)
+    s_0 = np.stack([np.cos(r.heading_rad[:, :1]), np.sin(r.heading_rad[:, :1])], axis=2)
+    sig = ed + p[None, :, None] * e  # (T, F, 2)
+    tau = np.stack([sig * s_n, -sig * s_0, sig * r.v_m_s[:, 1:], -sig * r.v_m_s[:, :1]], axis=2)
+    sup = np.maximum.accumulate(np.abs(tau), axis=0)
+    assert np.all(np.abs(r.theta - theta0) <= sup / sigma * (1 + 1e-6) + 1e-12)
+
+
+def test_sigma_keeps_estimates_nearer_their_anchor_than_the_paper_law(sigma_run):
+    sigma, r, _ = sigma_run
+    sc, tm, _ = theorem_scenario(None, duration_s=60.0, turns=False, follower_patch=False)
+    paper = Simulation(sc, terrain=tm).run(60.0)
+    gap = np.abs(r.theta[-1] - r.theta[0]).max()
+    assert gap < np.abs(paper.theta[-1] - paper.theta[0]).max()
+
+
+def test_dead_zone_holds_the_estimates_inside_it():
+    """Inside the dead zone (|e_n| <= e_0) a step leaves the estimates bit-identical; outside
+    it they move as Eqs. 45-48 say."""
+    sc, tm, _ = theorem_scenario(None)
+    e0 = 0.01
+    r = Simulation(with_adaptation(sc, adaptation="dead_zone", dead_zone_m=e0),
+                   terrain=tm).run(THEOREM_T)
+    inside = np.hypot(r.e_m[:-1, :, 0], r.e_m[:-1, :, 1]) <= e0  # the error step i used
+    moved = np.any(r.theta[1:] != r.theta[:-1], axis=(2, 3))
+    assert inside.any() and (~inside).any()
+    assert not moved[inside].any()
+    assert moved[~inside & r.estimating[:-1]].all()
+
+
+@pytest.mark.parametrize(("follower", "key", "words"), [
+    ({"adaptation": "sigma", "sigma_s1": -0.1}, "rovers[1].sigma_s1", "must be > 0"),
+    ({"adaptation": "sigma", "sigma_s1": 0.0}, "rovers[1].sigma_s1", "must be > 0"),
+    ({"sigma_s1": -1.0}, "rovers[1].sigma_s1", "must be >= 0"),
+    ({"adaptation": "projection", "mu_hat_max": 0.05}, "rovers[1].mu_hat_max",
+     "exclude the initial estimate 0.1"),
+    ({"adaptation": "projection", "beta_hat_max_s_per_m": 0.01},
+     "rovers[1].beta_hat_max_s_per_m", "exclude the initial estimate 0.07"),
+    ({"adaptation": "dead_zone", "dead_zone_m": 0.0}, "rovers[1].dead_zone_m", "must be > 0"),
+    ({"adaptation": "leakage"}, "rovers[1].adaptation", "leakage"),
+])
+def test_bad_robust_parameters_are_refused(follower, key, words):
+    d = {"rovers": [{"name": "leader"}, {"name": "f1", "start_xy_m": [2.5, 0.0], **follower}]}
+    with pytest.raises(InputError) as info:
+        scenario_from_dict(d, source="s.toml")
+    assert info.value.key == key and words in str(info.value), str(info.value)
+
+
+def test_the_leader_has_no_adaptation():
+    with pytest.raises(InputError, match="leader does not estimate"):
+        scenario_from_dict({"rovers": [{"name": "leader", "adaptation": "sigma"}]})
