@@ -60,6 +60,7 @@ from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
 from .route import PIECE_COLS, route_reference, run_time_s
 from .scenario import Scenario, follower_links
+from .sensing import DRAWS, STATE_COLS, sense_kernel, sensing_params
 from .terrain import TerrainMap
 
 #: mission states of the compiled due test (mirrors Mission.advance's conditions)
@@ -73,6 +74,8 @@ SLOT_COLS = 6
 REP_COLS = 5
 #: random draws kept per fleet and channel (refilled in blocks)
 RAND_BLOCK = 4096
+#: normal draws kept per fleet for its sensing models (>= DRAWS x its rovers)
+SENSE_BLOCK = 1 << 16
 #: convoy path samples kept per follower before the buffer doubles (41 m at 1 cm)
 PATH_CAPACITY = 4096
 #: a stop request is polled after every this many steps (FleetLoop.drive)
@@ -158,6 +161,7 @@ FLEET_BOOL = (
     ('aborted', 1),  # the mission aborted (rendezvous timeout)
     ('stopped', 1),  # out: the fleet's run ended this step
     ('arrived', 1),  # the leader is within a goto's tolerance of its waypoint
+    ('sensed', 1),  # a rover of the fleet has a sensing model (the laws' errors are not true)
 )
 
 FLEET_INT = (
@@ -172,6 +176,7 @@ FLEET_INT = (
     ('steps', 1),  # steps the fleet runs
     ('route_n', 1),  # pieces of its route (0: not a route mission)
     ('route_i', 1),  # the piece its leader is on
+    ('sn_pos', 1),  # next unused sensing draw
 )
 
 ROVER_FLOAT = (
@@ -310,6 +315,7 @@ FB_FINISHED = 13
 FB_ABORTED = 14
 FB_STOPPED = 15
 FB_ARRIVED = 16
+FB_SENSED = 17
 FI_RS = 0
 FI_RE = 1
 FI_FS = 2
@@ -321,6 +327,7 @@ FI_UP_POS = 7
 FI_STEPS = 8
 FI_ROUTE_N = 9
 FI_ROUTE_I = 10
+FI_SN_POS = 11
 R_TAU = 0
 R_SAT_TIME = 1
 R_FREE_TIME = 2
@@ -470,9 +477,14 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
           dn_conv: np.ndarray, dn_slot: np.ndarray, dn_lost: np.ndarray, msg_lead: np.ndarray,
           msg_slot: np.ndarray, dn_rand: np.ndarray,
           path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray, route_pc: np.ndarray,
-          xy: np.ndarray, v: np.ndarray, heading: np.ndarray, yaw_rate: np.ndarray,
-          mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray, work: np.ndarray) -> int:
+          xy: np.ndarray, v: np.ndarray, xy_true: np.ndarray, heading: np.ndarray,
+          yaw_rate: np.ndarray, mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray,
+          work: np.ndarray) -> int:
     """After the mission step: slots, regulator, shaper, leader PI, down-link, follower law.
+
+    ``xy``, ``v``: the rovers' sensed positions and velocities (rover_mj.sensing: what the
+    laws see; the truth itself without a sensing model); ``xy_true``: the truth (the formation
+    error of Eq. 36 is measured on it).
 
     Writes every active fleet's desired forces into ``f_desired`` (N, 2); ``work``
     (8, max F + 2, 2) is scratch space (q, q_dot, q_ddot, heading vectors, convoy path points,
@@ -636,7 +648,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                             OF[o:ge, O_E:O_E + 2], OF[o:ge, O_E_DOT:O_E_DOT + 2], OF[o:ge, O_V],
                             OF[o:ge, O_V_DOT], rates[o:ge], OF[o:ge, O_TRUE_ERR], work[3])
             heard = True
-            same = fresh and OB[o, OB_MSG_CONV] == FB[k, FB_CONVOY]
+            same = (fresh and OB[o, OB_MSG_CONV] == FB[k, FB_CONVOY]
+                    and not FB[k, FB_SENSED])
             for u in range(gs):  # each follower's error, in follower order (Eq. 36)
                 total += OF[o + u, O_TRUE_ERR]
                 if not same:  # not this step's true state and formation: measured below
@@ -662,7 +675,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             on_path = FB[k, FB_CONVOY] and OB[h, OB_MSG_CONV]
             n = OI[h, OI_PATH_N] if on_path else 0
             total_true += true_error_sum(
-                xy[r0], heading[r0], xy[r:r + 1], slot[f:f + 1, 0], slot[f:f + 1, 1], on_path,
+                xy_true[r0], heading[r0], xy_true[r:r + 1], slot[f:f + 1, 0], slot[f:f + 1, 1],
+                on_path,
                 path_s[h, :n], path_xy[h, :n], path_psi[h, :n], work[6, :1], work[7, :1])
         FF[k, F_E_FORMATION] = total_true / FF[k, F_SIZE_M]
     return status
@@ -805,14 +819,14 @@ L_LEN = 9
 # the log tuple's order (rover_mj.record.FIELDS)
 _LT, _LXY, _LV, _LH, _LMU, _LBETA, _LZONE, _LTHETA, _LFD, _LFA, _LSAT, _LSIG = range(12)
 _LVC, _LWC, _LPSI, _LVM, _LWM, _LLAM, _LPHASE, _LERR, _LE, _LED, _LEST, _LINF = range(12, 24)
-_LV_N, _LVD, _LQN, _LQS, _LERR_P, _LW0, _LRS, _LRE = range(24, 32)
+_LV_N, _LVD, _LQN, _LQS, _LERR_P, _LW0, _LRS, _LRE, _LXS, _LVS = range(24, 34)
 assert FIELD_NAMES == ("t_s", "xy_m", "v_m_s", "heading_rad", "mu", "beta_s_per_m", "zone",
                        "theta", "f_desired_n", "f_applied_n", "saturated", "signal", "v_cmd_m_s",
                        "omega_cmd_rad_s", "psi_cmd_rad", "v_mission_m_s", "omega_mission_rad_s",
                        "speed_factor", "phase", "formation_error", "e_m", "e_dot_m_s",
                        "estimating", "in_formation", "lyapunov", "lyapunov_rate", "q_n_m",
                        "q_s_m", "formation_error_perceived", "omega_0_rad_s", "route_s_m",
-                       "cross_track_m"), \
+                       "cross_track_m", "xy_sensed_m", "v_sensed_m_s"), \
     "the log tuple's indices above follow rover_mj.record.FIELDS"
 
 
@@ -840,7 +854,7 @@ def _put_col(buf: np.ndarray, row: int, off: int, src: np.ndarray, col: int, wid
 
 @njit_hot
 def _log_before(log: tuple, off: np.ndarray, row: int, t: float, obs: tuple,
-                theta: np.ndarray) -> None:
+                theta: np.ndarray, xs: np.ndarray, vs: np.ndarray) -> None:
     """What step ``row`` acts on: the observation and the estimates it uses (packed row)."""
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
     lf, lb, li = log
@@ -856,6 +870,8 @@ def _log_before(log: tuple, off: np.ndarray, row: int, t: float, obs: tuple,
         for i in range(4):
             for j in range(2):
                 lf[row, o + 8 * f + 2 * i + j] = theta[f, i, j]
+    _put2(lf, row, off[_LXS], xs)  # what the laws see (the truth without a sensing model)
+    _put2(lf, row, off[_LVS], vs)
 
 
 @njit_hot
@@ -895,7 +911,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
          work: np.ndarray, f_desired: np.ndarray, phase: np.ndarray, rows_run: np.ndarray,
          obs: tuple, yaw_rate: np.ndarray, compiled: bool, abi: np.ndarray, phys: tuple,
          touching: np.ndarray, fleet_of_rover: np.ndarray, log: tuple,
-         log_off: np.ndarray) -> int:
+         log_off: np.ndarray, sensing: bool, SN: tuple) -> int:
     """Run control steps (controllers, physics, log) until Python is needed; return why.
 
     Each step is _pre, _post, the plant's step (:func:`rover_mj.plant_kernel.physics_step`,
@@ -910,6 +926,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
     FF, FB, FI, RF, RB, OF, OB, OI, theta, rates = S
     dn_arr, dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand, up_buf, up_rand = C
     path_xy, path_psi, path_s, route_pc = P
+    sn_on, sn_params, sn_state, sn_rand, xs, vs = SN  # xs, vs: xy, v themselves without sensing
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
     pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms = phys
     touching_now = geoms[2]
@@ -924,8 +941,11 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                 return Y_REFILL  # Python refills, then this stage runs again
             t = data_time(abi)
             LF[0] = t
+            if sensing:  # what the laws see of this observation (rover_mj.sensing)
+                sense_kernel(t, dt, xy, v, sn_on, sn_params, sn_state, sn_rand, FI[:, FI_SN_POS],
+                             fleet_of_rover, FB[:, FB_ACTIVE], xs, vs)
             if k % LI[L_LOG_EVERY] == 0:
-                _log_before(log, log_off, LI[L_ROW], t, obs, theta)
+                _log_before(log, log_off, LI[L_ROW], t, obs, theta, xs, vs)
             LI[L_STAGE] = 1
             if _pre(t, FF, FB, FI, RF, RB, OF, OB, OI, up_buf):
                 return Y_DUE
@@ -933,8 +953,8 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             LI[L_STAGE] = 2
             status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, OB, OI, theta, rates, dn_arr,
                            dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand,
-                           path_xy, path_psi, path_s, route_pc, xy, v, heading, yaw_rate, mu,
-                           beta, f_desired, work)
+                           path_xy, path_psi, path_s, route_pc, xs, vs, xy, heading, yaw_rate,
+                           mu, beta, f_desired, work)
             if status:
                 LI[L_STATUS] = status
                 return Y_POST
@@ -1118,6 +1138,23 @@ class FleetLoop:
                       np.random.default_rng(stream_seed(sc.seed, 1)) if up else None)
                      for (dn, up), sc in zip(lossy, scs, strict=True)]
         self.refills = 0  # block refills of lossy channels' draws so far
+        # sensing models (rover_mj.sensing): per rover, a normal stream per fleet
+        self.sn_on, self.sn_params = sensing_params([r for sc in scs for r in sc.rovers])
+        self.sn_state = np.zeros((n_all, STATE_COLS))
+        self._sensing = bool(self.sn_on.any())
+        self.xs, self.vs = np.zeros((n_all, 2)), np.zeros((n_all, 2))
+        sensed = [int(self.sn_on[sl].sum()) for sl in slices]
+        fl.sensed[:] = [n > 0 for n in sensed]
+        sn_block = SENSE_BLOCK if self._sensing else 1
+        self.sn_rand = np.zeros((kk, sn_block))
+        fl.sn_pos[:] = sn_block
+        nfk = [max(1, int(x)) for x in fl.fe - fl.fs]
+        self._draw_streams = [
+            ([dn for dn, _ in self._rng], self.dn_rand, fl.dn_pos, nfk, False),
+            ([up for _, up in self._rng], self.up_rand, fl.up_pos, nfk, False),
+            ([np.random.default_rng(stream_seed(sc.seed, 2)) if n else None
+              for n, sc in zip(sensed, scs, strict=True)], self.sn_rand, fl.sn_pos,
+             [DRAWS * n for n in sensed], True)]
         self._refill(0)
         # the leader's path as each follower records it from its messages (convoy)
         cap, nfa = path_capacity, max(nf_all, 1)
@@ -1151,25 +1188,25 @@ class FleetLoop:
 
     # -- rare, per fleet ---------------------------------------------------------------
     def _refill(self, step: int) -> None:
-        """Top up the random draws of lossy channels that could run out in a step."""
-        fl = self.fl
-        nf = fl.fe - fl.fs
-        for k, (dn, up) in enumerate(self._rng):
-            for gen, buf, pos, need in ((dn, self.dn_rand, fl.dn_pos, max(1, int(nf[k]))),
-                                        (up, self.up_rand, fl.up_pos, max(1, int(nf[k])))):
-                if gen is None or pos[k] + need <= self._block:
+        """Top up the random draws that could run out in a step: lossy channels' uniform
+        draws (one per lossy link and message) and sensing models' normal draws
+        (rover_mj.sensing.DRAWS per sensed rover and sample)."""
+        left: list[int] = []
+        for gen, buf, pos, need, normal in self._draw_streams:
+            for k in range(self.kk):
+                g = gen[k]
+                if g is None or need[k] == 0:
                     continue
-                self.refills += 1
-                rest = buf[k, pos[k]:].copy()
-                buf[k, :rest.size] = rest
-                buf[k, rest.size:] = gen.random(self._block - rest.size)
-                pos[k] = 0
-        # steps until some lossy channel could run out again (a step takes at most one
-        # down-link draw and one up-link draw per follower)
-        left: list[int] = [int(self._block - fl.dn_pos[k]) // int(nf[k])
-                           for k, (dn, _) in enumerate(self._rng) if dn is not None and nf[k]]
-        left += [int(self._block - fl.up_pos[k]) // int(nf[k])
-                 for k, (_, up) in enumerate(self._rng) if up is not None and nf[k]]
+                block = buf.shape[1]
+                if pos[k] + need[k] > block:
+                    self.refills += 1
+                    rest = buf[k, pos[k]:].copy()
+                    buf[k, :rest.size] = rest
+                    fresh = block - rest.size
+                    buf[k, rest.size:] = g.standard_normal(fresh) if normal else g.random(fresh)
+                    pos[k] = 0
+                left.append(int(block - pos[k]) // int(need[k]))
+        # steps until some stream could run out again
         self._next_refill = step + min(left, default=1 << 62)
 
     def _set_formation(self, k: int, formation, t_s: float = 0.0, ladder_s: float = 0.0) -> None:
@@ -1335,12 +1372,15 @@ class FleetLoop:
         C = (self.dn_arr, self.dn_lead, self.dn_conv, self.dn_slot, self.dn_lost, self.msg_lead,
              self.msg_slot, self.dn_rand, self.up_buf, self.up_rand)
         log = self._log.buffers
+        # the laws' view of the rovers: sensed copies, or the truth itself (no sensing model)
+        xs, vs = (self.xs, self.vs) if self._sensing else (plant.xy_m, plant.v_m_s)
+        SN = (self.sn_on, self.sn_params, self.sn_state, self.sn_rand, xs, vs)
         while True:
             P = (self.path_xy, self.path_psi, self.path_s, self.route_pc)  # (path: may grow)
             why = _run(LI, LF, self.g, self.dt, S, C, P, self._work, self.f_desired,
                        self._phase, self._rows_run, obs, plant.yaw_rate_rad_s, compiled, abi,
                        phys, self._touching,
-                       self._fleet_of_rover, log, self._log.layout.offset)
+                       self._fleet_of_rover, log, self._log.layout.offset, self._sensing, SN)
             t = float(LF[0])
             if why == Y_DONE or why == Y_YIELD:
                 plant.sync()

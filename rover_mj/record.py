@@ -56,6 +56,10 @@ FIELDS: tuple[tuple[str, str, tuple[int, ...], type, str, str], ...] = (
      "route missions: the leader's arc length along the route (0 otherwise)"),
     ("cross_track_m", "k", (), np.float64, "m",
      "route missions: the leader's cross-track error, > 0 left of the route (0 otherwise)"),
+    ("xy_sensed_m", "n", (2,), np.float64, "m",
+     "position the rover's laws saw (rover_mj.sensing; = xy_m without a sensing model)"),
+    ("v_sensed_m_s", "n", (2,), np.float64, "m/s",
+     "velocity the rover's laws saw (= v_m_s without a sensing model)"),
 )
 #: the field names, in FIELDS order (the compiled loop's log tuple has this order)
 FIELD_NAMES = tuple(f[0] for f in FIELDS)
@@ -185,6 +189,8 @@ class Result:
     omega_0_rad_s: np.ndarray  # (T,)
     route_s_m: np.ndarray  # (T,)
     cross_track_m: np.ndarray  # (T,)
+    xy_sensed_m: np.ndarray  # (T, N, 2)
+    v_sensed_m_s: np.ndarray  # (T, N, 2)
     events: list = field(default_factory=list)  # list[Event]
     phase_kinds: dict = field(default_factory=dict)  # phase index -> kind
     zone_names: tuple[str, ...] = field(default=())

@@ -26,6 +26,7 @@ from .scenario_types import (
     Physics,
     Rover,
     Scenario,
+    Sensing,
     Shaping,
     follower_links,
     turn_rate,
@@ -198,6 +199,8 @@ def validate_scenario(sc: Scenario) -> None:
         _positive(f, f"{key}.mu_hat0", r.mu_hat0, strict=False)
         _positive(f, f"{key}.beta_hat0_s_per_m", r.beta_hat0_s_per_m, strict=False)
         _validate_adaptation(r, f, key, leader=i == 0)
+        if r.sensing is not None:
+            _validate_sensing(r.sensing, sc.physics.dt_s, f, f"{key}.sensing")
         for name in ("downlink", "uplink"):
             ch = getattr(r, name)
             if ch is not None and i == 0:
@@ -234,6 +237,23 @@ def validate_scenario(sc: Scenario) -> None:
             import warnings
 
             warnings.warn(text, RouteWarning, stacklevel=2)
+
+
+def _validate_sensing(s: Sensing, dt_s: float, file: str, key: str) -> None:
+    """Noise stds, walks and the rate >= 0 and finite; biases finite; a rate at most 1/dt."""
+    import math
+
+    for name in ("position_noise_std_m", "velocity_noise_std_m_s", "position_walk_m_per_sqrt_s",
+                 "velocity_walk_m_s_per_sqrt_s", "rate_hz"):
+        value = getattr(s, name)
+        if not (math.isfinite(value) and value >= 0.0):
+            raise InputError(file, f"{key}.{name}", f"must be finite and >= 0, got {value!r}")
+    for name in ("position_bias_m", "velocity_bias_m_s"):
+        if not all(math.isfinite(x) for x in getattr(s, name)):
+            raise InputError(file, f"{key}.{name}", f"must be finite, got {list(getattr(s, name))}")
+    if s.rate_hz > 1.0 / dt_s * (1 + 1e-9):
+        raise InputError(file, f"{key}.rate_hz", f"{s.rate_hz:g} Hz is faster than the time step "
+                         f"({1.0 / dt_s:g} Hz): 0 samples every step")
 
 
 def _validate_adaptation(r: Rover, file: str, key: str, leader: bool) -> None:
@@ -311,6 +331,6 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
 __all__ = [
     "ChannelSpec", "Comms", "Coordination", "ExternalModel", "Formation", "Guidance", "PathSpec",
     "Phase", "Physics",
-    "Rover", "Scenario", "Shaping", "load_scenario",
+    "Rover", "Scenario", "Sensing", "Shaping", "load_scenario",
     "follower_links", "scenario_from_dict", "turn_rate", "validate_follower_gains",
 ]

@@ -36,6 +36,21 @@ class ExternalModel:
 
 
 @dataclass(frozen=True)
+class Sensing:
+    """What a rover's laws see of its own state (docs/sensing.md): the truth plus a bias,
+    a random-walk bias and white noise, sampled at ``rate_hz`` and held in between. The
+    plant keeps the truth; the archive logs both. A leader broadcasts what it senses."""
+
+    position_noise_std_m: float = 0.0  # white noise on each position axis, std (m)
+    velocity_noise_std_m_s: float = 0.0  # ... on each velocity axis (m/s)
+    position_bias_m: tuple[float, float] = (0.0, 0.0)  # constant position bias (m)
+    velocity_bias_m_s: tuple[float, float] = (0.0, 0.0)  # constant velocity bias (m/s)
+    position_walk_m_per_sqrt_s: float = 0.0  # random-walk bias on position (m/sqrt(s))
+    velocity_walk_m_s_per_sqrt_s: float = 0.0  # ... on velocity (m/s/sqrt(s))
+    rate_hz: float = 0.0  # sample rate (Hz), zero-order hold between samples; 0 = every step
+
+
+@dataclass(frozen=True)
 class Rover:
     """One rover. The first rover of a scenario is the leader (n = 0)."""
 
@@ -69,6 +84,7 @@ class Rover:
     beta_hat_max_s_per_m: float = 1.0  # projection: the viscous ones in [0, this] (s/m)
     sigma_s1: float = 0.05  # sigma-modification: leakage towards the initial estimates (1/s)
     dead_zone_m: float = 0.02  # dead zone: the estimates hold while |e_n| <= this (m)
+    sensing: Sensing | None = None  # noisy, biased sensing of its own state (None: the truth)
     # followers only: this follower's own links, in place of [comms]' (None: the fleet's)
     downlink: ChannelSpec | None = None  # leader -> this follower
     uplink: ChannelSpec | None = None  # this follower -> leader

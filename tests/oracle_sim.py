@@ -458,6 +458,8 @@ class OracleSimulation:
         log.t_s[row] = obs.t_s
         log.xy_m[row] = obs.xy_m
         log.v_m_s[row] = obs.v_m_s
+        log.xy_sensed_m[row] = obs.xy_m  # (the oracle has no sensing models)
+        log.v_sensed_m_s[row] = obs.v_m_s
         log.heading_rad[row] = obs.heading_rad
         log.mu[row] = obs.mu
         log.beta_s_per_m[row] = obs.beta_s_per_m

@@ -40,6 +40,10 @@ def result_from_archive(path: str | Path):
         for i, (_, m) in enumerate(st[k]):
             res.xy_m[i, k] = (m.x, m.y)
             res.v_m_s[i, k] = (m.vx, m.vy)
+            # what the laws saw (archives written before sensing models: the truth)
+            sensed = hasattr(m, "x_sensed")
+            res.xy_sensed_m[i, k] = (m.x_sensed, m.y_sensed) if sensed else (m.x, m.y)
+            res.v_sensed_m_s[i, k] = (m.vx_sensed, m.vy_sensed) if sensed else (m.vx, m.vy)
             res.heading_rad[i, k] = m.heading
             res.mu[i, k], res.beta_s_per_m[i, k] = m.mu, m.beta
             res.zone[i, k] = zone_names.index(m.zone) if m.zone in zone_names else 0

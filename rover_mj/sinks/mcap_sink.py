@@ -214,11 +214,14 @@ class McapSink:
             ns = [_ns(t) for t in t_rows.tolist()]
             rep = np.repeat(t_rows, n)  # rows x rovers, row-major
             xy, v = log.xy_m[rows].reshape(-1, 2), log.v_m_s[rows].reshape(-1, 2)
+            xs, vs = log.xy_sensed_m[rows].reshape(-1, 2), log.v_sensed_m_s[rows].reshape(-1, 2)
             fd, fa = log.f_desired_n[rows].reshape(-1, 2), log.f_applied_n[rows].reshape(-1, 2)
             state = enc["state"].encode({
                 "t": rep, "x": xy[:, 0], "y": xy[:, 1], "vx": v[:, 0], "vy": v[:, 1],
                 "speed": np.hypot(v[:, 0], v[:, 1]), "heading": log.heading_rad[rows].ravel(),
-                "mu": log.mu[rows].ravel(), "beta": log.beta_s_per_m[rows].ravel()})
+                "mu": log.mu[rows].ravel(), "beta": log.beta_s_per_m[rows].ravel(),
+                "x_sensed": xs[:, 0], "y_sensed": xs[:, 1], "vx_sensed": vs[:, 0],
+                "vy_sensed": vs[:, 1]})
             zones = log.zone[rows].ravel().tolist()
             zone_tail = self._zone_bytes(zn)
             control = enc["control"].encode({

@@ -18,7 +18,9 @@ _TYPES = {"double": _T.TYPE_DOUBLE, "bool": _T.TYPE_BOOL, "string": _T.TYPE_STRI
 MESSAGES: dict[str, list[tuple[str, str]]] = {
     "RoverState": [("t", "double"), ("x", "double"), ("y", "double"), ("vx", "double"),
                    ("vy", "double"), ("speed", "double"), ("heading", "double"),
-                   ("mu", "double"), ("beta", "double"), ("zone", "string")],
+                   ("mu", "double"), ("beta", "double"), ("zone", "string"),
+                   ("x_sensed", "double"), ("y_sensed", "double"), ("vx_sensed", "double"),
+                   ("vy_sensed", "double")],
     "RoverControl": [("fx_desired", "double"), ("fy_desired", "double"), ("fx", "double"),
                      ("fy", "double"), ("force", "double"), ("saturated", "bool"),
                      ("signal", "bool")],

@@ -1,0 +1,89 @@
+"""Sensing models: what each rover's laws see of its own state (docs/sensing.md).
+
+Per rover, per axis, at each sample (every step, or at ``rate_hz`` with a zero-order hold):
+
+    r_sensed = r + b_r + w_r + sigma_r z,    v_sensed = v + b_v + w_v + sigma_v z',
+
+with b the constant biases, w the random-walk biases (w += sigma_w sqrt(T_s) z'' per
+sample, T_s the sample period) and z standard normal draws from the fleet's own stream
+(``rover_mj.channels.stream_seed(seed, 2)``): the same draws alone and in a batch. The plant
+keeps the truth; the heading stays the true one (a compass). No mujoco here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .laws._jit import njit_hot
+from .scenario_types import Rover
+
+#: parameter columns per rover: noise stds, biases, walk stds, sample period (s; 0 = every
+#: step)
+P_POS_STD, P_VEL_STD, P_POS_BIAS, P_VEL_BIAS, P_POS_WALK, P_VEL_WALK, P_PERIOD = 0, 1, 2, 4, 6, 7, 8
+PARAM_COLS = 9
+#: state columns per rover: random-walk biases (position, velocity), the held sample, the
+#: time of the next sample (s)
+S_WALK_POS, S_WALK_VEL, S_HELD_POS, S_HELD_VEL, S_NEXT = 0, 2, 4, 6, 8
+STATE_COLS = 9
+#: normal draws per sensed rover and sample: 2 + 2 noise, 2 + 2 walk
+DRAWS = 8
+
+
+def sensing_params(rovers: list[Rover]) -> tuple[np.ndarray, np.ndarray]:
+    """(on (N,) bool, params (N, PARAM_COLS)) of the rovers' sensing models."""
+    on = np.zeros(len(rovers), dtype=bool)
+    params = np.zeros((len(rovers), PARAM_COLS))
+    for i, r in enumerate(rovers):
+        s = r.sensing
+        if s is None:
+            continue
+        row = params[i]
+        row[P_POS_STD], row[P_VEL_STD] = s.position_noise_std_m, s.velocity_noise_std_m_s
+        row[P_POS_BIAS:P_POS_BIAS + 2] = s.position_bias_m
+        row[P_VEL_BIAS:P_VEL_BIAS + 2] = s.velocity_bias_m_s
+        row[P_POS_WALK], row[P_VEL_WALK] = (s.position_walk_m_per_sqrt_s,
+                                            s.velocity_walk_m_s_per_sqrt_s)
+        row[P_PERIOD] = 1.0 / s.rate_hz if s.rate_hz > 0 else 0.0
+        on[i] = bool(np.any(row != 0.0))
+    return on, params
+
+
+@njit_hot
+def sense_kernel(t: float, dt: float, xy: np.ndarray, v: np.ndarray, on: np.ndarray,
+                 params: np.ndarray, state: np.ndarray, rand: np.ndarray, pos: np.ndarray,
+                 fleet_of: np.ndarray, active: np.ndarray, xs: np.ndarray,
+                 vs: np.ndarray) -> None:
+    """The sensed positions ``xs`` and velocities ``vs`` (N, 2) of this step.
+
+    Args:
+        xy, v: (N, 2) the truth; on: (N,) the rover has a sensing model.
+        params, state: (N, PARAM_COLS) and (N, STATE_COLS) (this module's columns).
+        rand: (K, B) standard normal draws per fleet; pos: (K,) the next unused one.
+        fleet_of: (N,) each rover's fleet; active: (K,) fleets still running.
+    """
+    for i in range(xy.shape[0]):
+        if not on[i]:
+            for j in range(2):
+                xs[i, j], vs[i, j] = xy[i, j], v[i, j]
+            continue
+        k = fleet_of[i]
+        p, s = params[i], state[i]
+        if active[k] and t + 1e-12 >= s[S_NEXT]:  # a new sample; held in between
+            period = p[P_PERIOD] if p[P_PERIOD] > 0.0 else dt
+            root = math.sqrt(period)
+            o = pos[k]
+            pos[k] = o + DRAWS
+            for j in range(2):
+                # w += sigma_w sqrt(T_s) z: the random-walk biases
+                s[S_WALK_POS + j] += p[P_POS_WALK] * root * rand[k, o + 4 + j]
+                s[S_WALK_VEL + j] += p[P_VEL_WALK] * root * rand[k, o + 6 + j]
+                # r_sensed = r + b + w + sigma z,  v_sensed likewise
+                s[S_HELD_POS + j] = (xy[i, j] + p[P_POS_BIAS + j] + s[S_WALK_POS + j]
+                                     + p[P_POS_STD] * rand[k, o + j])
+                s[S_HELD_VEL + j] = (v[i, j] + p[P_VEL_BIAS + j] + s[S_WALK_VEL + j]
+                                     + p[P_VEL_STD] * rand[k, o + 2 + j])
+            s[S_NEXT] = t + p[P_PERIOD]
+        for j in range(2):
+            xs[i, j], vs[i, j] = s[S_HELD_POS + j], s[S_HELD_VEL + j]
