@@ -246,7 +246,9 @@ def _validate_sensing(s: Sensing, dt_s: float, file: str, key: str) -> None:
     for name in ("position_noise_std_m", "velocity_noise_std_m_s", "position_walk_m_per_sqrt_s",
                  "velocity_walk_m_s_per_sqrt_s", "rate_hz"):
         value = getattr(s, name)
-        if not (math.isfinite(value) and value >= 0.0):
+        if not math.isfinite(value):
+            raise InputError(file, f"{key}.{name}", f"must be finite, got {value!r}")
+        if not value >= 0.0:
             raise InputError(file, f"{key}.{name}", f"must be finite and >= 0, got {value!r}")
     for name in ("position_bias_m", "velocity_bias_m_s"):
         if not all(math.isfinite(x) for x in getattr(s, name)):

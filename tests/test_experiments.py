@@ -28,6 +28,14 @@ def test_experiment_scripts_run_headless(name, tmp_path):
         assert (tmp_path / f).stat().st_size > 0, f
 
 
+def test_drift_script_runs_headless(tmp_path):
+    mod = load("drift")
+    res = mod.main(["--out", str(tmp_path), "--duration", "8"])
+    assert set(res) == {"none", "projection", "sigma", "dead_zone"}
+    for f in ("drift.png", "results.md", "results.json"):
+        assert (tmp_path / f).stat().st_size > 0, f
+
+
 def test_random_maps_are_reproducible():
     from rover_mj.terrain_gen import random_map
 

@@ -158,3 +158,44 @@ def test_bad_robust_parameters_are_refused(follower, key, words):
 def test_the_leader_has_no_adaptation():
     with pytest.raises(InputError, match="leader does not estimate"):
         scenario_from_dict({"rovers": [{"name": "leader", "adaptation": "sigma"}]})
+
+
+# -- drift under velocity noise (errors in variables: docs/robust-adaptation.md, "Drift") ---
+def noisy_pair(duration_s: float, **follower):
+    """A leader and a follower 2.5 m to its right on a straight at 1 m/s, the follower's
+    velocity sensed with 1 cm/s white noise: the paper's beta_hat_n,y drifts at -1e-4 /s."""
+    f = {"name": "f1", "start_xy_m": [0.0, -2.5], "start_heading_deg": 0.0,
+         "sensing": {"velocity_noise_std_m_s": 0.01}, **follower}
+    sc = scenario_from_dict({"rovers": [{"name": "leader", "start_heading_deg": 0.0}, f],
+                             "phases": [{"kind": "straight", "speed_m_s": 1.0,
+                                         "duration_s": duration_s}]})
+    return Simulation(sc).run(log_every=10)
+
+
+def test_sigma_holds_the_drift_at_sigma_v2_over_sigma():
+    """theta_hat_dot = tau - sigma (theta_hat - theta_0) with E[tau] = -sigma_v^2: the
+    estimate settles at theta_0 - sigma_v^2 / sigma (time constant 1 / sigma = 20 s): -2e-3
+    for sigma_v = 1 cm/s, sigma = 0.05 /s; measured over the last 40 s of 120, within 15 %."""
+    r = noisy_pair(120.0, adaptation="sigma", sigma_s1=0.05)
+    late = r.t_s > 80.0
+    offset = (r.theta[late, 0, 2, 1] - 0.07).mean()
+    assert offset == pytest.approx(-1e-4 / 0.05, rel=0.15)
+
+
+def test_projection_stops_the_drift_at_its_bound():
+    """Started at beta_hat = 0.004 s/m the paper's law drifts below 0 within ~40 s (a
+    negative friction coefficient); projection holds it at 0."""
+    kw = {"beta_hat0_s_per_m": 0.004}
+    paper = noisy_pair(80.0, **kw)
+    proj = noisy_pair(80.0, adaptation="projection", **kw)
+    assert paper.theta[-1, 0, 2, 1] < -0.002
+    assert proj.theta[:, 0, 2, 1].min() == 0.0 and (proj.theta[:, 0] >= 0.0).all()
+    assert (proj.theta[-1000:, 0, 2, 1] == 0.0).mean() > 0.5  # held at the bound
+
+
+def test_dead_zone_stops_the_drift():
+    """The noise-driven error stays far inside a 2 cm dead zone: after the start the
+    estimates do not move at all."""
+    r = noisy_pair(60.0, adaptation="dead_zone", dead_zone_m=0.02)
+    assert np.hypot(r.e_m[:, 0, 0], r.e_m[:, 0, 1]).max() < 0.02
+    assert (r.theta == r.theta[0]).all()
