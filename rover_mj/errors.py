@@ -25,3 +25,7 @@ class InputError(ValueError):
         self.message = message
         where = f"{self.file}: {key}" if key else self.file
         super().__init__(f"{where}: {message}")
+
+
+class InputWarning(UserWarning):
+    """An input that runs but may not do what was meant (the CLI prints it in one line)."""

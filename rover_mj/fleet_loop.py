@@ -75,7 +75,7 @@ REP_COLS = 5
 #: random draws kept per fleet and channel (refilled in blocks)
 RAND_BLOCK = 4096
 #: normal draws kept per fleet for its sensing models (>= DRAWS x its rovers)
-SENSE_BLOCK = 1 << 16
+SENSE_BLOCK = 1 << 13
 #: convoy path samples kept per follower before the buffer doubles (41 m at 1 cm)
 PATH_CAPACITY = 4096
 #: a stop request is polled after every this many steps (FleetLoop.drive)
@@ -942,7 +942,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             t = data_time(abi)
             LF[0] = t
             if sensing:  # what the laws see of this observation (rover_mj.sensing)
-                sense_kernel(t, dt, xy, v, sn_on, sn_params, sn_state, sn_rand, FI[:, FI_SN_POS],
+                sense_kernel(k, dt, xy, v, sn_on, sn_params, sn_state, sn_rand, FI[:, FI_SN_POS],
                              fleet_of_rover, FB[:, FB_ACTIVE], xs, vs)
             if k % LI[L_LOG_EVERY] == 0:
                 _log_before(log, log_off, LI[L_ROW], t, obs, theta, xs, vs)
@@ -1139,13 +1139,14 @@ class FleetLoop:
                      for (dn, up), sc in zip(lossy, scs, strict=True)]
         self.refills = 0  # block refills of lossy channels' draws so far
         # sensing models (rover_mj.sensing): per rover, a normal stream per fleet
-        self.sn_on, self.sn_params = sensing_params([r for sc in scs for r in sc.rovers])
+        self.sn_on, self.sn_params = sensing_params([r for sc in scs for r in sc.rovers], dt)
         self.sn_state = np.zeros((n_all, STATE_COLS))
         self._sensing = bool(self.sn_on.any())
         self.xs, self.vs = np.zeros((n_all, 2)), np.zeros((n_all, 2))
         sensed = [int(self.sn_on[sl].sum()) for sl in slices]
         fl.sensed[:] = [n > 0 for n in sensed]
-        sn_block = SENSE_BLOCK if self._sensing else 1
+        # (a block holds at least 64 steps of the most sensed fleet's draws)
+        sn_block = max(SENSE_BLOCK, 64 * DRAWS * max(sensed, default=0)) if self._sensing else 1
         self.sn_rand = np.zeros((kk, sn_block))
         fl.sn_pos[:] = sn_block
         nfk = [max(1, int(x)) for x in fl.fe - fl.fs]

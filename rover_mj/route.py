@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, InputWarning
 from .laws._jit import njit_hot
 from .scenario_types import Phase, Scenario, phase_motion
 
@@ -426,7 +426,7 @@ def route_points(plan: RoutePlan, step_m: float = 0.25) -> np.ndarray:
 BOUNDS_MARGIN_M = 10.0
 
 
-class RouteWarning(UserWarning):
+class RouteWarning(InputWarning):
     """A route that runs but may not be what was meant (the CLI prints it in one line)."""
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import cast
 
 from .config import from_dict, read_toml
-from .errors import InputError
+from .errors import InputError, InputWarning
 from .scenario_types import (
     ChannelSpec,
     Comms,
@@ -198,7 +198,7 @@ def validate_scenario(sc: Scenario) -> None:
             validate_follower_gains(r, f, key)
         _positive(f, f"{key}.mu_hat0", r.mu_hat0, strict=False)
         _positive(f, f"{key}.beta_hat0_s_per_m", r.beta_hat0_s_per_m, strict=False)
-        _validate_adaptation(r, f, key, leader=i == 0)
+        _validate_adaptation(r, f, key, leader=i == 0, dt_s=sc.physics.dt_s)
         if r.sensing is not None:
             _validate_sensing(r.sensing, sc.physics.dt_s, f, f"{key}.sensing")
         for name in ("downlink", "uplink"):
@@ -229,8 +229,24 @@ def validate_scenario(sc: Scenario) -> None:
     n_f = len(sc.rovers) - 1
     slots(sc.formation, n_f, f, "formation")
     check_feasible(sc, f)  # (a route is laid out here: its errors name their keys)
-    from .route import RouteWarning, bounds_warning, is_route, plan_route
+    import warnings
 
+    from .route import RouteWarning, bounds_warning, is_route, plan_route
+    from .sensing import SensingWarning, sensing_warnings
+
+    for text in sensing_warnings(sc):
+        warnings.warn(text, SensingWarning, stacklevel=2)
+    zones = [] if tm is None else [tm.default, *tm.zones]
+    for i, r in enumerate(sc.rovers[1:], start=1):
+        if r.adaptation != "projection":
+            continue
+        for z in zones:
+            if z.kind != "obstacle" and (z.mu > r.mu_hat_max or z.beta_s_per_m > r.beta_hat_max_s_per_m):
+                warnings.warn(f"{f}: rovers[{i}].mu_hat_max: the projection box [0, {r.mu_hat_max:g}] x "
+                              f"[0, {r.beta_hat_max_s_per_m:g}] excludes zone {z.name!r}'s mu, "
+                              f"beta = {z.mu:g}, {z.beta_s_per_m:g}: Theorem 1's argument needs the "
+                              "truth inside (docs/robust-adaptation.md)", InputWarning, stacklevel=2)
+                break
     if tm is not None and is_route(sc):
         text = bounds_warning(plan_route(sc), tm.bounds_m(), f)
         if text:
@@ -253,16 +269,23 @@ def _validate_sensing(s: Sensing, dt_s: float, file: str, key: str) -> None:
     for name in ("position_bias_m", "velocity_bias_m_s"):
         if not all(math.isfinite(x) for x in getattr(s, name)):
             raise InputError(file, f"{key}.{name}", f"must be finite, got {list(getattr(s, name))}")
-    if s.rate_hz > 1.0 / dt_s * (1 + 1e-9):
-        raise InputError(file, f"{key}.rate_hz", f"{s.rate_hz:g} Hz is faster than the time step "
-                         f"({1.0 / dt_s:g} Hz): 0 samples every step")
+    if s.rate_hz > 0:
+        steps = 1.0 / (s.rate_hz * dt_s)
+        if not (math.isfinite(steps) and steps >= 1.0 - 1e-9
+                and abs(steps - round(steps)) <= 1e-6 * steps):
+            raise InputError(file, f"{key}.rate_hz", (
+                f"{s.rate_hz:g} Hz is not the step rate ({1.0 / dt_s:g} Hz) over a whole number "
+                "of steps (samples are taken on steps); 0 samples every step"))
 
 
-def _validate_adaptation(r: Rover, file: str, key: str, leader: bool) -> None:
+def _validate_adaptation(r: Rover, file: str, key: str, leader: bool, dt_s: float) -> None:
     """The robust modification's parameters (docs/robust-adaptation.md)."""
     if leader and r.adaptation != "none":
         raise InputError(file, f"{key}.adaptation", "the leader does not estimate (a follower's key)")
     _positive(file, f"{key}.sigma_s1", r.sigma_s1, strict=r.adaptation == "sigma")
+    if r.sigma_s1 * dt_s >= 1.0:
+        raise InputError(file, f"{key}.sigma_s1", f"sigma dt = {r.sigma_s1 * dt_s:g} must be below "
+                         "1 (the leak's Euler step would overshoot: docs/robust-adaptation.md)")
     _positive(file, f"{key}.dead_zone_m", r.dead_zone_m, strict=r.adaptation == "dead_zone")
     _positive(file, f"{key}.mu_hat_max", r.mu_hat_max)
     _positive(file, f"{key}.beta_hat_max_s_per_m", r.beta_hat_max_s_per_m)

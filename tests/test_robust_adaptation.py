@@ -147,6 +147,7 @@ def test_dead_zone_holds_the_estimates_inside_it():
      "rovers[1].beta_hat_max_s_per_m", "exclude the initial estimate 0.07"),
     ({"adaptation": "dead_zone", "dead_zone_m": 0.0}, "rovers[1].dead_zone_m", "must be > 0"),
     ({"adaptation": "leakage"}, "rovers[1].adaptation", "leakage"),
+    ({"adaptation": "sigma", "sigma_s1": 1000.0}, "rovers[1].sigma_s1", "must be below 1"),
 ])
 def test_bad_robust_parameters_are_refused(follower, key, words):
     d = {"rovers": [{"name": "leader"}, {"name": "f1", "start_xy_m": [2.5, 0.0], **follower}]}
@@ -175,11 +176,13 @@ def noisy_pair(duration_s: float, **follower):
 def test_sigma_holds_the_drift_at_sigma_v2_over_sigma():
     """theta_hat_dot = tau - sigma (theta_hat - theta_0) with E[tau] = -sigma_v^2: the
     estimate settles at theta_0 - sigma_v^2 / sigma (time constant 1 / sigma = 20 s): -2e-3
-    for sigma_v = 1 cm/s, sigma = 0.05 /s; measured over the last 40 s of 120, within 15 %."""
+    for sigma_v = 1 cm/s, sigma = 0.05 /s. Its fluctuation about that is 0.4 % (std,
+    measured); the 40 s mean holds about one time constant's independent value, so its
+    standard error is ~0.4 % too: 2 % is five of them (measured: 0.5 % off)."""
     r = noisy_pair(120.0, adaptation="sigma", sigma_s1=0.05)
     late = r.t_s > 80.0
     offset = (r.theta[late, 0, 2, 1] - 0.07).mean()
-    assert offset == pytest.approx(-1e-4 / 0.05, rel=0.15)
+    assert offset == pytest.approx(-1e-4 / 0.05, rel=0.02)
 
 
 def test_projection_stops_the_drift_at_its_bound():
@@ -194,8 +197,29 @@ def test_projection_stops_the_drift_at_its_bound():
 
 
 def test_dead_zone_stops_the_drift():
-    """The noise-driven error stays far inside a 2 cm dead zone: after the start the
-    estimates do not move at all."""
-    r = noisy_pair(60.0, adaptation="dead_zone", dead_zone_m=0.02)
-    assert np.hypot(r.e_m[:, 0, 0], r.e_m[:, 0, 1]).max() < 0.02
-    assert (r.theta == r.theta[0]).all()
+    """Started 0.5 m off its slot, the follower learns while |e_n| > 2 cm; once inside the
+    dead zone the noise-driven error (< 1 mm) never leaves it, and the estimates do not
+    move again: no drift."""
+    r = noisy_pair(60.0, adaptation="dead_zone", dead_zone_m=0.02, start_xy_m=[0.0, -3.0])
+    err = np.hypot(r.e_m[:, 0, 0], r.e_m[:, 0, 1])
+    inside = np.flatnonzero(err <= 0.02)
+    first = inside[0]
+    assert np.all(err[first:] <= 0.02)  # it stays inside
+    assert np.any(r.theta[first] != r.theta[0])  # it learnt on the way in
+    assert (r.theta[first + 1:] == r.theta[first + 1]).all()
+
+
+def test_a_projection_box_that_excludes_the_terrain_warns():
+    import warnings
+
+    from rover_mj.errors import InputWarning
+    from rover_mj.paths import experiments_dir
+    from rover_mj.scenario import load_scenario
+
+    path = experiments_dir() / "paper_mission" / "scenario.toml"
+    for mu_max, warned in ((0.2, True), (0.5, False)):
+        with warnings.catch_warnings(record=True) as got:
+            warnings.simplefilter("always")
+            load_scenario(path, {"rovers[1]": {"adaptation": "projection", "mu_hat_max": mu_max}})
+        texts = [str(w.message) for w in got if issubclass(w.category, InputWarning)]
+        assert bool([t for t in texts if "excludes zone" in t]) == warned, texts

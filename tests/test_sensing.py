@@ -66,18 +66,22 @@ def test_a_sample_rate_holds_each_sample():
     assert (xs[changed] - r.xy_m[changed, 1]).std() == pytest.approx(0.01, rel=0.32)
 
 
-def test_a_random_walk_bias_grows_as_sigma_squared_t():
-    """200 independent followers (seeds) with a position random walk of 0.01 m/sqrt(s):
-    across them, the sensed-minus-true variance at t is sigma_w^2 t, within the sampling
-    error of a variance (sqrt(2 / 200) = 10 %, 3 sigma: 30 %)."""
-    jobs = [(scenario_from_dict(two({"position_walk_m_per_sqrt_s": 0.01}, seed=s,
-                                    duration_s=10.0)), None) for s in range(200)]
+@pytest.mark.parametrize("rate_hz", [0.0, 50.0])
+def test_a_random_walk_bias_grows_as_sigma_squared_t(rate_hz):
+    """200 independent followers (seeds) with a position random walk of 0.01 m/sqrt(s),
+    sampled every step or at 50 Hz: across them, the sensed-minus-true variance after n
+    samples of period T_s is sigma_w^2 n T_s, within the sampling error of a variance
+    (sqrt(2 / 200) = 10 %, 3 sigma: 30 %)."""
+    jobs = [(scenario_from_dict(two({"position_walk_m_per_sqrt_s": 0.01, "rate_hz": rate_hz},
+                                    seed=s, duration_s=10.0)), None) for s in range(200)]
     res = BatchSimulation(jobs).run(10.0, log_every=100)
     d = np.stack([r.xy_sensed_m[:, 1] - r.xy_m[:, 1] for r in res])  # (200, T, 2)
-    t = res[0].t_s
+    period = 1 if rate_hz == 0 else 20  # steps between samples
     for i in (20, 50, 99):
-        var = d[:, i].var(axis=0)  # per axis
-        assert np.allclose(var, 1e-4 * (t[i] + 0.001), rtol=0.3), (t[i], var)
+        step = 100 * i  # the logged row's step
+        samples = step // period + 1  # samples taken by then (the first at step 0)
+        var = d[:, i].var(axis=0)  # per axis; the noise std is 0, only the walk
+        assert np.allclose(var, 1e-4 * samples * period * 0.001, rtol=0.3), (step, var)
 
 
 def test_sensed_runs_are_bit_identical_alone_again_and_in_a_batch():
@@ -111,7 +115,10 @@ def test_leader_velocity_noise_is_differentiated_into_omega_0_dot():
     of sigma on the leader puts ~k_P sigma / v of noise on omega_0, and sqrt(2) k_P sigma /
     (v dt) on its derivative: 5 mm/s gives over 200 rad/s^2, and the followers saturate.
     Position noise does not enter the PI. (Factor 2: the speed varies over the run.)"""
-    noisy = run(two(None, leader_sensing={"velocity_noise_std_m_s": 0.005}, duration_s=10.0))
+    from rover_mj.sensing import SensingWarning
+
+    with pytest.warns(SensingWarning, match="differentiated"):
+        noisy = run(two(None, leader_sensing={"velocity_noise_std_m_s": 0.005}, duration_s=10.0))
     quiet = run(two(None, leader_sensing={"position_noise_std_m": 0.005}, duration_s=10.0))
     assert noisy.saturated[:, 1].mean() > 0.9 and quiet.saturated[:, 1].mean() < 0.01
     # white noise through the PI's k_P, over the speed, differenced: sqrt(2) k_P sigma / (v dt)
@@ -121,6 +128,27 @@ def test_leader_velocity_noise_is_differentiated_into_omega_0_dot():
     w = (np.diff(noisy.omega_0_rad_s) / 0.001)[late]
     expected = np.sqrt(2) * 32 * 0.005 / (np.median(v) * 0.001)
     assert expected / 2 < w.std() < 2 * expected
+
+
+def test_known_limits_warn_at_load():
+    import warnings
+
+    from rover_mj.sensing import SensingWarning
+
+    convoy = two(None, leader_sensing={"position_noise_std_m": 0.01}) | {
+        "formation": {"shape": "convoy", "spacing_m": 2.5}}
+    for d, words in ((two(None, leader_sensing={"velocity_noise_std_m_s": 0.005}),
+                      "differentiated into omega_0_dot"),
+                     (convoy, "convoy followers record")):
+        with warnings.catch_warnings(record=True) as got:
+            warnings.simplefilter("always")
+            scenario_from_dict(d, source="s.toml")
+        texts = [str(w.message) for w in got if issubclass(w.category, SensingWarning)]
+        assert any(words in t for t in texts), texts
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        scenario_from_dict(two({"velocity_noise_std_m_s": 0.01}), source="s.toml")
+    assert not [w for w in got if issubclass(w.category, SensingWarning)]
 
 
 def test_errors_in_variables_drift_of_the_paper_law():
@@ -140,10 +168,12 @@ def test_errors_in_variables_drift_of_the_paper_law():
 @pytest.mark.parametrize(("key", "value", "words"), [
     ("position_noise_std_m", -0.1, "finite and >= 0"),
     ("velocity_noise_std_m_s", float("nan"), "must be finite"),
-    ("rate_hz", 5000.0, "faster than the time step"),
+    ("rate_hz", 5000.0, "whole number of steps"),
     ("position_bias_m", [0.0, float("inf")], "must be finite"),
     ("position_walk_m_per_sqrt_s", -1.0, "finite and >= 0"),
     ("noise", 0.1, "unknown key"),
+    ("rate_hz", 300.0, "whole number of steps"),
+    ("rate_hz", 1e-310, "whole number of steps"),
 ])
 def test_bad_sensing_is_refused(key, value, words):
     with pytest.raises(InputError) as info:
