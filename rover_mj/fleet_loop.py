@@ -141,6 +141,7 @@ FLEET_FLOAT = (
     ('route_ramp', 1),  # curvature blend length (m)
     ('m_s1', 1),  # the segment ends at this arc length (m; inf: not on the route)
     ('goal', 3),  # a goto's waypoint (m) and tolerance (m; 0: no goto)
+    ('fault_t', 1),  # the next fault's time (s; inf: none left)
 )
 
 FLEET_BOOL = (
@@ -298,6 +299,7 @@ F_ROUTE_LOOK = 53
 F_ROUTE_RAMP = 54
 F_M_S1 = 55
 F_GOAL = 56
+F_FAULT_T = 59
 FB_ACTIVE = 0
 FB_SEG_ADAPT = 1
 FB_ALL_INFORM = 2
@@ -465,6 +467,7 @@ def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarra
                    or (FB[k, FB_ARRIVED] and FF[k, F_GOAL + 2] > 0.0))
         else:
             due = False
+        due = due or t + 1e-12 >= FF[k, F_FAULT_T]  # a fault is due (Python applies it)
         FB[k, FB_DUE] = due
         any_due = any_due or due
     return any_due
@@ -1174,6 +1177,9 @@ class FleetLoop:
             fl.route_look[k] = sc.guidance.lookahead_m
             fl.route_ramp[k] = sc.guidance.curvature_ramp_m
         fl.m_s1[:] = np.inf
+        # timed faults per fleet, in time order (docs/faults.md)
+        self._faults = [sorted(sc.faults, key=lambda f: f.t_s) for sc in scs]
+        fl.fault_t[:] = [fs[0].t_s if fs else np.inf for fs in self._faults]
         self.segment: list = [None] * kk
         self.formation: list = [None] * kk
         self.events: list[list[Event]] = [[] for _ in range(kk)]
@@ -1258,6 +1264,22 @@ class FleetLoop:
         fl.m_turn_to[k], fl.m_psi_start[k] = seg.turn_to_rad, m.psi_start
         fl.seg_adapt[k], fl.rendezvous[k] = seg.adapt, seg.kind == "rendezvous"
         fl.v_t[k], fl.w_t[k] = seg.speed_m_s, seg.turn_rate_rad_s
+
+    def _apply_faults(self, k: int, t: float) -> None:
+        """Fleet k's faults due by ``t``: each changes the plant and is logged as an event."""
+        faults, fl = self._faults[k], self.fl
+        while faults and faults[0].t_s <= t + 1e-12:
+            fault = faults.pop(0)
+            i = self.names[k].index(fault.rover)
+            r = int(fl.rs[k]) + i
+            f_max = self.scs[k].rovers[i].f_max_n * fault.fraction
+            self.plant.set_f_max(r, f_max)
+            if i == 0:  # the leader's PI saturates at its F_max too (Eq. 30)
+                fl.fmax_per_kg[k] = f_max / self.plant.mass_kg[r]
+            self.events[k].append(Event(t, "fault", fault.rover, fault.fraction,
+                                        f"{fault.rover}: F_max degraded to {fault.fraction:.0%} "
+                                        f"({f_max:g} N)"))
+        fl.fault_t[k] = faults[0].t_s if faults else np.inf
 
     def _impassable_events(self, t: float) -> None:
         fl, rv = self.fl, self.rv
@@ -1391,6 +1413,7 @@ class FleetLoop:
                 LI[L_NEXT_REFILL] = self._next_refill
             elif why == Y_DUE:
                 for i in np.flatnonzero(self.fl.due):
+                    self._apply_faults(int(i), t)
                     self._advance(int(i), t)
                     seg = self.segment[i]
                     self._phase[i] = seg.index if seg is not None else -1

@@ -93,6 +93,18 @@ class Plant:
         self._read()
         self._warnings_seen = np.array(self.data.warning.number, dtype=np.int64)
 
+    def set_f_max(self, rover: int, f_max_n: float) -> None:
+        """Rover ``rover`` (plant index) now has F_max = ``f_max_n`` (N): its adapter's limit
+        (Eqs. 9-10), which the compiled step reads in place."""
+        for group, sl, _ in self._groups:
+            idx = np.arange(self.n)[sl]
+            hit = np.flatnonzero(idx == rover)
+            if hit.size:
+                group.set_f_max(int(hit[0]), float(f_max_n))
+                self.f_max_n[rover] = f_max_n
+                return
+        raise IndexError(rover)
+
     def reset_warnings(self) -> None:
         """Zero MuJoCo's warning counters: a run counts only its own (MuJoCo's automatic
         reset also zeroes them and then counts 1, which a non-zero start would hide)."""

@@ -19,6 +19,7 @@ from .scenario_types import (
     Comms,
     Coordination,
     ExternalModel,
+    Fault,
     Formation,
     Guidance,
     PathSpec,
@@ -234,6 +235,7 @@ def validate_scenario(sc: Scenario) -> None:
     from .route import RouteWarning, bounds_warning, is_route, plan_route
     from .sensing import SensingWarning, sensing_warnings
 
+    _validate_faults(sc, names)
     for text in sensing_warnings(sc):
         warnings.warn(text, SensingWarning, stacklevel=2)
     zones = [] if tm is None else [tm.default, *tm.zones]
@@ -253,6 +255,25 @@ def validate_scenario(sc: Scenario) -> None:
             import warnings
 
             warnings.warn(text, RouteWarning, stacklevel=2)
+
+
+def _validate_faults(sc: Scenario, names: set[str]) -> None:
+    """Each fault names a rover of the fleet, a time within the run, a fraction in (0, 1]."""
+    import math
+
+    from .route import run_time_s
+
+    end = run_time_s(sc)
+    for i, fault in enumerate(sc.faults):
+        key = f"faults[{i}]"
+        if fault.rover not in names:
+            raise InputError(sc.source, f"{key}.rover", f"no rover named {fault.rover!r}; rovers: "
+                             f"{', '.join(r.name for r in sc.rovers)}")
+        if not (math.isfinite(fault.t_s) and 0.0 <= fault.t_s <= end):
+            raise InputError(sc.source, f"{key}.t_s", f"{fault.t_s!r} s is not within the run "
+                             f"(0 to {end:g} s)")
+        if not 0.0 < fault.fraction <= 1.0:
+            raise InputError(sc.source, f"{key}.fraction", f"must be in (0, 1], got {fault.fraction!r}")
 
 
 def _validate_sensing(s: Sensing, dt_s: float, file: str, key: str) -> None:
@@ -354,7 +375,8 @@ def _validate_phase(sc: Scenario, ph: Phase, f: str, key: str) -> None:
 
 
 __all__ = [
-    "ChannelSpec", "Comms", "Coordination", "ExternalModel", "Formation", "Guidance", "PathSpec",
+    "ChannelSpec", "Comms", "Coordination", "ExternalModel", "Fault", "Formation", "Guidance",
+    "PathSpec",
     "Phase", "Physics",
     "Rover", "Scenario", "Sensing", "Shaping", "load_scenario",
     "follower_links", "scenario_from_dict", "turn_rate", "validate_follower_gains",

@@ -149,6 +149,16 @@ class Guidance:
 
 
 @dataclass(frozen=True)
+class Fault:
+    """A timed fault (``[[faults]]``, docs/faults.md), logged as a ``fault`` event."""
+
+    t_s: float  # when it happens (s of simulated time)
+    rover: str  # the rover's name
+    kind: Literal["f_max"] = "f_max"  # f_max: the actuator degrades to `fraction` of its F_max
+    fraction: float = 1.0  # of the rover's F_max at the start, in (0, 1]
+
+
+@dataclass(frozen=True)
 class ChannelSpec:
     """Properties of one communication link (Fig. 1)."""
 
@@ -217,6 +227,7 @@ class Scenario:
     phases: tuple[Phase, ...] = ()
     path: PathSpec | None = None  # a route as one table of waypoints (docs/routes.md)
     guidance: Guidance = field(default_factory=Guidance)  # route missions: path following
+    faults: tuple[Fault, ...] = ()  # timed faults (docs/faults.md)
     source: str = field(default="<dict>", compare=False)  # file it came from (set by the loader)
 
     @property

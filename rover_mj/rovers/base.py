@@ -84,6 +84,11 @@ class RoverGroup(ABC):
         """The arrays the group's compiled step kernel takes (``kernel_kind`` > 0 only)."""
         raise NotImplementedError
 
+    def set_f_max(self, i: int, f_max_n: float) -> None:
+        """Rover i of the group now has F_max = ``f_max_n`` (N): a degraded actuator
+        (docs/faults.md). Its compiled kernel reads the same array, in place."""
+        self.f_max_n[i] = f_max_n
+
     def after_step(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Hook run right after ``mj_step`` (e.g. exact stops of the stiction law)."""
 

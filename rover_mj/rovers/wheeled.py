@@ -175,7 +175,7 @@ class WheeledGroup(RoverGroup):
         self._alpha, self._gamma = np.empty((n, 2)), np.empty((n, 2))
         self._u_max = np.empty((n, 2))
         self._tau_w = 0.5 * self.f_max_n * self._r
-        for i in range(n):
+        for i in range(n):  # (set_f_max keeps tau_w = F_max r / 2)
             who = f"rover model {model_name!r} ({rovers[i].name!r})"
             a_map, u_max = actuator_map(model, data, self._act[i], self._dofs[i], lay.sign[i], mjcf)
             minv = np.linalg.inv(a_map)
@@ -231,6 +231,11 @@ class WheeledGroup(RoverGroup):
 
     #: this group steps inside the compiled loop (rover_mj.plant_kernel.KIND_WHEELED)
     kernel_kind = 2
+
+    def set_f_max(self, i: int, f_max_n: float) -> None:
+        """F_max of rover i, and its wheel torque limit tau_w = F_max r / 2 with it."""
+        self.f_max_n[i] = f_max_n
+        self._tau_w[i] = 0.5 * f_max_n * self._r[i]
 
     def kernel(self) -> tuple:
         """The group's arrays for the compiled step (rover_mj.plant_kernel.wheeled_*): views
