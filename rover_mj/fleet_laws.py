@@ -37,7 +37,7 @@ def leader_kernel(v_cmd: float, w_cmd: float, psi_cmd: float, v0: np.ndarray, ps
                    integral: np.ndarray, k_p: np.ndarray, k_i: np.ndarray,
                    f_max_per_kg: np.ndarray, dt: float, sense: np.ndarray,
                    f0d_out: np.ndarray, f0_out: np.ndarray, a0_out: np.ndarray,
-                   yaw_rate: float) -> bool:
+                   yaw_rate: float, omega_filter_s: float = 0.0) -> bool:
     """Leader PI (Eqs. 26-30) and the leader's sensing of its own motion.
 
     Writes f_0d and f_0 (after saturation) per unit mass and the measured
@@ -73,6 +73,10 @@ def leader_kernel(v_cmd: float, w_cmd: float, psi_cmd: float, v0: np.ndarray, ps
         # a rover whose heading is a body's (wheeled): its measured yaw rate (a gyro) is
         # d psi_0 / dt exactly; the formula above assumes the heading is the velocity's
         omega0 = yaw_rate
+    if omega_filter_s > 0.0:
+        # a first-order filter (time constant tau, backward Euler) on a noisy omega_0 before
+        # it is differentiated (docs/sensing.md, "Limits"); 0 = the paper's raw omega_0
+        omega0 = sense[0] + dt / (omega_filter_s + dt) * (omega0 - sense[0])
     sense[1] = (omega0 - sense[0]) / dt  # omega_0_dot: backward difference
     sense[0] = omega0
     return sat

@@ -142,6 +142,7 @@ FLEET_FLOAT = (
     ('m_s1', 1),  # the segment ends at this arc length (m; inf: not on the route)
     ('goal', 3),  # a goto's waypoint (m) and tolerance (m; 0: no goto)
     ('fault_t', 1),  # the next fault's time (s; inf: none left)
+    ('omega_tau', 1),  # the leader's omega_0 filter time constant (s; 0: none)
 )
 
 FLEET_BOOL = (
@@ -300,6 +301,7 @@ F_ROUTE_RAMP = 54
 F_M_S1 = 55
 F_GOAL = 56
 F_FAULT_T = 59
+F_OMEGA_TAU = 60
 FB_ACTIVE = 0
 FB_SEG_ADAPT = 1
 FB_ALL_INFORM = 2
@@ -575,7 +577,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         leader_kernel(FF[k, F_V_CMD], FF[k, F_W_CMD], FF[k, F_PSI_CMD], v[r0:r0 + 1], heading[r0],
                        FF[k:k + 1, F_INTEGRAL:F_INTEGRAL + 2], FF[k, F_K_P:F_K_P + 1],
                        FF[k, F_K_I:F_K_I + 1], FF[k, F_FMAX_PER_KG:F_FMAX_PER_KG + 1], dt, sense,
-                       f0d, f0, a0, yaw_rate[r0])
+                       f0d, f0, a0, yaw_rate[r0], FF[k, F_OMEGA_TAU])
         for j in range(2):
             f_desired[r0, j] = f0d[0, j] * RF[r0, R_MASS]
         FF[k, F_OMEGA0] = sense[0]
@@ -1072,6 +1074,7 @@ class FleetLoop:
         fl.fs[:], fl.fe[:] = f_start[:-1], f_start[1:]
         mass = plant.mass_kg
         fl.k_p[:], fl.k_i[:] = [r.k_p_s1 for r in lead], [r.k_i_s2 for r in lead]
+        fl.omega_tau[:] = [r.omega_filter_s for r in lead]
         fl.fmax_per_kg[:] = plant.f_max_n[fl.rs] / mass[fl.rs]
         fl.accel[:] = [sc.shaping.accel_m_s2 for sc in scs]
         fl.ramp[:] = [sc.shaping.turn_ramp_s for sc in scs]

@@ -195,6 +195,10 @@ def validate_scenario(sc: Scenario) -> None:
         if i == 0:
             _positive(f, f"{key}.k_p_s1", r.k_p_s1)
             _positive(f, f"{key}.k_i_s2", r.k_i_s2, strict=False)
+            _positive(f, f"{key}.omega_filter_s", r.omega_filter_s, strict=False)
+        elif r.omega_filter_s != 0.0:
+            raise InputError(f, f"{key}.omega_filter_s", "only the leader senses omega_0 (a "
+                             "leader's key)")
         else:
             validate_follower_gains(r, f, key)
         _positive(f, f"{key}.mu_hat0", r.mu_hat0, strict=False)

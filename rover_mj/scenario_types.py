@@ -71,6 +71,7 @@ class Rover:
     # leader only: PI velocity controller (Eq. 29); reading of the paper's gains in docs/
     k_p_s1: float = 32.0  # k_P (1/s)
     k_i_s2: float = 64.0  # k_I (1/s^2)
+    omega_filter_s: float = 0.0  # tau (s): low-pass on the sensed omega_0 (noisy sensing); 0 = off
     # followers only: direct adaptive law (Eq. 38) and estimators (Eqs. 45-48)
     k_s2: float = 16.0  # k_n (1/s^2), > 0
     c_s1: float = 16.0  # c_n (1/s), > 0

@@ -40,10 +40,11 @@ def sensing_warnings(sc) -> list[str]:
     """The known limits a scenario's sensing models run into (docs/sensing.md, "Limits")."""
     lead = sc.rovers[0].sensing if sc.rovers else None
     out = []
-    if lead is not None and (lead.velocity_noise_std_m_s > 0 or lead.velocity_walk_m_s_per_sqrt_s > 0):
+    if (lead is not None and sc.rovers[0].omega_filter_s == 0.0
+            and (lead.velocity_noise_std_m_s > 0 or lead.velocity_walk_m_s_per_sqrt_s > 0)):
         out.append(f"{sc.source}: rovers[0].sensing: the leader's velocity noise is differentiated "
-                   "into omega_0_dot (over 200 rad/s^2 at 5 mm/s), which saturates the followers "
-                   "(docs/sensing.md, Limits)")
+                   "into omega_0_dot (over 200 rad/s^2 at 5 mm/s), which saturates the followers; "
+                   "set rovers[0].omega_filter_s (docs/sensing.md, Limits)")
     convoy = sc.formation.shape == "convoy" or any(
         p.formation is not None and p.formation.shape == "convoy" for p in sc.phases)
     if lead is not None and convoy and (lead.position_noise_std_m > 0

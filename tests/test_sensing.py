@@ -130,6 +130,19 @@ def test_leader_velocity_noise_is_differentiated_into_omega_0_dot():
     assert expected / 2 < w.std() < 2 * expected
 
 
+def test_an_omega_filter_tames_the_leaders_velocity_noise():
+    """rovers[0].omega_filter_s = 0.5 s low-passes omega_0 before it is differentiated: with
+    5 mm/s of leader velocity noise the formation error stays below 2 % after the start
+    (measured 0.96 %) where without it it exceeds 100 % (measured 685 %); the followers
+    still saturate part of the time (22 %: the noise also reaches them through v_0 and the
+    fed-forward f_0), so the filter is a mitigation, not a state estimator."""
+    d = two(None, leader_sensing={"velocity_noise_std_m_s": 0.005}, duration_s=20.0)
+    d["rovers"][0]["omega_filter_s"] = 0.5
+    r = run(d)
+    assert r.formation_error[r.t_s > 3.0].max() < 0.02
+    assert r.saturated[:, 1].mean() < 0.5
+
+
 def test_known_limits_warn_at_load():
     import warnings
 
