@@ -22,6 +22,8 @@ class InputError(ValueError):
     def __init__(self, file: str, key: str, message: str) -> None:
         self.file = str(file)
         self.key = key
+        # one line, always: a multi-line message (MuJoCo's XML parser, for one) is joined
+        message = "; ".join(line.strip() for line in str(message).splitlines() if line.strip())
         self.message = message
         where = f"{self.file}: {key}" if key else self.file
         super().__init__(f"{where}: {message}")

@@ -114,6 +114,14 @@ def merge_overrides(data: dict, overrides: dict, file: str = "<overrides>") -> d
         if key.startswith("rovers[") and key.endswith("]"):
             sel = key[len("rovers["):-1]
             rovers = out.get("rovers", [])
+            if not (sel == "*" or sel.isdigit()):
+                raise InputError(file, key, f"select rovers with rovers[*] or rovers[N] (N = 0, 1, "
+                                 f"...), not {sel!r}")
+            if not isinstance(value, dict):
+                raise InputError(file, key, f"must be a table of rover keys ([\"{key}\"] with "
+                                 f"key = value lines), got {type(value).__name__} {value!r}")
+            if not isinstance(rovers, list) or not all(isinstance(r, dict) for r in rovers):
+                raise InputError(file, "rovers", "must be a list of rover tables ([[rovers]])")
             idx = range(len(rovers)) if sel == "*" else [int(sel)]
             for i in idx:
                 if not 0 <= i < len(rovers):

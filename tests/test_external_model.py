@@ -122,12 +122,16 @@ def test_model_file_faults(tmp_path):
          "deliver at most 10 N", "actuator forward / turn"),
         # not an MJCF at all
         (variant(tmp_path, "<mujoco", "<mujocx"), "does not load", ""),
+        # an attribute MuJoCo's parser rejects: its message spans lines (issue 18)
+        (variant(tmp_path, 'pos="0.12 0 0.06" mass="27"', 'pos="0.12 0 x" mass="27"'),
+         "does not load", ""),
     ]
     for path, words, key in cases:
         with pytest.raises(InputError) as info:
             scenario_from_dict({"rovers": [car_rover(external={"file": path})]})
         assert words in str(info.value) and key in str(info.value), str(info.value)
         assert info.value.file == path
+        assert "\n" not in str(info.value)  # one line, whatever MuJoCo's message was
 
 
 def test_diff_drive_bad_geometry_is_refused():

@@ -158,6 +158,27 @@ def test_extends_errors_name_the_file_they_are_in(tmp_path, base, words, in_base
     assert (info.value.file.endswith("s.toml") if in_base else info.value.file == str(child))
 
 
+@pytest.mark.parametrize(("override", "key", "words"), [
+    ('"rovers[1]" = 5\n', "rovers[1]", "must be a table of rover keys"),
+    ('["rovers[x]"]\nmass_kg = 3.0\n', "rovers[x]", "rovers[*] or rovers[N]"),
+    ('["rovers[-1]"]\nmass_kg = 3.0\n', "rovers[-1]", "rovers[*] or rovers[N]"),
+    ('["rovers[5]"]\nmass_kg = 3.0\n', "rovers[5]", "no rover 5"),
+    ('["rovers[*]"]\nmass_kg = "heavy"\n', "rovers[0].mass_kg", "must be a number"),
+])
+def test_malformed_rover_overrides_under_extends_are_one_line(tmp_path, override, key, words):
+    """Issue 18: a per-rover override that is not a table, or selects rovers with anything
+    but * or a non-negative index, is refused naming the file and the key (it raised an
+    AttributeError / ValueError traceback before)."""
+    (tmp_path / "base.toml").write_text('[[rovers]]\nname = "l"\n[[rovers]]\nname = "f"\n'
+                                        'start_xy_m = [2.5, 0.0]\n')
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "base.toml"\n' + override)
+    with pytest.raises(InputError) as info:
+        load_scenario(child)
+    assert info.value.key == key and words in str(info.value), str(info.value)
+    assert info.value.file == str(child)
+
+
 def test_extends_merges_over_the_base_and_keeps_its_relative_paths(tmp_path):
     (tmp_path / "base").mkdir()
     (tmp_path / "child").mkdir()
