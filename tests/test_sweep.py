@@ -98,6 +98,7 @@ BAD = [
     ("missions = 0\n", "missions", "must be >= 1"),
     ("seed = -1\n", "seed", "must be >= 0"),
     ("missions = 2.5\n", "missions", "must be an integer"),
+    ("missions = 1000000000\n", "missions", "more than the 1000000 one sweep holds"),
     ('[grid]\n"rovers[1].mas_kg" = [30.0]\n', "grid.rovers[1].mas_kg", "did you mean 'mass_kg'"),
     ('[grid]\n"coordination.speed_adaption" = [true]\n', "grid.coordination.speed_adaption",
      "did you mean 'speed_adaptation'"),

@@ -63,6 +63,9 @@ DISTRIBUTION_METRICS: tuple[str, ...] = ("peak_error_saturated", "peak_error_uns
                                          "saturation_time_s", "mission_time_s", "clearance_m")
 #: event counts every mission reports (see runner.mission_metrics)
 COUNT_METRICS: tuple[str, ...] = ("collisions",)
+#: the most missions one sweep may have (missions x grid points): each is expanded, validated
+#: and kept as a row in memory
+MAX_MISSIONS = 1_000_000
 #: scenario fields a sweep may not set
 _FORBIDDEN = {
     "seed": "set by the sweep from each mission's seed (the spec's top-level `seed`)",
@@ -290,9 +293,15 @@ def load_sweep(path: str | Path) -> SweepSpec:
     targets = {t.path: t for a in grid for t in a.targets} | {r.path: r.target for r in random}
     columns = {a.path: a.targets[0].path for a in grid} | {r.path: r.path for r in random}
     base = dataclasses.replace(base, targets=targets, columns=columns)
-    return SweepSpec(name=sf.name or Path(path).stem, file=file, missions=sf.missions, seed=sf.seed,
+    spec = SweepSpec(name=sf.name or Path(path).stem, file=file, missions=sf.missions, seed=sf.seed,
                      grid=grid, random=tuple(random), base=base, base_scenario=base_sc,
                      description=sf.description)
+    if spec.total_missions() > MAX_MISSIONS:
+        raise InputError(file, "missions", f"{sf.missions} draws x {len(spec.grid_points)} grid "
+                         f"points = {spec.total_missions()} missions, more than the "
+                         f"{MAX_MISSIONS} one sweep holds (its rows and ids are kept in memory): "
+                         "split it into sweeps")
+    return spec
 
 
 def _base(scen_path: Path) -> tuple[Scenario, Base]:
