@@ -238,3 +238,26 @@ def test_the_recording_is_named_rrd_only_once_complete(setup, run10, tmp_path):
     assert path.exists() and not path.with_name("run.rrd.part").exists()
     _, rec, _ = read(path)
     assert rec.application_id == "rover_mj"
+
+
+def test_a_sensed_rover_shows_what_it_saw_beside_the_truth(setup, tmp_path):
+    """A follower with a sensing model gets /map/rovers/<name>/sensed: its sensed positions,
+    row for row; rovers without one get no such entity."""
+    import dataclasses
+
+    from rover_mj.scenario import Sensing
+
+    sc, tm = setup
+    rovers = list(sc.rovers)
+    rovers[1] = dataclasses.replace(rovers[1], sensing=Sensing(position_noise_std_m=0.05))
+    sc = dataclasses.replace(sc, rovers=tuple(rovers))
+    res = Simulation(sc, tm).run(2.0, log_every=10)
+    path = tmp_path / "s.rrd"
+    write(sc, tm, res, path, [0, res.t_s.size])
+    _, _, by_entity = read(path)
+    t, pos = temporal(by_entity, f"{rover(NAMES[1])}/sensed", "Points2D:positions")
+    assert np.array_equal(t, ns(res.t_s))
+    got = np.array(pos).reshape(-1, 2)  # float32 in the recording
+    assert np.allclose(got, res.xy_sensed_m[:, 1], rtol=0, atol=1e-6)
+    assert not np.allclose(got, res.xy_m[:, 1], rtol=0, atol=1e-3)  # not the truth
+    assert f"{rover(NAMES[0])}/sensed" not in by_entity

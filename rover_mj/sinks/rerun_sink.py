@@ -30,6 +30,8 @@ Map, world frame X east, Y north (metres):
   carrying the rover's name.
 * ``/map/rovers/<rover>/heading`` - ``Arrows2D`` from the rover along its heading.
 * ``/map/route`` - static ``LineStrips2D``: a route mission's route (docs/routes.md).
+* ``/map/rovers/<rover>/sensed`` - ``Points2D``: what a rover with a sensing model saw of its
+  own position (docs/sensing.md), beside its true marker.
 * ``/map/rovers/<rover>/trace`` - ``LineStrips2D``, one 2-point segment per logged
   sample (from the previous sample; the first is degenerate). The blueprint shows it
   over a trailing window of ``trail_s`` seconds before the time cursor.
@@ -253,6 +255,8 @@ class RerunSink:
         self.send_every_s = 1.0 if spawn else 10.0
         self._pending: tuple[int, int] | None = None
         self.rover_paths = [f"{MAP}/rovers/{_part(nm)}" for nm in self.names]
+        # rovers with a sensing model: what their laws saw is drawn beside the truth
+        self._sensed = [r.sensing is not None for r in scenario.rovers]
         self.follower_names = self.names[1:]
         masses = np.array([r.mass_kg for r in scenario.rovers], dtype=float)
         self.marker_radius_m = MARKER_SCALE * max(r.radius_m for r in scenario.rovers) * masses / masses.max()
@@ -330,6 +334,10 @@ class RerunSink:
                 colors=[dark], radii=[0.1 * r_max], draw_order=41.0), static=True)
             rec.log(f"{base}/trace", rr.LineStrips2D.from_fields(
                 colors=[rgb], radii=[0.06 * r_max], draw_order=30.0), static=True)
+            if self._sensed[i]:  # the sensed position, small and pale, beside the true one
+                pale = tuple(round(0.5 * c + 127) for c in rgb)
+                rec.log(f"{base}/sensed", rr.Points2D.from_fields(
+                    radii=[0.04 * r_max], colors=[pale], draw_order=45.0), static=True)
         # series names and colours
         p = PLOTS
         for key, label, rgb in (("v_cmd", "v_0d command (m/s)", (220, 40, 40)),
@@ -486,6 +494,9 @@ class RerunSink:
                              rr.Arrows2D.columns(origins=xy[:, i], vectors=vec))
             strips = np.stack([seg_start[:, i], xy[:, i]], axis=1)  # (k, 2, 2)
             rec.send_columns(f"{base}/trace", time, rr.LineStrips2D.columns(strips=strips))
+            if self._sensed[i]:
+                rec.send_columns(f"{base}/sensed", time,
+                                 rr.Points2D.columns(positions=log.xy_sensed_m[rows, i]))
         self._last_xy = xy[-1].copy()
         p = PLOTS
         scalars(f"{p}/commands/speed/v_cmd", log.v_cmd_m_s[rows])
