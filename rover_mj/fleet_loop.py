@@ -83,7 +83,7 @@ STOP_POLL_STEPS = 100
 #: CPython's GIL switch interval while the sinks write in their own thread (s)
 SINK_SWITCH_INTERVAL_S = 1e-4
 #: status bits of the compiled calls
-POST_IMPASSABLE, POST_PATH_FULL = 1, 2
+POST_IMPASSABLE, POST_PATH_FULL, POST_STALE = 1, 2, 4
 AFTER_NEWS, AFTER_STOPPED = 1, 2
 
 
@@ -164,6 +164,10 @@ FLEET_BOOL = (
     ('stopped', 1),  # out: the fleet's run ended this step
     ('arrived', 1),  # the leader is within a goto's tolerance of its waypoint
     ('sensed', 1),  # a rover of the fleet has a sensing model (the laws' errors are not true)
+    ('extrapolate', 1),  # comms.on_stale = "extrapolate"
+    ('wait_expired', 1),  # comms.on_report_expired = "wait"
+    ('waiting', 1),  # ... and the leader waits for an expired follower now
+    ('waiting_new', 1),  # out: that changed this step (an event)
 )
 
 FLEET_INT = (
@@ -225,6 +229,7 @@ FOLLOWER_FLOAT = (
     ('est_init', 4),  # the initial estimates per kind (sigma-modification's anchor)
     ('sigma', 1),  # sigma-modification leakage (1/s)
     ('dead_zone', 1),  # dead zone on |e_n| (m)
+    ('msg_t', 1),  # when the leader sent the message it holds (s)
 )
 
 FOLLOWER_BOOL = (
@@ -240,6 +245,8 @@ FOLLOWER_BOOL = (
     ('at_rest', 1),  # the follower was at rest when the law ran (its estimates hold)
     ('msg_has', 1),  # a leader message has been delivered to it
     ('msg_conv', 1),  # the delivered message's convoy flag
+    ('stale', 1),  # on_stale = extrapolate: its leader state is older than expiry_s (it stops)
+    ('stale_new', 1),  # out: that changed this step (an event)
 )
 
 FOLLOWER_INT = (
@@ -320,6 +327,10 @@ FB_ABORTED = 14
 FB_STOPPED = 15
 FB_ARRIVED = 16
 FB_SENSED = 17
+FB_EXTRAPOLATE = 18
+FB_WAIT_EXPIRED = 19
+FB_WAITING = 20
+FB_WAITING_NEW = 21
 FI_RS = 0
 FI_RE = 1
 FI_FS = 2
@@ -369,6 +380,7 @@ O_EST_MAX = 32
 O_EST_INIT = 36
 O_SIGMA = 40
 O_DEAD_ZONE = 41
+O_MSG_T = 42
 OB_NO_ESTIMATE = 0
 OB_INFORM = 1
 OB_LV_INFORM = 2
@@ -381,6 +393,8 @@ OB_ESTIMATING = 8
 OB_AT_REST = 9
 OB_MSG_HAS = 10
 OB_MSG_CONV = 11
+OB_STALE = 12
+OB_STALE_NEW = 13
 OI_UP_HEAD = 0
 OI_UP_LEN = 1
 OI_DN_SEQ = 2
@@ -480,7 +494,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
           RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
           theta: np.ndarray, rates: np.ndarray, dn_arr: np.ndarray, dn_lead: np.ndarray,
           dn_conv: np.ndarray, dn_slot: np.ndarray, dn_lost: np.ndarray, msg_lead: np.ndarray,
-          msg_slot: np.ndarray, dn_rand: np.ndarray,
+          msg_slot: np.ndarray, dn_rand: np.ndarray, blackouts: np.ndarray, msg_ext: np.ndarray,
           path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray, route_pc: np.ndarray,
           xy: np.ndarray, v: np.ndarray, xy_true: np.ndarray, heading: np.ndarray,
           yaw_rate: np.ndarray, mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray,
@@ -546,6 +560,16 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 status |= POST_IMPASSABLE
         if FB[k, FB_IMPASSABLE]:
             lam_reg = 0.0
+        if FB[k, FB_WAIT_EXPIRED]:  # a follower heard before, silent for expiry_s: wait
+            waiting = False
+            for f in range(a, b):
+                last = OF[f, O_LV_TIME]
+                waiting = waiting or (last > -np.inf and t - last > FF[k, F_EXPIRY_S])
+            if waiting != FB[k, FB_WAITING]:
+                FB[k, FB_WAITING], FB[k, FB_WAITING_NEW] = waiting, True
+                status |= POST_STALE
+            if waiting:
+                lam_reg = 0.0
         if lam_reg < FF[k, F_LAM]:
             FF[k, F_LAM] = max(lam_reg, FF[k, F_LAM] - LAMBDA_DROP_PER_S * dt)
         else:
@@ -596,7 +620,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             if OF[o, O_DN_P] > 0.0:
                 lost = dn_rand[k, FI[k, FI_DN_POS]] < OF[o, O_DN_P]
                 FI[k, FI_DN_POS] += 1
-            dn_lost[o, i] = lost
+            dn_lost[o, i] = lost or _in_window(blackouts[o, 0], t)
         FI[k, FI_DN_SEQ] = seq + 1
         # followers see only their last delivered message; a group of followers with the
         # same lossless down-link hears the same messages, so one law call serves it
@@ -612,6 +636,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                     _copy1(msg_lead[o], dn_lead[k, j])
                     for u in range(o, o + gs):
                         _copy1(msg_slot[u], dn_slot[u, j])
+                        OF[u, O_MSG_T] = dn_arr[k, j]
                     OB[o, OB_MSG_CONV] = dn_conv[k, j]
                     OB[o, OB_MSG_HAS] = True
                     fresh = OI[o, OI_DN_SEQ] == seq  # this step's: the true state
@@ -627,6 +652,29 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 f += gs
                 continue
             m = msg_lead[o:o + 1]
+            if FB[k, FB_EXTRAPOLATE]:  # comms.on_stale = "extrapolate"
+                age = t - OF[o, O_MSG_T]
+                stale = age > FF[k, F_EXPIRY_S]
+                if stale != OB[o, OB_STALE]:
+                    for u in range(o, o + gs):
+                        OB[u, OB_STALE], OB[u, OB_STALE_NEW] = stale, True
+                    status |= POST_STALE
+                if stale:  # too old: brake to a stop in place, f_nd = -c_n v_n (no law runs)
+                    for u in range(gs):
+                        OF[o + u, O_TRUE_ERR] = -1.0
+                        for j in range(2):
+                            f_desired[r + u, j] = -OF[o + u, O_C] * v[r + u, j] * RF[r + u, R_MASS]
+                    f += gs
+                    continue
+                if age > 0.0:  # the leader's state extrapolated from its send time to now
+                    _copy1(msg_ext[0], msg_lead[o])
+                    e0 = msg_ext[0]
+                    for j in range(2):
+                        e0[j] += e0[2 + j] * age + 0.5 * e0[9 + j] * age * age
+                        e0[2 + j] += e0[9 + j] * age
+                    e0[6] += e0[7] * age + 0.5 * e0[8] * age * age
+                    e0[7] += e0[8] * age
+                    m = msg_ext[0:1]
             m_r0, m_v0, m_f0 = m[:, 0:2], m[:, 2:4], m[:, 4:6]
             m_psi, m_w, m_wd, m_a0 = m[:, 6], m[:, 7], m[:, 8], m[:, 9:11]
             ms = msg_slot[o:o + gs]
@@ -654,7 +702,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                             OF[o:ge, O_V_DOT], rates[o:ge], OF[o:ge, O_TRUE_ERR], work[3])
             heard = True
             same = (fresh and OB[o, OB_MSG_CONV] == FB[k, FB_CONVOY]
-                    and not FB[k, FB_SENSED])
+                    and not FB[k, FB_SENSED] and not FB[k, FB_EXTRAPOLATE])
             for u in range(gs):  # each follower's error, in follower order (Eq. 36)
                 total += OF[o + u, O_TRUE_ERR]
                 if not same:  # not this step's true state and formation: measured below
@@ -688,6 +736,15 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
 
 
 @njit_hot
+def _in_window(windows: np.ndarray, t: float) -> bool:
+    """Whether t lies in one of a link's blackout windows (W, 2) [start, end) (inf-padded)."""
+    for w in range(windows.shape[0]):
+        if windows[w, 0] <= t < windows[w, 1]:
+            return True
+    return False
+
+
+@njit_hot
 def _copy1(dst: np.ndarray, src: np.ndarray) -> None:
     """dst[:] = src, 1-D (a loop: array assignment needs numba's runtime)."""
     for i in range(dst.shape[0]):
@@ -715,7 +772,7 @@ def _pack(row: np.ndarray, r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0:
 def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
            RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
            theta: np.ndarray, rates: np.ndarray, up_buf: np.ndarray, up_rand: np.ndarray,
-           sat: np.ndarray, f_applied: np.ndarray, heading: np.ndarray,
+           blackouts: np.ndarray, sat: np.ndarray, f_applied: np.ndarray, heading: np.ndarray,
            speed: np.ndarray) -> int:
     """After the physics: signals and flags, stall watch, reports, estimators; the fleets
     whose run ends after this step (``step``, counted from 0) stop (``stopped``).
@@ -771,6 +828,7 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
                     if OF[f, O_UP_P] > 0.0:
                         keep = up_rand[k, FI[k, FI_UP_POS]] >= OF[f, O_UP_P]
                         FI[k, FI_UP_POS] += 1
+                    keep = keep and not _in_window(blackouts[f, 1], t)
                     if keep:
                         if OI[f, OI_UP_LEN] == cap:
                             raise RuntimeError("up-link FIFO full")
@@ -795,8 +853,8 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
                 OF[f, O_UNSAT_TIME] += dt
             # resumed only after estimate_resume_s unsaturated (0: the paper's rule)
             held = sat[r0 + 1 + f - a] or OF[f, O_UNSAT_TIME] < FF[k, F_RESUME_S] - 1e-12
-            OB[f, OB_FROZEN] = ((FB[k, FB_FREEZE] and held)
-                                or OB[f, OB_NO_ESTIMATE] or OB[f, OB_AT_REST])
+            OB[f, OB_FROZEN] = ((FB[k, FB_FREEZE] and held) or OB[f, OB_NO_ESTIMATE]
+                                or OB[f, OB_AT_REST] or OB[f, OB_STALE])
             OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
         # Eqs. 45-48, with each follower's robust modification (docs/robust-adaptation.md)
         robust_estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt,
@@ -929,7 +987,8 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
     stage to resume, so after Python's part the next call goes on where this one stopped.
     """
     FF, FB, FI, RF, RB, OF, OB, OI, theta, rates = S
-    dn_arr, dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand, up_buf, up_rand = C
+    (dn_arr, dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand, up_buf, up_rand,
+     blackouts, msg_ext) = C
     path_xy, path_psi, path_s, route_pc = P
     sn_on, sn_params, sn_state, sn_rand, xs, vs = SN  # xs, vs: xy, v themselves without sensing
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
@@ -958,6 +1017,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             LI[L_STAGE] = 2
             status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, OB, OI, theta, rates, dn_arr,
                            dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand,
+                           blackouts, msg_ext,
                            path_xy, path_psi, path_s, route_pc, xs, vs, xy, heading, yaw_rate,
                            mu, beta, f_desired, work)
             if status:
@@ -985,7 +1045,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
         elif stage == 3:
             LI[L_STAGE] = 4
             status = _after(k, LF[0], dt, FF, FB, FI, RF, RB, OF, OB, OI, theta, rates, up_buf,
-                            up_rand, saturated, f_applied, heading, speed)
+                            up_rand, blackouts, saturated, f_applied, heading, speed)
             if status & AFTER_NEWS:
                 LI[L_STATUS] = status
                 return Y_NEWS
@@ -1013,9 +1073,9 @@ def _groups(downs_per_fleet: list[list]) -> list[int]:
         f = 0
         while f < len(downs):
             e = f + 1
-            if downs[f].drop_probability == 0.0:
+            if downs[f].drop_probability == 0.0 and not downs[f].blackouts_s:
                 while (e < len(downs) and downs[e].drop_probability == 0.0
-                       and downs[e].delay_s == downs[f].delay_s):
+                       and not downs[e].blackouts_s and downs[e].delay_s == downs[f].delay_s):
                     e += 1
             out += [e - f] + [0] * (e - f - 1)
             f = e
@@ -1137,6 +1197,16 @@ class FleetLoop:
         self.dn_lost = np.zeros((nf_all, cd), bool)  # each follower's own losses
         self.msg_lead, self.msg_slot = np.zeros((nf_all, MSG_COLS)), np.zeros((nf_all, SLOT_COLS))
         self.up_buf = np.zeros((nf_all, cu, REP_COLS))
+        # each follower link's blackout windows (docs/coordination.md), [start, end), inf-padded
+        most = max((len(lk.blackouts_s) for pair in links for lk in pair), default=0)
+        self.blackouts = np.full((max(nf_all, 1), 2, max(most, 1), 2), np.inf)
+        for f, pair in enumerate(links):
+            for d, lk in enumerate(pair):
+                for w, (t0, t1) in enumerate(lk.blackouts_s):
+                    self.blackouts[f, d, w] = (t0, t1)
+        self.msg_ext = np.zeros((1, MSG_COLS))  # scratch: an extrapolated leader message
+        fl.extrapolate[:] = [c.on_stale == "extrapolate" for c in cms]
+        fl.wait_expired[:] = [c.on_report_expired == "wait" for c in cms]
         self.dn_rand, self.up_rand = np.zeros((kk, rand_block)), np.zeros((kk, rand_block))
         # each fleet's lossy direction draws from its own Generator (one stream per direction,
         # one draw per lossy link and message, followers in order)
@@ -1284,6 +1354,24 @@ class FleetLoop:
                                         f"({f_max:g} N)"))
         fl.fault_t[k] = faults[0].t_s if faults else np.inf
 
+    def _stale_events(self, t: float) -> None:
+        """Followers whose leader state went stale (they brake to a stop) or fresh again."""
+        fl, fo = self.fl, self.fo
+        for f in np.flatnonzero(fo.stale_new):
+            kf = int(np.searchsorted(fl.fe, f, side="right"))
+            name = self.names[kf][f - int(fl.fs[kf]) + 1]
+            kind = "leader_lost" if fo.stale[f] else "leader_heard"
+            self.events[kf].append(rover_event(t, kind, name, float(fl.expiry_s[kf])))
+        fo.stale_new[:] = False
+        for k in np.flatnonzero(fl.waiting_new):
+            if fl.waiting[k]:
+                text = "a follower's report expired: the fleet waits (comms.on_report_expired)"
+            else:
+                text = "every follower is heard again: the fleet goes on"
+            self.events[k].append(Event(t, "fleet_waits" if fl.waiting[k] else "fleet_resumes",
+                                        "", float(fl.expiry_s[k]), text))
+        fl.waiting_new[:] = False
+
     def _impassable_events(self, t: float) -> None:
         fl, rv = self.fl, self.rv
         for k in np.flatnonzero(fl.impassable_new):
@@ -1396,7 +1484,7 @@ class FleetLoop:
         S = (self.FF, self.FB, self.FI, self.RF, self.RB, self.OF, self.OB, self.OI, self.theta,
              self.rates)
         C = (self.dn_arr, self.dn_lead, self.dn_conv, self.dn_slot, self.dn_lost, self.msg_lead,
-             self.msg_slot, self.dn_rand, self.up_buf, self.up_rand)
+             self.msg_slot, self.dn_rand, self.up_buf, self.up_rand, self.blackouts, self.msg_ext)
         log = self._log.buffers
         # the laws' view of the rovers: sensed copies, or the truth itself (no sensing model)
         xs, vs = (self.xs, self.vs) if self._sensing else (plant.xy_m, plant.v_m_s)
@@ -1425,6 +1513,8 @@ class FleetLoop:
                     self._impassable_events(t)
                 if LI[L_STATUS] & POST_PATH_FULL:
                     self._grow_path()
+                if LI[L_STATUS] & POST_STALE:
+                    self._stale_events(t)
             elif why == Y_PHYSICS:  # the per-step fallback (a plain-Python rover adapter)
                 self.python_steps += 1
                 plant.step(self.f_desired)

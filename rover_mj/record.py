@@ -85,6 +85,9 @@ ROVER_EVENT_TEXT = {
     "saturation_reported": "{rover} saturated at {value:.3f} m/s",
     "saturation_cleared": "{rover} unsaturated at {value:.3f} m/s",
     "in_formation": "{rover} in formation",
+    "leader_lost": ("{rover} has not heard the leader for {value:g} s (expiry_s): it brakes to a "
+                    "stop in place"),
+    "leader_heard": "{rover} hears the leader again",
     "rendezvous_stalled": ("{rover} makes no progress towards its slot ({value:.2f} m away for "
                            "{stall_s:g} s): blocked? the leader keeps waiting"),
 }

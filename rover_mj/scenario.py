@@ -140,7 +140,13 @@ MAX_COORDINATE_M = 1e6
 
 
 def _check_link(file: str, key: str, ch: ChannelSpec) -> None:
+    import math
+
     _positive(file, f"{key}.delay_s", ch.delay_s, strict=False)
+    for i, (t0, t1) in enumerate(ch.blackouts_s):
+        if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1):
+            raise InputError(file, f"{key}.blackouts_s[{i}]", f"a window [start, end) with 0 <= "
+                             f"start < end, got [{t0!r}, {t1!r}]")
     if not 0.0 <= ch.drop_probability < 1.0:
         raise InputError(file, f"{key}.drop_probability",
                          f"must be in [0, 1), got {ch.drop_probability}")

@@ -165,6 +165,7 @@ class ChannelSpec:
 
     delay_s: float = 0.0  # fixed latency (s)
     drop_probability: float = 0.0  # chance each message is lost, independent draws
+    blackouts_s: tuple[tuple[float, float], ...] = ()  # [start, end) windows: every message lost (s)
 
 
 @dataclass(frozen=True)
@@ -175,6 +176,13 @@ class Comms:
     followers_to_leader: ChannelSpec = field(default_factory=ChannelSpec)  # event signals
     resend_s: float = 0.25  # followers resend their flags this often (s), and on change
     expiry_s: float = 1.0  # the leader drops a flag not refreshed for this long (s)
+    # a follower whose leader state is older than expiry_s: "hold" uses it as it is (the
+    # paper's link model); "extrapolate" extrapolates it to now, and past expiry_s brakes to
+    # a stop in place, with an event, until the leader is heard again (docs/coordination.md)
+    on_stale: Literal["hold", "extrapolate"] = "hold"
+    # the leader, once a follower's last report is older than expiry_s: "continue" (the
+    # paper: its flags are dropped), or "wait": the fleet slows to a stop until it is heard
+    on_report_expired: Literal["continue", "wait"] = "continue"
 
 
 def follower_links(comms: Comms, rovers: tuple) -> list[tuple[ChannelSpec, ChannelSpec]]:
