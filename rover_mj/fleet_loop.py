@@ -230,6 +230,8 @@ FOLLOWER_FLOAT = (
     ('sigma', 1),  # sigma-modification leakage (1/s)
     ('dead_zone', 1),  # dead zone on |e_n| (m)
     ('msg_t', 1),  # when the leader sent the message it holds (s)
+    ('burst', 6),  # Gilbert-Elliott: enter, exit, bad-state loss; down-link then up-link
+    ('dn_counts', 3),  # down-link messages sent, lost, and loss bursts begun (counters)
 )
 
 FOLLOWER_BOOL = (
@@ -247,6 +249,8 @@ FOLLOWER_BOOL = (
     ('msg_conv', 1),  # the delivered message's convoy flag
     ('stale', 1),  # on_stale = extrapolate: its leader state is older than expiry_s (it stops)
     ('stale_new', 1),  # out: that changed this step (an event)
+    ('link_bad', 2),  # Gilbert-Elliott state of its down-link, up-link (True: bad)
+    ('dn_was_lost', 1),  # its previous down-link message was lost (burst counting)
 )
 
 FOLLOWER_INT = (
@@ -381,6 +385,8 @@ O_EST_INIT = 36
 O_SIGMA = 40
 O_DEAD_ZONE = 41
 O_MSG_T = 42
+O_BURST = 43
+O_DN_COUNTS = 49
 OB_NO_ESTIMATE = 0
 OB_INFORM = 1
 OB_LV_INFORM = 2
@@ -395,6 +401,8 @@ OB_MSG_HAS = 10
 OB_MSG_CONV = 11
 OB_STALE = 12
 OB_STALE_NEW = 13
+OB_LINK_BAD = 14
+OB_DN_WAS_LOST = 16
 OI_UP_HEAD = 0
 OI_UP_LEN = 1
 OI_DN_SEQ = 2
@@ -620,7 +628,18 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             if OF[o, O_DN_P] > 0.0:
                 lost = dn_rand[k, FI[k, FI_DN_POS]] < OF[o, O_DN_P]
                 FI[k, FI_DN_POS] += 1
-            dn_lost[o, i] = lost or _in_window(blackouts[o, 0], t)
+            if OF[o, O_BURST] > 0.0:  # a Gilbert-Elliott down-link (its own draws, after)
+                lost = _burst(dn_rand[k], FI[k:k + 1, FI_DN_POS], OF[o, O_BURST:O_BURST + 3],
+                              OB[o:o + 1, OB_LINK_BAD], lost)
+            lost = lost or _in_window(blackouts[o, 0], t)
+            dn_lost[o, i] = lost
+            c = OF[o, O_DN_COUNTS:O_DN_COUNTS + 3]
+            c[0] += 1.0
+            if lost:
+                c[1] += 1.0
+                if not OB[o, OB_DN_WAS_LOST]:
+                    c[2] += 1.0
+            OB[o, OB_DN_WAS_LOST] = lost
         FI[k, FI_DN_SEQ] = seq + 1
         # followers see only their last delivered message; a group of followers with the
         # same lossless down-link hears the same messages, so one law call serves it
@@ -736,6 +755,24 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
 
 
 @njit_hot
+def _burst(rand: np.ndarray, pos: np.ndarray, p: np.ndarray, bad: np.ndarray,
+           lost_good: bool) -> bool:
+    """One message on a Gilbert-Elliott link: the state moves (good -> bad with p[0], bad ->
+    good with p[1], one draw), then a message in the bad state is lost with p[2] (a second
+    draw unless p[2] = 1); in the good state the link's own loss ``lost_good`` stands."""
+    u = rand[pos[0]]
+    pos[0] += 1
+    bad[0] = (u >= p[1]) if bad[0] else (u < p[0])
+    if not bad[0]:
+        return lost_good
+    if p[2] >= 1.0:
+        return True
+    u = rand[pos[0]]
+    pos[0] += 1
+    return u < p[2]
+
+
+@njit_hot
 def _in_window(windows: np.ndarray, t: float) -> bool:
     """Whether t lies in one of a link's blackout windows (W, 2) [start, end) (inf-padded)."""
     for w in range(windows.shape[0]):
@@ -828,6 +865,10 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
                     if OF[f, O_UP_P] > 0.0:
                         keep = up_rand[k, FI[k, FI_UP_POS]] >= OF[f, O_UP_P]
                         FI[k, FI_UP_POS] += 1
+                    if OF[f, O_BURST + 3] > 0.0:  # a Gilbert-Elliott up-link
+                        keep = not _burst(up_rand[k], FI[k:k + 1, FI_UP_POS],
+                                          OF[f, O_BURST + 3:O_BURST + 6],
+                                          OB[f:f + 1, OB_LINK_BAD + 1], not keep)
                     keep = keep and not _in_window(blackouts[f, 1], t)
                     if keep:
                         if OI[f, OI_UP_LEN] == cap:
@@ -1073,9 +1114,11 @@ def _groups(downs_per_fleet: list[list]) -> list[int]:
         f = 0
         while f < len(downs):
             e = f + 1
-            if downs[f].drop_probability == 0.0 and not downs[f].blackouts_s:
+            if downs[f].drop_probability == 0.0 and not downs[f].blackouts_s \
+                    and downs[f].burst_enter_probability == 0.0:
                 while (e < len(downs) and downs[e].drop_probability == 0.0
-                       and not downs[e].blackouts_s and downs[e].delay_s == downs[f].delay_s):
+                       and not downs[e].blackouts_s and downs[e].burst_enter_probability == 0.0
+                       and downs[e].delay_s == downs[f].delay_s):
                     e += 1
             out += [e - f] + [0] * (e - f - 1)
             f = e
@@ -1158,14 +1201,19 @@ class FleetLoop:
         fl.last_sent[:] = -np.inf
         per_fleet = [follower_links(sc.comms, sc.rovers) for sc in scs]
         links = [lk for fleet in per_fleet for lk in fleet]
-        lossy = [(any(d.drop_probability > 0 for d, _ in fleet),
-                  any(u.drop_probability > 0 for _, u in fleet)) for fleet in per_fleet]
+        lossy = [(any(d.drop_probability > 0 or d.burst_enter_probability > 0 for d, _ in fleet),
+                  any(u.drop_probability > 0 or u.burst_enter_probability > 0 for _, u in fleet))
+                 for fleet in per_fleet]
         if links:
             fo.group[:] = _groups([[d for d, _ in fleet] for fleet in per_fleet])
             fo.dn_delay[:] = [d.delay_s for d, _ in links]
             fo.dn_p[:] = [d.drop_probability for d, _ in links]
             fo.up_delay[:] = [u.delay_s for _, u in links]
             fo.up_p[:] = [u.drop_probability for _, u in links]
+            fo.burst[:] = [(d.burst_enter_probability, d.burst_exit_probability,
+                            d.burst_drop_probability, u.burst_enter_probability,
+                            u.burst_exit_probability, u.burst_drop_probability)
+                           for d, u in links]
         self._block = rand_block
         fl.dn_pos[:], fl.up_pos[:] = rand_block, rand_block
         rv.tau[:] = [r.saturation_delay_s for sc in scs for r in sc.rovers]
@@ -1225,7 +1273,11 @@ class FleetLoop:
         sn_block = max(SENSE_BLOCK, 64 * DRAWS * max(sensed, default=0)) if self._sensing else 1
         self.sn_rand = np.zeros((kk, sn_block))
         fl.sn_pos[:] = sn_block
-        nfk = [max(1, int(x)) for x in fl.fe - fl.fs]
+        # draws a step may take per fleet: per follower one loss draw and, on a bursty link, a
+        # state draw and a bad-state loss draw
+        bursty = [any(d.burst_enter_probability > 0 or u.burst_enter_probability > 0
+                      for d, u in fleet) for fleet in per_fleet]
+        nfk = [max(1, int(x)) * (3 if b else 1) for x, b in zip(fl.fe - fl.fs, bursty, strict=True)]
         self._draw_streams = [
             ([dn for dn, _ in self._rng], self.dn_rand, fl.dn_pos, nfk, False),
             ([up for _, up in self._rng], self.up_rand, fl.up_pos, nfk, False),

@@ -150,6 +150,14 @@ def _check_link(file: str, key: str, ch: ChannelSpec) -> None:
     if not 0.0 <= ch.drop_probability < 1.0:
         raise InputError(file, f"{key}.drop_probability",
                          f"must be in [0, 1), got {ch.drop_probability}")
+    for name, lo, hi, closed_lo, closed_hi in (("burst_enter_probability", 0.0, 1.0, True, False),
+                                               ("burst_exit_probability", 0.0, 1.0, False, True),
+                                               ("burst_drop_probability", 0.0, 1.0, True, True)):
+        x = getattr(ch, name)
+        ok = (x >= lo if closed_lo else x > lo) and (x <= hi if closed_hi else x < hi)
+        if not ok:
+            raise InputError(file, f"{key}.{name}", f"must be in {'[' if closed_lo else '('}{lo:g}, "
+                             f"{hi:g}{']' if closed_hi else ')'}, got {x!r}")
 
 
 def _positive(file: str, key: str, value: float, strict: bool = True) -> None:

@@ -166,6 +166,12 @@ class ChannelSpec:
     delay_s: float = 0.0  # fixed latency (s)
     drop_probability: float = 0.0  # chance each message is lost, independent draws
     blackouts_s: tuple[tuple[float, float], ...] = ()  # [start, end) windows: every message lost (s)
+    # burst loss, a Gilbert-Elliott channel (docs/coordination.md): per message the link goes
+    # good -> bad with burst_enter_probability and bad -> good with burst_exit_probability;
+    # in the bad state a message is lost with burst_drop_probability (drop_probability: good)
+    burst_enter_probability: float = 0.0
+    burst_exit_probability: float = 1.0
+    burst_drop_probability: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -95,3 +95,47 @@ def test_bad_blackout_windows_are_refused(window, words):
     with pytest.raises(InputError) as info:
         scenario_from_dict(fleet(down=[window]), source="s.toml")
     assert info.value.key == "comms.leader_to_followers.blackouts_s[0]" and words in str(info.value)
+
+
+def test_burst_loss_follows_the_gilbert_elliott_chain():
+    """A down-link that enters its bad state with p = 0.01 per message and leaves it with
+    r = 0.2, losing every message there: the stationary bad fraction is p / (p + r) = 4.76 %
+    of the messages, lost in bursts of mean length 1 / r = 5 (geometric). Over 100 000
+    messages (~950 bursts, each of std ~ mean) both are within 15 % (about 4 standard errors
+    of the burst count's own scatter)."""
+    d = fleet(on_stale="hold")
+    d["rovers"] = d["rovers"][:2]
+    d["comms"]["leader_to_followers"] = {"burst_enter_probability": 0.01,
+                                         "burst_exit_probability": 0.2}
+    d["phases"] = [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 100.0}]
+    sim = Simulation(scenario_from_dict(d))
+    sim.run(log_every=100)
+    sent, lost, bursts = sim.loop.fo.dn_counts[0]
+    assert sent == 100_000
+    assert lost / sent == pytest.approx(0.01 / 0.21, rel=0.15)
+    assert lost / bursts == pytest.approx(5.0, rel=0.15)
+
+
+def test_independent_loss_has_bursts_of_one_over_one_minus_p():
+    """The plain drop_probability link for comparison: losses are independent, so a burst's
+    mean length is 1 / (1 - p) = 1.25 at p = 0.2, and the loss fraction is p (within 5 %)."""
+    d = fleet()
+    d["rovers"] = d["rovers"][:2]
+    d["comms"]["leader_to_followers"] = {"drop_probability": 0.2}
+    d["phases"] = [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 50.0}]
+    sim = Simulation(scenario_from_dict(d))
+    sim.run(log_every=100)
+    sent, lost, bursts = sim.loop.fo.dn_counts[0]
+    assert lost / sent == pytest.approx(0.2, rel=0.05)
+    assert lost / bursts == pytest.approx(1.25, rel=0.05)
+
+
+@pytest.mark.parametrize(("key", "value"), [("burst_enter_probability", 1.0),
+                                            ("burst_exit_probability", 0.0),
+                                            ("burst_drop_probability", 1.5)])
+def test_bad_burst_parameters_are_refused(key, value):
+    d = fleet()
+    d["comms"]["leader_to_followers"] = {key: value}
+    with pytest.raises(InputError) as info:
+        scenario_from_dict(d, source="s.toml")
+    assert info.value.key == f"comms.leader_to_followers.{key}"
