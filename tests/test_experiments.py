@@ -28,6 +28,24 @@ def test_experiment_scripts_run_headless(name, tmp_path):
         assert (tmp_path / f).stat().st_size > 0, f
 
 
+def test_the_faults_scenario_runs_and_rides_out_its_blackout():
+    """experiments/faults: the first 65 s headless. The 3 s blackout at 60 s stops both
+    followers (leader_lost at 61 s, 1 s of expiry), the fleet waits, and at 63 s they are
+    heard again; nothing collides."""
+    from rover_mj.scenario import load_scenario
+    from rover_mj.sim import Simulation
+
+    res = Simulation(load_scenario(experiments_dir() / "faults" / "scenario.toml")).run(
+        65.0, log_every=10)
+    lost = res.events_of("leader_lost")
+    assert sorted(e.rover for e in lost) == ["follower1", "follower2"]
+    assert all(abs(e.t_s - 61.0) < 0.01 for e in lost)
+    assert res.events_of("fleet_waits") and res.events_of("fleet_resumes")
+    assert len(res.events_of("leader_heard")) == 2
+    assert not res.events_of("collision")
+    assert not np.array_equal(res.xy_sensed_m[:, 2], res.xy_m[:, 2])  # follower 2 is noisy
+
+
 def test_drift_script_runs_headless(tmp_path):
     mod = load("drift")
     res = mod.main(["--out", str(tmp_path), "--duration", "8"])
