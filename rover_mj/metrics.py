@@ -213,16 +213,18 @@ def clearance(res, sc, terrain) -> dict:
     """Each rover's smallest clearance to the obstacles over the run (m, its hull radius
     off; < 0: it overlapped one), the obstacle and the time, and the fleet's smallest; None
     where there is no obstacle or no step (JSON-ready)."""
-    obstacles = terrain.obstacles() if terrain is not None else ()
     per: dict[str, dict | None] = {n: None for n in res.names}
-    if not obstacles or res.t_s.size == 0:
+    smallest = [] if terrain is None else terrain.smallest_clearance(res.xy_m, hull_radii(sc))
+    if not smallest:
         return {"min_clearance_m": None, "per_rover": per}
-    c, near = terrain.clearance_m(res.xy_m, np.array([r.radius_m for r in sc.rovers]))
-    for i, name in enumerate(res.names):
-        j = int(np.argmin(c[:, i]))
-        per[name] = {"clearance_m": float(c[j, i]), "obstacle": obstacles[near[j, i]].name,
-                     "t_s": float(res.t_s[j])}
-    return {"min_clearance_m": float(c.min()), "per_rover": per}
+    for name, (c, obstacle, j) in zip(res.names, smallest, strict=True):
+        per[name] = {"clearance_m": c, "obstacle": obstacle, "t_s": float(res.t_s[j])}
+    return {"min_clearance_m": min(c for c, _, _ in smallest), "per_rover": per}
+
+
+def hull_radii(sc) -> np.ndarray:
+    """(N,) each rover's hull radius (m): its body for the clearance to obstacles."""
+    return np.array([r.radius_m for r in sc.rovers])
 
 
 def summarize(res, sc, terrain=None) -> dict:

@@ -248,6 +248,17 @@ class TerrainMap:
             best[closer], nearest[closer] = d[closer], i
         return best - np.asarray(radius_m, dtype=np.float64), nearest
 
+    def smallest_clearance(self, xy_m: np.ndarray, radius_m: np.ndarray
+                           ) -> list[tuple[float, str, int]]:
+        """Per rover, its smallest :meth:`clearance_m` over the rows of ``xy_m`` (T, N, 2):
+        (clearance (m), the obstacle's name, the row); [] without obstacles or rows."""
+        if not self.obstacles() or len(xy_m) == 0:
+            return []
+        c, near = self.clearance_m(xy_m, radius_m)
+        rows = np.argmin(c, axis=0)
+        names = [z.name for z in self.obstacles()]
+        return [(float(c[j, i]), names[near[j, i]], int(j)) for i, j in enumerate(rows)]
+
     def bounds_m(self) -> tuple[float, float, float, float]:
         """(xmin, ymin, xmax, ymax) over all zones (m); (0, 0, 0, 0) if there are none."""
         if not self.zones:

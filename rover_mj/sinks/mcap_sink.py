@@ -34,6 +34,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from ..inputs import resolved_inputs
+from ..metrics import hull_radii
 from .schemas import (
     MESSAGES,
     Clearance,
@@ -139,7 +140,7 @@ class McapSink:
         self._phases: dict[int, bytes] = {}
         self._events_written = 0
         self._terrain = terrain
-        self._radius = np.array([r.radius_m for r in scenario.rovers])
+        self._radius = hull_radii(scenario)
         import mujoco
 
         scen = to_dict(scenario)
@@ -283,15 +284,11 @@ class McapSink:
     def _write_clearance(self, log: Any, start: int, stop: int) -> None:
         """``/rovers/<name>/clearance``: each rover's smallest clearance to the obstacles over
         the block, every row counted (not only the written ones), stamped at its time."""
-        obstacles = self._terrain.obstacles()
-        if not obstacles or stop <= start:
-            return
-        c, near = self._terrain.clearance_m(log.xy_m[start:stop], self._radius)
-        for i, name in enumerate(self.names):
-            j = int(np.argmin(c[:, i]))
+        smallest = self._terrain.smallest_clearance(log.xy_m[start:stop], self._radius)
+        for i, (c, obstacle, j) in enumerate(smallest):  # (none without obstacles)
             t = float(log.t_s[start + j])
-            msg = Clearance(clearance=float(c[j, i]), t_min=t, obstacle=obstacles[near[j, i]].name)
-            self._write(f"/rovers/{name}/clearance", msg, t)
+            self._write(f"/rovers/{self.names[i]}/clearance", Clearance(clearance=c, t_min=t,
+                                                               obstacle=obstacle), t)
 
     def _encoders(self) -> dict[str, FixedEncoder]:
         if self._enc is None:

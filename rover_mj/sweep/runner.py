@@ -204,7 +204,7 @@ def mission_metrics(result: Any, scenario: Any, terrain: Any = None) -> dict[str
     * ``clearance_m``: with the mission's ``terrain``, the smallest distance of any rover's
       hull to any obstacle over the run (m, < 0: overlapping; NaN without obstacles).
     """
-    from ..metrics import is_paper_timeline, step_switch_phases, summarize
+    from ..metrics import hull_radii, is_paper_timeline, step_switch_phases, summarize
 
     res, sc = result, scenario
     out: dict[str, float] = {k: math.nan for k in SUMMARY_METRICS + DISTRIBUTION_METRICS}
@@ -232,9 +232,9 @@ def mission_metrics(result: Any, scenario: Any, terrain: Any = None) -> dict[str
     row_dt = float(res.t_s[1] - res.t_s[0]) if res.t_s.size > 1 else dt
     out["saturation_time_s"] = float(sat.sum() * row_dt)
     out["mission_time_s"] = math.nan if res.aborted else res.t_s.size * row_dt
-    if terrain is not None and terrain.obstacles():
-        out["clearance_m"] = float(terrain.clearance_m(
-            res.xy_m, np.array([r.radius_m for r in sc.rovers]))[0].min())
+    smallest = [] if terrain is None else terrain.smallest_clearance(res.xy_m, hull_radii(sc))
+    if smallest:
+        out["clearance_m"] = min(c for c, _, _ in smallest)
     if is_paper_timeline(sc):
         from ..metrics import paper_metrics
 
