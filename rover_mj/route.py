@@ -229,24 +229,11 @@ def _phase_plan(sc: Scenario, b: _Builder | None, route_end: float) -> tuple[lis
                 s_end, fixed = s + ph.distance_m, True
             elif nxt_at is not None:
                 s_end, fixed = nxt_at, True
-            elif ph.duration_s > 0 and not ladder:
-                s_end, fixed = s + speed * ph.duration_s, False
-            elif ladder:
+            elif ph.duration_s > 0:  # on the clock (a ladder's too): planned at its speed
                 s_end, fixed = s + speed * ph.duration_s, False
             else:
                 s_end, fixed = route_end, True  # to the route's end
-            if s_end < s:
-                raise InputError(f, f"phases[{k + 1}].at_m", (
-                    f"{nxt_at:g} m comes before {key} starts ({s:g} m along the route): "
-                    "at_m must not decrease"))
-            if fixed and s_end > s and not speed > 0:
-                raise InputError(f, f"{key}.speed_m_s", f"the phase has {s_end - s:g} m to go "
-                                 "at speed 0: it would never end")
-            if fixed and s_end > route_end + 1e-9:
-                what = f"phases[{k + 1}].at_m" if nxt_at is not None and ph.distance_m is None \
-                    else f"{key}.distance_m"
-                raise InputError(f, what, f"ends at {s_end:g} m, past the route's end "
-                                 f"({route_end:g} m)")
+            length = s_end - s
         else:
             kap = 0.0
             tol = GOTO_TOLERANCE_M if ph.tolerance_m is None else ph.tolerance_m
@@ -283,15 +270,23 @@ def _phase_plan(sc: Scenario, b: _Builder | None, route_end: float) -> tuple[lis
                 length = _turn_angle(b.pose[2], math.radians(ph.until_heading_deg), left) / abs(kap)
             elif nxt_at is not None:
                 length = nxt_at - s
-                if not length >= 0.0:
-                    raise InputError(f, f"phases[{k + 1}].at_m", (
-                        f"{nxt_at:g} m comes before {key} starts ({s:g} m along the route): "
-                        "at_m must not decrease"))
             else:  # ends on time: planned at the mission speed
                 length, fixed = speed * ph.duration_s, False
-            if fixed and length > 0 and not speed > 0:
-                raise InputError(f, f"{key}.speed_m_s", f"the phase has {length:g} m to go at "
-                                 "speed 0: it would never end")
+        # (the checks of both kinds of route)
+        if length < 0.0:
+            raise InputError(f, f"phases[{k + 1}].at_m", (
+                f"{nxt_at:g} m comes before {key} starts ({s:g} m along the route): "
+                "at_m must not decrease"))
+        if fixed and length > 0 and not speed > 0:
+            raise InputError(f, f"{key}.speed_m_s", f"the phase has {length:g} m to go at "
+                             "speed 0: it would never end")
+        if b is None:
+            if fixed and s_end > route_end + 1e-9:
+                what = f"phases[{k + 1}].at_m" if nxt_at is not None and ph.distance_m is None \
+                    else f"{key}.distance_m"
+                raise InputError(f, what, f"ends at {s_end:g} m, past the route's end "
+                                 f"({route_end:g} m)")
+        else:
             b.add(kap, length, key)
             s_end = b.s
         phase_s.append((start, s_end))

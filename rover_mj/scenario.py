@@ -278,8 +278,6 @@ def validate_scenario(sc: Scenario) -> None:
     if tm is not None and is_route(sc):
         text = bounds_warning(plan_route(sc), tm.bounds_m(), f)
         if text:
-            import warnings
-
             warnings.warn(text, RouteWarning, stacklevel=2)
 
 
