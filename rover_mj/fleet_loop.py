@@ -168,6 +168,7 @@ FLEET_BOOL = (
     ('wait_expired', 1),  # comms.on_report_expired = "wait"
     ('waiting', 1),  # ... and the leader waits for an expired follower now
     ('waiting_new', 1),  # out: that changed this step (an event)
+    ('halt', 1),  # a follower is lost and coordination.on_rover_lost = "stop": the fleet stops
 )
 
 FLEET_INT = (
@@ -201,6 +202,7 @@ ROVER_BOOL = (
     ('signal_on', 1),  # saturation signal
     ('lv_sat', 1),  # leader's view of the signal
     ('reg_active', 1),  # regulator: report in use
+    ('lost', 1),  # a rover_lost fault: it brakes to rest and is silent (docs/faults.md)
 )
 
 FOLLOWER_FLOAT = (
@@ -335,6 +337,7 @@ FB_EXTRAPOLATE = 18
 FB_WAIT_EXPIRED = 19
 FB_WAITING = 20
 FB_WAITING_NEW = 21
+FB_HALT = 22
 FI_RS = 0
 FI_RE = 1
 FI_FS = 2
@@ -359,6 +362,7 @@ R_MASS = 8
 RB_SIGNAL_ON = 0
 RB_LV_SAT = 1
 RB_REG_ACTIVE = 2
+RB_LOST = 3
 O_K = 0
 O_C = 1
 O_P = 2
@@ -472,6 +476,9 @@ def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarra
             if t - OF[f, O_LV_TIME] > FF[k, F_EXPIRY_S]:  # an old flag expires
                 RB[r0 + 1 + f - a, RB_LV_SAT] = False
                 OB[f, OB_LV_INFORM] = False
+            if RB[r0 + 1 + f - a, RB_LOST]:  # a lost follower: its reports are ignored, and
+                RB[r0 + 1 + f - a, RB_LV_SAT] = False  # nobody waits for it
+                OB[f, OB_LV_INFORM] = True
         # the leader's own signal is local (Sec. VI.B)
         RB[r0, RB_LV_SAT], RF[r0, R_LV_SPEED] = RB[r0, RB_SIGNAL_ON], RF[r0, R_REPORT_SPEED]
         every = True
@@ -566,13 +573,14 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 FB[k, FB_IMPASSABLE] = True
                 FB[k, FB_IMPASSABLE_NEW] = True
                 status |= POST_IMPASSABLE
-        if FB[k, FB_IMPASSABLE]:
+        if FB[k, FB_IMPASSABLE] or FB[k, FB_HALT]:  # (halt: a rover lost, on_rover_lost = stop)
             lam_reg = 0.0
         if FB[k, FB_WAIT_EXPIRED]:  # a follower heard before, silent for expiry_s: wait
             waiting = False
             for f in range(a, b):
                 last = OF[f, O_LV_TIME]
-                waiting = waiting or (last > -np.inf and t - last > FF[k, F_EXPIRY_S])
+                waiting = waiting or (last > -np.inf and t - last > FF[k, F_EXPIRY_S]
+                                      and not RB[r0 + 1 + f - a, RB_LOST])
             if waiting != FB[k, FB_WAITING]:
                 FB[k, FB_WAITING], FB[k, FB_WAITING_NEW] = waiting, True
                 status |= POST_STALE
@@ -723,10 +731,14 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
             same = (fresh and OB[o, OB_MSG_CONV] == FB[k, FB_CONVOY]
                     and not FB[k, FB_SENSED] and not FB[k, FB_EXTRAPOLATE])
             for u in range(gs):  # each follower's error, in follower order (Eq. 36)
+                OB[o + u, OB_AT_REST] = np.hypot(v[r + u, 0], v[r + u, 1]) <= REST_SPEED_M_S
+                if RB[r + u, RB_LOST]:  # lost: out of the formation, brakes, f_nd = -c_n v_n
+                    for j in range(2):
+                        f_desired[r + u, j] = -OF[o + u, O_C] * v[r + u, j] * RF[r + u, R_MASS]
+                    continue
                 total += OF[o + u, O_TRUE_ERR]
                 if not same:  # not this step's true state and formation: measured below
                     OF[o + u, O_TRUE_ERR] = -1.0
-                OB[o + u, OB_AT_REST] = np.hypot(v[r + u, 0], v[r + u, 1]) <= REST_SPEED_M_S
                 for j in range(2):
                     f_desired[r + u, j] = f_nd[u, j] * RF[r + u, R_MASS]
             f += gs
@@ -738,6 +750,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         total_true = 0.0
         for f in range(nf):
             o, r = a + f, r0 + 1 + f
+            if RB[r, RB_LOST]:  # no longer part of the formation
+                continue
             if OF[o, O_TRUE_ERR] >= 0.0:
                 total_true += OF[o, O_TRUE_ERR]
                 continue
@@ -842,6 +856,8 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
             continue
         if FB[k, FB_RENDEZVOUS]:  # Simulation._stall
             for f in range(a, b):
+                if RB[r0 + 1 + f - a, RB_LOST]:
+                    continue
                 err = np.hypot(OF[f, O_E], OF[f, O_E + 1])
                 if err < 0.99 * OF[f, O_BEST_ERR]:
                     OF[f, O_BEST_ERR], OF[f, O_BEST_TIME] = err, t
@@ -856,6 +872,8 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
             oldest = np.inf
             for f in range(a, b):
                 r = r0 + 1 + f - a
+                if RB[r, RB_LOST]:
+                    continue  # silent
                 due = t - OF[f, O_LAST_SENT_EACH] >= resend - 1e-12
                 if changed:
                     due = (due or RB[r, RB_SIGNAL_ON] != OB[f, OB_SENT_SAT]
@@ -895,7 +913,8 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
             # resumed only after estimate_resume_s unsaturated (0: the paper's rule)
             held = sat[r0 + 1 + f - a] or OF[f, O_UNSAT_TIME] < FF[k, F_RESUME_S] - 1e-12
             OB[f, OB_FROZEN] = ((FB[k, FB_FREEZE] and held) or OB[f, OB_NO_ESTIMATE]
-                                or OB[f, OB_AT_REST] or OB[f, OB_STALE])
+                                or OB[f, OB_AT_REST] or OB[f, OB_STALE]
+                                or RB[r0 + 1 + f - a, RB_LOST])
             OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
         # Eqs. 45-48, with each follower's robust modification (docs/robust-adaptation.md)
         robust_estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt,
@@ -1342,11 +1361,20 @@ class FleetLoop:
         self._next_refill = step + min(left, default=1 << 62)
 
     def _set_formation(self, k: int, formation, t_s: float = 0.0, ladder_s: float = 0.0) -> None:
-        """Simulation._set_formation for fleet k."""
+        """Fleet k's formation is now ``formation`` (at once, or by a ladder of ``ladder_s``
+        from ``t_s``). Its slots go to the followers that are not lost, in order: a line,
+        column, convoy or wedge closes up without a lost follower; a general formation
+        keeps every slot where it is (docs/faults.md)."""
         fl, fo = self.fl, self.fo
         a, b = int(fl.fs[k]), int(fl.fe[k])
         nf = b - a
-        q_n, q_s = slots(formation, nf)
+        lost = self.rv.lost[int(fl.rs[k]) + 1:int(fl.re[k])]
+        if lost.any() and formation.shape != "general":
+            keep = ~lost
+            q_n, q_s = fo.slot[a:b, 0].copy(), fo.slot[a:b, 1].copy()  # (a lost one's: unused)
+            q_n[keep], q_s[keep] = slots(formation, int(keep.sum()))
+        else:
+            q_n, q_s = slots(formation, nf)
         if ladder_s > 0 and nf:
             lad = Ladder(fo.slot[a:b, 0].copy(), fo.slot[a:b, 1].copy(), q_n, q_s, t_s, ladder_s)
             fo.lad[a:b] = lad.table()
@@ -1357,7 +1385,7 @@ class FleetLoop:
             fo.slot[a:b, 2:6] = 0.0
         self.formation[k] = formation
         fl.convoy[k] = formation.shape == "convoy"
-        fl.size_m[k] = formation_size_m(q_n, q_s)
+        fl.size_m[k] = formation_size_m(q_n[~lost], q_s[~lost])
 
     def _advance(self, k: int, t: float) -> None:
         """Mission.advance for a due fleet, and what a new segment changes (as Simulation)."""
@@ -1397,14 +1425,39 @@ class FleetLoop:
             fault = faults.pop(0)
             i = self.names[k].index(fault.rover)
             r = int(fl.rs[k]) + i
-            f_max = self.scs[k].rovers[i].f_max_n * fault.fraction
-            self.plant.set_f_max(r, f_max)
-            if i == 0:  # the leader's PI saturates at its F_max too (Eq. 30)
-                fl.fmax_per_kg[k] = f_max / self.plant.mass_kg[r]
-            self.events[k].append(Event(t, "fault", fault.rover, fault.fraction,
-                                        f"{fault.rover}: F_max degraded to {fault.fraction:.0%} "
-                                        f"({f_max:g} N)"))
+            rover = self.scs[k].rovers[i]
+            if fault.kind == "f_max":
+                f_max = rover.f_max_n * fault.fraction
+                self.plant.set_f_max(r, f_max)
+                if i == 0:  # the leader's PI saturates at its F_max too (Eq. 30)
+                    fl.fmax_per_kg[k] = f_max / self.plant.mass_kg[r]
+                text = f"{fault.rover}: F_max degraded to {fault.fraction:.0%} ({f_max:g} N)"
+            elif fault.kind == "actuator_dead":
+                self.plant.set_actuator_dead(r, fault.axis)
+                text = f"{fault.rover}: actuator {fault.axis} dead"
+            else:
+                text = self._lose(k, i, t)
+            self.events[k].append(Event(t, "fault", fault.rover, fault.fraction, text))
         fl.fault_t[k] = faults[0].t_s if faults else np.inf
+
+    def _lose(self, k: int, i: int, t: float) -> str:
+        """Follower i of fleet k is lost at ``t``: it brakes to rest and falls silent (the
+        compiled calls read ``lost``); the fleet does what coordination.on_rover_lost says.
+        Returns the fault event's text."""
+        fl, rv, sc = self.fl, self.rv, self.scs[k]
+        r = int(fl.rs[k]) + i
+        rv.lost[r] = True
+        rv.latched[r], rv.reg_active[r] = np.inf, False  # the speed rule forgets its report
+        name = self.names[k][i]
+        co = sc.coordination
+        if co.on_rover_lost == "stop":
+            fl.halt[k] = True
+            return f"{name} lost: the fleet stops (coordination.on_rover_lost = \"stop\")"
+        self._set_formation(k, self.formation[k], t, co.close_up_s)
+        left = int((~rv.lost[int(fl.rs[k]) + 1:int(fl.re[k])]).sum())
+        return (f"{name} lost: the formation closes up over {co.close_up_s:g} s without it "
+                f"({left} follower{'s' if left != 1 else ''} left; "
+                "coordination.on_rover_lost = \"continue\")")
 
     def _stale_events(self, t: float) -> None:
         """Followers whose leader state went stale (they brake to a stop) or fresh again."""

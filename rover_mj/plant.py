@@ -96,13 +96,23 @@ class Plant:
     def set_f_max(self, rover: int, f_max_n: float) -> None:
         """Rover ``rover`` (plant index) now has F_max = ``f_max_n`` (N): its adapter's limit
         (Eqs. 9-10), which the compiled step reads in place."""
+        group, i = self._group_of(rover)
+        group.set_f_max(i, float(f_max_n))
+        self.f_max_n[rover] = f_max_n
+
+    def set_actuator_dead(self, rover: int, axis: str) -> None:
+        """Rover ``rover``'s actuator ``axis`` (one of its group's ``actuators``) delivers
+        nothing from now on (docs/faults.md)."""
+        group, i = self._group_of(rover)
+        group.set_actuator_dead(i, group.actuators.index(axis))
+
+    def _group_of(self, rover: int) -> tuple:
+        """(group, index in it) of plant rover ``rover``."""
         for group, sl, _ in self._groups:
             idx = np.arange(self.n)[sl]
             hit = np.flatnonzero(idx == rover)
             if hit.size:
-                group.set_f_max(int(hit[0]), float(f_max_n))
-                self.f_max_n[rover] = f_max_n
-                return
+                return group, int(hit[0])
         raise IndexError(rover)
 
     def reset_warnings(self) -> None:
@@ -281,10 +291,11 @@ class Plant:
         z1, z2, i2 = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2), np.int64)
         pm_idx, wh_idx = np.zeros(0, np.int64), np.zeros(0, np.int64)
         # typed placeholders for an absent group
-        pm = (z2, z2, z2, z2, z2, z1, z1, z2, z1, np.zeros(0, bool), z2, self.dt)
+        pm = (z2, z2, z2, z2, z2, z1, z1, z2, z1, np.zeros(0, bool), z2, self.dt, z2)
         wh = (data.qpos, data.qvel, np.zeros(0, np.int64), np.zeros(0, np.int64), z2, z1, z1,
               z1, z1, z1, z1, z1, z1, z1, i2, np.zeros((0, 2, 2)), z2, z2, z2, data.ctrl,
-              np.zeros(0, bool), z1, i2, z2, z2, model.dof_frictionloss, model.dof_damping, z1)
+              np.zeros(0, bool), z1, i2, z2, z2, model.dof_frictionloss, model.dof_damping, z1,
+              z2)
         probe = (np.zeros((0, 2, 2)), z2, z2, np.zeros((0, 2), np.int32), i2, z2, z2)
         for gi, (group, sl, probes) in enumerate(self._groups if compiled else ()):
             if group.kernel_kind == KIND_POINT_MASS:

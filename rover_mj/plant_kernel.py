@@ -19,7 +19,7 @@ import numpy as np
 
 from .cabi import call_mj, load_f64, load_i32, load_i64
 from .laws._jit import njit_hot
-from .laws.saturation import saturate_row
+from .laws.saturation import dead_axes_row, saturate_row
 from .rovers.point_mass_kernels import read_kernel, snap_kernel, terrain_kernel
 from .rovers.wheeled_kernels import (
     _actuate_kernel,
@@ -80,11 +80,13 @@ def _point_mass_actuate(idx: np.ndarray, pm: tuple, f_desired: np.ndarray, mu: n
                         beta: np.ndarray, f_applied: np.ndarray, saturated: np.ndarray,
                         g_mu: np.ndarray, g_beta: np.ndarray) -> None:
     """PointMassGroup.actuate then .apply_terrain."""
-    offset, qpos, qvel, ctrl, qfrc, heading, m_g, m_eff, fmax, stop, f_terrain, dt = pm
+    offset, qpos, qvel, ctrl, qfrc, heading, m_g, m_eff, fmax, stop, f_terrain, dt, gain = pm
     for g in range(idx.shape[0]):
         i = idx[g]
         # F = sat{|F_d|, F_max} u   (Eqs. 9-10)
         fx, fy, sat = saturate_row(f_desired[i, 0], f_desired[i, 1], fmax[g])
+        # ... through its actuators, one of which may be dead (docs/faults.md)
+        fx, fy, sat = dead_axes_row(fx, fy, gain[g, 0], gain[g, 1], fmax[g], sat)
         f_applied[i, 0], f_applied[i, 1], saturated[i] = fx, fy, sat
         ctrl[g, 0], ctrl[g, 1] = fx, fy
         g_mu[g], g_beta[g] = mu[i], beta[i]
@@ -96,7 +98,7 @@ def _point_mass_read(idx: np.ndarray, pm: tuple, xy: np.ndarray, v: np.ndarray,
                      heading_out: np.ndarray, g_xy: np.ndarray, g_v: np.ndarray,
                      g_h: np.ndarray) -> None:
     """PointMassGroup.read_state into the plant's (N, ...) arrays."""
-    offset, qpos, qvel, ctrl, qfrc, heading, m_g, m_eff, fmax, stop, f_terrain, dt = pm
+    offset, qpos, qvel, ctrl, qfrc, heading, m_g, m_eff, fmax, stop, f_terrain, dt, gain = pm
     read_kernel(offset, qpos, qvel, heading, g_xy, g_v, g_h)
     for g in range(idx.shape[0]):
         i = idx[g]
@@ -113,12 +115,12 @@ def _wheeled_actuate(idx: np.ndarray, wh: tuple, probe: tuple, f_desired: np.nda
     WheeledGroup.apply_terrain."""
     (qpos, qvel, qadr, dadr, axle, d, b, fmax, mass, m_v, i_p, m_c, r, tau_w, act, minv, alpha,
      gamma, u_max, ctrl, sat_g, m_g, dofs, base_friction, base_damping, frictionloss, damping,
-     wz) = wh
+     wz, wheel_gain) = wh
     pxy, pmu, pbeta, pzone, pfleet, g_fd, g_fo = probe
     for g in range(idx.shape[0]):
         g_fd[g, 0], g_fd[g, 1] = f_desired[idx[g], 0], f_desired[idx[g], 1]
     _actuate_kernel(g_fd, fmax, qpos, qvel, qadr, dadr, axle, mass, m_v, i_p, m_c, r, b, d,
-                    tau_w, act, minv, alpha, gamma, u_max, ctrl, g_fo, sat_g)
+                    tau_w, act, minv, alpha, gamma, u_max, ctrl, g_fo, sat_g, wheel_gain)
     for g in range(idx.shape[0]):
         i = idx[g]
         f_applied[i, 0], f_applied[i, 1], saturated[i] = g_fo[g, 0], g_fo[g, 1], sat_g[g]

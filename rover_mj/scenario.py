@@ -282,10 +282,12 @@ def validate_scenario(sc: Scenario) -> None:
 
 
 def _validate_faults(sc: Scenario, names: set[str]) -> None:
-    """Each fault names a rover of the fleet, a time within the run, a fraction in (0, 1]."""
+    """Each fault names a rover of the fleet, a time within the run, a fraction in (0, 1],
+    an actuator its rover has (actuator_dead), a follower (rover_lost)."""
     import math
 
     from .route import run_time_s
+    from .rovers import REGISTRY  # late import: rovers import mujoco
 
     end = run_time_s(sc)
     for i, fault in enumerate(sc.faults):
@@ -298,6 +300,26 @@ def _validate_faults(sc: Scenario, names: set[str]) -> None:
                              f"(0 to {end:g} s)")
         if not 0.0 < fault.fraction <= 1.0:
             raise InputError(sc.source, f"{key}.fraction", f"must be in (0, 1], got {fault.fraction!r}")
+        if fault.kind != "f_max" and fault.fraction != 1.0:
+            raise InputError(sc.source, f"{key}.fraction", f"only an f_max fault has a fraction "
+                             f"(this one is {fault.kind})")
+        rover = next(r for r in sc.rovers if r.name == fault.rover)
+        if fault.kind == "actuator_dead":
+            axes = REGISTRY[rover.model].actuators
+            if fault.axis not in axes:
+                raise InputError(sc.source, f"{key}.axis", (
+                    f"{rover.name} ({rover.model}) has no actuator {fault.axis!r}; it has "
+                    + (", ".join(repr(a) for a in axes) if axes else "none that can fail")))
+        elif fault.axis:
+            raise InputError(sc.source, f"{key}.axis", f"only an actuator_dead fault names an "
+                             f"axis (this one is {fault.kind})")
+        if fault.kind == "rover_lost" and rover is sc.rovers[0]:
+            raise InputError(sc.source, f"{key}.rover", (
+                "the leader cannot be lost (a rover_lost fault is a follower's); model a silent "
+                "leader as a blackout of its down-link, with comms.on_stale = \"extrapolate\""))
+    if not (math.isfinite(sc.coordination.close_up_s) and sc.coordination.close_up_s > 0.0):
+        raise InputError(sc.source, "coordination.close_up_s",
+                         f"must be a finite number > 0, got {sc.coordination.close_up_s!r}")
 
 
 def _validate_sensing(s: Sensing, dt_s: float, file: str, key: str) -> None:

@@ -155,8 +155,12 @@ class Fault:
 
     t_s: float  # when it happens (s of simulated time)
     rover: str  # the rover's name
-    kind: Literal["f_max"] = "f_max"  # f_max: the actuator degrades to `fraction` of its F_max
-    fraction: float = 1.0  # of the rover's F_max at the start, in (0, 1]
+    # f_max: the actuator degrades to `fraction` of its F_max; actuator_dead: the actuator
+    # `axis` delivers nothing from t_s on; rover_lost: the rover stops and stops reporting
+    # (the fleet does what coordination.on_rover_lost says)
+    kind: Literal["f_max", "actuator_dead", "rover_lost"] = "f_max"
+    fraction: float = 1.0  # f_max: of the rover's F_max at the start, in (0, 1]
+    axis: str = ""  # actuator_dead: "x" or "y" (point mass), "right" or "left" (a wheel)
 
 
 @dataclass(frozen=True)
@@ -213,6 +217,11 @@ class Coordination:
     in_formation_tol_m_s: float = 0.05  # ... and |e_n_dot| below this (m/s) ...
     in_formation_hold_s: float = 0.5  # ... for this long (s)
     stall_s: float = 10.0  # rendezvous: a follower whose error has not shrunk for this long is reported
+    # a follower lost (a rover_lost fault, docs/faults.md): "stop": the fleet stops where it
+    # is, in formation; "continue": the formation closes up without it (a ladder of
+    # close_up_s to the slots of one follower fewer) and the speed rule ignores it
+    on_rover_lost: Literal["stop", "continue"] = "stop"
+    close_up_s: float = 10.0  # (s) the close-up's ladder transition (Sec. VII)
 
 
 @dataclass(frozen=True)

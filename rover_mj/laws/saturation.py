@@ -31,6 +31,30 @@ def saturate_row(fx: float, fy: float, f_max: float) -> tuple[float, float, bool
     return fx * scale, fy * scale, saturated
 
 
+#: a rover with a dead actuator is saturated when the dead part withholds more than this
+#: fraction of its F_max (docs/faults.md)
+DEAD_SAT_FRACTION = 0.01
+
+
+@njit_hot
+def dead_axes_row(fx: float, fy: float, gx: float, gy: float, f_max: float,
+                  saturated: bool) -> tuple[float, float, bool]:
+    """A saturated force (Eqs. 9-10) through actuators that may be dead: axis gains gx, gy
+    (1 alive, 0 dead). Returns the force delivered and whether the rover is saturated: as
+    before, or because the dead axis withholds more than DEAD_SAT_FRACTION of F_max."""
+    withheld = math.hypot(fx * (1.0 - gx), fy * (1.0 - gy))
+    return fx * gx, fy * gy, saturated or withheld > DEAD_SAT_FRACTION * f_max
+
+
+@njit_hot
+def dead_axes_into(f: np.ndarray, gain: np.ndarray, f_max: np.ndarray,
+                   saturated: np.ndarray) -> None:
+    """:func:`dead_axes_row` on every row of ``f`` (N, 2) and ``gain`` (N, 2), in place."""
+    for i in range(f.shape[0]):
+        f[i, 0], f[i, 1], saturated[i] = dead_axes_row(f[i, 0], f[i, 1], gain[i, 0], gain[i, 1],
+                                                       f_max[i], saturated[i])
+
+
 def saturate_norm(f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray | None = None
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Saturate planar force vectors on their magnitude (a disc, not a box).

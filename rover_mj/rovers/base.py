@@ -51,6 +51,8 @@ class RoverGroup(ABC):
     #: every step and calls ``actuate``/``apply_terrain``/``after_step``/``read_state`` (the
     #: per-step fallback, slower; the behaviour is the same)
     kernel_kind: int = 0
+    #: the actuators an ``actuator_dead`` fault may name, in ``set_actuator_dead``'s order
+    actuators: tuple[str, ...] = ()
 
     @abstractmethod
     def read_state(
@@ -89,6 +91,11 @@ class RoverGroup(ABC):
         (docs/faults.md). Its compiled kernel reads the same array, in place."""
         self.f_max_n[i] = f_max_n
 
+    def set_actuator_dead(self, i: int, axis: int) -> None:
+        """Rover i's actuator ``axis`` (an index into its model's ``actuators``) delivers
+        nothing from now on (docs/faults.md); the compiled kernel reads the same array."""
+        raise NotImplementedError(f"{type(self).__name__} has no actuator fault")
+
     def after_step(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Hook run right after ``mj_step`` (e.g. exact stops of the stiction law)."""
 
@@ -113,6 +120,8 @@ class RoverModel(ABC):
     mjcf_file: ClassVar[str]
     #: names the MJCF must define (checked when the world is built)
     required_names: ClassVar[dict[str, tuple[str, ...]]]
+    #: the actuators an ``actuator_dead`` fault may name (docs/faults.md); () = none
+    actuators: ClassVar[tuple[str, ...]] = ()
 
     def mjcf_path(self, rover: Any = None, base_dir: Path | None = None) -> Path:  # noqa: ARG002
         """Path of this model's MJCF file (a model may take it from the scenario's ``rover``,

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import InputError
 from .base import RoverModel
-from .wheeled import WheeledGroup, WheelLayout, wheel_geometry
+from .wheeled import WHEELS, WheeledGroup, WheelLayout, wheel_geometry
 
 #: wheel mass as a fraction of the rover's total mass (each wheel)
 WHEEL_MASS_FRACTION = 0.05
@@ -37,6 +37,7 @@ class DiffDrive(RoverModel):
     """Adapter of ``models/rovers/diff_drive.xml``."""
 
     name = "diff_drive"
+    actuators = WHEELS  # an actuator_dead fault names a wheel
     mjcf_file = "diff_drive.xml"
     required_names = {
         "body": ("chassis", "left_wheel", "right_wheel"),

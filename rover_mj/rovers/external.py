@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import InputError
 from .base import RoverModel
-from .wheeled import WheeledGroup, WheelLayout, wheel_geometry
+from .wheeled import WHEELS, WheeledGroup, WheelLayout, wheel_geometry
 
 #: wheel hinge friction-loss solver parameters written into the attached copy
 SOLREF_FRICTION = (0.004, 1.0)
@@ -49,6 +49,7 @@ class ExternalDiffDrive(RoverModel):
     """Adapter of a user-supplied two-wheel differential-drive MJCF (car.xml style by default)."""
 
     name = "external_diff_drive"
+    actuators = WHEELS  # an actuator_dead fault names a wheel
     mjcf_file = ""  # no file of ours: the scenario names it
     required_names: ClassVar[dict[str, tuple[str, ...]]] = {}  # per rover: see names()
 

@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from ..errors import InputError
-from ..laws.saturation import saturate_norm_into
+from ..laws.saturation import dead_axes_into, saturate_norm_into
 from .base import RoverGroup, RoverModel
 from .point_mass_kernels import (
     read_kernel,
@@ -42,8 +42,14 @@ def _contiguous(idx: np.ndarray, what: str) -> slice:
     return slice(int(flat[0]), int(flat[0] + flat.size))
 
 
+#: the point mass's motors, one per slide axis (an actuator_dead fault names one)
+AXES = ("x", "y")
+
+
 class PointMassGroup(RoverGroup):
     """All point-mass rovers of a world, as views into MjData."""
+
+    actuators = AXES
 
     def __init__(
         self, model: Any, data: Any, prefixes: Sequence[str], rovers: Sequence[Any], g_m_s2: float
@@ -74,6 +80,7 @@ class PointMassGroup(RoverGroup):
         self._stop = np.zeros(n, dtype=bool)
         self._saturated = np.zeros(n, dtype=bool)
         self._f_terrain = np.zeros((n, 2))
+        self._gain = np.ones((n, 2))  # per axis: 1 alive, 0 dead (an actuator_dead fault)
 
     def read_state(self, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
         read_kernel(self._offset, self._qpos, self._qvel, self._heading, xy_m, v_m_s, heading_rad)
@@ -82,8 +89,13 @@ class PointMassGroup(RoverGroup):
         # F = sat{|F_d|, F_max} u   (Eqs. 9-10, 30, 39); |F_j| <= |F| <= F_max, so the
         # per-axis ctrlrange/forcerange (+-F_max) never clip: they are the outer guard.
         saturate_norm_into(f_desired_n, self.f_max_n, f_out_n, self._saturated)
+        dead_axes_into(f_out_n, self._gain, self.f_max_n, self._saturated)  # docs/faults.md
         self._ctrl[...] = f_out_n
         return self._saturated
+
+    def set_actuator_dead(self, i: int, axis: int) -> None:
+        """Rover i's motor on axis 0 (x) or 1 (y) delivers nothing from now on."""
+        self._gain[i, axis] = 0.0
 
     def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
         terrain_kernel(mu, beta_s_per_m, self._m_g, self._m_eff, self.dt, self._ctrl, self._qvel,
@@ -102,7 +114,8 @@ class PointMassGroup(RoverGroup):
         """The group's arrays for the compiled step (rover_mj.plant_kernel.point_mass_*):
         views into MjData and the adapter's own state, so both paths share one state."""
         return (self._offset, self._qpos, self._qvel, self._ctrl, self._qfrc, self._heading,
-                self._m_g, self._m_eff, self.f_max_n, self._stop, self._f_terrain, self.dt)
+                self._m_g, self._m_eff, self.f_max_n, self._stop, self._f_terrain, self.dt,
+                self._gain)
 
 
 def _check_diagonal_mass(model: Any, data: Any, dsl: slice, m_eff: np.ndarray) -> None:
@@ -119,6 +132,7 @@ class PointMass(RoverModel):
     """Adapter of ``models/rovers/point_mass.xml``."""
 
     name = "point_mass"
+    actuators = AXES
     mjcf_file = "point_mass.xml"
     required_names = {
         "body": ("base",),

@@ -141,6 +141,10 @@ def actuator_map(model: Any, data: Any, act: Sequence[int], dofs: Sequence[int],
     return a_map, u_max
 
 
+#: a wheeled rover's driven wheels, in the order of its torques (tau_r, tau_l)
+WHEELS = ("right", "left")
+
+
 class WheeledGroup(RoverGroup):
     """All rovers of one two-wheel differential-drive model in a world, as arrays."""
 
@@ -228,14 +232,20 @@ class WheeledGroup(RoverGroup):
             self._m_c[i] = self.mass_kg[i] * c
         self._saturated = np.zeros(n, dtype=bool)
         self._wz = np.zeros(n)
+        self._wheel_gain = np.ones((n, 2))  # per (right, left) wheel: 1 alive, 0 dead
 
     #: this group steps inside the compiled loop (rover_mj.plant_kernel.KIND_WHEELED)
     kernel_kind = 2
+    actuators = WHEELS
 
     def set_f_max(self, i: int, f_max_n: float) -> None:
         """F_max of rover i, and its wheel torque limit tau_w = F_max r / 2 with it."""
         self.f_max_n[i] = f_max_n
         self._tau_w[i] = 0.5 * f_max_n * self._r[i]
+
+    def set_actuator_dead(self, i: int, axis: int) -> None:
+        """Rover i's right (0) or left (1) wheel delivers no torque from now on."""
+        self._wheel_gain[i, axis] = 0.0
 
     def kernel(self) -> tuple:
         """The group's arrays for the compiled step (rover_mj.plant_kernel.wheeled_*): views
@@ -245,7 +255,8 @@ class WheeledGroup(RoverGroup):
                 self.f_max_n, self.mass_kg, self._m_v, self._i_p, self._m_c, self._r,
                 self._tau_w, self._act, self._minv, self._alpha, self._gamma, self._u_max,
                 data.ctrl, self._saturated, self._m_g, self._dofs, self._base_friction,
-                self._base_damping, model.dof_frictionloss, model.dof_damping, self._wz)
+                self._base_damping, model.dof_frictionloss, model.dof_damping, self._wz,
+                self._wheel_gain)
 
     @property
     def effective_mass_kg(self) -> np.ndarray:
@@ -282,7 +293,7 @@ class WheeledGroup(RoverGroup):
                         self.data.qpos, self.data.qvel, self._qadr, self._dadr, self._axle,
                         self.mass_kg, self._m_v, self._i_p, self._m_c, self._r, self._b, self._d,
                         self._tau_w, self._act, self._minv, self._alpha, self._gamma,
-                        self._u_max, self.data.ctrl, f_out_n, self._saturated)
+                        self._u_max, self.data.ctrl, f_out_n, self._saturated, self._wheel_gain)
         return self._saturated
 
     def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:

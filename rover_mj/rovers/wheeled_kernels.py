@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from ..laws._jit import njit_hot
+from ..laws.saturation import DEAD_SAT_FRACTION
 
 #: torques are kept this far inside their limits so that MuJoCo's own clamps never act
 _ULP_GUARD = 1.0 - 4.0 * np.finfo(np.float64).eps
@@ -107,8 +108,9 @@ def _actuate_kernel(f_desired: np.ndarray, f_max: np.ndarray, qpos: np.ndarray,
                     r: np.ndarray, b: np.ndarray, d: np.ndarray, tau_w: np.ndarray,
                     act: np.ndarray, minv: np.ndarray, alpha: np.ndarray, gamma: np.ndarray,
                     u_max: np.ndarray, ctrl: np.ndarray, f_out: np.ndarray,
-                    saturated: np.ndarray) -> None:
-    """Look-ahead feedback linearization with differential-first clipping, per rover."""
+                    saturated: np.ndarray, wheel_gain: np.ndarray) -> None:
+    """Look-ahead feedback linearization with differential-first clipping, per rover;
+    ``wheel_gain`` (n, 2): per (right, left) wheel 1 alive, 0 dead (docs/faults.md)."""
     for i in range(qadr.shape[0]):
         _, _, pvx, pvy, psi, w = _axle(qpos, qvel, qadr[i], dadr[i], axle[i, 0], axle[i, 1])
         c, s = math.cos(psi), math.sin(psi)
@@ -128,6 +130,12 @@ def _actuate_kernel(f_desired: np.ndarray, f_max: np.ndarray, qpos: np.ndarray,
         t_diff = r[i] / b[i] * (i_p[i] * wdot + m_c[i] * v * w)
         t_sum, t_diff, clipped = _clip_sd(t_sum, t_diff, tau_w[i], alpha[i], gamma[i], u_max[i])
         tau_r, tau_l = 0.5 * (t_sum + t_diff), 0.5 * (t_sum - t_diff)
+        g_r, g_l = wheel_gain[i, 0], wheel_gain[i, 1]
+        if g_r != 1.0 or g_l != 1.0:  # a dead wheel delivers nothing: saturated if that
+            withheld = math.hypot(tau_r * (1.0 - g_r), tau_l * (1.0 - g_l))  # withholds
+            clipped = clipped or withheld > DEAD_SAT_FRACTION * tau_w[i]  # more than 1 %
+            tau_r, tau_l = tau_r * g_r, tau_l * g_l
+            t_sum, t_diff = tau_r + tau_l, tau_r - tau_l
         ctrl[act[i, 0]] = minv[i, 0, 0] * tau_r + minv[i, 0, 1] * tau_l  # ctrl = A^-1 tau
         ctrl[act[i, 1]] = minv[i, 1, 0] * tau_r + minv[i, 1, 1] * tau_l
         saturated[i] = sat or clipped
