@@ -234,6 +234,7 @@ FOLLOWER_FLOAT = (
     ('msg_t', 1),  # when the leader sent the message it holds (s)
     ('burst', 6),  # Gilbert-Elliott: enter, exit, bad-state loss; down-link then up-link
     ('dn_counts', 3),  # down-link messages sent, lost, and loss bursts begun (counters)
+    ('jitter', 2),  # random delay: each message waits delay + U jitter (s), down-link, up-link
 )
 
 FOLLOWER_BOOL = (
@@ -391,6 +392,7 @@ O_DEAD_ZONE = 41
 O_MSG_T = 42
 O_BURST = 43
 O_DN_COUNTS = 49
+O_JITTER = 52
 OB_NO_ESTIMATE = 0
 OB_INFORM = 1
 OB_LV_INFORM = 2
@@ -463,6 +465,10 @@ def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarra
         r0, a, b = FI[k, FI_RS], FI[k, FI_FS], FI[k, FI_FE]
         for f in range(a, b):
             r = r0 + 1 + f - a
+            if OF[f, O_JITTER + 1] > 0.0:  # reports may overtake one another: the newest wins
+                _receive_jittered(t, up_buf[f], OI[f:f + 1], OF[f:f + 1], OB[f:f + 1],
+                                  RB[r:r + 1], RF[r:r + 1])
+                continue
             # leader: the followers' flags as received (a FIFO per follower)
             while OI[f, OI_UP_LEN] > 0 and up_buf[f, OI[f, OI_UP_HEAD], 0] <= t + 1e-12:
                 row = up_buf[f, OI[f, OI_UP_HEAD]]
@@ -510,7 +516,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
           theta: np.ndarray, rates: np.ndarray, dn_arr: np.ndarray, dn_lead: np.ndarray,
           dn_conv: np.ndarray, dn_slot: np.ndarray, dn_lost: np.ndarray, msg_lead: np.ndarray,
           msg_slot: np.ndarray, dn_rand: np.ndarray, blackouts: np.ndarray, msg_ext: np.ndarray,
-          path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray, route_pc: np.ndarray,
+          dn_jit: np.ndarray, path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray,
+          route_pc: np.ndarray,
           xy: np.ndarray, v: np.ndarray, xy_true: np.ndarray, heading: np.ndarray,
           yaw_rate: np.ndarray, mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray,
           work: np.ndarray) -> int:
@@ -641,6 +648,9 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                               OB[o:o + 1, OB_LINK_BAD], lost)
             lost = lost or _in_window(blackouts[o, 0], t)
             dn_lost[o, i] = lost
+            if OF[o, O_JITTER] > 0.0:  # its own random delay (a draw after the loss draws)
+                dn_jit[o, i] = dn_rand[k, FI[k, FI_DN_POS]] * OF[o, O_JITTER]
+                FI[k, FI_DN_POS] += 1
             c = OF[o, O_DN_COUNTS:O_DN_COUNTS + 3]
             c[0] += 1.0
             if lost:
@@ -656,7 +666,11 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         while f < nf:
             o, r, gs = a + f, r0 + 1 + f, OI[a + f, OI_GROUP]
             fresh = False
-            while (OI[o, OI_DN_SEQ] <= seq
+            if OF[o, O_JITTER] > 0.0:  # (a group of one: jittered links are never grouped)
+                fresh = _deliver_jittered(t, seq, dn_arr[k], dn_lead[k], dn_conv[k], dn_slot[o],
+                                          dn_lost[o], dn_jit[o], OF[o:o + 1], OB[o:o + 1],
+                                          OI[o:o + 1], msg_lead[o], msg_slot[o])
+            while (OF[o, O_JITTER] == 0.0 and OI[o, OI_DN_SEQ] <= seq
                    and dn_arr[k, OI[o, OI_DN_SEQ] % cap] + OF[o, O_DN_DELAY] <= t + 1e-12):
                 j = OI[o, OI_DN_SEQ] % cap
                 if not dn_lost[o, j]:
@@ -766,6 +780,67 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 path_s[h, :n], path_xy[h, :n], path_psi[h, :n], work[6, :1], work[7, :1])
         FF[k, F_E_FORMATION] = total_true / FF[k, F_SIZE_M]
     return status
+
+
+@njit_hot
+def _deliver_jittered(t: float, seq: int, arr: np.ndarray, lead: np.ndarray, conv: np.ndarray,
+                      slot: np.ndarray, lost: np.ndarray, jit: np.ndarray, OF1: np.ndarray,
+                      OB1: np.ndarray, OI1: np.ndarray, msg_lead: np.ndarray,
+                      msg_slot: np.ndarray) -> bool:
+    """A jittered down-link (one follower, rows ``OF1``, ``OB1``, ``OI1`` of it): of the
+    messages in flight, from the oldest it has not received to ``seq`` (this step's), the
+    newest that has arrived (sent + delay + its own jitter <= t) and is not lost becomes the
+    held message; older ones still in flight are then never used (a receiver keeps the
+    newest it has). Returns whether it is this step's message."""
+    cap = arr.shape[0]
+    j0 = OI1[0, OI_DN_SEQ]
+    got = -1
+    q = seq
+    while q >= j0:
+        jj = q % cap
+        if not lost[jj] and arr[jj] + OF1[0, O_DN_DELAY] + jit[jj] <= t + 1e-12:
+            got = q
+            break
+        q -= 1
+    nxt = j0
+    if got >= 0:  # (every message from j0 on is newer than the one held)
+        jj = got % cap
+        _copy1(msg_lead, lead[jj])
+        _copy1(msg_slot, slot[jj])
+        OF1[0, O_MSG_T] = arr[jj]
+        OB1[0, OB_MSG_CONV] = conv[jj]
+        OB1[0, OB_MSG_HAS] = True
+        nxt = got + 1
+    while nxt <= seq and lost[nxt % cap]:
+        nxt += 1
+    OI1[0, OI_DN_SEQ] = nxt
+    return got == seq
+
+
+@njit_hot
+def _receive_jittered(t: float, buf: np.ndarray, OI1: np.ndarray, OF1: np.ndarray,
+                      OB1: np.ndarray, RB1: np.ndarray, RF1: np.ndarray) -> None:
+    """A jittered up-link (one follower's FIFO ``buf``, in send order, arrivals in any
+    order): every report that has arrived leaves the FIFO, and the leader takes it if it is
+    newer than the one it holds (the newest wins); the others keep their order."""
+    cap = buf.shape[0]
+    h, n = OI1[0, OI_UP_HEAD], OI1[0, OI_UP_LEN]
+    keep = 0
+    for q in range(n):
+        src = (h + q) % cap
+        if buf[src, 0] <= t + 1e-12:
+            if buf[src, 1] > OF1[0, O_LV_TIME]:
+                OF1[0, O_LV_TIME] = buf[src, 1]
+                RB1[0, RB_LV_SAT] = buf[src, 2] != 0.0
+                RF1[0, R_LV_SPEED] = buf[src, 3]
+                OB1[0, OB_LV_INFORM] = buf[src, 4] != 0.0
+        else:
+            if keep != q:
+                dst = (h + keep) % cap
+                for c in range(buf.shape[1]):
+                    buf[dst, c] = buf[src, c]
+            keep += 1
+    OI1[0, OI_UP_LEN] = keep
 
 
 @njit_hot
@@ -893,6 +968,9 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
                             raise RuntimeError("up-link FIFO full")
                         row = up_buf[f, (OI[f, OI_UP_HEAD] + OI[f, OI_UP_LEN]) % cap]
                         row[0], row[1] = t + OF[f, O_UP_DELAY], t
+                        if OF[f, O_JITTER + 1] > 0.0:  # its own random delay
+                            row[0] += up_rand[k, FI[k, FI_UP_POS]] * OF[f, O_JITTER + 1]
+                            FI[k, FI_UP_POS] += 1
                         row[2] = 1.0 if RB[r, RB_SIGNAL_ON] else 0.0
                         row[3] = RF[r, R_REPORT_SPEED]
                         row[4] = 1.0 if OB[f, OB_INFORM] else 0.0
@@ -1048,7 +1126,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
     """
     FF, FB, FI, RF, RB, OF, OB, OI, theta, rates = S
     (dn_arr, dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand, up_buf, up_rand,
-     blackouts, msg_ext) = C
+     blackouts, msg_ext, dn_jit) = C
     path_xy, path_psi, path_s, route_pc = P
     sn_on, sn_params, sn_state, sn_rand, xs, vs = SN  # xs, vs: xy, v themselves without sensing
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
@@ -1077,7 +1155,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             LI[L_STAGE] = 2
             status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, OB, OI, theta, rates, dn_arr,
                            dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand,
-                           blackouts, msg_ext,
+                           blackouts, msg_ext, dn_jit,
                            path_xy, path_psi, path_s, route_pc, xs, vs, xy, heading, yaw_rate,
                            mu, beta, f_desired, work)
             if status:
@@ -1133,15 +1211,19 @@ def _groups(downs_per_fleet: list[list]) -> list[int]:
         f = 0
         while f < len(downs):
             e = f + 1
-            if downs[f].drop_probability == 0.0 and not downs[f].blackouts_s \
-                    and downs[f].burst_enter_probability == 0.0:
-                while (e < len(downs) and downs[e].drop_probability == 0.0
-                       and not downs[e].blackouts_s and downs[e].burst_enter_probability == 0.0
+            if _plain(downs[f]):
+                while (e < len(downs) and _plain(downs[e])
                        and downs[e].delay_s == downs[f].delay_s):
                     e += 1
             out += [e - f] + [0] * (e - f - 1)
             f = e
     return out
+
+
+def _plain(link) -> bool:
+    """A link that loses nothing and has a fixed delay (ChannelSpec)."""
+    return (link.drop_probability == 0.0 and not link.blackouts_s
+            and link.burst_enter_probability == 0.0 and link.jitter_s == 0.0)
 
 
 def _ring_capacity(delays_s: np.ndarray, dt: float) -> int:
@@ -1220,8 +1302,11 @@ class FleetLoop:
         fl.last_sent[:] = -np.inf
         per_fleet = [follower_links(sc.comms, sc.rovers) for sc in scs]
         links = [lk for fleet in per_fleet for lk in fleet]
-        lossy = [(any(d.drop_probability > 0 or d.burst_enter_probability > 0 for d, _ in fleet),
-                  any(u.drop_probability > 0 or u.burst_enter_probability > 0 for _, u in fleet))
+        # a direction draws random numbers if a link of it loses messages or has jitter
+        lossy = [(any(d.drop_probability > 0 or d.burst_enter_probability > 0 or d.jitter_s > 0
+                      for d, _ in fleet),
+                  any(u.drop_probability > 0 or u.burst_enter_probability > 0 or u.jitter_s > 0
+                      for _, u in fleet))
                  for fleet in per_fleet]
         if links:
             fo.group[:] = _groups([[d for d, _ in fleet] for fleet in per_fleet])
@@ -1233,6 +1318,7 @@ class FleetLoop:
                             d.burst_drop_probability, u.burst_enter_probability,
                             u.burst_exit_probability, u.burst_drop_probability)
                            for d, u in links]
+            fo.jitter[:] = [(d.jitter_s, u.jitter_s) for d, u in links]
         self._block = rand_block
         fl.dn_pos[:], fl.up_pos[:] = rand_block, rand_block
         rv.tau[:] = [r.saturation_delay_s for sc in scs for r in sc.rovers]
@@ -1258,10 +1344,12 @@ class FleetLoop:
         self.rates = np.zeros((nf_all, 4, 2))
         self._work = np.zeros((8, max(nfs, default=0) + 2, 2))
         # channels: a down-link ring per fleet, an up-link FIFO per follower, random draws
-        cd, cu = _ring_capacity(fo.dn_delay, dt), _ring_capacity(fo.up_delay, dt)
+        cd = _ring_capacity(fo.dn_delay + fo.jitter[:, 0], dt)
+        cu = _ring_capacity(fo.up_delay + fo.jitter[:, 1], dt)
         self.dn_arr, self.dn_lead = np.zeros((kk, cd)), np.zeros((kk, cd, MSG_COLS))
         self.dn_conv, self.dn_slot = np.zeros((kk, cd), bool), np.zeros((nf_all, cd, SLOT_COLS))
         self.dn_lost = np.zeros((nf_all, cd), bool)  # each follower's own losses
+        self.dn_jit = np.zeros((max(nf_all, 1), cd))  # ... and random delays (s)
         self.msg_lead, self.msg_slot = np.zeros((nf_all, MSG_COLS)), np.zeros((nf_all, SLOT_COLS))
         self.up_buf = np.zeros((nf_all, cu, REP_COLS))
         # each follower link's blackout windows (docs/coordination.md), [start, end), inf-padded
@@ -1293,10 +1381,12 @@ class FleetLoop:
         self.sn_rand = np.zeros((kk, sn_block))
         fl.sn_pos[:] = sn_block
         # draws a step may take per fleet: per follower one loss draw and, on a bursty link, a
-        # state draw and a bad-state loss draw
+        # state draw and a bad-state loss draw, and a jittered link's delay draw
         bursty = [any(d.burst_enter_probability > 0 or u.burst_enter_probability > 0
                       for d, u in fleet) for fleet in per_fleet]
-        nfk = [max(1, int(x)) * (3 if b else 1) for x, b in zip(fl.fe - fl.fs, bursty, strict=True)]
+        jittery = [any(d.jitter_s > 0 or u.jitter_s > 0 for d, u in fleet) for fleet in per_fleet]
+        nfk = [max(1, int(x)) * (1 + (2 if b else 0) + (1 if j else 0))
+               for x, b, j in zip(fl.fe - fl.fs, bursty, jittery, strict=True)]
         self._draw_streams = [
             ([dn for dn, _ in self._rng], self.dn_rand, fl.dn_pos, nfk, False),
             ([up for _, up in self._rng], self.up_rand, fl.up_pos, nfk, False),
@@ -1589,7 +1679,8 @@ class FleetLoop:
         S = (self.FF, self.FB, self.FI, self.RF, self.RB, self.OF, self.OB, self.OI, self.theta,
              self.rates)
         C = (self.dn_arr, self.dn_lead, self.dn_conv, self.dn_slot, self.dn_lost, self.msg_lead,
-             self.msg_slot, self.dn_rand, self.up_buf, self.up_rand, self.blackouts, self.msg_ext)
+             self.msg_slot, self.dn_rand, self.up_buf, self.up_rand, self.blackouts, self.msg_ext,
+             self.dn_jit)
         log = self._log.buffers
         # the laws' view of the rovers: sensed copies, or the truth itself (no sensing model)
         xs, vs = (self.xs, self.vs) if self._sensing else (plant.xy_m, plant.v_m_s)

@@ -222,6 +222,25 @@ def clearance(res, sc, terrain) -> dict:
     return {"min_clearance_m": min(c for c, _, _ in smallest), "per_rover": per}
 
 
+def estimate_drift(res) -> dict[str, float]:
+    """How the followers' estimates (``theta``, (T, F, 4, 2)) moved: ``estimate_growth_per_s``,
+    the largest |least-squares slope| of any estimate over the run's second half (per s);
+    ``estimate_min`` / ``estimate_max``, the extreme values any estimate took (drift below
+    0 is a negative friction coefficient). NaN without a follower or with under 3 rows."""
+    th = res.theta
+    if th.shape[0] < 3 or th.shape[1] == 0:
+        return {"estimate_growth_per_s": math.nan, "estimate_min": math.nan,
+                "estimate_max": math.nan}
+    flat = th.reshape(th.shape[0], -1)
+    half = res.t_s >= res.t_s[0] + (res.t_s[-1] - res.t_s[0]) / 2
+    t = res.t_s[half] - res.t_s[half].mean()
+    y = flat[half] - flat[half].mean(axis=0)
+    denom = float(t @ t)
+    slope = (t @ y) / denom if denom > 0 else np.zeros(flat.shape[1])
+    return {"estimate_growth_per_s": float(np.abs(slope).max()),
+            "estimate_min": float(flat.min()), "estimate_max": float(flat.max())}
+
+
 def hull_radii(sc) -> np.ndarray:
     """(N,) each rover's hull radius (m): its body for the clearance to obstacles."""
     return np.array([r.radius_m for r in sc.rovers])

@@ -143,6 +143,11 @@ def _check_link(file: str, key: str, ch: ChannelSpec) -> None:
     import math
 
     _positive(file, f"{key}.delay_s", ch.delay_s, strict=False)
+    if not math.isfinite(ch.jitter_s):
+        raise InputError(file, f"{key}.jitter_s", f"must be finite, got {ch.jitter_s!r}")
+    _positive(file, f"{key}.jitter_s", ch.jitter_s, strict=False)
+    if not math.isfinite(ch.delay_s):
+        raise InputError(file, f"{key}.delay_s", f"must be finite, got {ch.delay_s!r}")
     for i, (t0, t1) in enumerate(ch.blackouts_s):
         if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1):
             raise InputError(file, f"{key}.blackouts_s[{i}]", f"a window [start, end) with 0 <= "
@@ -240,11 +245,13 @@ def validate_scenario(sc: Scenario) -> None:
     for name in ("leader_to_followers", "followers_to_leader"):
         _check_link(f, f"comms.{name}", getattr(sc.comms, name))
     _positive(f, "comms.resend_s", sc.comms.resend_s)
-    up_delay = max((up.delay_s for _, up in follower_links(sc.comms, sc.rovers)),
-                   default=sc.comms.followers_to_leader.delay_s)
+    up_delay = max((up.delay_s + up.jitter_s for _, up in follower_links(sc.comms, sc.rovers)),
+                   default=sc.comms.followers_to_leader.delay_s
+                   + sc.comms.followers_to_leader.jitter_s)
     if not sc.comms.expiry_s > sc.comms.resend_s + up_delay:
         raise InputError(f, "comms.expiry_s", "must exceed resend_s + the follower->leader delay "
-                         f"({up_delay:g} s, the largest), or flags expire between two resends")
+                         f"({up_delay:g} s, the largest, jitter included), or flags expire "
+                         "between two resends")
     co = sc.coordination
     for name in ("hold_s", "restore_per_s", "in_formation_tol_m", "in_formation_tol_m_s", "stall_s"):
         _positive(f, f"coordination.{name}", getattr(co, name))

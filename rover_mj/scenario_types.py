@@ -176,6 +176,9 @@ class ChannelSpec:
     burst_enter_probability: float = 0.0
     burst_exit_probability: float = 1.0
     burst_drop_probability: float = 1.0
+    # random delay (docs/coordination.md): each message waits delay_s + U jitter_s, U uniform
+    # in [0, 1), so messages may arrive out of order; a receiver keeps the newest it has
+    jitter_s: float = 0.0
 
 
 @dataclass(frozen=True)

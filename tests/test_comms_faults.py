@@ -139,3 +139,56 @@ def test_bad_burst_parameters_are_refused(key, value):
     with pytest.raises(InputError) as info:
         scenario_from_dict(d, source="s.toml")
     assert info.value.key == f"comms.leader_to_followers.{key}"
+
+
+def _ages(d: dict, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Step by step: the age (s) of the leader message follower 1 holds, and the age of
+    the newest report of follower 1 the leader holds, after each step's delivery."""
+    sim = Simulation(scenario_from_dict(d))
+    loop = sim.loop
+    loop.begin()
+    dn, up = np.empty(steps), np.empty(steps)
+    for k in range(steps):
+        loop.run_to(k + 1)
+        t = k * DT
+        dn[k] = t - loop.fo.msg_t[0]
+        up[k] = t - loop.fo.lv_time[0]
+    return dn, up
+
+
+def _mean_age_s(delay_s: float, jitter_s: float) -> float:
+    """E[age] of the newest arrived message, one message per step, each delayed by
+    delay + U jitter (U uniform): the age is m dt for the first m whose message has arrived,
+    P(age >= (m + 1) dt) = prod_{i <= m} (1 - p_i), p_i = clip((i dt - delay) / jitter, 0, 1)."""
+    i = np.arange(int((delay_s + jitter_s) / DT) + 3)
+    p = np.clip((i * DT - delay_s) / jitter_s, 0.0, 1.0)
+    return DT * float(np.cumprod(1.0 - p).sum())
+
+
+def test_jitter_delivers_the_newest_message_with_the_closed_form_age():
+    """A down-link with 50 ms delay and 200 ms of uniform jitter: messages overtake one
+    another and the follower keeps the newest that has arrived. Its age stays within
+    [delay, delay + jitter], and its mean over 20 s is the closed form of _mean_age_s:
+    0.0674 s, not the 0.15 s of the mean delay, because the newest of many wins. Within 2 %:
+    across seeds 0-3 the mean scatters by 0.45 % (measured 0.0671-0.0676 s), so 2 % is over
+    4 standard deviations. The leader's view of reports (30 ms delay and 100 ms jitter) never
+    goes back in time, and is never older than resend_s + delay + jitter = 0.38 s."""
+    d = fleet(leader_to_followers={"delay_s": 0.05, "jitter_s": 0.2},
+              followers_to_leader={"delay_s": 0.03, "jitter_s": 0.1})
+    d["rovers"] = d["rovers"][:2]
+    d["phases"] = [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 21.0}]
+    dn, up = _ages(d, 21_000)  # (seed 0)
+    dn, up = dn[1000:], up[1000:]  # after the first messages arrived
+    assert dn.min() >= 0.05 - 1e-9 and dn.max() <= 0.25 + 1e-9
+    assert dn.mean() == pytest.approx(_mean_age_s(0.05, 0.2), rel=0.02)
+    t = DT * np.arange(1000, 21_000)
+    assert np.all(np.diff(t - up) >= 0.0)  # lv_time: the newest report's stamp never falls
+    assert up.max() <= 0.25 + 0.03 + 0.1 + 1e-9
+
+
+@pytest.mark.parametrize("value", [-0.1, float("nan"), float("inf")])
+def test_a_bad_jitter_is_refused(value):
+    d = fleet(leader_to_followers={"jitter_s": value})
+    with pytest.raises(InputError) as info:
+        scenario_from_dict(d, source="s.toml")
+    assert info.value.key == "comms.leader_to_followers.jitter_s", str(info.value)

@@ -205,12 +205,14 @@ def test_a_lost_rover_is_not_waited_for_and_its_silence_is_no_expiry():
 
 
 def test_faults_in_a_batch_are_exact():
-    """Each fleet of a batch takes its own faults, bit for bit as alone."""
+    """Each fleet of a batch takes its own faults and random delays, bit for bit as alone."""
     faults = [{"t_s": 5.0, "rover": "f1", "kind": "f_max", "fraction": 0.3},
               {"t_s": 8.0, "rover": "f3", "kind": "actuator_dead", "axis": "y"},
               {"t_s": 12.0, "rover": "f1", "kind": "rover_lost"}]
-    scs = [scenario_from_dict(dict(line_fleet(faults, policy=p), duration_s=20.0))
-           for p in ("stop", "continue")]
+    jitter = {"leader_to_followers": {"delay_s": 0.02, "jitter_s": 0.05},
+              "followers_to_leader": {"jitter_s": 0.1}}  # (random delays both ways)
+    scs = [scenario_from_dict(dict(line_fleet(faults, policy=p), duration_s=20.0, comms=c))
+           for p, c in (("stop", {}), ("continue", jitter))]
     alone = [Simulation(sc).run() for sc in scs]
     batch = BatchSimulation([(sc, terrain_of(sc)) for sc in scs]).run()
     for a, b in zip(alone, batch, strict=True):

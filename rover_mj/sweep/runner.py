@@ -202,9 +202,18 @@ def mission_metrics(result: Any, scenario: Any, terrain: Any = None) -> dict[str
       aborted (rendezvous timeout, interrupted);
     * ``collisions``: how many times a rover began to touch an obstacle (``collision`` events);
     * ``clearance_m``: with the mission's ``terrain``, the smallest distance of any rover's
-      hull to any obstacle over the run (m, < 0: overlapping; NaN without obstacles).
+      hull to any obstacle over the run (m, < 0: overlapping; NaN without obstacles);
+    * ``estimate_growth_per_s``, ``estimate_min``, ``estimate_max``: the followers' estimates
+      (``metrics.estimate_drift``: the largest |slope| over the run's second half, 1/s or
+      s/m/s; the smallest and largest value of any estimate; NaN without a follower).
     """
-    from ..metrics import hull_radii, is_paper_timeline, step_switch_phases, summarize
+    from ..metrics import (
+        estimate_drift,
+        hull_radii,
+        is_paper_timeline,
+        step_switch_phases,
+        summarize,
+    )
 
     res, sc = result, scenario
     out: dict[str, float] = {k: math.nan for k in SUMMARY_METRICS + DISTRIBUTION_METRICS}
@@ -232,6 +241,7 @@ def mission_metrics(result: Any, scenario: Any, terrain: Any = None) -> dict[str
     row_dt = float(res.t_s[1] - res.t_s[0]) if res.t_s.size > 1 else dt
     out["saturation_time_s"] = float(sat.sum() * row_dt)
     out["mission_time_s"] = math.nan if res.aborted else res.t_s.size * row_dt
+    out.update(estimate_drift(res))
     smallest = [] if terrain is None else terrain.smallest_clearance(res.xy_m, hull_radii(sc))
     if smallest:
         out["clearance_m"] = min(c for c, _, _ in smallest)

@@ -60,7 +60,8 @@ SUMMARY_METRICS: tuple[str, ...] = ("max_formation_error", "max_formation_error_
                                     "final_formation_error")
 #: distribution metrics every mission reports (see runner.mission_metrics)
 DISTRIBUTION_METRICS: tuple[str, ...] = ("peak_error_saturated", "peak_error_unsaturated",
-                                         "saturation_time_s", "mission_time_s", "clearance_m")
+                                         "saturation_time_s", "mission_time_s", "clearance_m",
+                                         "estimate_growth_per_s", "estimate_min", "estimate_max")
 #: event counts every mission reports (see runner.mission_metrics)
 COUNT_METRICS: tuple[str, ...] = ("collisions",)
 #: the most missions one sweep may have (missions x grid points): each is expanded, validated
