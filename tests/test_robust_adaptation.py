@@ -223,3 +223,67 @@ def test_a_projection_box_that_excludes_the_terrain_warns():
             load_scenario(path, {"rovers[1]": {"adaptation": "projection", "mu_hat_max": mu_max}})
         texts = [str(w.message) for w in got if issubclass(w.category, InputWarning)]
         assert bool([t for t in texts if "excludes zone" in t]) == warned, texts
+
+
+#: the follower's gains (the defaults): k_n (1/s^2), c_n (1/s); c^2 >= 4 k, so the error
+#: dynamics e_dd + c e_d + k e = u are overdamped: h(t) >= 0 and ||h||_1 = 1 / k
+K_N, C_N = 16.0, 16.0
+
+
+def noise_error_bound_m(r, rows: np.ndarray, sigma_v: float, mu: float = 0.1,
+                        beta: float = 0.07) -> float:
+    """The bound on |e_n| of docs/robust-adaptation.md, "Error bound under noise", for the
+    logged ``rows`` of the run ``r`` of a follower whose velocity is sensed with white noise
+    sigma_v (m/s), on uniform ground (mu, beta): per axis j,
+
+        |e_j| <= sup |u_j| / k + 5 sigma_v (c + g (beta_hat_max + mu_hat_max / v_min)) sqrt(dt / (2 c k)),
+
+    u_j = g [(mu - mu_hat_n) s_nj + (mu_hat_0n - mu) s_0j + (beta - beta_hat_n) v_nj
+    + (beta_hat_0n - beta) v_0j] on the true motion (the estimates' error), the second term
+    five standard deviations of the error the noise drives through c_n e_dot and the
+    friction terms (variance q / (2 c k) for white noise of intensity q = (c sigma_v)^2 dt).
+    The two axes combine in quadrature for |e_n|."""
+    def unit(v):
+        return v / np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-12)[:, None]
+
+    v0, vn = r.v_m_s[rows, 0], r.v_m_s[rows, 1]
+    th = r.theta[rows, 0]
+    u = G * ((mu - th[:, 0]) * unit(vn) + (th[:, 1] - mu) * unit(v0)
+             + (beta - th[:, 2]) * vn + (th[:, 3] - beta) * v0)
+    speed = np.hypot(vn[:, 0], vn[:, 1])
+    gain = C_N + G * (th[:, 2].max() + th[:, 0].max() / speed.min())
+    noise = 5.0 * sigma_v * gain * np.sqrt(DT / (2.0 * C_N * K_N))
+    per_axis = np.abs(u).max(axis=0) / K_N + noise
+    return float(np.hypot(*per_axis))
+
+
+@pytest.mark.parametrize("mode", [{"adaptation": "projection", "mu_hat_max": 0.5,
+                                   "beta_hat_max_s_per_m": 0.5, "beta_hat0_s_per_m": 0.03},
+                                  {"adaptation": "sigma", "sigma_s1": 0.05}],
+                         ids=["projection", "sigma"])
+def test_under_noise_the_error_stays_inside_its_derived_bound(mode):
+    """600 s under 1 cm/s of velocity noise (the drift conditions): the estimates stay in
+    their documented bounds, and the tracking error |e_n| inside noise_error_bound_m at
+    every logged step after the start (20 s).
+    - Projection starts beta_hat at 0.03 s/m, so the drift (-1e-4 /s) reaches the bound 0
+      at ~300 s and the box [0, 0.5] is active for half the run.
+    - Sigma: every estimate within sigma_v^2 / sigma = 2e-3 of its prior, + 10 % for the
+      leak's own fluctuation (5 of its standard deviations, sigma_v^2 sqrt(dt / sigma) =
+      1.4e-5, are 3.5 %; measured 2.05e-3).
+    Measured |e_n| max 0.89 mm against bounds of 1.8 mm, which the noise term dominates.
+    The a priori bound with the whole projection box as the estimates' error is 0.38 m
+    (docs/robust-adaptation.md)."""
+    r = noisy_pair(600.0, **mode)
+    th = r.theta[:, 0]
+    if mode["adaptation"] == "projection":
+        assert th.min() >= 0.0 and th[:, (0, 1)].max() <= 0.5 and th[:, (2, 3)].max() <= 0.5
+        assert (th[:, 2, 1] == 0.0).mean() > 0.3  # held at its bound
+    else:
+        prior = np.array([0.1, 0.1, 0.07, 0.07])[None, :, None]
+        assert np.abs(th - prior).max() <= 1.1 * 1e-4 / 0.05
+    assert not r.saturated[:, 1].any()  # (the bound is the unsaturated loop's)
+    late = r.t_s > 20.0
+    err = np.hypot(r.e_m[late, 0, 0], r.e_m[late, 0, 1])
+    bound = noise_error_bound_m(r, late, 0.01)
+    assert err.max() <= bound, (err.max(), bound)
+    assert bound < 0.005  # and it is a useful bound: 0.2 % of the formation's size
