@@ -28,15 +28,17 @@ def test_experiment_scripts_run_headless(name, tmp_path):
         assert (tmp_path / f).stat().st_size > 0, f
 
 
-def test_the_faults_scenario_runs_and_rides_out_its_blackout():
-    """experiments/faults: the first 65 s headless. The 3 s blackout at 60 s stops both
+def test_the_faults_scenario_runs_and_rides_out_its_faults():
+    """experiments/faults, whole (100 s) and headless. The 3 s blackout at 60 s stops both
     followers (leader_lost at 61 s, 1 s of expiry), the fleet waits, and at 63 s they are
-    heard again; nothing collides."""
+    heard again; follower 2's y motor dies at 88 s and it is lost at 89 s; follower 1 goes
+    on in formation (its error as it senses it below 1 % from 1 s after the loss: the true
+    error also carries its drifting position bias, ~2 cm by then); nothing collides."""
     from rover_mj.scenario import load_scenario
     from rover_mj.sim import Simulation
 
     res = Simulation(load_scenario(experiments_dir() / "faults" / "scenario.toml")).run(
-        65.0, log_every=10)
+        log_every=10)
     lost = res.events_of("leader_lost")
     assert sorted(e.rover for e in lost) == ["follower1", "follower2"]
     assert all(abs(e.t_s - 61.0) < 0.01 for e in lost)
@@ -44,6 +46,11 @@ def test_the_faults_scenario_runs_and_rides_out_its_blackout():
     assert len(res.events_of("leader_heard")) == 2
     assert not res.events_of("collision")
     assert not np.array_equal(res.xy_sensed_m[:, 2], res.xy_m[:, 2])  # follower 2 is noisy
+    faults = [(round(e.t_s, 3), e.rover, e.text.split(": ", 1)[-1]) for e in res.events_of("fault")]
+    assert [f[:2] for f in faults] == [(85.0, "follower1"), (88.0, "follower2"),
+                                       (89.0, "follower2")]
+    assert "closes up" in faults[2][2]
+    assert res.formation_error_perceived[res.t_s > 90.0].max() < 0.01
 
 
 def test_drift_script_runs_headless(tmp_path):
