@@ -10,9 +10,9 @@ import pytest
 from rover_mj.paths import experiments_dir
 
 
-def load(name: str):
-    path = experiments_dir() / name / "run.py"
-    spec = importlib.util.spec_from_file_location(f"exp_{name}", path)
+def load(name: str, script: str = "run.py"):
+    path = experiments_dir() / name / script
+    spec = importlib.util.spec_from_file_location(f"exp_{name}_{path.stem}", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -118,3 +118,15 @@ def test_monte_carlo_runs_headless(tmp_path, spec):
                                                                                  True, True]
     assert (tmp_path / "comparison.png").stat().st_size > 0
     assert (tmp_path / "summary.md").stat().st_size > 0
+
+
+def test_noise_monte_carlo_runs_headless(tmp_path):
+    """experiments/faults/noise_mc.py cut short: 4 missions of 2 s through the sweep, the
+    figure and the table, one row per grid point run, each with its 4 missions."""
+    mod = load("faults", "noise_mc.py")
+    rows = mod.main(["--out", str(tmp_path), "--engine", "serial", "--limit", "4",
+                     "--duration", "2"])
+    assert sum(r["missions"] for r in rows) == 4
+    assert all(np.isfinite(r["peak_error_pct_p50"]) for r in rows)
+    for f in ("noise_mc.png", "noise_mc.md", "noise_mc.json", "summary.md"):
+        assert (tmp_path / f).stat().st_size > 0, f

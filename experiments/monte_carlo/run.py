@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +23,7 @@ import numpy as np
 from rover_mj.sweep.driver import run_sweep
 from rover_mj.sweep.engine import make_engine
 from rover_mj.sweep.results import read_results, to_numpy
-from rover_mj.sweep.spec import expand, load_sweep
+from rover_mj.sweep.spec import expand, load_sweep, spec_with_duration
 
 HERE = Path(__file__).resolve().parent
 SPEC = HERE / "spec.toml"
@@ -38,34 +37,6 @@ PANELS = {"peak_error_saturated": ("peak formation error while saturated", "%", 
           "mission_time_s": ("mission time", "s", 1.0, False),
           "collisions": ("obstacle contacts begun", "count", 1.0, False),
           "clearance_m": ("smallest clearance to an obstacle", "m", 1.0, False)}
-
-
-def quick_spec(out: Path, duration_s: float, spec: Path = SPEC) -> Path:
-    """The spec with every mission cut to ``duration_s`` (written into ``out``)."""
-    import json
-
-    data = tomllib.loads(spec.read_text())
-    data["scenario"] = str((spec.parent / data["scenario"]).resolve())
-    data.setdefault("grid", {})["duration_s"] = [float(duration_s)]
-    lines = []
-    for k, v in data.items():
-        if not isinstance(v, dict):
-            lines.append(f"{k} = {json.dumps(v)}")
-    for table in ("grid", "random"):
-        lines.append(f"[{table}]")
-        lines += [f"{json.dumps(k)} = {_toml(v)}" for k, v in data.get(table, {}).items()]
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "spec-quick.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-def _toml(v) -> str:
-    import json
-
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + " }"
-    return json.dumps(v)
 
 
 def comparison(out: Path, title: str = "paper mission") -> Path:
@@ -147,7 +118,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     out = Path(args.out)
     base = SPECS[args.spec]
-    spec_path = quick_spec(out, args.duration, base) if args.duration else base
+    spec_path = spec_with_duration(base, out, args.duration) if args.duration else base
     spec = load_sweep(spec_path)
     missions = expand(spec, limit=args.limit)
     rep = run_sweep(spec, missions, out, make_engine(args.engine, args.workers, None))

@@ -258,6 +258,33 @@ class _SpecFile:
 # --------------------------------------------------------------------------------------------
 
 
+def spec_with_duration(spec_path: str | Path, out_dir: str | Path, duration_s: float) -> Path:
+    """A copy of the sweep spec ``spec_path`` with every mission cut to ``duration_s`` (a
+    ``duration_s`` grid axis of one value), written into ``out_dir``: a quick look at a
+    long study, e.g. in the tests. Its scenario path is made absolute."""
+    import tomllib
+
+    spec_path = Path(spec_path)
+    data = tomllib.loads(spec_path.read_text())
+    data["scenario"] = str((spec_path.parent / data["scenario"]).resolve())
+    data.setdefault("grid", {})["duration_s"] = [float(duration_s)]
+
+    def toml(v: Any) -> str:
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {toml(x)}" for k, x in v.items()) + " }"
+        return json.dumps(v)
+
+    lines = [f"{k} = {json.dumps(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for table in ("grid", "random"):
+        lines.append(f"[{table}]")
+        lines += [f"{json.dumps(k)} = {toml(v)}" for k, v in data.get(table, {}).items()]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "spec-quick.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and check a sweep spec file (paths, distributions, base scenario, metrics).
 
