@@ -29,6 +29,9 @@ SPEC = Path(__file__).resolve().parent / "noise_sweep.toml"
 NOISE = "rovers[1].sensing.velocity_noise_std_m_s"
 MODE = "rovers[1].adaptation"
 MODES = ("none", "projection", "sigma", "dead_zone")
+#: each curve's style (none and projection coincide until the box is reached: dashed over solid)
+STYLE = {"none": dict(ls="-", lw=3.0, alpha=0.6), "projection": dict(ls="--", marker="s"),
+         "sigma": dict(ls="-", marker="o"), "dead_zone": dict(ls=":", marker="^")}
 
 
 def table(out: Path) -> list[dict]:
@@ -88,7 +91,7 @@ def figure(rows: list[dict], path: Path, title: str) -> Path:
         for ax, key in zip(axes, ("peak_error_pct", "growth_per_s"), strict=True):
             mid = np.array([r[f"{key}_p50"] for r in rs])
             lo, hi = (np.array([r[f"{key}_p{q}"] for r in rs]) for q in (5, 95))
-            (line,) = ax.plot(x, mid, marker="o", label=m)
+            (line,) = ax.plot(x, mid, label=m, **STYLE[m])
             ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
     axes[0].set(xlabel="velocity noise std (mm/s)", ylabel="peak formation error (%)",
                 title="peak formation error (Eq. 36), median and 5-95 %")
