@@ -1130,7 +1130,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
     path_xy, path_psi, path_s, route_pc = P
     sn_on, sn_params, sn_state, sn_rand, xs, vs = SN  # xs, vs: xy, v themselves without sensing
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
-    pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms = phys
+    pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms, elev = phys
     touching_now = geoms[2]
     while True:
         stage, k = LI[L_STAGE], LI[L_K]
@@ -1166,7 +1166,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             if not compiled:
                 return Y_PHYSICS  # Python: Plant.step and the collision events
             physics_step(abi, pm_idx, pm, wh_idx, wh, probe, scratch, f_desired, obs, yaw_rate,
-                         zones, tables, geoms)
+                         zones, tables, geoms, elev)
             warned = warning_count(abi)
             if warned != LI[L_WARN]:  # instability, a reset, an overflow: Python stops the run
                 LI[L_WARN] = warned

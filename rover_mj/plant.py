@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 
 from . import mjc
+from .elevation import elevation_kernel, grade_kernel
 from .plant_kernel import KIND_POINT_MASS, KIND_WHEELED
 from .scenario import Scenario
 from .terrain import TerrainMap
@@ -70,6 +71,13 @@ class Plant:
         self.beta_s_per_m = np.zeros(n)
         self.zone = np.zeros(n, dtype=np.int32)
         self.f_applied_n = np.zeros((n, 2))
+        # the ground under each rover (a map with [elevation], rover_mj.elevation): height
+        # (m), gradient, grade (-grad h / sqrt(1 + |grad h|^2)) and cos(theta)
+        self._elevation = terrain.elevation
+        self._elevation_arrays = (terrain.elevation.arrays() if terrain.elevation is not None
+                                  else (np.zeros((0, 6)), np.zeros((0, 0)), np.ones(3)))
+        self.z_m, self._grad = np.zeros(n), np.zeros((n, 2))
+        self.grade, self.cos_t = np.zeros((n, 2)), np.ones(n)
         #: (N,) measured yaw rate of rovers whose heading is a body's (wheeled), NaN otherwise
         self.yaw_rate_rad_s = np.full(n, np.nan)
         self._yaw_groups = [(g, idx) for g, idx in world.groups if hasattr(g, "yaw_rate")]
@@ -229,6 +237,9 @@ class Plant:
         for group, idx in self._yaw_groups:
             self.yaw_rate_rad_s[idx] = group.yaw_rate()
         np.hypot(self.v_m_s[:, 0], self.v_m_s[:, 1], out=self.speed_m_s)
+        if self._elevation is not None:
+            elevation_kernel(self.xy_m, *self._elevation_arrays, self.z_m, self._grad)
+            grade_kernel(self._grad, self.grade, self.cos_t)
         self.terrain.lookup_into(self.xy_m, self.mu, self.beta_s_per_m, self.zone)
         if self._zone_tables is not None:
             fleet, mu_tab, beta_tab, _ = self._zone_tables
@@ -254,6 +265,8 @@ class Plant:
                 self.saturated[sl] = group.actuate(f_desired_n[sl], out)
                 self.f_applied_n[sl] = out
             if probes is None:
+                if self._elevation is not None:
+                    group.set_grade(self.grade[sl], self.cos_t[sl])
                 group.apply_terrain(self.mu[sl], self.beta_s_per_m[sl])
             else:  # the terrain under each of the model's own probe points (e.g. wheels)
                 xy, mu, beta, zone = probes
@@ -291,7 +304,7 @@ class Plant:
         z1, z2, i2 = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2), np.int64)
         pm_idx, wh_idx = np.zeros(0, np.int64), np.zeros(0, np.int64)
         # typed placeholders for an absent group
-        pm = (z2, z2, z2, z2, z2, z1, z1, z2, z1, np.zeros(0, bool), z2, self.dt, z2)
+        pm = (z2, z2, z2, z2, z2, z1, z1, z2, z1, np.zeros(0, bool), z2, self.dt, z2, z2, z1)
         wh = (data.qpos, data.qvel, np.zeros(0, np.int64), np.zeros(0, np.int64), z2, z1, z1,
               z1, z1, z1, z1, z1, z1, z1, i2, np.zeros((0, 2, 2)), z2, z2, z2, data.ctrl,
               np.zeros(0, bool), z1, i2, z2, z2, model.dof_frictionloss, model.dof_damping, z1,
@@ -318,7 +331,9 @@ class Plant:
         else:
             tables = (np.zeros(1, bool), np.zeros(n, np.int64), np.zeros((1, 1)), np.zeros((1, 1)))
         geoms = (self.geom_rover, self.geom_obstacle, np.zeros(n, dtype=bool))
-        phys = (pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms)
+        elev = (np.array([self._elevation is not None]), *self._elevation_arrays, self.z_m,
+                self._grad, self.grade, self.cos_t)
+        phys = (pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms, elev)
         return compiled, mjc.abi(model, data), phys
 
     def tilt_rad(self) -> np.ndarray:

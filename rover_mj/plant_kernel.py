@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cabi import call_mj, load_f64, load_i32, load_i64
+from .elevation import elevation_kernel, grade_kernel
 from .laws._jit import njit_hot
 from .laws.saturation import dead_axes_row, saturate_row
 from .rovers.point_mass_kernels import read_kernel, snap_kernel, terrain_kernel
@@ -78,9 +79,12 @@ def obstacle_contacts(abi: np.ndarray, geom_rover: np.ndarray, geom_obstacle: np
 @njit_hot
 def _point_mass_actuate(idx: np.ndarray, pm: tuple, f_desired: np.ndarray, mu: np.ndarray,
                         beta: np.ndarray, f_applied: np.ndarray, saturated: np.ndarray,
-                        g_mu: np.ndarray, g_beta: np.ndarray) -> None:
-    """PointMassGroup.actuate then .apply_terrain."""
-    offset, qpos, qvel, ctrl, qfrc, heading, m_g, m_eff, fmax, stop, f_terrain, dt, gain = pm
+                        g_mu: np.ndarray, g_beta: np.ndarray, grade: np.ndarray,
+                        cos_t: np.ndarray, graded: bool) -> None:
+    """PointMassGroup.actuate, .set_grade (``graded``: the map has elevation; ``grade``,
+    ``cos_t`` per plant rover) then .apply_terrain."""
+    (offset, qpos, qvel, ctrl, qfrc, heading, m_g, m_eff, fmax, stop, f_terrain, dt, gain,
+     slope_g, cos_g) = pm
     for g in range(idx.shape[0]):
         i = idx[g]
         # F = sat{|F_d|, F_max} u   (Eqs. 9-10)
@@ -90,7 +94,10 @@ def _point_mass_actuate(idx: np.ndarray, pm: tuple, f_desired: np.ndarray, mu: n
         f_applied[i, 0], f_applied[i, 1], saturated[i] = fx, fy, sat
         ctrl[g, 0], ctrl[g, 1] = fx, fy
         g_mu[g], g_beta[g] = mu[i], beta[i]
-    terrain_kernel(g_mu, g_beta, m_g, m_eff, dt, ctrl, qvel, qfrc, f_terrain, stop)
+        if graded:
+            slope_g[g, 0], slope_g[g, 1], cos_g[g] = grade[i, 0], grade[i, 1], cos_t[i]
+    terrain_kernel(g_mu, g_beta, m_g, m_eff, dt, ctrl, qvel, qfrc, f_terrain, stop, slope_g,
+                   cos_g)
 
 
 @njit_hot
@@ -98,7 +105,7 @@ def _point_mass_read(idx: np.ndarray, pm: tuple, xy: np.ndarray, v: np.ndarray,
                      heading_out: np.ndarray, g_xy: np.ndarray, g_v: np.ndarray,
                      g_h: np.ndarray) -> None:
     """PointMassGroup.read_state into the plant's (N, ...) arrays."""
-    offset, qpos, qvel, ctrl, qfrc, heading, m_g, m_eff, fmax, stop, f_terrain, dt, gain = pm
+    offset, qpos, qvel, heading = pm[0], pm[1], pm[2], pm[5]
     read_kernel(offset, qpos, qvel, heading, g_xy, g_v, g_h)
     for g in range(idx.shape[0]):
         i = idx[g]
@@ -158,21 +165,25 @@ def _wheeled_read(idx: np.ndarray, wh: tuple, xy: np.ndarray, v: np.ndarray,
 @njit_hot
 def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, wh_idx: np.ndarray,
                  wh: tuple, probe: tuple, scratch: tuple, f_desired: np.ndarray, obs: tuple,
-                 yaw_rate: np.ndarray, zones: tuple, tables: tuple, geoms: tuple) -> bool:
+                 yaw_rate: np.ndarray, zones: tuple, tables: tuple, geoms: tuple,
+                 elev: tuple) -> bool:
     """One Plant.step of a world whose groups all have compiled kernels (at most one
     point-mass group, ``pm``, and one wheeled group, ``wh``; either may be empty).
 
     ``obs`` = (xy, v, heading, speed, mu, beta, zone, f_applied, saturated), the plant's own
     (N, ...) arrays, updated in place, and ``yaw_rate`` (N,); ``zones`` the map's packed
     lookup arrays; ``tables`` = (use (1,) bool, fleet_of_rover (N,), mu (K, Z), beta (K, Z));
-    ``geoms`` = (geom_rover, geom_obstacle, touching_now (N,)). Returns whether any contact
-    exists.
+    ``geoms`` = (geom_rover, geom_obstacle, touching_now (N,)); ``elev`` = (on (1,) bool,
+    ramps, grid, meta, z (N,), grad (N, 2), grade (N, 2), cos_t (N,)): the map's elevation
+    (rover_mj.elevation) and the plant's arrays of it. Returns whether any contact exists.
     """
+    on, ramps, grid, meta, z, grad, grade, cos_t = elev
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
     g_mu, g_beta, g_xy, g_v, g_h, w_xy, w_v, w_h = scratch
     m, d = abi[_MODEL], abi[_DATA]
     if pm_idx.shape[0]:
-        _point_mass_actuate(pm_idx, pm, f_desired, mu, beta, f_applied, saturated, g_mu, g_beta)
+        _point_mass_actuate(pm_idx, pm, f_desired, mu, beta, f_applied, saturated, g_mu, g_beta,
+                            grade, cos_t, on[0])
     if wh_idx.shape[0]:
         _wheeled_actuate(wh_idx, wh, probe, f_desired, f_applied, saturated, zones, tables)
     call_mj(abi[_STEP2], m, d)
@@ -185,6 +196,9 @@ def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, wh_idx: np.ndar
         _wheeled_read(wh_idx, wh, xy, v, heading, yaw_rate, w_xy, w_v, w_h)
     for i in range(xy.shape[0]):
         speed[i] = np.hypot(v[i, 0], v[i, 1])
+    if on[0]:  # the ground's height and grade under each rover (Plant._read)
+        elevation_kernel(xy, ramps, grid, meta, z, grad)
+        grade_kernel(grad, grade, cos_t)
     shape, bbox, circle, edge_start, edges, mu_z, beta_z = zones
     _lookup_kernel(xy, shape, bbox, circle, edge_start, edges, mu_z, beta_z, mu, beta, zone)
     use, fleet, mu_tab, beta_tab = tables

@@ -32,11 +32,13 @@ import math
 import os
 import tomllib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
 
 from rover_mj.config import read_input_bytes
+from rover_mj.elevation import MAX_GRADE_DEG, MAX_GRID_NODES, Elevation, Ramp
 from rover_mj.errors import InputError
 from rover_mj.laws._jit import njit_hot
 
@@ -44,7 +46,9 @@ KINDS: tuple[str, ...] = ("easy", "difficult", "saturating", "impassable", "obst
 SHAPES: tuple[str, ...] = ("polygon", "rectangle", "circle")
 DEFAULT_OBSTACLE_HEIGHT_M = 0.5
 
-_TOP_KEYS = ("name", "description", "default", "zones")
+_TOP_KEYS = ("name", "description", "default", "zones", "elevation")
+_ELEVATION_KEYS = ("ramps", "grid_m", "grid_file", "cell_m", "origin_m")
+_RAMP_KEYS = ("name", "start_m", "uphill_deg", "length_m", "grade_deg", "grade_pct")
 _DEFAULT_KEYS = ("name", "kind", "mu", "beta_s_per_m")
 _COMMON_ZONE_KEYS = ("name", "kind", "mu", "beta_s_per_m", "shape", "height_m")
 _SHAPE_KEYS = {
@@ -169,6 +173,7 @@ class TerrainMap:
     source: str
     name: str = ""
     description: str = ""
+    elevation: Elevation | None = None  # the ground's height (rover_mj.elevation); None: flat
     _packed: _Packed = field(init=False, repr=False, compare=False,
                              default=cast("_Packed", None))  # set by __post_init__
 
@@ -281,6 +286,8 @@ class TerrainMap:
             d["description"] = self.description
         d["default"] = self.default.to_dict()
         d["zones"] = [z.to_dict() for z in self.zones]
+        if self.elevation is not None:
+            d["elevation"] = self.elevation.to_dict()
         return d
 
 
@@ -698,8 +705,127 @@ def terrain_from_dict(data: dict, source: str = "<dict>") -> TerrainMap:
                                                    f"(already used by {seen[zone.name]})")
         seen[zone.name] = path
         zones.append(zone)
+    elevation = _parse_elevation(data["elevation"], file) if "elevation" in data else None
     return TerrainMap(default=default, zones=tuple(zones), source=file, name=title,
-                      description=desc)
+                      description=desc, elevation=elevation)
+
+
+def _parse_elevation(raw: Any, file: str) -> Elevation:
+    """``[elevation]``: ramps and/or a grid (docs/terrain-maps.md, "Elevation")."""
+    if not isinstance(raw, dict):
+        raise InputError(file, "elevation", f"elevation must be a table, got {_show(raw)}")
+    _check_unknown(raw, _ELEVATION_KEYS, file, "elevation", "")
+    ramps_raw = raw.get("ramps", [])
+    if not isinstance(ramps_raw, (list, tuple)):
+        raise InputError(file, "elevation.ramps", f"ramps must be an array of tables "
+                         f"([[elevation.ramps]]), got {_show(ramps_raw)}")
+    ramps, seen = [], set()
+    for i, r in enumerate(ramps_raw):
+        path = f"elevation.ramps[{i}]"
+        if not isinstance(r, dict):
+            raise InputError(file, path, f"a ramp must be a table, got {_show(r)}")
+        _check_unknown(r, _RAMP_KEYS, file, path, "")
+        name = _name(r, file, path)
+        if name in seen:
+            raise InputError(file, f"{path}.name", f"duplicate ramp name {name!r}")
+        seen.add(name)
+        label = f"ramp {name!r}: "
+        for key in ("start_m", "uphill_deg", "length_m"):
+            if key not in r:
+                raise InputError(file, f"{path}.{key}", f"{label}missing required key '{key}'")
+        if ("grade_deg" in r) == ("grade_pct" in r):
+            raise InputError(file, f"{path}.grade_deg", f"{label}give exactly one of grade_deg "
+                             "and grade_pct (rise over run, %)")
+        if "grade_deg" in r:
+            key, grade = f"{path}.grade_deg", _number(r["grade_deg"], file, f"{path}.grade_deg",
+                                                      label, "grade_deg")
+        else:
+            key = f"{path}.grade_pct"
+            pct = _number(r["grade_pct"], file, key, label, "grade_pct", 1e6)
+            grade = math.degrees(math.atan(pct / 100.0))
+        if not abs(grade) < MAX_GRADE_DEG:
+            raise InputError(file, key, f"{label}a grade of {grade:g} deg is at or beyond "
+                             f"+-{MAX_GRADE_DEG:g} deg (the slope model is for ground a rover "
+                             "drives on, docs/physics.md)")
+        ramps.append(Ramp(name, _pair(r["start_m"], file, f"{path}.start_m", label, "start_m"),
+                          _number(r["uphill_deg"], file, f"{path}.uphill_deg", label,
+                                  "uphill_deg", 1e6),
+                          _positive(r["length_m"], file, f"{path}.length_m", label, "length_m",
+                                    _MAX_COORD_M), grade))
+    grid, grid_file = None, ""
+    if "grid_m" in raw and "grid_file" in raw:
+        raise InputError(file, "elevation.grid_file", "give grid_m (inline rows) or grid_file "
+                         "(a .npy), not both")
+    if "grid_m" in raw:
+        rows = raw["grid_m"]
+        if not (isinstance(rows, (list, tuple)) and rows
+                and all(isinstance(row, (list, tuple)) for row in rows)):
+            raise InputError(file, "elevation.grid_m", "grid_m must be a 2-D array of rows of "
+                             f"heights (m), got {_show(rows)}")
+        if len({len(row) for row in rows}) != 1:
+            raise InputError(file, "elevation.grid_m", "every row of grid_m must have the same "
+                             f"length, got {sorted({len(row) for row in rows})}")
+        if len(rows) * len(rows[0]) > MAX_GRID_NODES:
+            raise InputError(file, "elevation.grid_m", f"{len(rows)} x {len(rows[0])} nodes is "
+                             f"more than the {MAX_GRID_NODES} allowed")
+        grid = np.array([[_number(v, file, f"elevation.grid_m[{i}][{j}]", "", "a height",
+                                  _MAX_COORD_M) for j, v in enumerate(row)]
+                         for i, row in enumerate(rows)], dtype=np.float64)
+    elif "grid_file" in raw:
+        grid_file = _string(raw["grid_file"], file, "elevation.grid_file", "", "grid_file")
+        grid = _load_grid(grid_file, file)
+    if grid is not None:
+        if grid.ndim != 2 or grid.shape[0] < 2 or grid.shape[1] < 2:
+            raise InputError(file, "elevation.grid_m" if not grid_file else "elevation.grid_file",
+                             f"the grid must be 2-D with at least 2 x 2 nodes, got shape "
+                             f"{grid.shape}")
+        if not np.all(np.isfinite(grid)):
+            raise InputError(file, "elevation.grid_file" if grid_file else "elevation.grid_m",
+                             "the grid has a NaN or infinite height")
+        if "cell_m" not in raw:
+            raise InputError(file, "elevation.cell_m", "a grid needs cell_m, its node spacing (m)")
+        cell = _positive(raw["cell_m"], file, "elevation.cell_m", "", "cell_m", _MAX_COORD_M)
+        steepest = max(float(np.abs(np.diff(grid, axis=0)).max()),
+                       float(np.abs(np.diff(grid, axis=1)).max())) / cell
+        if not math.degrees(math.atan(steepest)) < MAX_GRADE_DEG:
+            raise InputError(file, "elevation.cell_m" if not grid_file else "elevation.grid_file",
+                             f"the grid's steepest cell edge rises at "
+                             f"{math.degrees(math.atan(steepest)):.1f} deg, at or beyond "
+                             f"{MAX_GRADE_DEG:g} deg")
+        origin = (_pair(raw["origin_m"], file, "elevation.origin_m", "", "origin_m")
+                  if "origin_m" in raw else (0.0, 0.0))
+        grid.flags.writeable = False
+        return Elevation(tuple(ramps), grid, cell, origin, grid_file)
+    for key in ("cell_m", "origin_m"):
+        if key in raw:
+            raise InputError(file, f"elevation.{key}", f"{key} belongs to a grid (grid_m or "
+                             "grid_file), and there is none")
+    return Elevation(tuple(ramps))
+
+
+def _load_grid(name: str, file: str) -> np.ndarray:
+    """A .npy height grid, relative to the map file; its header is read first, so a grid
+    beyond MAX_GRID_NODES is refused before its data are read."""
+    base = Path(file).parent if file not in ("<dict>", "") else Path.cwd()
+    path = base / name
+    key = "elevation.grid_file"
+    try:
+        with open(path, "rb") as fh:
+            version = np.lib.format.read_magic(fh)
+            read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                           else np.lib.format.read_array_header_2_0)
+            shape, _, dtype = read_header(fh)
+            if int(np.prod(shape)) > MAX_GRID_NODES:
+                raise InputError(file, key, f"{name}: {shape} is more than the "
+                                 f"{MAX_GRID_NODES} nodes allowed")
+            if dtype.kind not in "fiu":
+                raise InputError(file, key, f"{name}: heights must be numbers, got {dtype}")
+            fh.seek(0)
+            return np.asarray(np.load(fh, allow_pickle=False), dtype=np.float64)
+    except InputError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise InputError(file, key, f"{name}: cannot read a .npy grid ({exc})") from None
 
 
 def load_terrain_map(path: str | os.PathLike) -> TerrainMap:

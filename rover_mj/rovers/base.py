@@ -96,6 +96,11 @@ class RoverGroup(ABC):
         nothing from now on (docs/faults.md); the compiled kernel reads the same array."""
         raise NotImplementedError(f"{type(self).__name__} has no actuator fault")
 
+    def set_grade(self, slope: np.ndarray, cos_t: np.ndarray) -> None:  # noqa: B027
+        """The ground's grade under each rover (docs/physics.md, "Slopes"), for a model that
+        feels it through the plant (the planar point mass); a model that drives on the world's
+        own heightfield under MuJoCo's gravity ignores it (the default)."""
+
     def after_step(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Hook run right after ``mj_step`` (e.g. exact stops of the stiction law)."""
 

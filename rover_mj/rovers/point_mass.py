@@ -81,6 +81,8 @@ class PointMassGroup(RoverGroup):
         self._saturated = np.zeros(n, dtype=bool)
         self._f_terrain = np.zeros((n, 2))
         self._gain = np.ones((n, 2))  # per axis: 1 alive, 0 dead (an actuator_dead fault)
+        self._slope = np.zeros((n, 2))  # the ground's grade under each (see set_grade)
+        self._cos = np.ones(n)
 
     def read_state(self, xy_m: np.ndarray, v_m_s: np.ndarray, heading_rad: np.ndarray) -> None:
         read_kernel(self._offset, self._qpos, self._qvel, self._heading, xy_m, v_m_s, heading_rad)
@@ -97,9 +99,16 @@ class PointMassGroup(RoverGroup):
         """Rover i's motor on axis 0 (x) or 1 (y) delivers nothing from now on."""
         self._gain[i, axis] = 0.0
 
+    def set_grade(self, slope: np.ndarray, cos_t: np.ndarray) -> None:
+        """The ground's grade under each rover for the next ``apply_terrain``: ``slope``
+        (n, 2) = -grad h / sqrt(1 + |grad h|^2), ``cos_t`` (n,) = cos theta (docs/physics.md,
+        "Slopes"): gravity along the slope, and the normal load that scales friction."""
+        self._slope[...] = slope
+        self._cos[...] = cos_t
+
     def apply_terrain(self, mu: np.ndarray, beta_s_per_m: np.ndarray) -> None:
         terrain_kernel(mu, beta_s_per_m, self._m_g, self._m_eff, self.dt, self._ctrl, self._qvel,
-                        self._qfrc, self._f_terrain, self._stop)
+                        self._qfrc, self._f_terrain, self._stop, self._slope, self._cos)
 
     def after_step(self) -> None:
         snap_kernel(self._qvel, self._stop)
@@ -115,7 +124,7 @@ class PointMassGroup(RoverGroup):
         views into MjData and the adapter's own state, so both paths share one state."""
         return (self._offset, self._qpos, self._qvel, self._ctrl, self._qfrc, self._heading,
                 self._m_g, self._m_eff, self.f_max_n, self._stop, self._f_terrain, self.dt,
-                self._gain)
+                self._gain, self._slope, self._cos)
 
 
 def _check_diagonal_mass(model: Any, data: Any, dsl: slice, m_eff: np.ndarray) -> None:

@@ -38,8 +38,15 @@ def read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading:
 @njit_hot
 def terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.ndarray,
                     dt: float, ctrl: np.ndarray, qvel: np.ndarray, qfrc: np.ndarray,
-                    f_terrain: np.ndarray, stop: np.ndarray) -> None:
-    """Viscous (Eq. 13) and Coulomb with stiction (Eq. 12), both implicit, as qfrc_applied.
+                    f_terrain: np.ndarray, stop: np.ndarray, slope: np.ndarray,
+                    cos_t: np.ndarray) -> None:
+    """Viscous (Eq. 13) and Coulomb with stiction (Eq. 12), both implicit, as qfrc_applied,
+    and on a slope gravity along it.
+
+    ``slope`` (n, 2): -grad h / sqrt(1 + |grad h|^2), so m g slope is gravity's pull along
+    the ground in the plane (|.| = m g sin theta); ``cos_t`` (n,): cos theta, which scales
+    the normal load and with it both friction terms (docs/physics.md, "Slopes"). Flat
+    ground: slope 0 and cos_t 1, the same arithmetic bit for bit.
 
     MuJoCo integrates qfrc_applied explicitly: v' = v + dt F / m. An explicit viscous force
     -beta m g v is unstable above beta g dt = 2 (beta > 540 s/m on Mars at 1 ms), so the
@@ -50,9 +57,12 @@ def terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.
     for i in range(qvel.shape[0]):
         # end-of-step velocity from the actuator alone: q = v + dt F_act / m
         # (F_act = ctrl: gear 1, within both ranges, see actuate)
-        qx = qvel[i, 0] + dt * ctrl[i, 0] / m_eff[i, 0]
-        qy = qvel[i, 1] + dt * ctrl[i, 1] / m_eff[i, 1]
-        coulomb = mu[i] * m_g[i]  # |F_Coulomb| = mu m g   (Eq. 12)
+        # (and gravity along the slope: F_s = m g slope, which Coulomb may hold)
+        fsx, fsy = m_g[i] * slope[i, 0], m_g[i] * slope[i, 1]
+        qx = qvel[i, 0] + dt * (ctrl[i, 0] + fsx) / m_eff[i, 0]
+        qy = qvel[i, 1] + dt * (ctrl[i, 1] + fsy) / m_eff[i, 1]
+        m_g_n = m_g[i] * cos_t[i]  # the normal load m g cos(theta)
+        coulomb = mu[i] * m_g_n  # |F_Coulomb| = mu m g cos(theta)   (Eq. 12)
         speed = math.hypot(qx, qy)
         if speed * m_eff[i, 0] <= dt * coulomb:
             # Coulomb can stop the rover within this step: cancel q, no viscous force left
@@ -65,11 +75,11 @@ def terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.
             fcx, fcy = -coulomb * qx / speed, -coulomb * qy / speed
             # F_viscous = -beta m g v' (Eq. 13) at v' = (q + dt F_c / m) / (1 + k): written
             # as -(m / dt) (k / (1 + k)) (q + dt F_c / m), which never overflows
-            kx = dt * beta[i] * m_g[i] / m_eff[i, 0]
-            ky = dt * beta[i] * m_g[i] / m_eff[i, 1]
+            kx = dt * beta[i] * m_g_n / m_eff[i, 0]  # (beta m g cos(theta), Eq. 13)
+            ky = dt * beta[i] * m_g_n / m_eff[i, 1]
             fvx = -m_eff[i, 0] / dt * (kx / (1.0 + kx)) * (qx + dt * fcx / m_eff[i, 0])
             fvy = -m_eff[i, 1] / dt * (ky / (1.0 + ky)) * (qy + dt * fcy / m_eff[i, 1])
-        f_terrain[i, 0], f_terrain[i, 1] = fvx + fcx, fvy + fcy
+        f_terrain[i, 0], f_terrain[i, 1] = fvx + fcx + fsx, fvy + fcy + fsy
         qfrc[i, 0], qfrc[i, 1] = f_terrain[i, 0], f_terrain[i, 1]  # overwrite, never accumulate
 
 

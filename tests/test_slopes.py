@@ -1,0 +1,190 @@
+"""Slopes (docs/terrain-maps.md "Elevation", docs/physics.md "Slopes"): a map's ramps and
+height grid, and the point mass on them: gravity along the ground, friction under the
+normal load m g cos(theta), against the closed forms of Eq. 68 on a grade and of a block on
+an incline."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import make_plant
+
+from rover_mj.errors import InputError
+from rover_mj.scenario import scenario_from_dict
+from rover_mj.sim import Simulation
+from rover_mj.terrain import load_terrain_map, terrain_from_dict
+
+G, MU, BETA = 3.7, 0.1, 0.07
+M, F_MAX = 30.0, 45.0
+GROUND = {"name": "ground", "kind": "easy", "mu": MU, "beta_s_per_m": BETA}
+
+
+def ramp_map(grade_deg: float, uphill_deg: float = 0.0, mu: float = MU, beta: float = BETA):
+    """A plane: one ramp 5 km long, the origin in its middle."""
+    a = math.radians(uphill_deg)
+    return terrain_from_dict({"default": dict(GROUND, mu=mu, beta_s_per_m=beta),
+                              "elevation": {"ramps": [{
+                                  "name": "plane",
+                                  "start_m": [-2500.0 * math.cos(a), -2500.0 * math.sin(a)],
+                                  "uphill_deg": uphill_deg, "length_m": 5000.0,
+                                  "grade_deg": grade_deg}]}})
+
+
+def eq68_on_grade(grade_deg: float, f_max_n: float = F_MAX, m: float = M) -> float:
+    """v_bar = (F_max - mu m g cos(theta) - m g sin(theta)) / (beta m g cos(theta))."""
+    th = math.radians(grade_deg)
+    return ((f_max_n - MU * m * G * math.cos(th) - m * G * math.sin(th))
+            / (BETA * m * G * math.cos(th)))
+
+
+SOLO = {"rovers": [{"name": "solo", "start_heading_deg": 0.0, "f_max_n": F_MAX, "mass_kg": M}]}
+
+
+# -- the map ----------------------------------------------------------------------------------
+def test_ramps_and_grid_give_height_and_gradient():
+    """A ramp rises tan(theta) per metre across its strip and keeps its top height; a grid
+    is bilinear (exact on a plane) and flat beyond its edge; they add."""
+    tm = terrain_from_dict({"default": GROUND, "elevation": {
+        "ramps": [{"name": "up", "start_m": [10.0, 0.0], "uphill_deg": 0.0, "length_m": 20.0,
+                   "grade_deg": 10.0},
+                  {"name": "down", "start_m": [30.0, 0.0], "uphill_deg": 0.0, "length_m": 10.0,
+                   "grade_pct": -10.0}],
+        "grid_m": [[0.0, 1.0, 2.0], [0.5, 1.5, 2.0]], "cell_m": 2.0, "origin_m": [-10.0, 0.0]}})
+    t10 = math.tan(math.radians(10.0))
+    h, g = tm.elevation.at(np.array([[0.0, 5.0], [15.0, 0.0], [35.0, 0.0], [50.0, 0.0],
+                                     [-9.0, 1.0], [-30.0, 1.0]]))
+    grid_far = 2.0  # beyond the grid's +x edge: its last column, 2 m at every y
+    assert h[0] == pytest.approx(grid_far) and g[0] == pytest.approx([0.0, 0.0])
+    assert h[1] == pytest.approx(grid_far + 5.0 * t10) and g[1] == pytest.approx([t10, 0.0])
+    assert h[2] == pytest.approx(grid_far + 20.0 * t10 - 0.5)
+    assert g[2] == pytest.approx([-0.1, 0.0])
+    assert h[3] == pytest.approx(grid_far + 20.0 * t10 - 1.0) and g[3] == pytest.approx([0, 0])
+    # inside the grid: bilinear at (x, y) = (-9, 1): tx = 0.5, ty = 0.5 of cell (0, 0)
+    assert h[4] == pytest.approx(0.25 * (0.0 + 1.0 + 0.5 + 1.5))
+    assert g[4] == pytest.approx([0.5, 0.25])
+    assert h[5] == pytest.approx(0.25) and g[5] == pytest.approx([0.0, 0.25])  # x clamped
+    back = terrain_from_dict(tm.to_dict())
+    assert np.array_equal(back.elevation.at(np.array([[15.0, 0.0]]))[0], h[1:2])
+
+
+def test_a_grid_from_a_npy_file(tmp_path):
+    grid = np.array([[0.0, 1.0], [2.0, 3.0]])
+    np.save(tmp_path / "dem.npy", grid)
+    (tmp_path / "map.toml").write_text(
+        '[default]\nname = "g"\nkind = "easy"\nmu = 0.1\nbeta_s_per_m = 0.07\n'
+        '[elevation]\ngrid_file = "dem.npy"\ncell_m = 10.0\n')
+    tm = load_terrain_map(tmp_path / "map.toml")
+    h, g = tm.elevation.at(np.array([[5.0, 5.0]]))
+    assert h[0] == pytest.approx(1.5) and g[0] == pytest.approx([0.1, 0.2])
+
+
+@pytest.mark.parametrize(("elevation", "key", "words"), [
+    ({"grid_m": [[0.0, float("nan")], [0.0, 0.0]], "cell_m": 1.0}, "elevation.grid_m[0][1]",
+     "finite"),
+    ({"grid_m": [0.0, 1.0], "cell_m": 1.0}, "elevation.grid_m", "2-D"),
+    ({"grid_m": [[0.0, 1.0]], "cell_m": 1.0}, "elevation.grid_m", "2 x 2"),
+    ({"grid_m": [[0.0, 1.0], [0.0]], "cell_m": 1.0}, "elevation.grid_m", "same length"),
+    ({"grid_m": [[0.0, 1.0], [0.0, 1.0]], "cell_m": 0.0}, "elevation.cell_m", "> 0"),
+    ({"grid_m": [[0.0, 1.0], [0.0, 1.0]]}, "elevation.cell_m", "needs cell_m"),
+    ({"grid_m": [[0.0, 10.0], [0.0, 10.0]], "cell_m": 1.0}, "elevation.cell_m", "84.3 deg"),
+    ({"cell_m": 1.0}, "elevation.cell_m", "there is none"),
+    ({"ramps": [{"name": "r", "start_m": [0, 0], "uphill_deg": 0, "length_m": 5,
+                 "grade_deg": 90}]}, "elevation.ramps[0].grade_deg", "at or beyond"),
+    ({"ramps": [{"name": "r", "start_m": [0, 0], "uphill_deg": 0, "length_m": 5,
+                 "grade_deg": 5, "grade_pct": 5}]}, "elevation.ramps[0].grade_deg",
+     "exactly one"),
+    ({"ramps": [{"name": "r", "start_m": [0, 0], "uphill_deg": 0, "length_m": -5,
+                 "grade_deg": 5}]}, "elevation.ramps[0].length_m", "> 0"),
+    ({"ramps": [{"name": "r", "start_m": [0, 0], "uphil_deg": 0, "length_m": 5,
+                 "grade_deg": 5}]}, "elevation.ramps[0].uphil_deg", "uphill_deg"),
+    ({"grid": [[0.0]]}, "elevation.grid", "unknown key"),
+])
+def test_bad_elevation_is_refused(elevation, key, words):
+    with pytest.raises(InputError) as info:
+        terrain_from_dict({"default": GROUND, "elevation": elevation}, source="m.toml")
+    assert info.value.key == key and words in str(info.value), str(info.value)
+
+
+def test_a_grid_beyond_the_node_limit_is_refused_before_it_is_read(tmp_path):
+    from rover_mj.elevation import MAX_GRID_NODES
+
+    side = int(math.isqrt(MAX_GRID_NODES)) + 1
+    header_only = np.lib.format.open_memmap(tmp_path / "big.npy", mode="w+", dtype=np.float32,
+                                            shape=(side, side))
+    del header_only
+    (tmp_path / "map.toml").write_text(
+        '[default]\nname = "g"\nkind = "easy"\nmu = 0.1\nbeta_s_per_m = 0.07\n'
+        '[elevation]\ngrid_file = "big.npy"\ncell_m = 1.0\n')
+    with pytest.raises(InputError, match="nodes allowed") as info:
+        load_terrain_map(tmp_path / "map.toml")
+    assert info.value.key == "elevation.grid_file"
+
+
+# -- the point mass on a grade -----------------------------------------------------------------
+@pytest.mark.parametrize("uphill_deg", [0.0, 135.0])
+@pytest.mark.parametrize(("grade_deg", "up"), [(15.0, True), (15.0, False), (5.0, True)])
+def test_pushed_at_f_max_the_point_mass_reaches_eq68_on_the_grade(grade_deg, up, uphill_deg):
+    """A constant force far above F_max along the fall line: saturated at F_max, the rover
+    settles where F_max = mu m g cos(theta) + m g sin(theta) + beta m g cos(theta) v
+    (uphill; the sine's sign flips downhill): 0.739 m/s up 15 deg, 8.395 m/s down it. Within
+    0.5 % (measured 3e-7 relative after 60 s: the implicit viscous step is exact at steady
+    state); in any direction of the plane."""
+    p = make_plant(SOLO, terrain=ramp_map(grade_deg, uphill_deg))
+    a = math.radians(uphill_deg)
+    u = np.array([math.cos(a), math.sin(a)]) * (1.0 if up else -1.0)
+    f = 1000.0 * u[None, :]
+    for _ in range(60_000):
+        p.step(f)
+    v = p.observe().v_m_s[0]
+    expected = eq68_on_grade(grade_deg if up else -grade_deg)
+    assert float(v @ u) == pytest.approx(expected, rel=0.005)
+    assert abs(float(v @ np.array([-u[1], u[0]]))) < 1e-9  # no drift across the fall line
+    assert p.saturated[0]
+
+
+@pytest.mark.parametrize(("grade_deg", "mu"), [(5.0, 0.1), (5.7, 0.1), (10.0, 0.1),
+                                               (20.0, 0.3)])
+def test_at_rest_it_holds_when_tan_theta_below_mu_and_slides_otherwise(grade_deg, mu):
+    """No force: a block on an incline. It holds (exactly at rest: stiction) when tan(theta)
+    < mu; otherwise it slides down with a = g (sin(theta) - mu cos(theta)), within 0.5 %
+    (beta = 0 here, so nothing else acts; the Euler step is exact for constant a)."""
+    p = make_plant(SOLO, terrain=ramp_map(grade_deg, mu=mu, beta=0.0))
+    zero = np.zeros((1, 2))
+    x0 = p.observe().xy_m.copy()
+    for _ in range(2000):  # 2 s
+        p.step(zero)
+    th = math.radians(grade_deg)
+    v = p.observe().v_m_s[0]
+    if math.tan(th) < mu:  # (the first step moves it by rounding only: 1e-19 m)
+        assert np.all(v == 0.0) and np.abs(p.observe().xy_m - x0).max() < 1e-12
+    else:
+        a = G * (math.sin(th) - mu * math.cos(th))
+        assert -v[0] / 2.0 == pytest.approx(a, rel=0.005) and v[1] == 0.0
+
+
+def test_the_compiled_loop_drives_the_same_grade():
+    """A leader alone commanded 1.5 m/s up 15 deg, the speed rule off: its PI saturates and
+    it settles at the slope's Eq. 68 (0.739 m/s) in the compiled step, within 0.5 %."""
+    d = dict(SOLO, coordination={"speed_adaptation": False},
+             phases=[{"kind": "straight", "speed_m_s": 1.5, "duration_s": 40.0}])
+    sim = Simulation(scenario_from_dict(d), ramp_map(15.0))
+    r = sim.run()
+    assert sim.loop.python_steps == 0
+    assert np.hypot(*r.v_m_s[-1, 0]) == pytest.approx(eq68_on_grade(15.0), rel=0.005)
+    # the rover's height follows the ramp: h = tan(theta) (x + 2500)
+    assert sim.plant.z_m[0] == pytest.approx(math.tan(math.radians(15.0))
+                                             * (r.xy_m[-1, 0, 0] + 2500.0), rel=1e-3)
+
+
+def test_flat_ground_is_bit_identical_with_an_empty_elevation():
+    """A map with [elevation] but no ramp and no grid is flat: the slope path (slope 0,
+    cos 1) gives the very same run as a map without elevation."""
+    d = dict(SOLO, phases=[{"kind": "straight", "speed_m_s": 1.0, "duration_s": 5.0},
+                           {"kind": "turn", "turn_rate_rad_s": 0.1, "duration_s": 5.0}])
+    flat = terrain_from_dict({"default": GROUND})
+    empty = terrain_from_dict({"default": GROUND, "elevation": {}})
+    a = Simulation(scenario_from_dict(d), flat).run()
+    b = Simulation(scenario_from_dict(d), empty).run()
+    assert np.array_equal(a.xy_m, b.xy_m) and np.array_equal(a.v_m_s, b.v_m_s)
