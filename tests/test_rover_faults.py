@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 from conftest import make_plant
-from test_rover_models import CASES, IDS, fleet as model_fleet
+from test_rover_models import CASES, IDS
+from test_rover_models import fleet as model_fleet
 
 from rover_mj.batch import BatchSimulation
 from rover_mj.errors import InputError
