@@ -235,6 +235,8 @@ FOLLOWER_FLOAT = (
     ('burst', 6),  # Gilbert-Elliott: enter, exit, bad-state loss; down-link then up-link
     ('dn_counts', 3),  # down-link messages sent, lost, and loss bursts begun (counters)
     ('jitter', 2),  # random delay: each message waits delay + U jitter (s), down-link, up-link
+    ('slope_hat', 2),  # slope estimator: Delta_hat (m/s^2) per axis (docs/slopes.md)
+    ('slope_gain', 1),  # its gain gamma (1/s^2)
 )
 
 FOLLOWER_BOOL = (
@@ -254,6 +256,7 @@ FOLLOWER_BOOL = (
     ('stale_new', 1),  # out: that changed this step (an event)
     ('link_bad', 2),  # Gilbert-Elliott state of its down-link, up-link (True: bad)
     ('dn_was_lost', 1),  # its previous down-link message was lost (burst counting)
+    ('est_slope', 1),  # it runs the slope estimator (Rover.estimate_slope)
 )
 
 FOLLOWER_INT = (
@@ -393,6 +396,8 @@ O_MSG_T = 42
 O_BURST = 43
 O_DN_COUNTS = 49
 O_JITTER = 52
+O_SLOPE_HAT = 54
+O_SLOPE_GAIN = 56
 OB_NO_ESTIMATE = 0
 OB_INFORM = 1
 OB_LV_INFORM = 2
@@ -409,6 +414,7 @@ OB_STALE = 12
 OB_STALE_NEW = 13
 OB_LINK_BAD = 14
 OB_DN_WAS_LOST = 16
+OB_EST_SLOPE = 17
 OI_UP_HEAD = 0
 OI_UP_LEN = 1
 OI_DN_SEQ = 2
@@ -520,7 +526,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
           route_pc: np.ndarray,
           xy: np.ndarray, v: np.ndarray, xy_true: np.ndarray, heading: np.ndarray,
           yaw_rate: np.ndarray, mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray,
-          work: np.ndarray) -> int:
+          work: np.ndarray, grades: tuple) -> int:
     """After the mission step: slots, regulator, shaper, leader PI, down-link, follower law.
 
     ``xy``, ``v``: the rovers' sensed positions and velocities (rover_mj.sensing: what the
@@ -531,9 +537,16 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
     (8, max F + 2, 2) is scratch space (q, q_dot, q_ddot, heading vectors, convoy path points,
     their heading and curvature, twice: the followers' and the true error's). Returns
     POST_IMPASSABLE if a fleet became impassable, | POST_PATH_FULL if a convoy path buffer
-    must grow before the next step.
+    must grow before the next step. ``grades`` = (graded (1,) bool, grade (N, 2), cos_t (N,),
+    mu_eff (N,), beta_eff (N,)): on a map with elevation, the ground's grade under each rover
+    (rover_mj.elevation.grade_kernel) and scratch for the friction under the normal load.
     """
     status = 0
+    graded, grade, cos_t, mu_eff, beta_eff = grades[0], grades[1], grades[2], grades[3], grades[4]
+    if graded[0]:  # the effective friction mu cos(theta), beta cos(theta): V's truth (Eq. 54)
+        for i in range(mu.shape[0]):
+            mu_eff[i], beta_eff[i] = mu[i] * cos_t[i], beta[i] * cos_t[i]
+        mu, beta = mu_eff, beta_eff
     cap = dn_arr.shape[1]
     for k in range(FF.shape[0]):
         if not FB[k, FB_ACTIVE]:
@@ -750,6 +763,8 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                     for j in range(2):
                         f_desired[r + u, j] = -OF[o + u, O_C] * v[r + u, j] * RF[r + u, R_MASS]
                     continue
+                if OB[o + u, OB_EST_SLOPE]:
+                    _slope_term(OF[o + u], f_nd[u], g, grade[r0], grade[r + u])
                 total += OF[o + u, O_TRUE_ERR]
                 if not same:  # not this step's true state and formation: measured below
                     OF[o + u, O_TRUE_ERR] = -1.0
@@ -780,6 +795,17 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 path_s[h, :n], path_xy[h, :n], path_psi[h, :n], work[6, :1], work[7, :1])
         FF[k, F_E_FORMATION] = total_true / FF[k, F_SIZE_M]
     return status
+
+
+@njit_hot
+def _slope_term(of: np.ndarray, f_nd: np.ndarray, g: float, grade0: np.ndarray,
+                grade_n: np.ndarray) -> None:
+    """The slope estimator's part of a follower's step (docs/slopes.md): its estimate joins
+    the law, and V_n (Eq. 54) gains its term, with the true Delta = g (grade_0 - grade_n)."""
+    for j in range(2):
+        f_nd[j] += of[O_SLOPE_HAT + j]  # f_nd = (Eq. 38) + Delta_hat   (Eq. S2)
+        miss = g * (grade0[j] - grade_n[j]) - of[O_SLOPE_HAT + j]  # Delta_tilde
+        of[O_V] += 0.5 * miss * miss / of[O_SLOPE_GAIN]  # V_n += |Delta_tilde|^2 / (2 gamma) (S3)
 
 
 @njit_hot
@@ -994,6 +1020,12 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
                                 or OB[f, OB_AT_REST] or OB[f, OB_STALE]
                                 or RB[r0 + 1 + f - a, RB_LOST])
             OB[f, OB_ESTIMATING] = not OB[f, OB_FROZEN]
+        for f in range(a, b):  # the slope estimator (docs/slopes.md, Eq. S4)
+            if OB[f, OB_EST_SLOPE] and not OB[f, OB_FROZEN]:
+                for j in range(2):
+                    # Delta_hat_dot = gamma (e_dot + p e)   (Eq. S4)
+                    OF[f, O_SLOPE_HAT + j] += dt * OF[f, O_SLOPE_GAIN] * (
+                        OF[f, O_E_DOT + j] + OF[f, O_P] * OF[f, O_E + j])
         # Eqs. 45-48, with each follower's robust modification (docs/robust-adaptation.md)
         robust_estimators_inplace(theta[a:b], rates[a:b], OB[a:b, OB_FROZEN], dt,
                                   OI[a:b, OI_ADAPT], OF[a:b, O_EST_MAX:O_EST_MAX + 4],
@@ -1020,14 +1052,14 @@ L_LEN = 9
 # the log tuple's order (rover_mj.record.FIELDS)
 _LT, _LXY, _LV, _LH, _LMU, _LBETA, _LZONE, _LTHETA, _LFD, _LFA, _LSAT, _LSIG = range(12)
 _LVC, _LWC, _LPSI, _LVM, _LWM, _LLAM, _LPHASE, _LERR, _LE, _LED, _LEST, _LINF = range(12, 24)
-_LV_N, _LVD, _LQN, _LQS, _LERR_P, _LW0, _LRS, _LRE, _LXS, _LVS = range(24, 34)
+_LV_N, _LVD, _LQN, _LQS, _LERR_P, _LW0, _LRS, _LRE, _LXS, _LVS, _LZ, _LSH = range(24, 36)
 assert FIELD_NAMES == ("t_s", "xy_m", "v_m_s", "heading_rad", "mu", "beta_s_per_m", "zone",
                        "theta", "f_desired_n", "f_applied_n", "saturated", "signal", "v_cmd_m_s",
                        "omega_cmd_rad_s", "psi_cmd_rad", "v_mission_m_s", "omega_mission_rad_s",
                        "speed_factor", "phase", "formation_error", "e_m", "e_dot_m_s",
                        "estimating", "in_formation", "lyapunov", "lyapunov_rate", "q_n_m",
                        "q_s_m", "formation_error_perceived", "omega_0_rad_s", "route_s_m",
-                       "cross_track_m", "xy_sensed_m", "v_sensed_m_s"), \
+                       "cross_track_m", "xy_sensed_m", "v_sensed_m_s", "z_m", "slope_hat"), \
     "the log tuple's indices above follow rover_mj.record.FIELDS"
 
 
@@ -1055,7 +1087,7 @@ def _put_col(buf: np.ndarray, row: int, off: int, src: np.ndarray, col: int, wid
 
 @njit_hot
 def _log_before(log: tuple, off: np.ndarray, row: int, t: float, obs: tuple,
-                theta: np.ndarray, xs: np.ndarray, vs: np.ndarray) -> None:
+                theta: np.ndarray, xs: np.ndarray, vs: np.ndarray, z: np.ndarray) -> None:
     """What step ``row`` acts on: the observation and the estimates it uses (packed row)."""
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
     lf, lb, li = log
@@ -1073,6 +1105,7 @@ def _log_before(log: tuple, off: np.ndarray, row: int, t: float, obs: tuple,
                 lf[row, o + 8 * f + 2 * i + j] = theta[f, i, j]
     _put2(lf, row, off[_LXS], xs)  # what the laws see (the truth without a sensing model)
     _put2(lf, row, off[_LVS], vs)
+    _put1(lf, row, off[_LZ], z)  # the ground's height under each rover (0: flat)
 
 
 @njit_hot
@@ -1105,6 +1138,7 @@ def _log_after(log: tuple, off: np.ndarray, row: int, f_desired: np.ndarray, obs
     _put_col(lf, row, off[_LW0], FF, F_OMEGA0, 1)
     _put_col(lf, row, off[_LRS], FF, F_ROUTE_S, 1)
     _put_col(lf, row, off[_LRE], FF, F_ROUTE_E, 1)
+    _put_col(lf, row, off[_LSH], OF, O_SLOPE_HAT, 2)
 
 
 @njit_hot
@@ -1112,7 +1146,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
          work: np.ndarray, f_desired: np.ndarray, phase: np.ndarray, rows_run: np.ndarray,
          obs: tuple, yaw_rate: np.ndarray, compiled: bool, abi: np.ndarray, phys: tuple,
          touching: np.ndarray, fleet_of_rover: np.ndarray, log: tuple,
-         log_off: np.ndarray, sensing: bool, SN: tuple) -> int:
+         log_off: np.ndarray, sensing: bool, SN: tuple, grades: tuple) -> int:
     """Run control steps (controllers, physics, log) until Python is needed; return why.
 
     Each step is _pre, _post, the plant's step (:func:`rover_mj.plant_kernel.physics_step`,
@@ -1147,7 +1181,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                 sense_kernel(k, dt, xy, v, sn_on, sn_params, sn_state, sn_rand, FI[:, FI_SN_POS],
                              fleet_of_rover, FB[:, FB_ACTIVE], xs, vs)
             if k % LI[L_LOG_EVERY] == 0:
-                _log_before(log, log_off, LI[L_ROW], t, obs, theta, xs, vs)
+                _log_before(log, log_off, LI[L_ROW], t, obs, theta, xs, vs, grades[5])
             LI[L_STAGE] = 1
             if _pre(t, FF, FB, FI, RF, RB, OF, OB, OI, up_buf):
                 return Y_DUE
@@ -1157,7 +1191,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                            dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand,
                            blackouts, msg_ext, dn_jit,
                            path_xy, path_psi, path_s, route_pc, xs, vs, xy, heading, yaw_rate,
-                           mu, beta, f_desired, work)
+                           mu, beta, f_desired, work, grades)
             if status:
                 LI[L_STATUS] = status
                 return Y_POST
@@ -1335,6 +1369,8 @@ class FleetLoop:
                               for r in fol]
             fo.sigma[:] = [r.sigma_s1 for r in fol]
             fo.dead_zone[:] = [r.dead_zone_m for r in fol]
+            fo.est_slope[:] = [r.estimate_slope for r in fol]
+            fo.slope_gain[:] = [r.slope_gain_s2 for r in fol]
         fo.lv_time[:], fo.last_sent_each[:], fo.best_err[:] = -np.inf, -np.inf, np.inf
         fo.unsat_time[:] = np.inf  # never saturated: estimating from the first step
         self.theta = np.zeros((nf_all, 4, 2))  # estimates (see rover_mj.laws.follower)
@@ -1424,6 +1460,7 @@ class FleetLoop:
         for k, sc in enumerate(scs):
             self._set_formation(k, sc.formation)
         self.f_desired = np.zeros((n_all, 2))
+        self._mu_eff, self._beta_eff = np.zeros(n_all), np.zeros(n_all)  # (slopes: _post)
         self.LI, self.LF = np.zeros(L_LEN, dtype=np.int64), np.zeros(1)  # see _run
         self.python_steps = 0  # physics steps run through Plant.step (the per-step fallback)
 
@@ -1685,12 +1722,15 @@ class FleetLoop:
         # the laws' view of the rovers: sensed copies, or the truth itself (no sensing model)
         xs, vs = (self.xs, self.vs) if self._sensing else (plant.xy_m, plant.v_m_s)
         SN = (self.sn_on, self.sn_params, self.sn_state, self.sn_rand, xs, vs)
+        elev = phys[9]  # (on, ramps, grid, meta, z, grad, grade, cos_t): Plant.kernel
+        grades = (elev[0], elev[6], elev[7], self._mu_eff, self._beta_eff, elev[4])
         while True:
             P = (self.path_xy, self.path_psi, self.path_s, self.route_pc)  # (path: may grow)
             why = _run(LI, LF, self.g, self.dt, S, C, P, self._work, self.f_desired,
                        self._phase, self._rows_run, obs, plant.yaw_rate_rad_s, compiled, abi,
                        phys, self._touching,
-                       self._fleet_of_rover, log, self._log.layout.offset, self._sensing, SN)
+                       self._fleet_of_rover, log, self._log.layout.offset, self._sensing, SN,
+                       grades)
             t = float(LF[0])
             if why == Y_DONE or why == Y_YIELD:
                 plant.sync()

@@ -60,6 +60,10 @@ FIELDS: tuple[tuple[str, str, tuple[int, ...], type, str, str], ...] = (
      "position the rover's laws saw (rover_mj.sensing; = xy_m without a sensing model)"),
     ("v_sensed_m_s", "n", (2,), np.float64, "m/s",
      "velocity the rover's laws saw (= v_m_s without a sensing model)"),
+    ("z_m", "n", (), np.float64, "m",
+     "ground height under the rover (a map's [elevation]; 0 on flat ground)"),
+    ("slope_hat", "f", (2,), np.float64, "m/s^2",
+     "slope estimate Delta_hat, X and Y (docs/slopes.md; 0 without the estimator)"),
 )
 #: the field names, in FIELDS order (the compiled loop's log tuple has this order)
 FIELD_NAMES = tuple(f[0] for f in FIELDS)
@@ -194,6 +198,8 @@ class Result:
     cross_track_m: np.ndarray  # (T,)
     xy_sensed_m: np.ndarray  # (T, N, 2)
     v_sensed_m_s: np.ndarray  # (T, N, 2)
+    z_m: np.ndarray  # (T, N)
+    slope_hat: np.ndarray  # (T, F, 2)
     events: list = field(default_factory=list)  # list[Event]
     phase_kinds: dict = field(default_factory=dict)  # phase index -> kind
     zone_names: tuple[str, ...] = field(default=())

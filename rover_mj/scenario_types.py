@@ -85,6 +85,10 @@ class Rover:
     beta_hat_max_s_per_m: float = 1.0  # projection: the viscous ones in [0, this] (s/m)
     sigma_s1: float = 0.05  # sigma-modification: leakage towards the initial estimates (1/s)
     dead_zone_m: float = 0.02  # dead zone: the estimates hold while |e_n| <= this (m)
+    # followers only: the slope estimator (docs/slopes.md): per axis an estimate of the slope
+    # acceleration between the leader and it, Delta_hat_dot = gamma (e_dot + p e)
+    estimate_slope: bool = False  # False: the law is exactly Eqs. 38, 45-48
+    slope_gain_s2: float = 4.0  # gamma (1/s^2), > 0
     sensing: Sensing | None = None  # noisy, biased sensing of its own state (None: the truth)
     # followers only: this follower's own links, in place of [comms]' (None: the fleet's)
     downlink: ChannelSpec | None = None  # leader -> this follower

@@ -188,3 +188,79 @@ def test_flat_ground_is_bit_identical_with_an_empty_elevation():
     a = Simulation(scenario_from_dict(d), flat).run()
     b = Simulation(scenario_from_dict(d), empty).run()
     assert np.array_equal(a.xy_m, b.xy_m) and np.array_equal(a.v_m_s, b.v_m_s)
+
+
+# -- the slope estimator ---------------------------------------------------------------------
+K_N = 16.0  # the follower's k_n (the default)
+
+
+def lane_map(grade_deg: float, psi_deg: float):
+    """A cross-slope under the follower's lane only: a 3 m strip 1-4 m right of the leader's
+    straight line at heading psi, rising to the left (towards the leader's lane)."""
+    a = math.radians(psi_deg + 90.0)
+    return terrain_from_dict({"default": GROUND, "elevation": {"ramps": [{
+        "name": "lane", "start_m": [-4.0 * math.cos(a), -4.0 * math.sin(a)],
+        "uphill_deg": psi_deg + 90.0, "length_m": 3.0, "grade_deg": grade_deg}]}})
+
+
+def lane_run(psi_deg: float, estimate_slope: bool, grade_deg: float = 5.0):
+    p = math.radians(psi_deg)
+    right = [2.5 * math.sin(p), -2.5 * math.cos(p)]
+    d = {"rovers": [{"name": "leader", "start_heading_deg": psi_deg},
+                    {"name": "f1", "start_xy_m": right, "start_heading_deg": psi_deg,
+                     "estimate_slope": estimate_slope}],
+         "phases": [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 60.0}]}
+    return Simulation(scenario_from_dict(d), lane_map(grade_deg, psi_deg)).run(log_every=10)
+
+
+@pytest.fixture(scope="module")
+def lane_runs():
+    return {(psi, est): lane_run(psi, est) for psi in (0.0, 45.0) for est in (False, True)}
+
+
+def test_without_the_estimator_a_cross_slope_leaves_the_closed_form_error(lane_runs):
+    """Heading 0, the follower's lane on a 5 deg cross-slope, the leader's flat. Across the
+    track every regressor of Eqs. 45-48 is 0 (s_y = v_y = 0), so nothing learns the pull;
+    the error dynamics e_dd + c e_d + k e = Delta settle at e_y = Delta / k,
+    Delta = g (grade_0 - grade_n) = g sin(5 deg) = 0.3225 m/s^2: e_y = 2.0155 cm (measured
+    2.0155 cm, to 1e-7 m; bound 1 %). The formation error is then 0.81 %."""
+    r = lane_runs[(0.0, False)]
+    delta = G * math.sin(math.radians(5.0))
+    assert r.e_m[-1, 0, 1] == pytest.approx(delta / K_N, rel=0.01)
+    assert r.formation_error[-1] == pytest.approx(delta / K_N / 2.5, rel=0.01)
+    assert not r.saturated[:, 1].any()
+
+
+def test_with_the_estimator_the_error_goes_to_zero_and_it_learns_the_grade(lane_runs):
+    """The same with estimate_slope: the estimate converges to Delta = 0.3225 m/s^2 (within
+    1 %) and the error to 0 (below 1e-6 m)."""
+    r = lane_runs[(0.0, True)]
+    assert r.slope_hat[-1, 0, 1] == pytest.approx(G * math.sin(math.radians(5.0)), rel=0.01)
+    assert np.hypot(*r.e_m[-1, 0]) < 1e-6
+    assert r.formation_error[-1] < 1e-6
+
+
+def test_theorem1_holds_with_the_estimator_on_the_grade(lane_runs):
+    """V_n with the estimator's term |Delta_tilde|^2 / (2 gamma) and the friction truth under
+    the normal load (mu cos(theta), beta cos(theta)) never rises on the constant grade
+    (after the 5 s start, past its speed ramp): at headings 0 and 45 deg, every logged
+    10 ms step, within 1e-12 of round-off (measured 2e-17). Without the estimator V, whose
+    model then lacks the grade, rises by 4.5e-6 at 45 deg: the check can fail."""
+    for psi in (0.0, 45.0):
+        r = lane_runs[(psi, True)]
+        v = r.lyapunov[r.t_s > 5.0, 0]
+        assert np.diff(v).max() <= 1e-12, psi
+    v = lane_runs[(45.0, False)].lyapunov[lane_runs[(45.0, False)].t_s > 5.0, 0]
+    assert np.diff(v).max() > 1e-7
+
+
+def test_at_45_deg_the_friction_estimates_absorb_the_grade_without_the_estimator(lane_runs):
+    """Where the regressors s_nj are not 0 (heading 45 deg) the Coulomb estimates take the
+    constant pull as a bias: the error still goes to 0 (below 1e-9 m), but the estimates
+    settle away from the truth (mu_hat_n off by more than 0.02), where with the estimator
+    they stay within 0.02 of it."""
+    off = lane_runs[(45.0, False)]
+    on = lane_runs[(45.0, True)]
+    assert np.hypot(*off.e_m[-1, 0]) < 1e-9
+    assert np.abs(off.theta[-1, 0, 0] - MU).max() > 0.02
+    assert np.abs(on.theta[-1, 0, 0] - MU).max() < 0.02

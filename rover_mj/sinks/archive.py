@@ -45,6 +45,7 @@ def result_from_archive(path: str | Path):
             res.xy_sensed_m[i, k] = (m.x_sensed, m.y_sensed) if sensed else (m.x, m.y)
             res.v_sensed_m_s[i, k] = (m.vx_sensed, m.vy_sensed) if sensed else (m.vx, m.vy)
             res.heading_rad[i, k] = m.heading
+            res.z_m[i, k] = getattr(m, "z", 0.0)  # (archives written before elevation: flat)
             res.mu[i, k], res.beta_s_per_m[i, k] = m.mu, m.beta
             res.zone[i, k] = zone_names.index(m.zone) if m.zone in zone_names else 0
         for i, (_, m) in enumerate(ctl[k]):
@@ -60,6 +61,7 @@ def result_from_archive(path: str | Path):
             res.estimating[i, f], res.in_formation[i, f] = m.estimating, m.in_formation
             res.lyapunov[i, f], res.lyapunov_rate[i, f] = m.lyapunov, m.lyapunov_rate
             res.q_n_m[i, f], res.q_s_m[i, f] = m.q_n, m.q_s
+            res.slope_hat[i, f] = (getattr(m, "slope_hat_x", 0.0), getattr(m, "slope_hat_y", 0.0))
     for i, (_, m) in enumerate(cmd):
         res.v_cmd_m_s[i], res.omega_cmd_rad_s[i] = m.v_desired, m.omega_desired
         res.psi_cmd_rad[i] = m.heading_desired

@@ -222,7 +222,7 @@ class McapSink:
                 "speed": np.hypot(v[:, 0], v[:, 1]), "heading": log.heading_rad[rows].ravel(),
                 "mu": log.mu[rows].ravel(), "beta": log.beta_s_per_m[rows].ravel(),
                 "x_sensed": xs[:, 0], "y_sensed": xs[:, 1], "vx_sensed": vs[:, 0],
-                "vy_sensed": vs[:, 1]})
+                "vy_sensed": vs[:, 1], "z": log.z_m[rows].ravel()})
             zones = log.zone[rows].ravel().tolist()
             zone_tail = self._zone_bytes(zn)
             control = enc["control"].encode({
@@ -231,6 +231,7 @@ class McapSink:
                 "signal": log.signal[rows].ravel()})
             th = log.theta[rows].reshape(-1, 4, 2)
             e, ed = log.e_m[rows].reshape(-1, 2), log.e_dot_m_s[rows].reshape(-1, 2)
+            sh = log.slope_hat[rows].reshape(-1, 2)
             tracking = enc["tracking"].encode({
                 "ex": e[:, 0], "ey": e[:, 1], "ex_dot": ed[:, 0], "ey_dot": ed[:, 1],
                 "mu_hat_x": th[:, 0, 0], "mu_hat_y": th[:, 0, 1], "mu0_hat_x": th[:, 1, 0],
@@ -239,7 +240,8 @@ class McapSink:
                 "estimating": log.estimating[rows].ravel(), "lyapunov": log.lyapunov[rows].ravel(),
                 "lyapunov_rate": log.lyapunov_rate[rows].ravel(),
                 "in_formation": log.in_formation[rows].ravel(), "q_n": log.q_n_m[rows].ravel(),
-                "q_s": log.q_s_m[rows].ravel()}) if nf else []
+                "q_s": log.q_s_m[rows].ravel(), "slope_hat_x": sh[:, 0],
+                "slope_hat_y": sh[:, 1]}) if nf else []
             lam = log.speed_factor[rows]
             command = enc["command"].encode({
                 "v_desired": log.v_cmd_m_s[rows], "omega_desired": log.omega_cmd_rad_s[rows],
