@@ -42,15 +42,20 @@ def signal_update(start_ok: np.ndarray, keep_ok: np.ndarray, speed: np.ndarray,
 @njit_hot
 def _signal_row(i: int, start_ok: bool, keep_ok: bool, speed: np.ndarray, tau_s: np.ndarray,
                 hold_s: float, dt: float, sat_time: np.ndarray, free_time: np.ndarray,
-                on: np.ndarray, report_speed: np.ndarray) -> None:
-    """Rover i's signal (see :func:`signal_update`)."""
+                on: np.ndarray, report_speed: np.ndarray, hold_report: bool = False) -> None:
+    """Rover i's signal (see :func:`signal_update`). With ``hold_report`` (the leader's own
+    signal) the report keeps the last drive-limited speed while the signal holds, instead
+    of the speed measured then (docs/slopes.md, "The leader's own report")."""
     sat_time[i] = sat_time[i] + dt if start_ok else 0.0
     free_time[i] = 0.0 if keep_ok else free_time[i] + dt
     if not on[i] and start_ok and sat_time[i] >= tau_s[i] - 1e-12:
         on[i] = True  # saturation held for tau_n: report   (Sec. VI.B)
     elif on[i] and free_time[i] >= hold_s - 1e-12:
         on[i] = False  # free for the hold time: clear
-    report_speed[i] = speed[i] if on[i] else 0.0
+    if not on[i]:
+        report_speed[i] = 0.0
+    elif keep_ok or not hold_report:
+        report_speed[i] = speed[i]  # the speed it measures while saturated (Sec. VI.B)
 
 
 def slot_mission_speed(v0: float, omega0: float, q_n: np.ndarray, q_s: np.ndarray) -> np.ndarray:
@@ -128,7 +133,7 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
         drive = saturated[i] and forward and behind
         before = signal_on[i]
         _signal_row(i, drive and steady, drive, speed, tau_s, hold_s, dt, sat_time, free_time,
-                    signal_on, report_speed)
+                    signal_on, report_speed, i == 0)
         changed = changed or before != signal_on[i]
     for f in range(inform.shape[0]):
         ok = (math.hypot(e[f, 0], e[f, 1]) < tol_m) and (math.hypot(e_dot[f, 0], e_dot[f, 1]) < tol_m_s)

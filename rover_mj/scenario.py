@@ -354,13 +354,13 @@ def _validate_sensing(s: Sensing, dt_s: float, file: str, key: str) -> None:
 
 def _validate_adaptation(r: Rover, file: str, key: str, leader: bool, dt_s: float) -> None:
     """The robust modification's parameters (docs/robust-adaptation.md)."""
+    import math
+
     if leader and r.adaptation != "none":
         raise InputError(file, f"{key}.adaptation", "the leader does not estimate (a follower's key)")
     if leader and r.estimate_slope:
         raise InputError(file, f"{key}.estimate_slope", "the leader does not estimate (its PI "
                          "integrates a grade away: docs/slopes.md); a follower's key")
-    import math
-
     if not (math.isfinite(r.slope_gain_s2) and r.slope_gain_s2 > 0.0):
         raise InputError(file, f"{key}.slope_gain_s2",
                          f"must be a finite number > 0, got {r.slope_gain_s2!r}")

@@ -264,3 +264,19 @@ def test_at_45_deg_the_friction_estimates_absorb_the_grade_without_the_estimator
     assert np.hypot(*off.e_m[-1, 0]) < 1e-9
     assert np.abs(off.theta[-1, 0, 0] - MU).max() > 0.02
     assert np.abs(on.theta[-1, 0, 0] - MU).max() < 0.02
+
+
+def test_a_leader_saturated_on_a_grade_settles_at_eq68_under_the_speed_rule():
+    """A lone leader commanded 1.5 m/s up 15 deg with speed adaptation on: it saturates,
+    reports, and the speed rule brings its command down to what it can do. It settles at
+    the slope's Eq. 68, 0.739 m/s, within 0.5 % (measured 0.02 %), without the fleet
+    stopping. Before its own report held its last drive-limited speed (docs/slopes.md,
+    "The leader's own report"), the report followed its own slowing and the speed rule ran
+    it down to "impassable" within a second."""
+    d = dict(SOLO, phases=[{"kind": "straight", "speed_m_s": 1.5, "duration_s": 60.0}])
+    r = Simulation(scenario_from_dict(d), ramp_map(15.0)).run(log_every=10)
+    assert not r.events_of("impassable")
+    late = r.t_s > 40.0
+    speed = np.hypot(r.v_m_s[late, 0, 0], r.v_m_s[late, 0, 1])
+    assert speed.mean() == pytest.approx(eq68_on_grade(15.0), rel=0.005)
+    assert r.saturated[late, 0].any()  # it rides its limit
