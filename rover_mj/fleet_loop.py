@@ -169,6 +169,7 @@ FLEET_BOOL = (
     ('waiting', 1),  # ... and the leader waits for an expired follower now
     ('waiting_new', 1),  # out: that changed this step (an event)
     ('halt', 1),  # a follower is lost and coordination.on_rover_lost = "stop": the fleet stops
+    ('lad_adapt', 1),  # the ladder under way keeps the speed rule on (a close-up, docs/faults.md)
 )
 
 FLEET_INT = (
@@ -342,6 +343,7 @@ FB_WAIT_EXPIRED = 19
 FB_WAITING = 20
 FB_WAITING_NEW = 21
 FB_HALT = 22
+FB_LAD_ADAPT = 23
 FI_RS = 0
 FI_RE = 1
 FI_FS = 2
@@ -574,7 +576,7 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
         # speed regulator (Eqs. 68-71): lambda from the most limiting report
         st = FI[k, FI_M_STATE]
         enabled = (FB[k, FB_ADAPT] and (st == M_MOVING or st == M_RENDEZVOUS)
-                   and FB[k, FB_SEG_ADAPT] and not FB[k, FB_LAD_ON])
+                   and FB[k, FB_SEG_ADAPT] and (not FB[k, FB_LAD_ON] or FB[k, FB_LAD_ADAPT]))
         RF[r0, R_SLOT_SPEED] = v_t
         for f in range(nf):  # |v_nd| per slot (coordination.slot_mission_speed)
             RF[r0 + 1 + f, R_SLOT_SPEED] = np.hypot(v_t + w_t * slot[f, 0], w_t * slot[f, 1])
@@ -703,6 +705,10 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
                 f_desired[r:r + gs] = 0.0  # nothing received yet (delay, loss): they wait
                 for u in range(o, o + gs):
                     OF[u, O_TRUE_ERR] = -1.0  # (measured on true positions below)
+                    if RB[r + u - o, RB_LOST]:  # (a lost one brakes, f_nd = -c_n v_n)
+                        for j in range(2):
+                            f_desired[r + u - o, j] = (-OF[u, O_C] * v[r + u - o, j]
+                                                       * RF[r + u - o, R_MASS])
                 f += gs
                 continue
             m = msg_lead[o:o + 1]
@@ -1265,6 +1271,14 @@ def _ring_capacity(delays_s: np.ndarray, dt: float) -> int:
     return int(math.ceil(float(np.max(delays_s, initial=0.0)) / dt)) + 4
 
 
+class _CloseUp:
+    """A close-up after a lost rover, deferred to the end of the ladder that was under way
+    (kept with the fleet's timed faults, in time order)."""
+
+    def __init__(self, t_s: float) -> None:
+        self.t_s = t_s
+
+
 class FleetLoop:
     """The controllers of the fleets ``scs`` (with terrains ``tms``) of one plant, whose
     rovers are ``slices`` of it: ``run()`` returns one Result per fleet, each as
@@ -1275,7 +1289,9 @@ class FleetLoop:
                  path_capacity: int = PATH_CAPACITY) -> None:
         """``rand_block``: random draws kept per lossy channel; ``path_capacity``: convoy
         path samples before the buffer doubles (small values exercise both in tests)."""
-        most = max((sl.stop - sl.start for sl in slices), default=1)
+        # (a step draws at most 4 per follower and direction: loss, burst state and loss,
+        # jitter; see nfk below)
+        most = 4 * max((sl.stop - sl.start for sl in slices), default=1)
         if rand_block < most or path_capacity < 2:
             raise ValueError(f"rand_block must hold a step's draws (>= {most}) and "
                              f"path_capacity >= 2, got {rand_block} and {path_capacity}")
@@ -1448,7 +1464,7 @@ class FleetLoop:
             fl.route_ramp[k] = sc.guidance.curvature_ramp_m
         fl.m_s1[:] = np.inf
         # timed faults per fleet, in time order (docs/faults.md)
-        self._faults = [sorted(sc.faults, key=lambda f: f.t_s) for sc in scs]
+        self._faults: list[list] = [sorted(sc.faults, key=lambda f: f.t_s) for sc in scs]
         fl.fault_t[:] = [fs[0].t_s if fs else np.inf for fs in self._faults]
         self.segment: list = [None] * kk
         self.formation: list = [None] * kk
@@ -1487,7 +1503,8 @@ class FleetLoop:
         # steps until some stream could run out again
         self._next_refill = step + min(left, default=1 << 62)
 
-    def _set_formation(self, k: int, formation, t_s: float = 0.0, ladder_s: float = 0.0) -> None:
+    def _set_formation(self, k: int, formation, t_s: float = 0.0, ladder_s: float = 0.0,
+                       close_up: bool = False) -> None:
         """Fleet k's formation is now ``formation`` (at once, or by a ladder of ``ladder_s``
         from ``t_s``). Its slots go to the followers that are not lost, in order: a line,
         column, convoy or wedge closes up without a lost follower; a general formation
@@ -1502,10 +1519,15 @@ class FleetLoop:
             q_n[keep], q_s[keep] = slots(formation, int(keep.sum()))
         else:
             q_n, q_s = slots(formation, nf)
-        if ladder_s > 0 and nf:
+        moves = not (np.array_equal(q_n, fo.slot[a:b, 0]) and np.array_equal(q_s, fo.slot[a:b, 1]))
+        if close_up and not moves:
+            pass  # nobody's slot changes: no ladder (the speed rule never pauses)
+        elif ladder_s > 0 and nf:
             lad = Ladder(fo.slot[a:b, 0].copy(), fo.slot[a:b, 1].copy(), q_n, q_s, t_s, ladder_s)
             fo.lad[a:b] = lad.table()
             fl.lad_on[k], fl.lad_t0[k], fl.lad_len_s[k] = True, lad.t0, lad.T
+            # a close-up keeps the speed rule on: the followers left may be saturated
+            fl.lad_adapt[k] = close_up
         else:
             fl.lad_on[k] = False
             fo.slot[a:b, 0], fo.slot[a:b, 1] = q_n, q_s
@@ -1525,7 +1547,8 @@ class FleetLoop:
         fl.aborted[k] = bool(m.aborted)
         if seg is not self.segment[k]:
             self.segment[k] = seg
-            if seg is not None and seg.formation is not self.formation[k]:
+            if (seg is not None and seg.formation is not self.formation[k]
+                    and not fl.halt[k]):  # (a halted fleet stays in its formation)
                 self._set_formation(k, seg.formation, t, seg.ladder_s)
                 sl = self.slices[k]
                 self.rv.latched[sl], self.rv.reg_active[sl] = np.inf, False  # regulator.reset()
@@ -1550,6 +1573,11 @@ class FleetLoop:
         faults, fl = self._faults[k], self.fl
         while faults and faults[0].t_s <= t + 1e-12:
             fault = faults.pop(0)
+            if isinstance(fault, _CloseUp):  # a close-up that waited for a ladder
+                if not fl.halt[k]:
+                    self._set_formation(k, self.formation[k], t,
+                                        self.scs[k].coordination.close_up_s, close_up=True)
+                continue
             i = self.names[k].index(fault.rover)
             r = int(fl.rs[k]) + i
             rover = self.scs[k].rovers[i]
@@ -1577,10 +1605,19 @@ class FleetLoop:
         rv.latched[r], rv.reg_active[r] = np.inf, False  # the speed rule forgets its report
         name = self.names[k][i]
         co = sc.coordination
+        a = int(fl.fs[k])
+        keep = ~rv.lost[r - i + 1:int(fl.re[k])]
         if co.on_rover_lost == "stop":
             fl.halt[k] = True
+            fl.size_m[k] = formation_size_m(self.fo.slot[a:a + keep.size, 0][keep],
+                                            self.fo.slot[a:a + keep.size, 1][keep])
             return f"{name} lost: the fleet stops (coordination.on_rover_lost = \"stop\")"
-        self._set_formation(k, self.formation[k], t, co.close_up_s)
+        if fl.lad_on[k]:  # a ladder is under way: the close-up follows it, from rest
+            end = float(fl.lad_t0[k] + fl.lad_len_s[k])
+            self._faults[k].insert(0, _CloseUp(end))
+            self._faults[k].sort(key=lambda f: f.t_s)
+        else:
+            self._set_formation(k, self.formation[k], t, co.close_up_s, close_up=True)
         left = int((~rv.lost[int(fl.rs[k]) + 1:int(fl.re[k])]).sum())
         return (f"{name} lost: the formation closes up over {co.close_up_s:g} s without it "
                 f"({left} follower{'s' if left != 1 else ''} left; "
@@ -1651,11 +1688,11 @@ class FleetLoop:
             sl, names = self.slices[k], self.names[k]
             a, b = int(fl.fs[k]), int(fl.fe[k])
             on, prev = rv.signal_on[sl], self._signal_prev[sl]
-            for i in np.flatnonzero(on != prev):
+            for i in np.flatnonzero((on != prev) & ~rv.lost[sl]):  # (a lost rover is silent)
                 kind = "saturation_reported" if on[i] else "saturation_cleared"
                 self.events[k].append(rover_event(t, kind, names[i], speed[sl][i]))
             inf, iprev = fo.inform[a:b], self._inform_prev[a:b]
-            for i in np.flatnonzero(inf & ~iprev):
+            for i in np.flatnonzero(inf & ~iprev & ~rv.lost[sl][1:]):
                 self.events[k].append(rover_event(t, "in_formation", names[i + 1],
                                                   np.hypot(*fo.e[a + i])))
             prev[:] = on

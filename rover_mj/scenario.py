@@ -269,6 +269,7 @@ def validate_scenario(sc: Scenario) -> None:
     from .sensing import SensingWarning, sensing_warnings
 
     _validate_faults(sc, names)
+    _validate_link_lengths(sc)
     for text in sensing_warnings(sc):
         warnings.warn(text, SensingWarning, stacklevel=2)
     zones = [] if tm is None else [tm.default, *tm.zones]
@@ -288,6 +289,24 @@ def validate_scenario(sc: Scenario) -> None:
             warnings.warn(text, RouteWarning, stacklevel=2)
 
 
+def _validate_link_lengths(sc: Scenario) -> None:
+    """A link's delay + jitter within the run: a message that could not arrive before the
+    end means nothing, and the loop keeps (delay + jitter) / dt messages in flight."""
+    from .route import run_time_s
+
+    end = run_time_s(sc)
+    links = [(f"comms.{n}", getattr(sc.comms, n)) for n in ("leader_to_followers",
+                                                           "followers_to_leader")]
+    for i, r in enumerate(sc.rovers):
+        links += [(f"rovers[{i}].{n}", getattr(r, n)) for n in ("downlink", "uplink")
+                  if getattr(r, n) is not None]
+    for key, ch in links:
+        if ch.delay_s + ch.jitter_s > end:
+            raise InputError(sc.source, f"{key}.{'jitter_s' if ch.jitter_s else 'delay_s'}",
+                             f"delay_s + jitter_s = {ch.delay_s + ch.jitter_s:g} s is longer "
+                             f"than the run ({end:g} s)")
+
+
 def _validate_faults(sc: Scenario, names: set[str]) -> None:
     """Each fault names a rover of the fleet, a time within the run, a fraction in (0, 1],
     an actuator its rover has (actuator_dead), a follower (rover_lost)."""
@@ -297,14 +316,20 @@ def _validate_faults(sc: Scenario, names: set[str]) -> None:
     from .rovers import REGISTRY  # late import: rovers import mujoco
 
     end = run_time_s(sc)
-    for i, fault in enumerate(sc.faults):
+    lost_at: dict[str, float] = {}
+    order = sorted(range(len(sc.faults)), key=lambda j: (sc.faults[j].t_s, j))
+    for i in order:  # (in time order: a fault after its rover's loss is refused)
+        fault = sc.faults[i]
         key = f"faults[{i}]"
         if fault.rover not in names:
             raise InputError(sc.source, f"{key}.rover", f"no rover named {fault.rover!r}; rovers: "
                              f"{', '.join(r.name for r in sc.rovers)}")
-        if not (math.isfinite(fault.t_s) and 0.0 <= fault.t_s <= end):
+        if not (math.isfinite(fault.t_s) and 0.0 <= fault.t_s < end):
             raise InputError(sc.source, f"{key}.t_s", f"{fault.t_s!r} s is not within the run "
-                             f"(0 to {end:g} s)")
+                             f"([0, {end:g}) s: a fault at its end would never act)")
+        if fault.rover in lost_at and fault.t_s >= lost_at[fault.rover]:
+            raise InputError(sc.source, f"{key}.rover", f"{fault.rover} is lost at "
+                             f"{lost_at[fault.rover]:g} s (a rover_lost fault), before this one")
         if not 0.0 < fault.fraction <= 1.0:
             raise InputError(sc.source, f"{key}.fraction", f"must be in (0, 1], got {fault.fraction!r}")
         if fault.kind != "f_max" and fault.fraction != 1.0:
@@ -324,6 +349,8 @@ def _validate_faults(sc: Scenario, names: set[str]) -> None:
             raise InputError(sc.source, f"{key}.rover", (
                 "the leader cannot be lost (a rover_lost fault is a follower's); model a silent "
                 "leader as a blackout of its down-link, with comms.on_stale = \"extrapolate\""))
+        if fault.kind == "rover_lost":
+            lost_at[fault.rover] = fault.t_s
     if not (math.isfinite(sc.coordination.close_up_s) and sc.coordination.close_up_s > 0.0):
         raise InputError(sc.source, "coordination.close_up_s",
                          f"must be a finite number > 0, got {sc.coordination.close_up_s!r}")

@@ -122,7 +122,8 @@ def test_a_dead_wheel_in_the_compiled_loop():
     dof = sim.plant.model.joint("f1/right_spin").dofadr[0]
     assert sim.plant.data.qfrc_actuator[dof] == 0.0
     assert r.saturated[(r.t_s > 3.01), 1].all()
-    assert [e.kind for e in r.events_of("fault")] == ["fault"]
+    (fault,) = r.events_of("fault")
+    assert fault.t_s == pytest.approx(3.0) and fault.text == "f1: actuator right dead"
 
 
 # -- a lost rover ---------------------------------------------------------------------------
@@ -186,6 +187,54 @@ def test_with_continue_the_formation_closes_up_and_the_leader_ignores_the_lost(l
     assert gap.min() > 2.0
 
 
+def _two_degraded(lost: str) -> dict:
+    """f1 at 30 % (it holds the fleet at 0.31 m/s), f2 at 35 % (Eq. 68: 0.598 m/s), then
+    ``lost`` lost at 30 s, with "continue"."""
+    return line_fleet([{"t_s": 5.0, "rover": "f1", "kind": "f_max", "fraction": 0.3},
+                       {"t_s": 5.0, "rover": "f2", "kind": "f_max", "fraction": 0.35},
+                       {"t_s": 30.0, "rover": lost, "kind": "rover_lost"}], policy="continue")
+
+
+def test_the_speed_rule_stays_on_through_a_close_up():
+    """Losing f1 lets the fleet speed up to f2's limit; the close-up's ladder keeps the
+    speed rule on, so f2's own report takes over: in the turn (its slot 2.5 m inside,
+    0.875 of the leader's speed) the speed factor is 0.598 / 0.875 = 0.683 (within 2 %,
+    Eq. 71), not 1. Losing f3, whose loss moves nobody's slot, starts no ladder at all: the
+    factor stays at f1's 0.31 through the loss."""
+    r = run(_two_degraded("f1"))
+    turn = r.t_s > 55.0
+    assert np.median(r.speed_factor[turn]) == pytest.approx(0.5985 / 0.875, rel=0.02)
+    r = run(_two_degraded("f3"))
+    assert r.speed_factor[(r.t_s > 30.0) & (r.t_s < 40.0)].max() < 0.32
+
+
+def test_a_loss_during_a_ladder_waits_for_it():
+    """f3 lost halfway through a 10 s ladder to a wedge: the close-up waits for that ladder
+    to end (a new ladder would restart the slots from rest), so the error stays what it is
+    without the loss (below 1e-4), and then the two others close up."""
+    d = line_fleet([{"t_s": 25.0, "rover": "f3", "kind": "rover_lost"}], policy="continue")
+    d["phases"] = [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 20.0},
+                   {"kind": "switch", "transition": "ladder", "duration_s": 10.0,
+                    "formation": {"shape": "wedge", "spacing_m": 2.5,
+                                  "wedge_half_angle_deg": 45.0}},
+                   {"kind": "straight", "duration_s": 30.0}]
+    r = run(d)
+    assert r.formation_error[r.t_s > 20.0].max() < 1e-4
+    q = np.hypot(r.q_n_m[-1], r.q_s_m[-1])
+    assert np.allclose(q[:2], 2.5)  # f1 and f2 on the wedge's first rank
+
+
+def test_a_halted_fleet_keeps_its_formation_through_a_switch():
+    """With "stop", a later formation switch does not move the stopped followers."""
+    d = line_fleet([{"t_s": 10.0, "rover": "f2", "kind": "rover_lost"}])
+    d["phases"] = [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 20.0},
+                   {"kind": "switch", "transition": "ladder", "duration_s": 10.0,
+                    "formation": {"shape": "column", "spacing_m": 2.5}},
+                   {"kind": "straight", "duration_s": 10.0}]
+    r = run(d)
+    assert speeds(r)[r.t_s > 13.0].max() < REST_SPEED_M_S
+
+
 def test_a_general_formation_keeps_every_slot():
     """A general formation has no order to close up in: the others keep their slots."""
     form = {"shape": "general", "q_n_m": [-2.5, -5.0, -7.5], "q_s_m": [0.0, 0.0, 0.0]}
@@ -220,6 +269,38 @@ def test_faults_in_a_batch_are_exact():
         for name in FIELD_NAMES:
             assert np.array_equal(getattr(a, name), getattr(b, name)), name
         assert [e.text for e in a.events] == [e.text for e in b.events]
+
+
+def test_the_draw_block_must_hold_a_step():
+    """A step may draw four numbers per follower and direction (loss, burst state and loss,
+    jitter): a smaller block would never refill enough, and is refused."""
+    from rover_mj.sim import terrain_of as tof
+
+    sc = scenario_from_dict(line_fleet([], n_followers=2))
+    with pytest.raises(ValueError, match="rand_block"):
+        BatchSimulation([(sc, tof(sc))], rand_block=3)
+
+
+@pytest.mark.parametrize(("faults", "key", "words"), [
+    ([{"t_s": 80.0, "rover": "f1", "kind": "rover_lost"}], "faults[0].t_s", "never act"),
+    ([{"t_s": 5.0, "rover": "f1", "kind": "rover_lost"},
+      {"t_s": 9.0, "rover": "f1", "kind": "rover_lost"}], "faults[1].rover", "lost at 5 s"),
+    ([{"t_s": 9.0, "rover": "f1", "kind": "f_max", "fraction": 0.5},
+      {"t_s": 5.0, "rover": "f1", "kind": "rover_lost"}], "faults[0].rover", "lost at 5 s"),
+])
+def test_faults_that_could_not_act_are_refused(faults, key, words):
+    with pytest.raises(InputError) as info:
+        scenario_from_dict(line_fleet(faults), source="s.toml")
+    assert info.value.key == key and words in str(info.value), str(info.value)
+
+
+def test_a_link_longer_than_the_run_is_refused():
+    d = line_fleet([])
+    d["comms"] = {"leader_to_followers": {"delay_s": 1.0, "jitter_s": 1e7}}
+    with pytest.raises(InputError) as info:
+        scenario_from_dict(d, source="s.toml")
+    assert info.value.key == "comms.leader_to_followers.jitter_s" and "longer than the run" \
+        in str(info.value)
 
 
 @pytest.mark.parametrize(("fault", "key", "words"), [
