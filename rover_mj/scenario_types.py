@@ -88,7 +88,7 @@ class Rover:
     # followers only: the slope estimator (docs/slopes.md): per axis an estimate of the slope
     # acceleration between the leader and it, Delta_hat_dot = gamma (e_dot + p e)
     estimate_slope: bool = False  # False: the law is exactly Eqs. 38, 45-48
-    slope_gain_s2: float = 4.0  # gamma (1/s^2), > 0
+    slope_gain_s2: float = 20.0  # gamma (1/s^2), > 0
     sensing: Sensing | None = None  # noisy, biased sensing of its own state (None: the truth)
     # followers only: this follower's own links, in place of [comms]' (None: the fleet's)
     downlink: ChannelSpec | None = None  # leader -> this follower

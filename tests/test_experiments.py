@@ -130,3 +130,12 @@ def test_noise_monte_carlo_runs_headless(tmp_path):
     assert all(np.isfinite(r["peak_error_pct_p50"]) for r in rows)
     for f in ("noise_mc.png", "noise_mc.md", "noise_mc.json", "summary.md"):
         assert (tmp_path / f).stat().st_size > 0, f
+
+
+def test_slopes_script_runs_headless(tmp_path):
+    """experiments/slopes cut to 8 s: both variants, the table, the figure."""
+    mod = load("slopes")
+    res = mod.main(["--out", str(tmp_path), "--duration", "8"])
+    assert set(res) == {"without the estimator", "with the estimator"}
+    for f in ("slopes.png", "results.md", "results.json"):
+        assert (tmp_path / f).stat().st_size > 0, f
