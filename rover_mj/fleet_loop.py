@@ -1289,9 +1289,7 @@ class FleetLoop:
                  path_capacity: int = PATH_CAPACITY) -> None:
         """``rand_block``: random draws kept per lossy channel; ``path_capacity``: convoy
         path samples before the buffer doubles (small values exercise both in tests)."""
-        # (a step draws at most 4 per follower and direction: loss, burst state and loss,
-        # jitter; see nfk below)
-        most = 4 * max((sl.stop - sl.start for sl in slices), default=1)
+        most = max((sl.stop - sl.start for sl in slices), default=1)
         if rand_block < most or path_capacity < 2:
             raise ValueError(f"rand_block must hold a step's draws (>= {most}) and "
                              f"path_capacity >= 2, got {rand_block} and {path_capacity}")
@@ -1439,6 +1437,9 @@ class FleetLoop:
         jittery = [any(d.jitter_s > 0 or u.jitter_s > 0 for d, u in fleet) for fleet in per_fleet]
         nfk = [max(1, int(x)) * (1 + (2 if b else 0) + (1 if j else 0))
                for x, b, j in zip(fl.fe - fl.fs, bursty, jittery, strict=True)]
+        if rand_block < max(nfk, default=1):  # (else a refill could never cover a step)
+            raise ValueError(f"rand_block must hold a step's draws (>= {max(nfk)}: loss, "
+                             f"burst and jitter draws per follower), got {rand_block}")
         self._draw_streams = [
             ([dn for dn, _ in self._rng], self.dn_rand, fl.dn_pos, nfk, False),
             ([up for _, up in self._rng], self.up_rand, fl.up_pos, nfk, False),

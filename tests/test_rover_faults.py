@@ -272,11 +272,14 @@ def test_faults_in_a_batch_are_exact():
 
 
 def test_the_draw_block_must_hold_a_step():
-    """A step may draw four numbers per follower and direction (loss, burst state and loss,
-    jitter): a smaller block would never refill enough, and is refused."""
+    """A step may draw up to four numbers per follower and direction (loss, burst state and
+    loss, jitter): a block smaller than a step's draws would never refill enough (the run
+    hung), and is refused. Two followers with jitter only: 2 x 2 = 4 draws."""
     from rover_mj.sim import terrain_of as tof
 
-    sc = scenario_from_dict(line_fleet([], n_followers=2))
+    d = line_fleet([], n_followers=2)
+    d["comms"] = {"leader_to_followers": {"jitter_s": 0.01}}
+    sc = scenario_from_dict(d)
     with pytest.raises(ValueError, match="rand_block"):
         BatchSimulation([(sc, tof(sc))], rand_block=3)
 

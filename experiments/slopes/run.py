@@ -118,7 +118,7 @@ def figure(runs: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 3.8))
-    for name, (sim, res) in runs.items():
+    for name, (_sim, res) in runs.items():
         a.plot(res.t_s, 100.0 * res.formation_error, lw=0.8, label=name)
     a.set(xlabel="t (s)", ylabel="formation error (%)", yscale="log",
           title="formation error (Eq. 36)")
