@@ -287,6 +287,39 @@ def validate_scenario(sc: Scenario) -> None:
         text = bounds_warning(plan_route(sc), tm.bounds_m(), f)
         if text:
             warnings.warn(text, RouteWarning, stacklevel=2)
+    if tm is not None and tm.elevation is not None:
+        for text in start_grade_warnings(sc, tm):
+            warnings.warn(text, InputWarning, stacklevel=2)
+
+
+def start_grade_warnings(sc: Scenario, tm) -> list[str]:
+    """One line per rover that starts on a grade it cannot climb with its F_max and the
+    zone's mu (F_max <= m g (sin theta + mu cos theta)), or cannot even hold (F_max below
+    m g (sin theta - mu cos theta)): docs/physics.md, "Slopes"."""
+    import math
+
+    import numpy as np
+
+    out = []
+    xy = np.array([r.start_xy_m for r in sc.rovers], dtype=float)
+    _, grad = tm.elevation.at(xy)
+    mu, _, _ = tm.lookup(xy)
+    g = sc.physics.g_m_s2
+    for i, r in enumerate(sc.rovers):
+        slope = math.hypot(grad[i, 0], grad[i, 1])
+        if slope == 0.0:
+            continue
+        th = math.atan(slope)
+        m_g = r.mass_kg * g
+        hold = m_g * (math.sin(th) - mu[i] * math.cos(th))
+        climb = m_g * (math.sin(th) + mu[i] * math.cos(th))
+        what = ("cannot even hold there" if r.f_max_n < hold else
+                "cannot climb it" if r.f_max_n <= climb else "")
+        if what:
+            out.append(f"{sc.source}: rovers[{i}].start_xy_m: {r.name} starts on a "
+                       f"{math.degrees(th):.1f} deg grade it {what} (F_max {r.f_max_n:g} N; "
+                       f"climbing needs more than m g (sin + mu cos) = {climb:.1f} N)")
+    return out
 
 
 def _validate_link_lengths(sc: Scenario) -> None:

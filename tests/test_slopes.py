@@ -280,3 +280,25 @@ def test_a_leader_saturated_on_a_grade_settles_at_eq68_under_the_speed_rule():
     speed = np.hypot(r.v_m_s[late, 0, 0], r.v_m_s[late, 0, 1])
     assert speed.mean() == pytest.approx(eq68_on_grade(15.0), rel=0.005)
     assert r.saturated[late, 0].any()  # it rides its limit
+
+
+def test_a_start_on_a_grade_the_rover_cannot_climb_warns(tmp_path):
+    """A rover that starts on a grade steeper than it can climb (F_max <= m g (sin theta +
+    mu cos theta)) or hold gets one warning line naming it; the others none."""
+    from rover_mj.errors import InputWarning
+    from rover_mj.scenario import load_scenario
+
+    (tmp_path / "map.toml").write_text(
+        '[default]\nname = "g"\nkind = "easy"\nmu = 0.1\nbeta_s_per_m = 0.07\n'
+        '[[elevation.ramps]]\nname = "wall"\nstart_m = [5.0, -50.0]\nuphill_deg = 0.0\n'
+        'length_m = 100.0\ngrade_deg = 40.0\n')
+    (tmp_path / "s.toml").write_text(
+        'terrain_map = "map.toml"\n'
+        '[[rovers]]\nname = "flat"\nstart_xy_m = [0.0, 0.0]\n'
+        '[[rovers]]\nname = "weak"\nstart_xy_m = [10.0, 0.0]\nmass_kg = 30.0\nf_max_n = 45.0\n'
+        '[[phases]]\nkind = "stop"\nduration_s = 1.0\n')
+    with pytest.warns(InputWarning) as caught:
+        load_scenario(tmp_path / "s.toml")
+    texts = [str(w.message) for w in caught if issubclass(w.category, InputWarning)]
+    assert len(texts) == 1 and "rovers[1].start_xy_m" in texts[0] and "weak" in texts[0]
+    assert "cannot" in texts[0] and "40.0 deg" in texts[0]
