@@ -261,3 +261,36 @@ def test_a_sensed_rover_shows_what_it_saw_beside_the_truth(setup, tmp_path):
     assert np.allclose(got, res.xy_sensed_m[:, 1], rtol=0, atol=1e-6)
     assert not np.allclose(got, res.xy_m[:, 1], rtol=0, atol=1e-3)  # not the truth
     assert f"{rover(NAMES[0])}/sensed" not in by_entity
+
+
+def test_a_map_with_elevation_gets_a_3d_view_of_the_ground_and_the_rovers(setup, tmp_path):
+    """A map with [elevation] adds /world/terrain (a static Mesh3D, vertices at the ground's
+    height, coloured by zone) and /world/rovers/<name> (Points3D at each rover's logged
+    ground height plus its hull radius), and a 3-D tab in the blueprint; the MCAP's
+    /terrain/map carries the same mesh (test_mcap covers the flat map's fills)."""
+    from rover_mj.sinks.mcap_sink import terrain_scene
+
+    sc, _ = setup
+    tm = terrain_from_dict(dict(TERRAIN, elevation={"ramps": [
+        {"name": "rise", "start_m": [-20.0, 0.5], "uphill_deg": 90.0, "length_m": 40.0,
+         "grade_deg": 5.0}]}))
+    res = Simulation(sc, tm).run(2.0, log_every=10)
+    assert res.z_m[-1, 0] > 0.0
+    path = tmp_path / "e.rrd"
+    write(sc, tm, res, path, [0, res.t_s.size])
+    _, _, by_entity = read(path)
+    (mesh,) = [c for c in by_entity["/world/terrain"] if c.is_static]
+    verts = np.array(mesh.to_record_batch().column("Mesh3D:vertex_positions").to_pylist()[0])
+    h, _ = tm.elevation.at(verts[:, :2])
+    assert np.allclose(verts[:, 2], h, atol=1e-5) and verts[:, 2].max() > 0.3
+    t, pos = temporal(by_entity, f"/world/rovers/{rr.escape_entity_path_part('leader')}",
+                      "Points3D:positions")
+    got = np.array(pos).reshape(-1, 3)
+    assert np.array_equal(t, ns(res.t_s))
+    assert np.allclose(got[:, 2], res.z_m[:, 0] + sc.rovers[0].radius_m, atol=1e-5)
+    scene = terrain_scene(tm)
+    ent = next(e for e in scene.entities if e.id == "terrain/elevation")
+    tri = ent.triangles[0]
+    assert len(tri.colors) == len(tri.points) and len(tri.indices) % 3 == 0
+    zs = np.array([p.z for p in tri.points])
+    assert zs.max() > 0.3 and not any(e.triangles for e in scene.entities if e.id != ent.id)

@@ -49,6 +49,9 @@ from .schemas import (
 )
 
 METADATA_NAME = "rover_mj"
+#: the /terrain/map mesh of a map with elevation has this many cells along its longer side
+#: (~10 000 vertices, ~1 MB once per archive)
+MESH_CELLS = 100
 
 
 def _ns(t_s: float) -> int:
@@ -74,19 +77,34 @@ def terrain_scene(terrain: Any) -> SceneUpdate:
     from ..world import KIND_RGBA, triangulate
 
     update = SceneUpdate()
+    elev = terrain.elevation
+    if elev is not None:  # the ground as a mesh coloured by zone, in place of the flat fills
+        from ..terrain_mesh import terrain_mesh
+
+        verts, tris, colors = terrain_mesh(terrain, MESH_CELLS)
+        ent = SceneEntity(frame_id="world", id="terrain/elevation", frame_locked=False)
+        mesh = TriangleListPrimitive()
+        mesh.points.extend(Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in verts)
+        mesh.colors.extend(Color(r=float(r), g=float(g), b=float(b), a=float(a))
+                           for r, g, b, a in colors)
+        mesh.indices.extend(int(i) for i in tris.ravel())
+        ent.triangles.append(mesh)
+        update.entities.append(ent)
     for i, zone in enumerate(terrain.zones):
         poly = zone_polygon(zone)
         r, g, b, _ = KIND_RGBA.get(zone.kind, (0.5, 0.5, 0.5, 1.0))
         ent = SceneEntity(frame_id="world", id=f"zone/{zone.name}", frame_locked=False)
-        tri = TriangleListPrimitive(color=Color(r=r, g=g, b=b, a=0.8))
-        z = 0.001 * (i + 1)
-        for a, bb, c in triangulate(poly):
-            for k in (a, bb, c):
-                tri.points.append(Point3(x=float(poly[k, 0]), y=float(poly[k, 1]), z=z))
-        ent.triangles.append(tri)
         cx, cy = poly.mean(axis=0)
+        if elev is None:
+            tri = TriangleListPrimitive(color=Color(r=r, g=g, b=b, a=0.8))
+            z = 0.001 * (i + 1)
+            for a, bb, c in triangulate(poly):
+                for k in (a, bb, c):
+                    tri.points.append(Point3(x=float(poly[k, 0]), y=float(poly[k, 1]), z=z))
+            ent.triangles.append(tri)
+        top = 0.5 + (float(elev.at(np.array([[cx, cy]]))[0][0]) if elev is not None else 0.0)
         ent.texts.append(TextPrimitive(
-            pose=Pose(position=Vector3(x=float(cx), y=float(cy), z=0.5),
+            pose=Pose(position=Vector3(x=float(cx), y=float(cy), z=top),
                       orientation=Quaternion(w=1.0)),
             billboard=True, font_size=14.0, scale_invariant=True,
             color=Color(r=1.0, g=1.0, b=1.0, a=1.0), text=f"{zone.name} ({zone.kind})"))
@@ -255,6 +273,7 @@ class McapSink:
                                          "perceived": log.formation_error_perceived[rows]})
             psi_half = (log.heading_rad[rows] / 2.0).tolist()
             xy_rows = log.xy_m[rows].tolist()
+            z_rows = log.z_m[rows].tolist()  # (the ground's height: 0 on flat ground)
             ch_state = [self._channel(f"/rovers/{nm}/state", RoverState) for nm in names]
             ch_control = [self._channel(f"/rovers/{nm}/control", RoverControl) for nm in names]
             ch_track = [self._channel(f"/rovers/{nm}/tracking", Tracking) for nm in names[1:]]
@@ -269,7 +288,7 @@ class McapSink:
                     ch_state[i].log(state[j] + zone_tail[zones[j]], when, None)
                     ch_control[i].log(control[j], when, None)
                     h, p = psi_half[r][i], xy_rows[r][i]
-                    poses.poses.append(Pose(position=Vector3(x=p[0], y=p[1], z=0.0),
+                    poses.poses.append(Pose(position=Vector3(x=p[0], y=p[1], z=z_rows[r][i]),
                                             orientation=Quaternion(z=math.sin(h), w=math.cos(h))))
                 for f in range(nf):
                     ch_track[f].log(tracking[r * nf + f], when, None)

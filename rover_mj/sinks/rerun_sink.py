@@ -50,6 +50,13 @@ Time series (``Scalars``, with static ``SeriesLines`` names and colours):
   under the leader, row 0 of the Result).
 * Flags, 0/1: ``/plots/flags/saturated/<rover>`` and ``/plots/flags/signal/<rover>``.
 
+A map with elevation (docs/terrain-maps.md) also has a 3-D view, world frame, z up:
+
+* ``/world/terrain`` - static ``Mesh3D``: the ground (rover_mj.terrain_mesh), each vertex
+  coloured by the zone under it.
+* ``/world/rovers/<rover>`` - ``Points3D``: the rover at its ground height (``z_m``), its
+  centre a hull radius above, with its name.
+
 Events: ``/events`` - ``TextLog`` at each :class:`~rover_mj.sim.Event`'s time. An
 event is sent with the block whose time range ``[t_start, t_end)`` holds it (the
 first block also takes earlier ones), the rest at :meth:`RerunSink.close`.
@@ -84,6 +91,8 @@ TIMELINE = "sim_time"
 MAP = "map"
 PLOTS = "plots"
 EVENTS = "events"
+#: a map with elevation: the 3-D view's root (z up, world frame)
+WORLD = "world"
 LABEL_RGBA = (255, 255, 255, 255)
 #: the heaviest rover's marker radius is this many times the largest hull radius
 MARKER_SCALE = 2.0
@@ -263,6 +272,9 @@ class RerunSink:
         self.arrow_length_m = 3.0 * float(self.marker_radius_m.max())
         self.label_offset_m = 0.5 * float(self.marker_radius_m.max())
         self.map_bounds_m = map_bounds(scenario, terrain, pad_m=2.0 * self.arrow_length_m)
+        # a map with elevation also gets a 3-D view: the ground as a mesh, the rovers on it
+        self.elevated = terrain.elevation is not None
+        self.radius_m = np.array([r.radius_m for r in scenario.rovers], dtype=float)
         self.blueprint = self._blueprint(terrain)
 
         self.rec = rec = rr.RecordingStream(application_id)
@@ -313,6 +325,16 @@ class RerunSink:
             rec.log(f"{base}/label", rr.Points2D([ring.mean(axis=0)], radii=0.0, colors=[LABEL_RGBA],
                                                  labels=[zone.name], show_labels=True,
                                                  draw_order=50.0), static=True)
+        if self.elevated:
+            from ..terrain_mesh import terrain_mesh
+
+            verts, tris, colors = terrain_mesh(terrain)
+            rec.log(f"{WORLD}/terrain", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
+                                                  vertex_colors=colors), static=True)
+            for i, nm in enumerate(self.names):
+                rec.log(f"{WORLD}/rovers/{_part(nm)}", rr.Points3D.from_fields(
+                    radii=[float(self.radius_m[i])], colors=[rover_color(i)], labels=[nm],
+                    show_labels=True), static=True)
         from ..route import is_route
 
         if is_route(sc):  # the leader's route, under the rovers
@@ -406,6 +428,8 @@ class RerunSink:
             est += [ts(f"{base}/mu", f"Fig. 6 {nm}: Coulomb mu"),
                     ts(f"{base}/beta", f"Fig. 6 {nm}: viscous beta (s/m)")]
         tabs = [figs]
+        if self.elevated:
+            tabs.append(rrb.Spatial3DView(origin=f"/{WORLD}", name="3-D terrain (z up, m)"))
         if est:
             tabs.append(rrb.Grid(*est, grid_columns=2, name="Fig. 6 estimates"))
         right = rrb.Tabs(*tabs, active_tab=0)
@@ -498,6 +522,11 @@ class RerunSink:
                 rec.send_columns(f"{base}/sensed", time,
                                  rr.Points2D.columns(positions=log.xy_sensed_m[rows, i]))
         self._last_xy = xy[-1].copy()
+        if self.elevated:  # each rover at its ground height, its centre a radius above
+            for i, nm in enumerate(self.names):
+                pos = np.c_[xy[:, i], log.z_m[rows, i] + self.radius_m[i]]
+                rec.send_columns(f"{WORLD}/rovers/{_part(nm)}", time,
+                                 rr.Points3D.columns(positions=pos))
         p = PLOTS
         scalars(f"{p}/commands/speed/v_cmd", log.v_cmd_m_s[rows])
         scalars(f"{p}/commands/speed/v_mission", log.v_mission_m_s[rows])
