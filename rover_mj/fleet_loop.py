@@ -80,6 +80,10 @@ SENSE_BLOCK = 1 << 13
 PATH_CAPACITY = 4096
 #: a stop request is polled after every this many steps (FleetLoop.drive)
 STOP_POLL_STEPS = 100
+#: a rover that can tip (wheeled) is checked after every this many steps, and ...
+TIP_POLL_STEPS = 100
+#: ... has tipped once its chassis leans this far from the vertical (rad): a ``tipped`` event
+TIP_ANGLE_RAD = math.radians(60.0)
 #: CPython's GIL switch interval while the sinks write in their own thread (s)
 SINK_SWITCH_INTERVAL_S = 1e-4
 #: status bits of the compiled calls
@@ -1651,6 +1655,20 @@ class FleetLoop:
                                               rv.lv_speed[sl][i]))
         fl.impassable_new[:] = False
 
+    def _tip_events(self, t: float) -> None:
+        """Rovers whose chassis leans more than TIP_ANGLE_RAD: a ``tipped`` event, once each
+        (value: the tilt, rad). The run goes on: the fleet's speed rule and policies see a
+        rover that no longer follows (docs/physics.md, "Slopes")."""
+        tilt = self.plant.tilt_rad()
+        for i in np.flatnonzero((tilt > TIP_ANGLE_RAD) & ~self._tipped
+                                & self.fl.active[self._fleet_of_rover]):
+            self._tipped[i] = True
+            k = int(self._fleet_of_rover[i])
+            name = self.names[k][i - self.slices[k].start]
+            self.events[k].append(Event(t, "tipped", name, float(tilt[i]),
+                                        f"{name} tipped over ({math.degrees(tilt[i]):.0f} deg "
+                                        "from the vertical)"))
+
     def _warning_events(self, t: float) -> None:
         """MuJoCo warned during the step at ``t`` (a non-finite or huge state or control, a
         reset, a contact or constraint overflow): the world's state can no longer be
@@ -1833,6 +1851,8 @@ class FleetLoop:
                                       / (self.dt * log_every))))
         writer = _SinkWriter(sinks, views, threaded)
         flushed, interrupted = 0, False
+        tippable = self.plant.can_tip
+        self._tipped = np.zeros(self.plant.n, dtype=bool)
         try:
             while True:
                 due = [np.iinfo(np.int64).max - 1]
@@ -1842,6 +1862,8 @@ class FleetLoop:
                 due += [math.ceil(k / every) * every for _, every in monitors]
                 if should_stop is not None:
                     due.append(math.ceil(k / STOP_POLL_STEPS) * STOP_POLL_STEPS)
+                if tippable:
+                    due.append(math.ceil(k / TIP_POLL_STEPS) * TIP_POLL_STEPS)
                 active = self.run_to(min(due) + 1)
                 j = self.k - 1  # the step just done (the yield comes after it)
                 if j < 0:
@@ -1853,6 +1875,8 @@ class FleetLoop:
                 for fn, every in monitors:
                     if j % every == 0:
                         fn()
+                if tippable and j % TIP_POLL_STEPS == 0:
+                    self._tip_events(float(self.LF[0]))
                 if not active:
                     break
                 if should_stop is not None and j % STOP_POLL_STEPS == 0 and should_stop():

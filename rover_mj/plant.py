@@ -336,6 +336,11 @@ class Plant:
         phys = (pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms, elev)
         return compiled, mjc.abi(model, data), phys
 
+    @property
+    def can_tip(self) -> bool:
+        """Whether a rover of this world can tip (a model whose ``tilt_rad`` is not None)."""
+        return any(group.tilt_rad() is not None for group, _, _ in self._groups)
+
     def tilt_rad(self) -> np.ndarray:
         """(N,) chassis tilt from the vertical (rad); 0 for models that cannot tip."""
         out = np.zeros(self.n)

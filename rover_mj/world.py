@@ -11,6 +11,7 @@ dofs and actuators are contiguous (its adapter then works on views).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -96,11 +97,13 @@ def _prism_mesh(spec: Any, name: str, poly: np.ndarray, height: float) -> None:
                   inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
 
 
-def _add_zone_geom(spec: Any, zone: Zone, i: int, collide: bool) -> None:
+def _add_zone_geom(spec: Any, zone: Zone, i: int, collide: bool, base_m: float = 0.0) -> None:
+    """A zone's geom: an obstacle a collision body from ``base_m`` (its lowest ground, on a
+    map with elevation) up its height; another zone a thin visual slab at the ground."""
     body = spec.worldbody
     rgba = list(KIND_RGBA.get(zone.kind, (0.5, 0.5, 0.5, 1.0)))
     if collide:
-        h, z0, contype, conaff = zone.height_m, 0.0, OBSTACLE_CONTYPE, OBSTACLE_CONAFFINITY
+        h, z0, contype, conaff = zone.height_m, base_m, OBSTACLE_CONTYPE, OBSTACLE_CONAFFINITY
     else:
         rgba[3] = 0.9
         h, z0, contype, conaff = ZONE_THICKNESS_M, 0.0005 * i, 0, 0
@@ -114,6 +117,55 @@ def _add_zone_geom(spec: Any, zone: Zone, i: int, collide: bool) -> None:
         mesh = f"zonemesh/{zone.name}"
         _prism_mesh(spec, mesh, np.asarray(zone.vertices_m), h)
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh, pos=[0, 0, z0], condim=1, **common)
+
+
+def _outline(zone: Zone) -> np.ndarray:
+    """(K, 2) points on a zone's outline (a circle's as 32 points)."""
+    if zone.shape == "circle":
+        a = np.linspace(0.0, 2.0 * np.pi, 32, endpoint=False)
+        cx, cy = cast("tuple[float, float]", zone.center_m)
+        return np.c_[cx + zone.radius_m * np.cos(a), cy + zone.radius_m * np.sin(a)]
+    return np.asarray(zone.vertices_m, dtype=float)
+
+
+def _tilt_quat(gx: float, gy: float) -> list[float]:
+    """The rotation (w, x, y, z) of +Z onto the ground's normal (-gx, -gy, 1) / |.|."""
+    nx, ny, nz = -gx, -gy, 1.0
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx / norm, ny / norm, nz / norm
+    s = math.hypot(nx, ny)  # |ez x n| = sin(angle)
+    if s < 1e-12:
+        return [1.0, 0.0, 0.0, 0.0]
+    half = 0.5 * math.atan2(s, nz)
+    return [math.cos(half), -ny / s * math.sin(half), nx / s * math.sin(half), 0.0]
+
+
+#: a map's elevation becomes a MuJoCo heightfield with samples this far apart (m) ...
+HFIELD_CELL_M = 0.2
+#: ... and at most this many per side (1001 x 1001 float32: 4 MB)
+HFIELD_MAX_SIDE = 1001
+
+
+def _add_heightfield(spec: Any, terrain: TerrainMap, cx: float, cy: float, half: float) -> bool:
+    """The map's elevation as an ``hfield`` geom that wheeled rovers drive on (contype 0,
+    conaffinity 4, the ground plane's friction), covering the ground's square; the plane
+    stays as a picture only. Returns False (and adds nothing) when the square is level."""
+    assert terrain.elevation is not None
+    n = min(HFIELD_MAX_SIDE, int(math.ceil(2.0 * half / HFIELD_CELL_M)) + 1)
+    xs, ys = cx + np.linspace(-half, half, n), cy + np.linspace(-half, half, n)
+    xx, yy = np.meshgrid(xs, ys)  # row r at y = ys[r]: MjSpec's hfield rows run bottom to top
+    h = terrain.elevation.at(np.c_[xx.ravel(), yy.ravel()])[0]
+    lo, hi = float(h.min()), float(h.max())
+    if hi - lo < 1e-9:
+        return False
+    spec.add_hfield(name="terrain", size=[half, half, hi - lo, 0.5], nrow=n, ncol=n,
+                    userdata=((h - lo) / (hi - lo)).tolist())
+    plane = spec.geom("ground")
+    plane.conaffinity = 0
+    spec.worldbody.add_geom(name="ground_hfield", type=mujoco.mjtGeom.mjGEOM_HFIELD,
+                            hfieldname="terrain", pos=[cx, cy, lo], contype=0, conaffinity=4,
+                            condim=3, friction=list(plane.friction), material="ground")
+    return True
 
 
 def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -> World:
@@ -149,8 +201,26 @@ def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -
     cam = world.camera("overview")
     cam.pos = [cx, cy, 2.2 * half]
 
+    elev = terrain.elevation
+    wheeled = any(r.model != "point_mass" for r in scenario.rovers)
+    # a wheeled rover drives on the map's elevation as a heightfield, under MuJoCo's gravity;
+    # a point mass feels it through the plant (docs/physics.md, "Slopes")
+    if elev is not None and wheeled:
+        # off the heightfield a wheeled rover would fall: it covers every point the mission
+        # could reach, its fastest phase for the whole run, from any start
+        from .route import run_time_s
+
+        reach = max((ph.speed_m_s or 0.0 for ph in scenario.phases), default=0.0) * run_time_s(scenario)
+        half = max(half, reach + 10.0 + max(abs(x - cx) for x, _ in points),
+                   reach + 10.0 + max(abs(y - cy) for _, y in points))
+        ground.size = [half, half, 0.1]
+    hfield = elev is not None and wheeled and _add_heightfield(world, terrain, cx, cy, half)
     for i, zone in enumerate(terrain.zones):
-        _add_zone_geom(world, zone, i + 1, collide=zone.kind == "obstacle")
+        base = 0.0
+        if hfield and zone.kind == "obstacle":
+            assert elev is not None
+            base = float(elev.at(_outline(zone))[0].min())  # standing on its lowest ground
+        _add_zone_geom(world, zone, i + 1, collide=zone.kind == "obstacle", base_m=base)
 
     # one spec per rover model file; rovers attached grouped by (model, file)
     by_model: dict[tuple[str, str], list[int]] = {}
@@ -169,7 +239,12 @@ def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -
         root = adapter.root_body(child, first)
         for i in members:
             r = scenario.rovers[i]
-            frame = world.worldbody.add_frame(pos=[r.start_xy_m[0], r.start_xy_m[1], 0.0])
+            z0, quat = 0.0, [1.0, 0.0, 0.0, 0.0]
+            if hfield and elev is not None:  # on the heightfield, tilted with its grade
+                h, grad = elev.at(np.array([r.start_xy_m], float))
+                z0, quat = float(h[0]), _tilt_quat(float(grad[0, 0]), float(grad[0, 1]))
+            frame = world.worldbody.add_frame(pos=[r.start_xy_m[0], r.start_xy_m[1], z0],
+                                              quat=quat)
             frame.attach_body(root, f"{r.name}/", "")
             adapter.configure(world, f"{r.name}/", r)
     try:

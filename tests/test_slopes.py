@@ -302,3 +302,63 @@ def test_a_start_on_a_grade_the_rover_cannot_climb_warns(tmp_path):
     texts = [str(w.message) for w in caught if issubclass(w.category, InputWarning)]
     assert len(texts) == 1 and "rovers[1].start_xy_m" in texts[0] and "weak" in texts[0]
     assert "cannot" in texts[0] and "40.0 deg" in texts[0]
+
+
+# -- wheeled rovers on the heightfield -----------------------------------------------------------
+WHEELED = {"rovers": [{"name": "solo", "model": "diff_drive", "start_heading_deg": 0.0,
+                       "mass_kg": M, "f_max_n": F_MAX}],
+           "phases": [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 60.0}]}
+
+
+def test_a_wheeled_rover_climbs_a_10_deg_heightfield_at_eq68():
+    """The elevation becomes a MuJoCo hfield; the diff-drive rover drives up it under
+    MuJoCo's gravity, pushed at F_max (its torque limit, 2 tau / r = F_max). Its terrain
+    acts at the wheel hinges as on flat ground (rolling resistance mu m g r / 2 per wheel,
+    from m g: it does not scale with cos(theta); viscous beta m g r^2 / 2 times the wheel's
+    rate), so along the slope it settles where F_max = mu m g + m g sin(theta) + beta m g v:
+    1.882 m/s for 30 kg (the mass gravity pulls on, wheels included; the effective mass
+    M_v = 31.5 kg, with the wheels' spin, sets only the transient). The logged speed is
+    horizontal, so along the slope it is v / cos(theta). Within 3 % (measured 2.2 % low);
+    on flat ground the same push gives Eq. 68 within 0.15 %."""
+    p = make_plant(WHEELED, terrain=ramp_map(10.0))
+    f = np.array([[500.0, 0.0]])
+    for _ in range(30_000):
+        p.step(f)
+    th = math.radians(10.0)
+    v_slope = p.observe().v_m_s[0, 0] / math.cos(th)
+    m_g = M * G
+    assert v_slope == pytest.approx((F_MAX - MU * m_g - m_g * math.sin(th)) / (BETA * m_g),
+                                    rel=0.03)
+    assert math.degrees(p.tilt_rad()[0]) == pytest.approx(10.0, abs=0.2)  # on the slope
+    assert p.saturated[0]
+
+
+def test_a_wheeled_rover_that_tips_over_is_an_event():
+    """Facing up 50 deg at full drive, the diff-drive rover (front caster, CoM 5 cm ahead
+    of the axle) flips over backwards within a second: a ``tipped`` event (its chassis
+    beyond 60 deg from the vertical), once."""
+    d = dict(WHEELED, phases=[{"kind": "straight", "speed_m_s": 1.0, "duration_s": 3.0}])
+    r = Simulation(scenario_from_dict(d), ramp_map(50.0)).run(log_every=10)
+    (tip,) = r.events_of("tipped")
+    assert tip.rover == "solo" and tip.t_s < 1.0 and tip.value > math.radians(60.0)
+
+
+def test_the_wheeled_paper_mission_over_the_hills():
+    """experiments/slopes/wheeled.toml: three diff-drive rovers on the hills as a
+    heightfield, the followers with the slope estimator. Nobody tips (tilt below 20 deg
+    at the end; the steepest bump is 15 deg), nobody touches an obstacle, and after the
+    rendezvous, outside the step switch, the formation error stays below 3 % (measured
+    2.02 %, in the first turn after the rendezvous)."""
+    from rover_mj.paths import experiments_dir
+    from rover_mj.scenario import load_scenario
+
+    sim = Simulation(load_scenario(experiments_dir() / "slopes" / "wheeled.toml"))
+    r = sim.run(log_every=10)
+    assert sim.loop.python_steps == 0
+    assert not r.events_of("tipped") and not r.events_of("collision")
+    assert r.z_m.max() > 1.0  # (it did drive over the 1.1 m convoy hill)
+    from rover_mj.metrics import step_switch_phases
+
+    keep = (r.phase > 0) & ~np.isin(r.phase, step_switch_phases(sim.sc))
+    assert r.formation_error[keep].max() < 0.03
+    assert np.degrees(sim.plant.tilt_rad()).max() < 20.0
