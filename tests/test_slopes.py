@@ -362,3 +362,76 @@ def test_the_wheeled_paper_mission_over_the_hills():
     keep = (r.phase > 0) & ~np.isin(r.phase, step_switch_phases(sim.sc))
     assert r.formation_error[keep].max() < 0.03
     assert np.degrees(sim.plant.tilt_rad()).max() < 20.0
+
+
+def piecewise_run(psi_deg: float):
+    """Heading psi: the follower's lane on a 5 deg cross-slope from the start; a difficult
+    patch (mu 0.15, beta 0.1 s/m) under its lane from 41 m on; everyone climbing 5 deg from
+    81 m on. Grades and friction are constant between those changes. Every step logged."""
+    p = math.radians(psi_deg)
+    s, right = np.array([math.cos(p), math.sin(p)]), np.array([math.sin(p), -math.cos(p)])
+    left_deg = math.degrees(math.atan2(-right[1], -right[0]))
+    tm = terrain_from_dict({
+        "default": GROUND,
+        "zones": [{"name": "patch", "kind": "difficult", "mu": 0.15, "beta_s_per_m": 0.1,
+                   "shape": "rectangle", "center_m": (2.5 * right + 540.0 * s).tolist(),
+                   "size_m": [1000.0, 3.0], "angle_deg": psi_deg}],
+        "elevation": {"ramps": [
+            {"name": "lane", "start_m": (4.0 * right).tolist(), "uphill_deg": left_deg,
+             "length_m": 3.0, "grade_deg": 5.0},
+            {"name": "climb", "start_m": (80.0 * s).tolist(), "uphill_deg": psi_deg,
+             "length_m": 1000.0, "grade_deg": 5.0}]}})
+    d = {"rovers": [{"name": "leader", "start_heading_deg": psi_deg},
+                    {"name": "f1", "start_xy_m": (2.5 * right).tolist(),
+                     "start_heading_deg": psi_deg, "estimate_slope": True}],
+         "phases": [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 120.0}]}
+    return Simulation(scenario_from_dict(d), tm).run(log_every=1), tm
+
+
+@pytest.mark.parametrize("psi_deg", [30.0, 60.0])
+def test_theorem1_with_the_estimator_on_piecewise_constant_grades_and_friction(psi_deg):
+    """No saturation. V_n (with the estimator's term, docs/slopes.md S3) never rises on the
+    steps between changes: by at most 1e-12 (round-off) except in the 20 ms after a change,
+    where the law still acts on the observation before it (a one-step lag; measured rises
+    there up to 4e-8, of V ~ 0.013). The error is below 0.1 % from 30 s after each change
+    (measured 5e-12)."""
+    r, tm = piecewise_run(psi_deg)
+    assert not r.saturated[:, 1].any()
+    _, grad = tm.elevation.at(r.xy_m.reshape(-1, 2))
+    key = np.round(grad, 9).reshape(r.t_s.size, -1)
+    change = np.flatnonzero(np.any(np.diff(key, axis=0) != 0, axis=1)
+                            | np.any(np.diff(r.zone, axis=0) != 0, axis=1))
+    assert r.t_s[change] == pytest.approx([41.0, 81.0], abs=0.05)  # the two changes
+    d_v = np.diff(r.lyapunov[:, 0])
+    ok = r.t_s[:-1] > 5.0  # (past the start's speed ramp)
+    for c in change:
+        ok[c:c + 20] = False
+    assert d_v[ok].max() <= 1e-12
+    for t_c in r.t_s[change]:
+        w = (r.t_s > t_c + 30.0) & (r.t_s < t_c + 40.0)
+        assert r.formation_error[w].max() < 1e-3
+
+
+def test_the_leader_pi_integrates_a_grade_away():
+    """A lone leader at 1 m/s meets a 5 deg climb. Its speed dips by less than the P-term's
+    estimate g sin(theta) / k_P = 1.0 cm/s (measured 0.87 cm/s, 94 ms in: the integral
+    already acts), the dip decays with the PI's slow pole, s^2 + k_P s + k_I = 0 ->
+    -2.14 /s, 1/e in 0.467 s (measured 0.505 s, within 15 %), and the speed error then goes
+    to 0 (below 1e-9 m/s): the integral carries the grade."""
+    tm = terrain_from_dict({"default": GROUND, "elevation": {"ramps": [{
+        "name": "climb", "start_m": [20.0, 0.0], "uphill_deg": 0.0, "length_m": 1000.0,
+        "grade_deg": 5.0}]}})
+    d = {"rovers": [{"name": "solo", "start_heading_deg": 0.0}],
+         "phases": [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 40.0}]}
+    r = Simulation(scenario_from_dict(d), tm).run()
+    v = r.v_m_s[:, 0, 0]
+    i0 = int(np.flatnonzero(r.xy_m[:, 0, 0] >= 20.0)[0])
+    err = 1.0 - v[i0:i0 + 5000]
+    dip, j = float(err.max()), int(np.argmax(err))
+    estimate = G * math.sin(math.radians(5.0)) / 32.0
+    assert 0.5 * estimate < dip < estimate
+    k_p, k_i = 32.0, 64.0
+    slow = (k_p - math.sqrt(k_p * k_p - 4.0 * k_i)) / 2.0  # 2.14 /s
+    t_e = r.t_s[i0 + j + int(np.flatnonzero(err[j:] < dip / math.e)[0])] - r.t_s[i0 + j]
+    assert t_e == pytest.approx(1.0 / slow, rel=0.15)
+    assert abs(1.0 - v[-1]) < 1e-9
