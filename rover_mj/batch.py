@@ -124,6 +124,10 @@ def _world_key(sc: Scenario, tm: TerrainMap) -> str | None:
     cls = sharing_class(sc)
     if not cls:
         return None
+    if cls == "blocks" and tm.elevation is not None:
+        # wheeled rovers drive on a heightfield sized by their own mission's reach
+        # (rover_mj.world): another fleet's world would sample it elsewhere
+        return None
     return json.dumps([sc.physics.dt_s, sc.physics.g_m_s2, solo_sparse(sc), cls, _geometry(tm)],
                       sort_keys=True)
 

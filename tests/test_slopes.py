@@ -435,3 +435,29 @@ def test_the_leader_pi_integrates_a_grade_away():
     t_e = r.t_s[i0 + j + int(np.flatnonzero(err[j:] < dip / math.e)[0])] - r.t_s[i0 + j]
     assert t_e == pytest.approx(1.0 / slow, rel=0.15)
     assert abs(1.0 - v[-1]) < 1e-9
+
+
+def test_fleets_on_hills_in_a_batch():
+    """Point-mass fleets on one elevation map share a world and stay bit-identical to their
+    runs alone; a fleet on other hills gets its own world; wheeled fleets on a map with
+    elevation run alone (each heightfield is sized by its own mission)."""
+    from rover_mj.batch import BatchSimulation, batch_groups
+    from rover_mj.record import FIELD_NAMES
+
+    tm_a, tm_b = lane_map(5.0, 45.0), lane_map(8.0, 45.0)
+    scs = [scenario_from_dict({
+        "rovers": [{"name": "leader", "start_heading_deg": 45.0},
+                   {"name": "f1", "start_xy_m": [1.77, -1.77], "start_heading_deg": 45.0,
+                    "estimate_slope": est}],
+        "phases": [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 8.0}]})
+        for est in (False, True)]
+    jobs = [(scs[0], tm_a), (scs[1], tm_a), (scs[1], tm_b)]
+    assert batch_groups(jobs) == [[0, 1], [2]]
+    alone = [Simulation(sc, tm).run() for sc, tm in jobs[:2]]
+    batch = BatchSimulation(jobs[:2]).run()
+    for a, b in zip(alone, batch, strict=True):
+        for name in FIELD_NAMES:
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    wheeled = scenario_from_dict(dict(WHEELED, phases=[{"kind": "straight", "duration_s": 1.0,
+                                                        "speed_m_s": 0.5}]))
+    assert batch_groups([(wheeled, tm_a), (wheeled, tm_a)]) == [[0], [1]]
