@@ -54,8 +54,8 @@ def terrain_mesh(terrain: TerrainMap, max_cells: int = MAX_CELLS
             rgba[:3] *= 0.6
         colors[zone == i] = rgba
     nx = len(xs)
-    j, i = np.meshgrid(np.arange(nx - 1), np.arange(len(ys) - 1))
-    a = (i * nx + j).ravel()
+    cols, rows = np.meshgrid(np.arange(nx - 1), np.arange(len(ys) - 1))
+    a = (rows * nx + cols).ravel()
     quads = np.c_[a, a + 1, a + nx + 1, a + nx]
     tris = np.r_[quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]].astype(np.uint32)
     return np.c_[xy, z], tris, colors

@@ -427,7 +427,7 @@ class RerunSink:
             base = f"{p}/estimates/{_part(nm)}"
             est += [ts(f"{base}/mu", f"Fig. 6 {nm}: Coulomb mu"),
                     ts(f"{base}/beta", f"Fig. 6 {nm}: viscous beta (s/m)")]
-        tabs = [figs]
+        tabs: list[Any] = [figs]
         if self.elevated:
             tabs.append(rrb.Spatial3DView(origin=f"/{WORLD}", name="3-D terrain (z up, m)"))
         if est:
