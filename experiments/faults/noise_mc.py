@@ -13,17 +13,13 @@ the tests); ``--limit N`` runs only the first N missions.
 
 from __future__ import annotations
 
-import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from rover_mj.sweep.driver import run_sweep
-from rover_mj.sweep.engine import make_engine
+from rover_mj.sweep.driver import run_script_sweep, sweep_script_parser
 from rover_mj.sweep.results import read_results, to_numpy
-from rover_mj.sweep.spec import expand, load_sweep, spec_with_duration
 
 SPEC = Path(__file__).resolve().parent / "noise_sweep.toml"
 NOISE = "rovers[1].sensing.velocity_noise_std_m_s"
@@ -107,18 +103,9 @@ def figure(rows: list[dict], path: Path, title: str) -> Path:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=f"runs/noise_mc-{time.strftime('%Y%m%d-%H%M%S')}")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--engine", default="process", choices=("process", "serial", "dask"))
-    ap.add_argument("--limit", type=int)
-    ap.add_argument("--duration", type=float, help="simulated seconds per mission (a quick look)")
-    args = ap.parse_args(argv)
+    args = sweep_script_parser(__doc__, "noise_mc").parse_args(argv)
     out = Path(args.out)
-    spec_path = spec_with_duration(SPEC, out, args.duration) if args.duration else SPEC
-    spec = load_sweep(spec_path)
-    rep = run_sweep(spec, expand(spec, limit=args.limit), out,
-                    make_engine(args.engine, args.workers, None))
+    rep = run_script_sweep(SPEC, args)
     rows = table(out)
     n = sum(r["missions"] for r in rows)
     figure(rows, out / "noise_mc.png", f"{n} missions: a follower under velocity noise, "

@@ -14,16 +14,12 @@ mission after S simulated seconds; ``--limit N`` runs only the first N missions.
 
 from __future__ import annotations
 
-import argparse
-import time
 from pathlib import Path
 
 import numpy as np
 
-from rover_mj.sweep.driver import run_sweep
-from rover_mj.sweep.engine import make_engine
+from rover_mj.sweep.driver import run_script_sweep, sweep_script_parser
 from rover_mj.sweep.results import read_results, to_numpy
-from rover_mj.sweep.spec import expand, load_sweep, spec_with_duration
 
 HERE = Path(__file__).resolve().parent
 SPEC = HERE / "spec.toml"
@@ -108,20 +104,11 @@ def paired(out: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = sweep_script_parser(__doc__, "monte_carlo")
     ap.add_argument("--spec", default="spec.toml", choices=sorted(SPECS))
-    ap.add_argument("--out", default=f"runs/monte_carlo-{time.strftime('%Y%m%d-%H%M%S')}")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--engine", default="process", choices=("process", "serial", "dask"))
-    ap.add_argument("--limit", type=int)
-    ap.add_argument("--duration", type=float, help="simulated seconds per mission (a quick look)")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    base = SPECS[args.spec]
-    spec_path = spec_with_duration(base, out, args.duration) if args.duration else base
-    spec = load_sweep(spec_path)
-    missions = expand(spec, limit=args.limit)
-    rep = run_sweep(spec, missions, out, make_engine(args.engine, args.workers, None))
+    rep = run_script_sweep(SPECS[args.spec], args)
     fig = comparison(out, "paper mission as a route" if args.spec == "spec_path.toml"
                      else "paper mission")
     pairs = paired(out)

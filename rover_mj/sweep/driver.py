@@ -122,3 +122,31 @@ def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path,
 
 
 __all__ = ["Progress", "SweepReport", "batches_of", "run_sweep"]
+
+
+def sweep_script_parser(doc: str, name: str) -> Any:
+    """The command line of a Monte Carlo script (experiments/): ``--out`` (default
+    ``runs/<name>-<time>``), ``--workers``, ``--engine``, ``--limit`` (the first N missions)
+    and ``--duration`` (every mission cut to S simulated seconds: a quick look)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--out", default=f"runs/{name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--engine", default="process", choices=("process", "serial", "dask"))
+    ap.add_argument("--limit", type=int)
+    ap.add_argument("--duration", type=float, help="simulated seconds per mission (a quick look)")
+    return ap
+
+
+def run_script_sweep(spec_path: str | Path, args: Any) -> Any:
+    """Run the sweep ``spec_path`` as a script's ``args`` (:func:`sweep_script_parser`) say:
+    resumable into ``args.out``; returns run_sweep's report."""
+    from .engine import make_engine
+    from .spec import expand, load_sweep, spec_with_duration
+
+    out = Path(args.out)
+    path = spec_with_duration(spec_path, out, args.duration) if args.duration else spec_path
+    spec = load_sweep(path)
+    return run_sweep(spec, expand(spec, limit=args.limit), out,
+                     make_engine(args.engine, args.workers, None))
