@@ -170,7 +170,8 @@ class BatchSimulation:
                 raise InputError(scs[0].source, "", "these fleets cannot share a world and stay "
                                  "exact: their sharing classes (batch.sharing_class) are "
                                  f"{sorted(classes)}; use batch_groups()")
-            if len({_world_key(sc, tm) for sc, tm in zip(scs, tms, strict=True)}) > 1:
+            keys = {_world_key(sc, tm) for sc, tm in zip(scs, tms, strict=True)}
+            if len(keys) > 1 or None in keys:  # (None: a fleet that must run alone)
                 raise InputError(scs[0].source, "", "fleets of one batch must share dt, g, the "
                                  "terrain map's geometry (only zone friction may differ) and "
                                  "their solver mode alone (fewer or more than 60 dofs); use "

@@ -143,5 +143,18 @@ def grade_kernel(grad: np.ndarray, slope: np.ndarray, cos_t: np.ndarray) -> None
         cos_t[i] = c
 
 
+@njit_hot
+def normal_load_kernel(xy: np.ndarray, ramps: np.ndarray, grid: np.ndarray, meta: np.ndarray,
+                       mu: np.ndarray, beta: np.ndarray, h: np.ndarray, grad: np.ndarray) -> None:
+    """Friction under the normal load at points (P, 2): mu and beta (P,) scaled in place by
+    cos theta = 1 / sqrt(1 + |grad h|^2) there (a wheel's terrain, docs/slopes.md); ``h``,
+    ``grad`` are (P,), (P, 2) scratch."""
+    elevation_kernel(xy, ramps, grid, meta, h, grad)
+    for i in range(xy.shape[0]):
+        c = 1.0 / math.sqrt(1.0 + grad[i, 0] * grad[i, 0] + grad[i, 1] * grad[i, 1])
+        mu[i] *= c
+        beta[i] *= c
+
+
 __all__ = ["MAX_GRADE_DEG", "MAX_GRID_NODES", "Elevation", "Ramp", "elevation_kernel",
-           "grade_kernel"]
+           "grade_kernel", "normal_load_kernel"]

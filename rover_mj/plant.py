@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from . import mjc
-from .elevation import elevation_kernel, grade_kernel
+from .elevation import elevation_kernel, grade_kernel, normal_load_kernel
 from .plant_kernel import KIND_POINT_MASS, KIND_WHEELED
 from .scenario import Scenario
 from .terrain import TerrainMap
@@ -277,6 +277,10 @@ class Plant:
                     _, mu_tab, beta_tab, fleets = self._zone_tables
                     mu[:] = mu_tab[fleets[gi], zone]
                     beta[:] = beta_tab[fleets[gi], zone]
+                if self._elevation is not None:  # under the normal load at each probe
+                    normal_load_kernel(xy.reshape(-1, 2), *self._elevation_arrays,
+                                       mu.reshape(-1), beta.reshape(-1), np.zeros(mu.size),
+                                       np.zeros((mu.size, 2)))
                 group.apply_terrain(mu, beta)
         mujoco.mj_step2(self.model, self.data)
         for group, _, _ in self._groups:
@@ -309,7 +313,7 @@ class Plant:
               z1, z1, z1, z1, z1, z1, z1, i2, np.zeros((0, 2, 2)), z2, z2, z2, data.ctrl,
               np.zeros(0, bool), z1, i2, z2, z2, model.dof_frictionloss, model.dof_damping, z1,
               z2)
-        probe = (np.zeros((0, 2, 2)), z2, z2, np.zeros((0, 2), np.int32), i2, z2, z2)
+        probe = (np.zeros((0, 2, 2)), z2, z2, np.zeros((0, 2), np.int32), i2, z2, z2, z1, z2)
         for gi, (group, sl, probes) in enumerate(self._groups if compiled else ()):
             if group.kernel_kind == KIND_POINT_MASS:
                 pm_idx, pm = every[sl], group.kernel()
@@ -320,7 +324,8 @@ class Plant:
                 fleets = (self._zone_tables[3][gi] if self._zone_tables is not None
                           else np.zeros(mu.shape, np.int64))
                 probe = (xy, mu, beta, zone, np.ascontiguousarray(fleets, dtype=np.int64),
-                         np.zeros((len(wh_idx), 2)), np.zeros((len(wh_idx), 2)))
+                         np.zeros((len(wh_idx), 2)), np.zeros((len(wh_idx), 2)),
+                         np.zeros(mu.size), np.zeros((mu.size, 2)))  # (elevation scratch)
         g, w = len(pm_idx), len(wh_idx)
         scratch = (np.zeros(g), np.zeros(g), np.zeros((g, 2)), np.zeros((g, 2)), np.zeros(g),
                    np.zeros((w, 2)), np.zeros((w, 2)), np.zeros(w))

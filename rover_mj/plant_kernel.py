@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cabi import call_mj, load_f64, load_i32, load_i64
-from .elevation import elevation_kernel, grade_kernel
+from .elevation import elevation_kernel, grade_kernel, normal_load_kernel
 from .laws._jit import njit_hot
 from .laws.saturation import dead_axes_row, saturate_row
 from .rovers.point_mass_kernels import read_kernel, snap_kernel, terrain_kernel
@@ -117,13 +117,13 @@ def _point_mass_read(idx: np.ndarray, pm: tuple, xy: np.ndarray, v: np.ndarray,
 @njit_hot
 def _wheeled_actuate(idx: np.ndarray, wh: tuple, probe: tuple, f_desired: np.ndarray,
                      f_applied: np.ndarray, saturated: np.ndarray, zones: tuple,
-                     tables: tuple) -> None:
+                     tables: tuple, elev: tuple) -> None:
     """WheeledGroup.actuate, then the terrain under each wheel (Plant.step's probes) and
     WheeledGroup.apply_terrain."""
     (qpos, qvel, qadr, dadr, axle, d, b, fmax, mass, m_v, i_p, m_c, r, tau_w, act, minv, alpha,
      gamma, u_max, ctrl, sat_g, m_g, dofs, base_friction, base_damping, frictionloss, damping,
      wz, wheel_gain) = wh
-    pxy, pmu, pbeta, pzone, pfleet, g_fd, g_fo = probe
+    pxy, pmu, pbeta, pzone, pfleet, g_fd, g_fo, ph, pgrad = probe
     for g in range(idx.shape[0]):
         g_fd[g, 0], g_fd[g, 1] = f_desired[idx[g], 0], f_desired[idx[g], 1]
     _actuate_kernel(g_fd, fmax, qpos, qvel, qadr, dadr, axle, mass, m_v, i_p, m_c, r, b, d,
@@ -142,6 +142,9 @@ def _wheeled_actuate(idx: np.ndarray, wh: tuple, probe: tuple, f_desired: np.nda
             for w in range(k):
                 pmu[g, w] = mu_tab[pfleet[g, w], pzone[g, w]]
                 pbeta[g, w] = beta_tab[pfleet[g, w], pzone[g, w]]
+    if elev[0][0]:  # on a map with elevation: under the normal load at each wheel
+        normal_load_kernel(pxy.reshape(-1, 2), elev[1], elev[2], elev[3], pmu.reshape(-1),
+                           pbeta.reshape(-1), ph, pgrad)
     _wheel_terrain_kernel(pmu, pbeta, m_g, r, dofs, base_friction, base_damping, frictionloss,
                           damping)
 
@@ -185,7 +188,8 @@ def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, wh_idx: np.ndar
         _point_mass_actuate(pm_idx, pm, f_desired, mu, beta, f_applied, saturated, g_mu, g_beta,
                             grade, cos_t, on[0])
     if wh_idx.shape[0]:
-        _wheeled_actuate(wh_idx, wh, probe, f_desired, f_applied, saturated, zones, tables)
+        _wheeled_actuate(wh_idx, wh, probe, f_desired, f_applied, saturated, zones, tables,
+                         elev)
     call_mj(abi[_STEP2], m, d)
     if pm_idx.shape[0]:
         snap_kernel(pm[2], pm[9])  # exact stops of the stiction law

@@ -706,6 +706,8 @@ def terrain_from_dict(data: dict, source: str = "<dict>") -> TerrainMap:
         seen[zone.name] = path
         zones.append(zone)
     elevation = _parse_elevation(data["elevation"], file) if "elevation" in data else None
+    if elevation is not None and len(elevation.ramps) + (elevation.grid_m is not None) > 1:
+        _check_combined_grade(elevation, zones, file)
     return TerrainMap(default=default, zones=tuple(zones), source=file, name=title,
                       description=desc, elevation=elevation)
 
@@ -803,12 +805,44 @@ def _parse_elevation(raw: Any, file: str) -> Elevation:
     return Elevation(tuple(ramps))
 
 
+def _check_combined_grade(elev: Elevation, zones: list, file: str) -> None:
+    """Ramps and a grid add up: the steepest grade of their sum, sampled on a lattice of at
+    most 0.5 m (and 250 000 points) over the map's extent padded by 10 m, must stay below
+    MAX_GRADE_DEG."""
+    pts = [z.bounds_m() for z in zones]
+    for r in elev.ramps:
+        a = math.radians(r.uphill_deg)
+        pts.append((r.start_m[0], r.start_m[1], r.start_m[0] + r.length_m * math.cos(a),
+                    r.start_m[1] + r.length_m * math.sin(a)))
+    if elev.grid_m is not None:
+        ny, nx = elev.grid_m.shape
+        pts.append((elev.origin_m[0], elev.origin_m[1], elev.origin_m[0] + (nx - 1) * elev.cell_m,
+                    elev.origin_m[1] + (ny - 1) * elev.cell_m))
+    b = np.array(pts, dtype=float)
+    x0, x1 = min(b[:, 0].min(), b[:, 2].min()) - 10.0, max(b[:, 0].max(), b[:, 2].max()) + 10.0
+    y0, y1 = min(b[:, 1].min(), b[:, 3].min()) - 10.0, max(b[:, 1].max(), b[:, 3].max()) + 10.0
+    step = max(0.5 if elev.grid_m is None else min(0.5, elev.cell_m / 2.0),
+               math.sqrt((x1 - x0) * (y1 - y0) / 250_000.0))
+    xx, yy = np.meshgrid(np.arange(x0, x1 + step, step), np.arange(y0, y1 + step, step))
+    xy = np.c_[xx.ravel(), yy.ravel()]
+    _, grad = elev.at(xy)
+    steep = np.hypot(grad[:, 0], grad[:, 1])
+    i = int(np.argmax(steep))
+    deg = math.degrees(math.atan(float(steep[i])))
+    if not deg < MAX_GRADE_DEG:
+        raise InputError(file, "elevation", f"the ramps and the grid add up to a {deg:.1f} deg "
+                         f"grade at ({xy[i, 0]:.1f}, {xy[i, 1]:.1f}) m, at or beyond "
+                         f"{MAX_GRADE_DEG:g} deg")
+
+
 def _load_grid(name: str, file: str) -> np.ndarray:
     """A .npy height grid, relative to the map file; its header is read first, so a grid
     beyond MAX_GRID_NODES is refused before its data are read."""
     base = Path(file).parent if file not in ("<dict>", "") else Path.cwd()
     path = base / name
     key = "elevation.grid_file"
+    if not path.is_file():  # (a directory, a FIFO or a device is not a grid)
+        raise InputError(file, key, f"{name}: not a regular file")
     try:
         with open(path, "rb") as fh:
             version = np.lib.format.read_magic(fh)
@@ -821,11 +855,15 @@ def _load_grid(name: str, file: str) -> np.ndarray:
             if dtype.kind not in "fiu":
                 raise InputError(file, key, f"{name}: heights must be numbers, got {dtype}")
             fh.seek(0)
-            return np.asarray(np.load(fh, allow_pickle=False), dtype=np.float64)
+            grid = np.asarray(np.load(fh, allow_pickle=False), dtype=np.float64)
     except InputError:
         raise
     except (OSError, ValueError) as exc:
         raise InputError(file, key, f"{name}: cannot read a .npy grid ({exc})") from None
+    if not np.all(np.isfinite(grid)) or (grid.size and np.abs(grid).max() > _MAX_COORD_M):
+        raise InputError(file, key, f"{name}: every height must be finite and within "
+                         f"+-{_MAX_COORD_M:g} m")
+    return grid
 
 
 def load_terrain_map(path: str | os.PathLike) -> TerrainMap:

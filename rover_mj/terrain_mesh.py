@@ -24,8 +24,11 @@ def terrain_bounds_m(terrain: TerrainMap, pad_m: float = 2.0) -> tuple[float, fl
         x0, y0 = elev.origin_m
         boxes.append((x0, y0, x0 + (nx - 1) * elev.cell_m, y0 + (ny - 1) * elev.cell_m))
     if elev is not None:
-        for r in elev.ramps:  # a ramp's foot point, so a map of ramps alone has an extent
-            boxes.append((r.start_m[0], r.start_m[1], r.start_m[0], r.start_m[1]))
+        for r in elev.ramps:  # a ramp's foot point and its top along the uphill direction
+            a = np.radians(r.uphill_deg)
+            x1, y1 = r.start_m[0] + r.length_m * np.cos(a), r.start_m[1] + r.length_m * np.sin(a)
+            boxes.append((min(r.start_m[0], x1), min(r.start_m[1], y1),
+                          max(r.start_m[0], x1), max(r.start_m[1], y1)))
     if not boxes:
         return -10.0, -10.0, 10.0, 10.0
     b = np.array(boxes, dtype=float)
@@ -33,12 +36,17 @@ def terrain_bounds_m(terrain: TerrainMap, pad_m: float = 2.0) -> tuple[float, fl
             float(b[:, 2].max()) + pad_m, float(b[:, 3].max()) + pad_m)
 
 
-def terrain_mesh(terrain: TerrainMap, max_cells: int = MAX_CELLS
+def terrain_mesh(terrain: TerrainMap, max_cells: int = MAX_CELLS,
+                 also_m: tuple[float, float, float, float] | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ground as a mesh: vertices (V, 3) (m; z the elevation, 0 without one), triangle
     indices (T, 3) and vertex colours (V, 4) in [0, 1] by the zone under each vertex
-    (rover_mj.world.KIND_RGBA; obstacles darker)."""
+    (rover_mj.world.KIND_RGBA; obstacles darker). It covers the map (terrain_bounds_m) and
+    ``also_m`` (xmin, ymin, xmax, ymax), e.g. where the mission drives."""
     x0, y0, x1, y1 = terrain_bounds_m(terrain)
+    if also_m is not None:
+        x0, y0 = min(x0, also_m[0]), min(y0, also_m[1])
+        x1, y1 = max(x1, also_m[2]), max(y1, also_m[3])
     step = max(x1 - x0, y1 - y0) / max_cells
     xs = np.arange(x0, x1 + 0.5 * step, step)
     ys = np.arange(y0, y1 + 0.5 * step, step)

@@ -142,8 +142,9 @@ def _tilt_quat(gx: float, gy: float) -> list[float]:
 
 #: a map's elevation becomes a MuJoCo heightfield with samples this far apart (m) ...
 HFIELD_CELL_M = 0.2
-#: ... and at most this many per side (1001 x 1001 float32: 4 MB)
-HFIELD_MAX_SIDE = 1001
+#: ... and at most this many per side (2001 x 2001 float32: 16 MB); a mission whose reach
+#: needs more gets coarser samples, with a warning
+HFIELD_MAX_SIDE = 2001
 
 
 def _add_heightfield(spec: Any, terrain: TerrainMap, cx: float, cy: float, half: float) -> bool:
@@ -152,6 +153,16 @@ def _add_heightfield(spec: Any, terrain: TerrainMap, cx: float, cy: float, half:
     stays as a picture only. Returns False (and adds nothing) when the square is level."""
     assert terrain.elevation is not None
     n = min(HFIELD_MAX_SIDE, int(math.ceil(2.0 * half / HFIELD_CELL_M)) + 1)
+    spacing = 2.0 * half / (n - 1)
+    if spacing > 1.5 * HFIELD_CELL_M:
+        import warnings
+
+        from .errors import InputWarning
+
+        warnings.warn(f"{terrain.source}: elevation: the heightfield for this mission's reach "
+                      f"({2.0 * half:.0f} m square) is sampled every {spacing:.2f} m, coarser "
+                      f"than {HFIELD_CELL_M:g} m (at most {HFIELD_MAX_SIDE} samples a side): "
+                      "wheeled rovers drive on the coarser ground", InputWarning, stacklevel=3)
     xs, ys = cx + np.linspace(-half, half, n), cy + np.linspace(-half, half, n)
     xx, yy = np.meshgrid(xs, ys)  # row r at y = ys[r]: MjSpec's hfield rows run bottom to top
     h = terrain.elevation.at(np.c_[xx.ravel(), yy.ravel()])[0]
@@ -207,10 +218,18 @@ def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -
     # a point mass feels it through the plant (docs/physics.md, "Slopes")
     if elev is not None and wheeled:
         # off the heightfield a wheeled rover would fall: it covers every point the mission
-        # could reach, its fastest phase for the whole run, from any start
+        # could reach. A route's points are in ``points`` already: its followers stay
+        # within the formation's size of it. A timed mission could go anywhere within its
+        # fastest phase for the whole run, from any start.
+        from .formations import formation_size_m, slots
         from .route import run_time_s
 
-        reach = max((ph.speed_m_s or 0.0 for ph in scenario.phases), default=0.0) * run_time_s(scenario)
+        n_f = len(scenario.rovers) - 1
+        size = formation_size_m(*slots(scenario.formation, n_f)) if n_f else 0.0
+        size = max([size] + [formation_size_m(*slots(ph.formation, n_f)) for ph in scenario.phases
+                             if ph.formation is not None and n_f])
+        reach = size if is_route(scenario) else (
+            max((ph.speed_m_s or 0.0 for ph in scenario.phases), default=0.0) * run_time_s(scenario))
         half = max(half, reach + 10.0 + max(abs(x - cx) for x, _ in points),
                    reach + 10.0 + max(abs(y - cy) for _, y in points))
         ground.size = [half, half, 0.1]
@@ -240,7 +259,9 @@ def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -
         for i in members:
             r = scenario.rovers[i]
             z0, quat = 0.0, [1.0, 0.0, 0.0, 0.0]
-            if hfield and elev is not None:  # on the heightfield, tilted with its grade
+            if hfield and elev is not None and r.model != "point_mass":
+                # a wheeled rover starts on the heightfield, tilted with its grade (a point
+                # mass stays planar: the plant gives it the slope, docs/physics.md)
                 h, grad = elev.at(np.array([r.start_xy_m], float))
                 z0, quat = float(h[0]), _tilt_quat(float(grad[0, 0]), float(grad[0, 1]))
             frame = world.worldbody.add_frame(pos=[r.start_xy_m[0], r.start_xy_m[1], z0],

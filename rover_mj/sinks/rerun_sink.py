@@ -328,7 +328,7 @@ class RerunSink:
         if self.elevated:
             from ..terrain_mesh import terrain_mesh
 
-            verts, tris, colors = terrain_mesh(terrain)
+            verts, tris, colors = terrain_mesh(terrain, also_m=self.map_bounds_m)
             rec.log(f"{WORLD}/terrain", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
                                                   vertex_colors=colors), static=True)
             for i, nm in enumerate(self.names):
