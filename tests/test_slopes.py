@@ -483,3 +483,20 @@ def test_ramps_that_add_up_beyond_the_grade_limit_are_refused(tmp_path):
         with pytest.raises(InputError, match=words) as info:
             load_terrain_map(tmp_path / "map.toml")
         assert info.value.key == "elevation.grid_file" and name in str(info.value)
+
+
+def test_an_external_rover_drives_on_the_heightfield_too():
+    """A user's own MJCF (the tendon car fixture, model external_diff_drive) on a 5 deg
+    heightfield: it starts tilted with the grade, holds its commanded 0.3 m/s (horizontal,
+    as the leader's PI controls it) up it, within 1 %, and does not tip."""
+    from pathlib import Path
+
+    car = str(Path(__file__).parent / "fixtures" / "tendon_car.xml")
+    d = {"rovers": [{"name": "car", "model": "external_diff_drive", "external": {"file": car},
+                     "start_heading_deg": 0.0, "f_max_n": 45.0, "mass_kg": 30.0}],
+         "phases": [{"kind": "straight", "speed_m_s": 0.3, "duration_s": 10.0}]}
+    sim = Simulation(scenario_from_dict(d), ramp_map(5.0))
+    r = sim.run(log_every=10)
+    assert np.hypot(*r.v_m_s[-1, 0]) == pytest.approx(0.3, rel=0.01)
+    assert math.degrees(sim.plant.tilt_rad()[0]) == pytest.approx(5.0, abs=0.2)
+    assert not r.events_of("tipped")
