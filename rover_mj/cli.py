@@ -219,6 +219,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise InputError("<cli>", "--log-rate", f"must be > 0, got {args.log_rate}")
     if args.render and not args.render_fps > 0:
         raise InputError("<cli>", "--render-fps", f"must be > 0, got {args.render_fps}")
+    from .fleet_loop import check_run_size
+
+    check_run_size([sc], args.duration)  # a run too long is refused before anything is written
     sim = Simulation(sc)
     monitors: list[tuple[Any, int]] = []
     if args.viewer:

@@ -34,6 +34,9 @@ def run_recorded(sc: Scenario, out: Path, duration_s: float | None = None,
 
     Returns the simulation (its final state), the result and the summary (results.json).
     """
+    from .fleet_loop import check_run_size
+
+    check_run_size([sc], duration_s)  # a run too long is refused before anything is written
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulation(sc, terrain=terrain)

@@ -80,6 +80,11 @@ SENSE_BLOCK = 1 << 13
 PATH_CAPACITY = 4096
 #: a stop request is polled after every this many steps (FleetLoop.drive)
 STOP_POLL_STEPS = 100
+#: the largest log a run may hold in memory (bytes): the whole run's rows are kept until
+#: its end (docs/scenarios.md, "Limits"); a longer run is refused before it starts
+MAX_LOG_BYTES = 8 << 30
+#: the most steps a run may take (2^40 at 1 ms is 35 years of simulated time)
+MAX_STEPS = 1 << 40
 #: a rover that can tip (wheeled) is checked after every this many steps, and ...
 TIP_POLL_STEPS = 100
 #: ... has tipped once its chassis leans this far from the vertical (rad): a ``tipped`` event
@@ -1245,6 +1250,37 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             LI[L_STAGE] = 0
 
 
+def check_run_size(scs: Sequence[Scenario], duration_s: float | None = None,
+                   log_every: int = 1) -> None:
+    """Refuse, before anything runs or is written, a run whose steps exceed MAX_STEPS or
+    whose log would exceed MAX_LOG_BYTES: an InputError naming the key that sets its length
+    (``--duration`` when given, else the scenario's ``duration_s`` or ``physics.dt_s``)."""
+    from .errors import InputError
+
+    nf = sum(len(sc.rovers) - 1 for sc in scs)
+    layout = LogLayout(sum(len(sc.rovers) for sc in scs), nf, len(scs))
+    most = 0
+    for sc in scs:
+        total = run_time_s(sc) if duration_s is None else float(duration_s)
+        steps = total / sc.physics.dt_s
+        file, key = (("<cli>", "--duration") if duration_s is not None else
+                     (sc.source, "duration_s" if sc.duration_s > 0 else "physics.dt_s"))
+        if not (math.isfinite(steps) and steps <= MAX_STEPS):
+            raise InputError(file, key, f"{total:g} s at dt = {sc.physics.dt_s:g} s is "
+                             f"{steps:.3g} steps, more than the {MAX_STEPS:.3g} a run may take")
+        most = max(most, int(round(steps)))
+    rows = (most - 1) // max(1, log_every) + 1
+    need = rows * layout.row_bytes
+    if need > MAX_LOG_BYTES:
+        sc = scs[0]
+        file, key = (("<cli>", "--duration") if duration_s is not None else
+                     (sc.source, "duration_s" if sc.duration_s > 0 else "physics.dt_s"))
+        raise InputError(file, key, f"the run's log would take {need / 2**30:.1f} GiB "
+                         f"({rows} rows of {layout.row_bytes} bytes), more than the "
+                         f"{MAX_LOG_BYTES / 2**30:.0f} GiB a run may hold: run shorter, log "
+                         "less often, or split it")
+
+
 def _groups(downs_per_fleet: list[list]) -> list[int]:
     """Per follower of every fleet (``downs_per_fleet``: each fleet's followers' down-link
     ChannelSpecs): at the first of a run of followers whose down-links have the same delay
@@ -1732,6 +1768,7 @@ class FleetLoop:
     def begin(self, duration_s: float | None = None, log_every: int = 1) -> None:
         """Allocate the log; every fleet with steps to run becomes active."""
         fl = self.fl
+        check_run_size(self.scs, duration_s, log_every)  # (before anything is allocated)
         for k, sc in enumerate(self.scs):
             total = run_time_s(sc) if duration_s is None else duration_s
             fl.until_end[k] = duration_s is None and sc.duration_s <= 0

@@ -142,6 +142,11 @@ class LogLayout:
             used[b] += w
         self.widths = tuple(used)
 
+    @property
+    def row_bytes(self) -> int:
+        """Bytes of one logged row (float64, bool, int32 buffers)."""
+        return 8 * self.widths[0] + self.widths[1] + 4 * self.widths[2]
+
     def allocate(self, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Zeroed (rows, W) buffers: float64, bool, int32."""
         return (np.zeros((rows, self.widths[0])), np.zeros((rows, self.widths[1]), bool),

@@ -220,3 +220,24 @@ def test_terrain_files_that_are_not_text_are_refused_too(tmp_path):
     bad.write_bytes(b"\xff\xfe")
     with pytest.raises(InputError, match="not UTF-8"):
         load_terrain_map(bad)
+
+
+def test_a_run_too_long_to_log_is_refused_before_anything_is_written(tmp_path):
+    """--duration 1e9 (a 739 470 GiB log) and dt_s = 1e-9 on the demo: exit 2, one line
+    naming the key, and no output folder (issue 18)."""
+    import subprocess
+    import sys
+
+    from rover_mj.paths import experiments_dir
+
+    demo = experiments_dir() / "demo" / "scenario.toml"
+    (tmp_path / "dt.toml").write_text(f'extends = "{demo.as_posix()}"\n[physics]\ndt_s = 1e-9\n')
+    for args, key in ((["run", str(demo), "--duration", "1e9"], "<cli>: --duration"),
+                      (["run", str(tmp_path / "dt.toml")], "physics.dt_s")):
+        out = tmp_path / "out"
+        p = subprocess.run([sys.executable, "-m", "rover_mj", *args, "--out", str(out)],
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2, p.stderr
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and key in lines[0] and "GiB" in lines[0], p.stderr
+        assert not out.exists()
