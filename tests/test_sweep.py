@@ -556,3 +556,43 @@ def test_record_archives_chosen_missions_as_a_lone_run_would(tmp_path, spec, mis
         assert got == want
     rows = read_results(out).to_pylist()
     assert same_bits(metric_values(rows, spec.metrics), metric_values(serial_rows, spec.metrics))
+
+
+def test_workers_and_forkserver_die_with_a_killed_driver(tmp_path):
+    """SIGKILL the sweep driver while its workers run (each mission sleeps 30 s): the
+    forkserver dies with it (PR_SET_PDEATHSIG) and each worker with the forkserver, well
+    within the 120 s the issue allows (bound 20 s; measured ~1 s). Linux only."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("PR_SET_PDEATHSIG is Linux's")
+    from rover_mj.sweep.runner import FAULT_ENV
+
+    spec = Path(__file__).parent / "fixtures" / "sweep" / "spec.toml"
+    env = dict(os.environ, **{FAULT_ENV: '{"sleep_s": 30}'})
+    driver = subprocess.Popen([sys.executable, "-m", "rover_mj", "sweep", str(spec), "--out",
+                               str(tmp_path / "out"), "--workers", "2"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        proc = psutil.Process(driver.pid)
+        deadline = time.time() + 90.0
+        kids: list = []
+        while time.time() < deadline:  # the forkserver and the two workers
+            kids = proc.children(recursive=True)
+            if len(kids) >= 3:
+                break
+            time.sleep(0.5)
+        assert len(kids) >= 3, "the workers never started"
+        time.sleep(2.0)
+        os.kill(driver.pid, signal.SIGKILL)
+        driver.wait(10)
+        gone, alive = psutil.wait_procs(kids, timeout=20.0)
+        assert not alive, [p.pid for p in alive]
+    finally:
+        if driver.poll() is None:
+            driver.kill()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import sys
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterator, Sequence
@@ -81,7 +82,28 @@ class SerialEngine:
         return "serial (this process)"
 
 
+def die_with_parent() -> None:
+    """This process gets SIGTERM when its parent dies (Linux prctl PR_SET_PDEATHSIG), and
+    exits now if the parent is already gone: a sweep's forkserver dies with its driver, and
+    each worker with the forkserver, so a SIGKILLed driver leaves no orphans (issue 18). A
+    no-op where prctl is not available."""
+    import ctypes
+    import ctypes.util
+
+    if not sys.platform.startswith("linux"):
+        return
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent or parent == 1:  # it died before the call
+        os._exit(1)
+
+
 def _worker_init(env: dict[str, str]) -> None:
+    die_with_parent()  # (the forkserver, the worker's parent, dies with the driver)
     # Ctrl-C on a terminal signals the whole process group: only the driver decides
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # a forkserver was started with the environment of its time: take the driver's now

@@ -287,6 +287,8 @@ def _fault_hook(m: Mission) -> None:
     if not spec:
         return
     faults = json.loads(spec)
+    if faults.get("sleep_s"):  # a slow mission (a driver killed while its workers run)
+        time.sleep(float(faults["sleep_s"]))
     if m.index in faults.get("raise", []):
         raise RuntimeError(f"injected failure of mission {m.index}")
     kill = faults.get("kill")
