@@ -541,7 +541,8 @@ def _first_intersection(v: np.ndarray) -> tuple[int, int] | None:
                 & (np.minimum(p[..., 1], q[..., 1]) <= r[..., 1])
                 & (r[..., 1] <= np.maximum(p[..., 1], q[..., 1])))
 
-    def first_bad(i: np.ndarray, j: np.ndarray) -> tuple[int, int] | None:
+    def hits(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Which of the edge pairs (i, j) touch or cross (bool)."""
         ai, bi, cj, dj = a[i], b[i], a[j], b[j]
         d1 = orient(cj, dj, ai)
         d2 = orient(cj, dj, bi)
@@ -551,20 +552,46 @@ def _first_intersection(v: np.ndarray) -> tuple[int, int] | None:
             (((d3 > 0) & (d4 < 0)) | ((d3 < 0) & (d4 > 0)))
         touch = ((d1 == 0) & on_seg(cj, dj, ai)) | ((d2 == 0) & on_seg(cj, dj, bi)) | \
             ((d3 == 0) & on_seg(ai, bi, cj)) | ((d4 == 0) & on_seg(ai, bi, dj))
-        bad = np.flatnonzero(proper | touch)
-        return (int(i[bad[0]]), int(j[bad[0]])) if bad.size else None
+        return proper | touch
 
-    # All pairs i < j with j >= i + 2, except (0, k - 1) which share vertex 0; row-major
-    # order, so the first hit is the lowest i, then the lowest j.
-    rows_per_pass = max(1, (1 << 16) // k)
-    for start in range(0, k - 2, rows_per_pass):
-        ii, jj = np.meshgrid(np.arange(start, min(start + rows_per_pass, k - 2)),
-                             np.arange(k), indexing="ij")
-        keep = (jj >= ii + 2) & ~((ii == 0) & (jj == k - 1))
-        hit = first_bad(ii[keep], jj[keep])
-        if hit is not None:
-            return hit
-    return None
+    # Candidates: the pairs of edges whose bounding boxes share a cell of a uniform grid of
+    # about one edge per cell (two edges that touch share the cell of a common point), so a
+    # simple polygon of k edges costs ~O(k), not the O(k^2) of every pair (issue 18: 224 s
+    # for 20 000 vertices). Pairs i < j with j >= i + 2, except (0, k - 1) which share
+    # vertex 0; the first hit is the lowest i, then the lowest j, as over every pair.
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    x0, y0 = float(lo[:, 0].min()), float(lo[:, 1].min())
+    span = max(float(hi[:, 0].max()) - x0, float(hi[:, 1].max()) - y0, 1e-300)
+    n = max(1, int(math.sqrt(k)))
+    cell = span / n
+    c_lo = np.clip(((lo - (x0, y0)) / cell).astype(np.int64), 0, n - 1)
+    c_hi = np.clip(((hi - (x0, y0)) / cell).astype(np.int64), 0, n - 1)
+    counts = (c_hi[:, 0] - c_lo[:, 0] + 1) * (c_hi[:, 1] - c_lo[:, 1] + 1)
+    edge = np.repeat(np.arange(k), counts)
+    first = np.repeat(np.cumsum(counts) - counts, counts)
+    local = np.arange(edge.size) - first  # the cell's index inside its edge's box
+    w = (c_hi[:, 0] - c_lo[:, 0] + 1)[edge]
+    cx, cy = c_lo[edge, 0] + local % w, c_lo[edge, 1] + local // w
+    cell_id = cy * n + cx
+    order = np.lexsort((edge, cell_id))
+    cell_id, edge = cell_id[order], edge[order]
+    starts = np.flatnonzero(np.r_[True, cell_id[1:] != cell_id[:-1]])
+    sizes = np.diff(np.r_[starts, cell_id.size])
+    pi, pj = [], []
+    for sz in sorted(set(sizes[sizes > 1].tolist())):  # the cells of each size at once
+        groups = edge[starts[sizes == sz][:, None] + np.arange(sz)]  # (cells, sz)
+        u, v_ = np.triu_indices(sz, 1)
+        pi.append(groups[:, u].ravel())
+        pj.append(groups[:, v_].ravel())
+    if not pi:
+        return None
+    key_ij = np.sort(np.concatenate(pi) * k + np.concatenate(pj))  # (sorted: i, then j)
+    key_ij = key_ij[np.r_[True, key_ij[1:] != key_ij[:-1]]]
+    ii, jj = key_ij // k, key_ij % k
+    keep = (jj >= ii + 2) & ~((ii == 0) & (jj == k - 1))
+    ii, jj = ii[keep], jj[keep]
+    bad = np.flatnonzero(hits(ii, jj))
+    return (int(ii[bad[0]]), int(jj[bad[0]])) if bad.size else None  # (sorted by i, then j)
 
 
 def _check_polygon(v: np.ndarray, file: str, key: str, label: str, convex: bool) -> np.ndarray:

@@ -591,3 +591,46 @@ def test_fuzzed_input_only_raises_input_error(data: dict, where: int, value: obj
         assert str(err).startswith("fuzz.toml")
     else:
         assert isinstance(result, TerrainMap)
+
+
+def _first_intersection_every_pair(v: np.ndarray):
+    """The oracle: every pair of non-adjacent edges, in order (the O(k^2) test of before)."""
+    k = len(v)
+
+    def orient(p, q, r):
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+    def on(p, q, r):
+        return (min(p[0], q[0]) <= r[0] <= max(p[0], q[0])
+                and min(p[1], q[1]) <= r[1] <= max(p[1], q[1]))
+
+    for i in range(k):
+        for j in range(i + 2, k):
+            if i == 0 and j == k - 1:
+                continue
+            a, b, c, d = v[i], v[(i + 1) % k], v[j], v[(j + 1) % k]
+            d1, d2, d3, d4 = orient(c, d, a), orient(c, d, b), orient(a, b, c), orient(a, b, d)
+            proper = ((d1 > 0 > d2) or (d1 < 0 < d2)) and ((d3 > 0 > d4) or (d3 < 0 < d4))
+            touch = ((d1 == 0 and on(c, d, a)) or (d2 == 0 and on(c, d, b))
+                     or (d3 == 0 and on(a, b, c)) or (d4 == 0 and on(a, b, d)))
+            if proper or touch:
+                return (i, j)
+    return None
+
+
+def test_the_self_intersection_test_finds_what_every_pair_finds():
+    """The grid broad phase (issue 18: a 20 000-vertex polygon took 224 s over every pair)
+    gives the very pair the every-pair test gives, first by i then j, on 400 random rings:
+    real coordinates, and small integers full of collinear overlaps and touching vertices;
+    a 20 000-vertex simple ring is accepted."""
+    from rover_mj.terrain import _first_intersection
+
+    rng = np.random.default_rng(18)
+    for trial in range(400):
+        k = int(rng.integers(3, 14))
+        v = (rng.integers(0, 6, size=(k, 2)).astype(float) if trial % 2
+             else rng.random((k, 2)))
+        assert _first_intersection(v) == _first_intersection_every_pair(v), v
+    ang = np.sort(rng.random(20_000)) * 2.0 * np.pi
+    rad = 1.0 + 0.3 * rng.random(20_000)
+    assert _first_intersection(np.c_[rad * np.cos(ang), rad * np.sin(ang)]) is None
