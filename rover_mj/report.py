@@ -66,12 +66,14 @@ def fig_map(res, terrain, masses, snapshots_s=(5, 15, 28, 45, 52, 70, 86, 95)):
     from .sinks.mcap_sink import zone_polygon
 
     fig, ax = plt.subplots(figsize=(8, 7))
-    for zone in terrain.zones:
+    labelled = terrain.labelled_zones()
+    for i, zone in enumerate(terrain.zones):
         poly = zone_polygon(zone)
         ax.add_patch(Polygon(poly, closed=True, color=KIND_COLOR.get(zone.kind, "grey"),
                              alpha=0.9 if zone.kind == "obstacle" else 0.55, lw=0))
-        cx, cy = poly.mean(axis=0)
-        ax.text(cx, cy, zone.name, ha="center", va="center", fontsize=7, color="black")
+        if i in labelled:
+            cx, cy = poly.mean(axis=0)
+            ax.text(cx, cy, zone.name, ha="center", va="center", fontsize=7, color="black")
     scale = 0.35 / max(masses)
     for n, name in enumerate(res.names):
         stride = max(1, res.t_s.size // PLOT_POINTS)  # a 98 s trace at 1 kHz: every ~25th point

@@ -228,6 +228,14 @@ class TerrainMap:
         p = self._packed
         return (p.shape, p.bbox, p.circle, p.edge_start, p.edges, p.mu, p.beta)
 
+    def labelled_zones(self, most: int = 50) -> frozenset[int]:
+        """Indices into ``zones`` of the zones the views label: all of them up to ``most``,
+        else the ``most`` largest by bounding-box area (2000 labels took ~8 s to draw)."""
+        if len(self.zones) <= most:
+            return frozenset(range(len(self.zones)))
+        area = [(b[2] - b[0]) * (b[3] - b[1]) for b in (z.bounds_m() for z in self.zones)]
+        return frozenset(int(i) for i in np.argsort(area)[::-1][:most])
+
     def obstacles(self) -> tuple[Zone, ...]:
         """The zones of kind ``"obstacle"``, in file order."""
         return tuple(z for z in self.zones if z.kind == "obstacle")

@@ -634,3 +634,21 @@ def test_the_self_intersection_test_finds_what_every_pair_finds():
     ang = np.sort(rng.random(20_000)) * 2.0 * np.pi
     rad = 1.0 + 0.3 * rng.random(20_000)
     assert _first_intersection(np.c_[rad * np.cos(ang), rad * np.sin(ang)]) is None
+
+
+def test_the_views_label_at_most_50_zones_the_largest():
+    """2000 labels took ~8 s to draw (issue 18): beyond 50 zones only the 50 largest are
+    labelled, in the figures, the recording and the archive's scene."""
+    zones = [{"name": f"z{i}", "kind": "difficult", "mu": 0.2, "beta_s_per_m": 0.1,
+              "shape": "rectangle", "center_m": [3.0 * i, 0.0], "size_m": [1.0 + i % 7, 1.0]}
+             for i in range(120)]
+    tm = terrain_from_dict({"default": {"name": "e", "kind": "easy", "mu": 0.1,
+                                        "beta_s_per_m": 0.07}, "zones": zones})
+    got = tm.labelled_zones()
+    assert len(got) == 50 and all(i % 7 >= 4 for i in got)  # the widest kinds of rectangle
+    few = terrain_from_dict({"default": {"name": "e", "kind": "easy", "mu": 0.1,
+                                         "beta_s_per_m": 0.07}, "zones": zones[:10]})
+    assert few.labelled_zones() == frozenset(range(10))
+    from rover_mj.sinks.mcap_sink import terrain_scene
+
+    assert sum(len(e.texts) for e in terrain_scene(tm).entities) == 50

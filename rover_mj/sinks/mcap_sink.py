@@ -90,6 +90,7 @@ def terrain_scene(terrain: Any) -> SceneUpdate:
         mesh.indices.extend(int(i) for i in tris.ravel())
         ent.triangles.append(mesh)
         update.entities.append(ent)
+    labelled = terrain.labelled_zones()
     for i, zone in enumerate(terrain.zones):
         poly = zone_polygon(zone)
         r, g, b, _ = KIND_RGBA.get(zone.kind, (0.5, 0.5, 0.5, 1.0))
@@ -103,6 +104,9 @@ def terrain_scene(terrain: Any) -> SceneUpdate:
                     tri.points.append(Point3(x=float(poly[k, 0]), y=float(poly[k, 1]), z=z))
             ent.triangles.append(tri)
         top = 0.5 + (float(elev.at(np.array([[cx, cy]]))[0][0]) if elev is not None else 0.0)
+        if i not in labelled:
+            update.entities.append(ent)
+            continue
         ent.texts.append(TextPrimitive(
             pose=Pose(position=Vector3(x=float(cx), y=float(cy), z=top),
                       orientation=Quaternion(w=1.0)),

@@ -304,6 +304,7 @@ class RerunSink:
         starts = np.array([r.start_xy_m for r in sc.rovers], dtype=float)
         extent = max(xmax - xmin, ymax - ymin, float(np.ptp(starts, axis=0).max()), 1.0)
         spacing = extent / 600.0
+        labelled = terrain.labelled_zones()
         for i, zone in enumerate(terrain.zones):
             obstacle = zone.kind == "obstacle"
             group = "obstacles" if obstacle else "zones"
@@ -322,9 +323,11 @@ class RerunSink:
             rec.log(f"{base}/outline", rr.LineStrips2D([closed], radii=1.5 * spacing, colors=[edge],
                                                        draw_order=order + 1.0), static=True)
             # the label on an invisible point, in white (a label takes its entity's colour)
-            rec.log(f"{base}/label", rr.Points2D([ring.mean(axis=0)], radii=0.0, colors=[LABEL_RGBA],
-                                                 labels=[zone.name], show_labels=True,
-                                                 draw_order=50.0), static=True)
+            if i in labelled:
+                rec.log(f"{base}/label", rr.Points2D([ring.mean(axis=0)], radii=0.0,
+                                                     colors=[LABEL_RGBA], labels=[zone.name],
+                                                     show_labels=True, draw_order=50.0),
+                        static=True)
         if self.elevated:
             from ..terrain_mesh import terrain_mesh
 
