@@ -111,7 +111,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             raise InputError("<cli>", name, f"must be >= 1, got {value}")
     out = Path(args.out)
     spec = load_sweep(args.spec)
-    missions = expand(spec, limit=args.limit)  # every mission's scenario checked before any runs
+    started = time.monotonic()
+
+    def validating(done: int, total: int) -> None:  # a line every 2 s of a long validation
+        if done < total or time.monotonic() - started >= 2.0:
+            print(f"rover-mj: sweep {spec.name}: validated {done} of {total} missions",
+                  file=sys.stderr, flush=True)
+
+    # every mission's scenario checked before any runs
+    missions = expand(spec, limit=args.limit, progress=validating)
     record = _record_ids(args.record, missions)
     engine = make_engine(args.engine, args.workers, args.address)
     output_folder(out)  # (only now: bad input writes nothing)

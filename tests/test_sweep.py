@@ -596,3 +596,16 @@ def test_workers_and_forkserver_die_with_a_killed_driver(tmp_path):
     finally:
         if driver.poll() is None:
             driver.kill()
+
+
+def test_a_long_validation_reports_its_progress(spec):
+    """expand() calls progress(done, total) every progress_every_s of wall time and once at
+    the end; with 0 s it reports before every mission: 0 ... 5 of 6, then 6 of 6. The CLI
+    prints these as one line each to stderr when validation takes longer than 2 s."""
+    seen = []
+    missions = expand(spec, progress=lambda d, t: seen.append((d, t)), progress_every_s=0.0)
+    n = len(missions)
+    assert seen == [(i, n) for i in range(n)] + [(n, n)]
+    quiet = []
+    expand(spec, progress=lambda d, t: quiet.append((d, t)))
+    assert quiet == [(n, n)]  # (a short one: only the final call)

@@ -766,16 +766,25 @@ def mission_id(digest: str, params: dict[str, Any], seed: int) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def expand(spec: SweepSpec, limit: int | None = None, validate: bool = True) -> list[Mission]:
+def expand(spec: SweepSpec, limit: int | None = None, validate: bool = True,
+           progress: Any = None, progress_every_s: float = 2.0) -> list[Mission]:
     """The sweep's missions, in order (draw-major); the first ``limit`` only if given.
 
     With ``validate`` (the default) every mission's scenario and terrain are built and
     checked now; the first failure is an InputError naming the spec file and the field.
+    ``progress(done, total)``, if given, is called every ``progress_every_s`` of wall time
+    and once at the end (a long validation says how far it is).
     """
+    import time
+
     points = spec.grid_points
     total = spec.total_missions() if limit is None else min(limit, spec.total_missions())
     out: list[Mission] = []
+    last = time.monotonic()
     for index in range(total):
+        if progress is not None and time.monotonic() - last >= progress_every_s:
+            progress(index, total)
+            last = time.monotonic()
         i, g = divmod(index, len(points))
         params: dict[str, Any] = {}
         for axis in spec.grid:
@@ -794,6 +803,8 @@ def expand(spec: SweepSpec, limit: int | None = None, validate: bool = True) -> 
                 raise InputError(spec.file, _blame(spec, exc), f"mission {index} (draw {i}, grid point "
                                  f"{g}) is invalid: {exc}") from None
         out.append(m)
+    if progress is not None:
+        progress(total, total)
     return out
 
 
