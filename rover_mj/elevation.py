@@ -80,6 +80,21 @@ class Elevation:
         grid (ny, nx) (0 x 0: none), meta (x0, y0, cell)."""
         return self._packed
 
+    def boxes_m(self) -> list[tuple[float, float, float, float]]:
+        """(xmin, ymin, xmax, ymax) (m) of each ramp's run, from its foot point to its top
+        along the uphill direction, and of the grid: where the elevation is laid out."""
+        boxes = []
+        for r in self.ramps:
+            a = math.radians(r.uphill_deg)
+            x1, y1 = r.start_m[0] + r.length_m * math.cos(a), r.start_m[1] + r.length_m * math.sin(a)
+            boxes.append((min(r.start_m[0], x1), min(r.start_m[1], y1),
+                          max(r.start_m[0], x1), max(r.start_m[1], y1)))
+        if self.grid_m is not None:
+            ny, nx = self.grid_m.shape
+            x0, y0 = self.origin_m
+            boxes.append((x0, y0, x0 + (nx - 1) * self.cell_m, y0 + (ny - 1) * self.cell_m))
+        return boxes
+
     def at(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """h (N,) and grad h (N, 2) at positions (N, 2) (m)."""
         xy = np.ascontiguousarray(xy_m, dtype=np.float64).reshape(-1, 2)

@@ -1257,25 +1257,25 @@ def check_run_size(scs: Sequence[Scenario], duration_s: float | None = None,
     (``--duration`` when given, else the scenario's ``duration_s`` or ``physics.dt_s``)."""
     from .errors import InputError
 
+    def where(sc: Scenario) -> tuple[str, str]:  # (file, key) that set the run's length
+        if duration_s is not None:
+            return "<cli>", "--duration"
+        return sc.source, "duration_s" if sc.duration_s > 0 else "physics.dt_s"
+
     nf = sum(len(sc.rovers) - 1 for sc in scs)
     layout = LogLayout(sum(len(sc.rovers) for sc in scs), nf, len(scs))
     most = 0
     for sc in scs:
         total = run_time_s(sc) if duration_s is None else float(duration_s)
         steps = total / sc.physics.dt_s
-        file, key = (("<cli>", "--duration") if duration_s is not None else
-                     (sc.source, "duration_s" if sc.duration_s > 0 else "physics.dt_s"))
         if not (math.isfinite(steps) and steps <= MAX_STEPS):
-            raise InputError(file, key, f"{total:g} s at dt = {sc.physics.dt_s:g} s is "
+            raise InputError(*where(sc), f"{total:g} s at dt = {sc.physics.dt_s:g} s is "
                              f"{steps:.3g} steps, more than the {MAX_STEPS:.3g} a run may take")
         most = max(most, int(round(steps)))
     rows = (most - 1) // max(1, log_every) + 1
     need = rows * layout.row_bytes
     if need > MAX_LOG_BYTES:
-        sc = scs[0]
-        file, key = (("<cli>", "--duration") if duration_s is not None else
-                     (sc.source, "duration_s" if sc.duration_s > 0 else "physics.dt_s"))
-        raise InputError(file, key, f"the run's log would take {need / 2**30:.1f} GiB "
+        raise InputError(*where(scs[0]), f"the run's log would take {need / 2**30:.1f} GiB "
                          f"({rows} rows of {layout.row_bytes} bytes), more than the "
                          f"{MAX_LOG_BYTES / 2**30:.0f} GiB a run may hold: run shorter, log "
                          "less often, or split it")

@@ -185,13 +185,14 @@ class Plant:
 
     @staticmethod
     def _probes(group) -> tuple[np.ndarray, ...] | None:
-        """Buffers (xy, mu, beta, zone) for a group that samples terrain at its own points."""
+        """Buffers (xy, mu, beta, zone, and the elevation's h and grad scratch) for a group
+        that samples terrain at its own points."""
         k = int(getattr(group, "terrain_probes", 1))
         if k <= 1:
             return None
         n = group.n
         return (np.zeros((n, k, 2)), np.zeros((n, k)), np.zeros((n, k)),
-                np.zeros((n, k), dtype=np.int32))
+                np.zeros((n, k), dtype=np.int32), np.zeros(n * k), np.zeros((n * k, 2)))
 
     def contacts(self) -> np.ndarray:
         """(N,) bool: rovers touching an obstacle now (wheels on the ground do not count).
@@ -269,7 +270,7 @@ class Plant:
                     group.set_grade(self.grade[sl], self.cos_t[sl])
                 group.apply_terrain(self.mu[sl], self.beta_s_per_m[sl])
             else:  # the terrain under each of the model's own probe points (e.g. wheels)
-                xy, mu, beta, zone = probes
+                xy, mu, beta, zone, ph, pgrad = probes
                 group.probe_points(xy)
                 self.terrain.lookup_into(xy.reshape(-1, 2), mu.reshape(-1), beta.reshape(-1),
                                          zone.reshape(-1))
@@ -279,8 +280,7 @@ class Plant:
                     beta[:] = beta_tab[fleets[gi], zone]
                 if self._elevation is not None:  # under the normal load at each probe
                     normal_load_kernel(xy.reshape(-1, 2), *self._elevation_arrays,
-                                       mu.reshape(-1), beta.reshape(-1), np.zeros(mu.size),
-                                       np.zeros((mu.size, 2)))
+                                       mu.reshape(-1), beta.reshape(-1), ph, pgrad)
                 group.apply_terrain(mu, beta)
         mujoco.mj_step2(self.model, self.data)
         for group, _, _ in self._groups:
@@ -320,12 +320,11 @@ class Plant:
             else:
                 wh_idx, wh = every[sl], group.kernel()
                 assert probes is not None  # a wheeled group samples at its wheels
-                xy, mu, beta, zone = probes
+                xy, mu, beta, zone, ph, pgrad = probes
                 fleets = (self._zone_tables[3][gi] if self._zone_tables is not None
                           else np.zeros(mu.shape, np.int64))
                 probe = (xy, mu, beta, zone, np.ascontiguousarray(fleets, dtype=np.int64),
-                         np.zeros((len(wh_idx), 2)), np.zeros((len(wh_idx), 2)),
-                         np.zeros(mu.size), np.zeros((mu.size, 2)))  # (elevation scratch)
+                         np.zeros((len(wh_idx), 2)), np.zeros((len(wh_idx), 2)), ph, pgrad)
         g, w = len(pm_idx), len(wh_idx)
         scratch = (np.zeros(g), np.zeros(g), np.zeros((g, 2)), np.zeros((g, 2)), np.zeros(g),
                    np.zeros((w, 2)), np.zeros((w, 2)), np.zeros(w))

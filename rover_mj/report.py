@@ -63,12 +63,10 @@ def _plot(ax, t: np.ndarray, y: np.ndarray, *args, **kwargs):
 
 def fig_map(res, terrain, masses, snapshots_s=(5, 15, 28, 45, 52, 70, 86, 95)):
     """Fig. 2: terrain map, traces and snapshots (markers sized by mass)."""
-    from .sinks.mcap_sink import zone_polygon
-
     fig, ax = plt.subplots(figsize=(8, 7))
     labelled = terrain.labelled_zones()
     for i, zone in enumerate(terrain.zones):
-        poly = zone_polygon(zone)
+        poly = zone.outline_m()
         ax.add_patch(Polygon(poly, closed=True, color=KIND_COLOR.get(zone.kind, "grey"),
                              alpha=0.9 if zone.kind == "obstacle" else 0.55, lw=0))
         if i in labelled:

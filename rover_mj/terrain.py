@@ -118,6 +118,15 @@ class Zone:
     def __hash__(self) -> int:
         return hash(self._key())
 
+    def outline_m(self, segments: int = 48) -> np.ndarray:
+        """(K, 2) boundary vertices of the zone's shape (m), a circle as a ``segments``-gon."""
+        if self.shape == "circle":
+            a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+            cx, cy = cast("tuple[float, float]", self.center_m)
+            r = cast(float, self.radius_m)
+            return np.c_[cx + r * np.cos(a), cy + r * np.sin(a)]
+        return np.asarray(self.vertices_m, dtype=float)
+
     def bounds_m(self) -> tuple[float, float, float, float]:
         """(xmin, ymin, xmax, ymax) of the zone's shape (m); infinite for the default."""
         if self.vertices_m is not None:
@@ -844,18 +853,9 @@ def _check_combined_grade(elev: Elevation, zones: list, file: str) -> None:
     """Ramps and a grid add up: the steepest grade of their sum, sampled on a lattice of at
     most 0.5 m (and 250 000 points) over the map's extent padded by 10 m, must stay below
     MAX_GRADE_DEG."""
-    pts = [z.bounds_m() for z in zones]
-    for r in elev.ramps:
-        a = math.radians(r.uphill_deg)
-        pts.append((r.start_m[0], r.start_m[1], r.start_m[0] + r.length_m * math.cos(a),
-                    r.start_m[1] + r.length_m * math.sin(a)))
-    if elev.grid_m is not None:
-        ny, nx = elev.grid_m.shape
-        pts.append((elev.origin_m[0], elev.origin_m[1], elev.origin_m[0] + (nx - 1) * elev.cell_m,
-                    elev.origin_m[1] + (ny - 1) * elev.cell_m))
-    b = np.array(pts, dtype=float)
-    x0, x1 = min(b[:, 0].min(), b[:, 2].min()) - 10.0, max(b[:, 0].max(), b[:, 2].max()) + 10.0
-    y0, y1 = min(b[:, 1].min(), b[:, 3].min()) - 10.0, max(b[:, 1].max(), b[:, 3].max()) + 10.0
+    b = np.array([z.bounds_m() for z in zones] + elev.boxes_m(), dtype=float)
+    x0, x1 = float(b[:, 0].min()) - 10.0, float(b[:, 2].max()) + 10.0
+    y0, y1 = float(b[:, 1].min()) - 10.0, float(b[:, 3].max()) + 10.0
     step = max(0.5 if elev.grid_m is None else min(0.5, elev.cell_m / 2.0),
                math.sqrt((x1 - x0) * (y1 - y0) / 250_000.0))
     xx, yy = np.meshgrid(np.arange(x0, x1 + step, step), np.arange(y0, y1 + step, step))

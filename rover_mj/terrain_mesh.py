@@ -18,17 +18,8 @@ MAX_CELLS = 200
 def terrain_bounds_m(terrain: TerrainMap, pad_m: float = 2.0) -> tuple[float, float, float, float]:
     """(xmin, ymin, xmax, ymax) over the zones and the elevation grid, padded (m)."""
     boxes = [terrain.bounds_m()] if terrain.zones else []
-    elev = terrain.elevation
-    if elev is not None and elev.grid_m is not None:
-        ny, nx = elev.grid_m.shape
-        x0, y0 = elev.origin_m
-        boxes.append((x0, y0, x0 + (nx - 1) * elev.cell_m, y0 + (ny - 1) * elev.cell_m))
-    if elev is not None:
-        for r in elev.ramps:  # a ramp's foot point and its top along the uphill direction
-            a = np.radians(r.uphill_deg)
-            x1, y1 = r.start_m[0] + r.length_m * np.cos(a), r.start_m[1] + r.length_m * np.sin(a)
-            boxes.append((min(r.start_m[0], x1), min(r.start_m[1], y1),
-                          max(r.start_m[0], x1), max(r.start_m[1], y1)))
+    if terrain.elevation is not None:
+        boxes += terrain.elevation.boxes_m()
     if not boxes:
         return -10.0, -10.0, 10.0, 10.0
     b = np.array(boxes, dtype=float)

@@ -119,15 +119,6 @@ def _add_zone_geom(spec: Any, zone: Zone, i: int, collide: bool, base_m: float =
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh, pos=[0, 0, z0], condim=1, **common)
 
 
-def _outline(zone: Zone) -> np.ndarray:
-    """(K, 2) points on a zone's outline (a circle's as 32 points)."""
-    if zone.shape == "circle":
-        a = np.linspace(0.0, 2.0 * np.pi, 32, endpoint=False)
-        cx, cy = cast("tuple[float, float]", zone.center_m)
-        return np.c_[cx + zone.radius_m * np.cos(a), cy + zone.radius_m * np.sin(a)]
-    return np.asarray(zone.vertices_m, dtype=float)
-
-
 def _tilt_quat(gx: float, gy: float) -> list[float]:
     """The rotation (w, x, y, z) of +Z onto the ground's normal (-gx, -gy, 1) / |.|."""
     nx, ny, nz = -gx, -gy, 1.0
@@ -238,7 +229,7 @@ def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -
         base = 0.0
         if hfield and zone.kind == "obstacle":
             assert elev is not None
-            base = float(elev.at(_outline(zone))[0].min())  # standing on its lowest ground
+            base = float(elev.at(zone.outline_m(32))[0].min())  # standing on its lowest ground
         _add_zone_geom(world, zone, i + 1, collide=zone.kind == "obstacle", base_m=base)
 
     # one spec per rover model file; rovers attached grouped by (model, file)

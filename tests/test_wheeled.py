@@ -154,7 +154,7 @@ def test_terrain_is_taken_under_each_wheel():
         p.data.ctrl[g._act[0]] = tau
         mujoco.mj_step(p.model, p.data)
         g.probe_points(p._groups[0][2][0])
-        xy, mu, beta, zone = p._groups[0][2]
+        xy, mu, beta, zone = p._groups[0][2][:4]  # (then the elevation scratch)
         p.terrain.lookup_into(xy.reshape(-1, 2), mu.reshape(-1), beta.reshape(-1), zone.reshape(-1))
         g.apply_terrain(mu, beta)
     mujoco.mj_forward(p.model, p.data)

@@ -63,15 +63,6 @@ def _stamp(t_s: float) -> Timestamp:
     return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
 
 
-def zone_polygon(zone: Any, segments: int = 48) -> np.ndarray:
-    """(K, 2) outline of a zone (circles as ``segments``-gons), counter-clockwise."""
-    if zone.shape == "circle":
-        a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
-        cx, cy = zone.center_m
-        return np.c_[cx + zone.radius_m * np.cos(a), cy + zone.radius_m * np.sin(a)]
-    return np.asarray(zone.vertices_m, dtype=float)
-
-
 def terrain_scene(terrain: Any) -> SceneUpdate:
     """The terrain map as a foxglove.SceneUpdate: filled zones and their labels."""
     from ..world import KIND_RGBA, triangulate
@@ -92,7 +83,7 @@ def terrain_scene(terrain: Any) -> SceneUpdate:
         update.entities.append(ent)
     labelled = terrain.labelled_zones()
     for i, zone in enumerate(terrain.zones):
-        poly = zone_polygon(zone)
+        poly = zone.outline_m()
         r, g, b, _ = KIND_RGBA.get(zone.kind, (0.5, 0.5, 0.5, 1.0))
         ent = SceneEntity(frame_id="world", id=f"zone/{zone.name}", frame_locked=False)
         cx, cy = poly.mean(axis=0)

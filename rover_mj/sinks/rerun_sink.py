@@ -85,7 +85,7 @@ from ..world import KIND_RGBA
 if TYPE_CHECKING:
     from ..record import Result
     from ..scenario import Scenario
-    from ..terrain import TerrainMap, Zone
+    from ..terrain import TerrainMap
 
 TIMELINE = "sim_time"
 MAP = "map"
@@ -122,15 +122,6 @@ def rover_color(i: int) -> tuple[int, int, int]:
 def _rgba8(rgba, scale: float = 1.0) -> list[int]:
     r, g, b, a = rgba
     return [round(255 * min(1.0, c * scale)) for c in (r, g, b)] + [round(255 * a)]
-
-
-def zone_ring(zone: Zone) -> np.ndarray:
-    """(K, 2) boundary vertices of a zone (circles as :data:`CIRCLE_VERTICES`-gons)."""
-    if zone.shape == "circle":
-        a = np.linspace(0.0, 2.0 * math.pi, CIRCLE_VERTICES, endpoint=False)
-        cx, cy = cast("tuple[float, float]", zone.center_m)
-        return np.c_[cx + zone.radius_m * np.cos(a), cy + zone.radius_m * np.sin(a)]
-    return np.asarray(zone.vertices_m, dtype=float)
 
 
 def scanline_fill(ring: np.ndarray, spacing: float) -> tuple[np.ndarray, float]:
@@ -309,7 +300,7 @@ class RerunSink:
             obstacle = zone.kind == "obstacle"
             group = "obstacles" if obstacle else "zones"
             base = f"{MAP}/terrain/{group}/{_part(f'{i + 1}_{zone.name}')}"
-            ring = zone_ring(zone)
+            ring = zone.outline_m(CIRCLE_VERTICES)
             rgba = KIND_RGBA.get(zone.kind, (0.5, 0.5, 0.5, 1.0))
             fill = _rgba8(rgba, 0.8 if obstacle else 1.0)
             edge = _rgba8(rgba, 0.45 if obstacle else 0.7)
