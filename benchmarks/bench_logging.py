@@ -7,11 +7,19 @@ one run: the mission's bare ``mj_step`` time (the same number of steps of its wo
 from compiled code), the loop's time, and each sink's time as a ratio to the bare time.
 Target (issue 13): the sinks together <= 3x the bare time.
 
-    python benchmarks/bench_logging.py
+``--memory``: instead, the peak RSS of ``rover-mj run`` on the paper mission's fleet (every
+output written: archive, recording, figures, results) for 1 s, 100 s and 3000 s of
+simulated time, each in a process of its own (``os.wait4``'s rusage). Target (issue 18):
+flat in the duration, within 300 MB. The 1 s run is the libraries' and the outputs' floor.
+
+    python benchmarks/bench_logging.py [--memory]
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -62,5 +70,26 @@ def main() -> None:
           f"({rrd / bare:.1f}x bare), both {(mcap + rrd) / bare:.1f}x bare (target 3x)")
 
 
+def peak_rss_mb(duration_s: float, out: Path) -> tuple[float, float]:
+    """Peak RSS (MB) and wall time (s) of ``rover-mj run --duration duration_s``."""
+    cmd = [sys.executable, "-m", "rover_mj", "run", "--duration", repr(duration_s), "--out",
+           str(out), "--progress", "off"]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise SystemExit(f"{' '.join(cmd)} exited {proc.returncode}")
+    return usage.ru_maxrss / 1024.0, time.perf_counter() - t0  # (ru_maxrss is in KiB)
+
+
+def memory() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        peak_rss_mb(1.0, Path(tmp) / "warm")  # compiles once, if the cache is cold
+        for d in (1.0, 100.0, 3000.0):
+            mb, wall = peak_rss_mb(d, Path(tmp) / f"d{d:g}")
+            print(f"rover-mj run --duration {d:g}: peak RSS {mb:.0f} MB ({wall:.1f} s wall)")
+
+
 if __name__ == "__main__":
-    main()
+    memory() if "--memory" in sys.argv[1:] else main()

@@ -22,7 +22,7 @@ from typing import Any, NoReturn
 
 from . import __version__
 from .atomic import FolderLock, output_folder, output_parent, write_text
-from .errors import InputError
+from .errors import InputError, OutputError
 from .paths import experiments_dir
 
 #: the main job: the paper's Sec. VII mission
@@ -229,7 +229,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise InputError("<cli>", "--render-fps", f"must be > 0, got {args.render_fps}")
     from .fleet_loop import check_run_size
 
-    check_run_size([sc], args.duration)  # a run too long is refused before anything is written
+    # a run too long is refused before anything is written (it keeps no whole log, but its
+    # archive must fit on the disk)
+    check_run_size([sc], args.duration, bounded=True)
+    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    from .sinks.space import check_room
+
+    check_room(sc, args.duration, args.log_rate, out)
     sim = Simulation(sc)
     monitors: list[tuple[Any, int]] = []
     if args.viewer:
@@ -242,7 +248,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         frames = FrameRenderer(sim, args.render, fps=args.render_fps)
         monitors.append((frames, frames.every))
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     output_folder(out)
     _LOCKS.append(FolderLock(out))  # held until the command returns: one writer per folder
     from .experiment import recording_sinks
@@ -264,8 +269,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     timed = TimedSinks(sinks)
     t0 = time.perf_counter()
     try:
+        # memory bounded by the block: the figures and results come from the run's digest
         res = sim.run(args.duration, sinks=timed.wrap(), monitors=tuple(monitors),
-                      should_stop=lambda: stop["requested"])
+                      should_stop=lambda: stop["requested"], bounded=True)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -401,6 +407,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"rover-mj: error: {exc}", file=sys.stderr)
         return 2
+    except OutputError as exc:  # a disk full or failing: the files are closed up to there
+        print(f"rover-mj: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("rover-mj: interrupted", file=sys.stderr)
         return 130

@@ -8,6 +8,16 @@ as one line and exits with status 2, before anything is simulated.
 
 from __future__ import annotations
 
+import os
+
+
+def printable(text: str) -> str:
+    """``text`` with each character that is not printable written as its escape (``\n``,
+    ``\x00``): a file name or key quoted in an error stays on one line."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
 
 class InputError(ValueError):
     """Bad user input: ``file: key: message``.
@@ -20,8 +30,8 @@ class InputError(ValueError):
     """
 
     def __init__(self, file: str, key: str, message: str) -> None:
-        self.file = str(file)
-        self.key = key
+        self.file = printable(str(file))
+        self.key = key = printable(key)  # (a key may hold any character: "a\nb" = 1)
         # one line, always: a multi-line message (MuJoCo's XML parser, for one) is joined
         message = "; ".join(line.strip() for line in str(message).splitlines() if line.strip())
         self.message = message
@@ -31,3 +41,16 @@ class InputError(ValueError):
 
 class InputWarning(UserWarning):
     """An input that runs but may not do what was meant (the CLI prints it in one line)."""
+
+
+class OutputError(OSError):
+    """An output could not be written: ``path: message`` in one line (the CLI exits 1).
+
+    The run stops at a block boundary and every file it has open is closed, so what was
+    written up to there stays readable (docs/mission-loop.md, "A full disk")."""
+
+    def __init__(self, path: str | os.PathLike, message: str) -> None:
+        self.path = str(path)
+        self.message = "; ".join(line.strip() for line in str(message).splitlines()
+                                 if line.strip())
+        super().__init__(f"{self.path}: {self.message}")

@@ -50,17 +50,23 @@ def run_recorded(sc: Scenario, out: Path, duration_s: float | None = None,
 def recording_sinks(sc: Scenario, sim: Simulation, out: Path, rate_hz: float = 100.0,
                     rrd: bool = True, spawn: bool = False,
                     duration_s: float | None = None) -> list:
-    """The archive sink (out/run.mcap at ``rate_hz``) and, when ``rrd`` or ``spawn``, the Rerun
+    """The free-space guard (rover_mj.sinks.space), the archive sink (out/run.mcap at
+    ``rate_hz``) and, when ``rrd`` or ``spawn``, the Rerun
     sink (out/run.rrd, and/or a spawned viewer) for a run of ``sim`` for ``duration_s``
     (None: the scenario's; archived so that ``rover-mj rerun`` runs as long)."""
+    from .sinks.space import FreeSpace
+
     run = {"run_duration_s": "" if duration_s is None else repr(float(duration_s)),
            "run_log_rate_hz": repr(float(rate_hz))}
-    sinks: list = [McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names,
+    # first: a disk about to fill stops the run while its files can still be closed
+    sinks: list = [FreeSpace(out), McapSink(out / "run.mcap", sc, sim.terrain, sim.plant.names,
                             sim.plant.world.to_xml(), sc.physics.dt_s, seed=sc.seed,
                             rate_hz=rate_hz, extra_metadata=run)]
     if rrd or spawn:
+        from .route import run_time_s
         from .sinks.rerun_sink import RerunSink  # imported only when recording
 
         sinks.append(RerunSink(sc, sim.terrain, sim.plant.names,
-                               path=out / "run.rrd" if rrd else None, spawn=spawn))
+                               path=out / "run.rrd" if rrd else None, spawn=spawn,
+                               duration_s=run_time_s(sc) if duration_s is None else duration_s))
     return sinks

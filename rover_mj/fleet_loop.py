@@ -58,7 +58,7 @@ from .laws.follower import ADAPTATION, robust_estimators_inplace
 from .mission import Mission
 from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
-from .route import PIECE_COLS, route_reference, run_time_s
+from .route import PIECE_COLS, route_reference, run_length_key, run_time_s
 from .scenario import Scenario, follower_links
 from .sensing import DRAWS, STATE_COLS, sense_kernel, sensing_params
 from .terrain import TerrainMap
@@ -81,8 +81,11 @@ PATH_CAPACITY = 4096
 #: a stop request is polled after every this many steps (FleetLoop.drive)
 STOP_POLL_STEPS = 100
 #: the largest log a run may hold in memory (bytes): the whole run's rows are kept until
-#: its end (docs/scenarios.md, "Limits"); a longer run is refused before it starts
+#: its end (docs/scenarios.md, "Limits"); a longer run is refused before it starts, unless
+#: it is bounded (``drive(bounded=True)``: a sliding window and a digest, rover_mj.digest)
 MAX_LOG_BYTES = 8 << 30
+#: a bounded run's sliding log holds this many blocks (and one block and a row of history)
+WINDOW_BLOCKS = 8
 #: the most steps a run may take (2^40 at 1 ms is 35 years of simulated time)
 MAX_STEPS = 1 << 40
 #: a rover that can tip (wheeled) is checked after every this many steps, and ...
@@ -1057,13 +1060,14 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
 
 # -- the compiled mission loop: many steps per call -------------------------------------
 #: why :func:`_run` returned to Python (one reason at a time; the stage to resume is saved)
-Y_DONE, Y_YIELD, Y_REFILL, Y_DUE, Y_POST, Y_PHYSICS, Y_CONTACT, Y_NEWS, Y_WARNING = range(9)
+Y_DONE, Y_YIELD, Y_REFILL, Y_DUE, Y_POST, Y_PHYSICS, Y_CONTACT, Y_NEWS, Y_WARNING, Y_FULL = range(10)
 #: the loop's own integer state (LI): the stage of the step under way (0 top, 1 after the
 #: mission step, 2 physics, 3 after the physics, 4 end of step), the step index, the log
 #: row, active fleets, the step of the next draw refill, the step to yield at, the logging
 #: decimation, the status bits of the last _post/_after, MuJoCo's warnings seen so far
-L_STAGE, L_K, L_ROW, L_N_ACTIVE, L_NEXT_REFILL, L_K_END, L_LOG_EVERY, L_STATUS, L_WARN = range(9)
-L_LEN = 9
+(L_STAGE, L_K, L_ROW, L_N_ACTIVE, L_NEXT_REFILL, L_K_END, L_LOG_EVERY, L_STATUS, L_WARN,
+ L_ROW_BASE) = range(10)
+L_LEN = 10
 # the log tuple's order (rover_mj.record.FIELDS)
 _LT, _LXY, _LV, _LH, _LMU, _LBETA, _LZONE, _LTHETA, _LFD, _LFA, _LSAT, _LSIG = range(12)
 _LVC, _LWC, _LPSI, _LVM, _LWM, _LLAM, _LPHASE, _LERR, _LE, _LED, _LEST, _LINF = range(12, 24)
@@ -1190,13 +1194,17 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                 return Y_YIELD
             if k >= LI[L_NEXT_REFILL]:
                 return Y_REFILL  # Python refills, then this stage runs again
+            logged = k % LI[L_LOG_EVERY] == 0
+            if logged and LI[L_ROW] - LI[L_ROW_BASE] >= log[0].shape[0]:
+                return Y_FULL  # (the window is full: drive's schedule prevents it)
             t = data_time(abi)
             LF[0] = t
             if sensing:  # what the laws see of this observation (rover_mj.sensing)
                 sense_kernel(k, dt, xy, v, sn_on, sn_params, sn_state, sn_rand, FI[:, FI_SN_POS],
                              fleet_of_rover, FB[:, FB_ACTIVE], xs, vs)
-            if k % LI[L_LOG_EVERY] == 0:
-                _log_before(log, log_off, LI[L_ROW], t, obs, theta, xs, vs, grades[5])
+            if logged:  # (row L_ROW of the run is row L_ROW - L_ROW_BASE of the window)
+                _log_before(log, log_off, LI[L_ROW] - LI[L_ROW_BASE], t, obs, theta, xs, vs,
+                            grades[5])
             LI[L_STAGE] = 1
             if _pre(t, FF, FB, FI, RF, RB, OF, OB, OI, up_buf):
                 return Y_DUE
@@ -1238,7 +1246,8 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                 return Y_NEWS
         else:
             if k % LI[L_LOG_EVERY] == 0:
-                _log_after(log, log_off, LI[L_ROW], f_desired, obs, FF, RB, OF, OB, phase)
+                _log_after(log, log_off, LI[L_ROW] - LI[L_ROW_BASE], f_desired, obs, FF, RB, OF,
+                           OB, phase)
                 LI[L_ROW] += 1
             for kk in range(FF.shape[0]):
                 if FB[kk, FB_STOPPED]:
@@ -1251,16 +1260,15 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
 
 
 def check_run_size(scs: Sequence[Scenario], duration_s: float | None = None,
-                   log_every: int = 1) -> None:
+                   log_every: int = 1, bounded: bool = False) -> None:
     """Refuse, before anything runs or is written, a run whose steps exceed MAX_STEPS or
-    whose log would exceed MAX_LOG_BYTES: an InputError naming the key that sets its length
+    (unless ``bounded``: it keeps no whole log) whose log would exceed MAX_LOG_BYTES: an
+    InputError naming the key that sets its length
     (``--duration`` when given, else the scenario's ``duration_s`` or ``physics.dt_s``)."""
     from .errors import InputError
 
     def where(sc: Scenario) -> tuple[str, str]:  # (file, key) that set the run's length
-        if duration_s is not None:
-            return "<cli>", "--duration"
-        return sc.source, "duration_s" if sc.duration_s > 0 else "physics.dt_s"
+        return run_length_key(sc, duration_s)
 
     nf = sum(len(sc.rovers) - 1 for sc in scs)
     layout = LogLayout(sum(len(sc.rovers) for sc in scs), nf, len(scs))
@@ -1274,7 +1282,7 @@ def check_run_size(scs: Sequence[Scenario], duration_s: float | None = None,
         most = max(most, int(round(steps)))
     rows = (most - 1) // max(1, log_every) + 1
     need = rows * layout.row_bytes
-    if need > MAX_LOG_BYTES:
+    if need > MAX_LOG_BYTES and not bounded:
         raise InputError(*where(scs[0]), f"the run's log would take {need / 2**30:.1f} GiB "
                          f"({rows} rows of {layout.row_bytes} bytes), more than the "
                          f"{MAX_LOG_BYTES / 2**30:.0f} GiB a run may hold: run shorter, log "
@@ -1765,16 +1773,22 @@ class FleetLoop:
         gets zero force (and coasts to rest) while the others go on. One Result per fleet."""
         return self.drive(duration_s, log_every)
 
-    def begin(self, duration_s: float | None = None, log_every: int = 1) -> None:
-        """Allocate the log; every fleet with steps to run becomes active."""
+    def begin(self, duration_s: float | None = None, log_every: int = 1,
+              window_rows: int | None = None) -> None:
+        """Allocate the log (the whole run's rows, or a sliding window of ``window_rows``);
+        every fleet with steps to run becomes active."""
         fl = self.fl
-        check_run_size(self.scs, duration_s, log_every)  # (before anything is allocated)
+        # (before anything is allocated; a window holds no whole log)
+        check_run_size(self.scs, duration_s, log_every, bounded=window_rows is not None)
         for k, sc in enumerate(self.scs):
             total = run_time_s(sc) if duration_s is None else duration_s
             fl.until_end[k] = duration_s is None and sc.duration_s <= 0
             fl.steps[k] = int(round(total / self.dt))
-        rows_of = np.where(fl.steps > 0, (fl.steps - 1) // log_every + 1, 0)
-        self._log = _Log(int(rows_of.max(initial=0)), self.plant.n, self.kk, len(self.fo.k))
+        self.planned_rows = np.where(fl.steps > 0, (fl.steps - 1) // log_every + 1, 0)
+        rows = int(self.planned_rows.max(initial=0))
+        if window_rows is not None:
+            rows = min(rows, window_rows)
+        self._log = _Log(rows, self.plant.n, self.kk, len(self.fo.k))
         fl.active[:] = fl.steps > 0
         self._rows_run = np.zeros(self.kk, dtype=np.int64)
         self._phase = np.full(self.kk, -1, dtype=np.int32)
@@ -1859,11 +1873,13 @@ class FleetLoop:
                 self._collision_events(t)
             elif why == Y_NEWS:
                 self._flag_events(t)
+            elif why == Y_FULL:
+                raise RuntimeError(f"the log window is full at row {int(LI[L_ROW])} (a bug)")
 
     def drive(self, duration_s: float | None = None, log_every: int = 1,
               sinks: dict[int, tuple] | None = None, block_s: float = 1.0,
               monitors: tuple = (), should_stop: Callable[[], bool] | None = None,
-              threaded: bool = True) -> list[Result]:
+              threaded: bool = True, bounded: bool = False) -> list[Result]:
         """A whole run with what goes beside the loop: every fleet until its mission ends
         (or ``duration_s``); one Result per fleet.
 
@@ -1879,15 +1895,33 @@ class FleetLoop:
         step. ``should_stop()`` is polled every STOP_POLL_STEPS steps; when it returns True
         the run ends there and every Result's ``aborted`` says "interrupted". None of this
         changes a bit of the run (tests/test_one_loop.py).
+
+        ``bounded``: memory bounded by the block, not by the run (docs/mission-loop.md,
+        "Bounded runs"). The log is a sliding window of WINDOW_BLOCKS blocks, which the sinks
+        read as it goes (their ``log.row0`` is the run's number of its row 0), and each
+        Result returned is the fleet's :class:`rover_mj.digest.Digest`: every row_stride-th
+        row, the last, and the metric series in ``Result.series``.
         """
         sinks = {k: tuple(v) for k, v in (sinks or {}).items() if v}
-        self.begin(duration_s, log_every)
-        views = {k: self.result_view(k) for k in sinks}
-        threaded = threaded and bool(sinks)
+        threaded = threaded and (bool(sinks) or bounded)
         block_rows = max(1, int(round((block_s / 2 if threaded else block_s)
                                       / (self.dt * log_every))))
+        history = block_rows + 1  # a slid window keeps the last block and the row before it
+        window = history + WINDOW_BLOCKS * block_rows if bounded else None
+        self.begin(duration_s, log_every, window)
+        digests = {}
+        if bounded:
+            from .digest import Digest
+
+            for k in range(self.kk):
+                tm = self.tms[k]
+                digests[k] = Digest(self.names[k], int(self.planned_rows[k]), tm.zone_names(),
+                                    self._phase_kinds(k), terrain=tm,
+                                    radius_m=np.array([r.radius_m for r in self.scs[k].rovers]))
+                sinks[k] = (digests[k],) + sinks.get(k, ())
+        views = {k: self.result_view(k) for k in sinks}
         writer = _SinkWriter(sinks, views, threaded)
-        flushed, interrupted = 0, False
+        flushed, interrupted, base = 0, False, 0
         tippable = self.plant.can_tip
         self._tipped = np.zeros(self.plant.n, dtype=bool)
         try:
@@ -1907,7 +1941,10 @@ class FleetLoop:
                     break
                 row = self.row
                 if sinks and row - flushed >= block_rows:
-                    writer.hand_over(self._ranges(sinks, flushed, row))
+                    writer.wait()  # the block before is written: the window may slide
+                    if window is not None and row - base + block_rows > window:
+                        base = self._slide(row - history, base)
+                    writer.hand_over(self._ranges(sinks, flushed, row), base)
                     flushed = row
                 for fn, every in monitors:
                     if j % every == 0:
@@ -1922,12 +1959,24 @@ class FleetLoop:
         finally:
             rows = self._fleet_rows()
             last = {k: (min(flushed, int(rows[k])), int(rows[k])) for k in sinks}
-            writer.finish(last, self.events)
-        out = self.results()
+            writer.finish(last, self.events, base)
+        if bounded:
+            out = [self._with_meta(k, digests[k].result()) for k in range(self.kk)]
+        else:
+            out = self.results()
         if interrupted:
             for res in out:
                 res.aborted = "interrupted"
         return out
+
+    def _slide(self, first: int, base: int) -> int:
+        """Move rows [first, row) of the window to its front; the run's row number of the
+        window's row 0 from now on (``first``). No sink is reading the window meanwhile."""
+        rows = self.row - first
+        for buf in self._log.buffers:
+            buf[:rows] = buf[first - base:first - base + rows].copy()
+        self.LI[L_ROW_BASE] = first
+        return first
 
     def _ranges(self, sinks: dict[int, tuple], start: int, stop: int) -> dict[int, tuple[int, int]]:
         """Rows [start, stop) of each fleet that has sinks (a fleet that stopped earlier has
@@ -1960,7 +2009,7 @@ class FleetLoop:
 
     def _result(self, k: int, rows: int, copy: bool = True) -> Result:
         """Fleet k's own Result: its rows, its rovers, its followers."""
-        sc, fl, log = self.scs[k], self.fl, self._log
+        fl, log = self.fl, self._log
         sl = self.slices[k]
         fsl = slice(int(fl.fs[k]), int(fl.fe[k]))
         res = Result.empty(self.names[k], 0, self.tms[k].zone_names())
@@ -1970,8 +2019,18 @@ class FleetLoop:
             if AXIS[name] != "t":
                 part = part[:, pick[AXIS[name]]]
             setattr(res, name, np.ascontiguousarray(part) if copy else part)
-        res.phase_kinds = {i: ph.kind for i, ph in enumerate(sc.phases)} | {-1: "done"}
+        return self._with_meta(k, res, copy)
+
+    def _phase_kinds(self, k: int) -> dict[int, str]:
+        """Fleet k's phase index -> kind (-1: done)."""
+        return {i: ph.kind for i, ph in enumerate(self.scs[k].phases)} | {-1: "done"}
+
+    def _with_meta(self, k: int, res: Result, copy: bool = True) -> Result:
+        """``res`` with fleet k's phase kinds, events (a copy, or the live list) and abort."""
+        res.phase_kinds = self._phase_kinds(k)
         res.events = list(self.events[k]) if copy else self.events[k]
+        if res.series is not None:
+            res.series.events, res.series.phase_kinds = res.events, res.phase_kinds
         res.aborted = self.missions[k].aborted
         return res
 
@@ -2030,15 +2089,17 @@ class _SinkWriter:
             self._thread = threading.Thread(target=self._work, name="rover_mj-sinks", daemon=True)
             self._thread.start()
 
-    def _write(self, ranges: dict[int, tuple[int, int]]) -> None:
+    def _write(self, ranges: dict[int, tuple[int, int]], base: int = 0) -> None:
+        """Rows [a, b) of the run (of fleet k: ``ranges[k]``), the window's row 0 being the
+        run's row ``base``."""
         if self.error is not None:
             return
         try:
             for k, (a, b) in ranges.items():
-                if b > a:
-                    log = self.views[k].head(b)  # the rows written so far, no further
+                if b > a:  # the rows written so far, no further
+                    log = self.views[k].head(b - base, row0=base)
                     for sink in self.sinks[k]:
-                        sink.write_block(log, a, b)
+                        sink.write_block(log, a - base, b - base)
         except BaseException as exc:  # noqa: BLE001 - kept, raised in the loop's thread
             self.error = exc
 
@@ -2048,23 +2109,29 @@ class _SinkWriter:
             try:
                 if task is None:
                     return
-                self._write(task)
+                self._write(*task)
             finally:
                 self._queue.task_done()
 
-    def hand_over(self, ranges: dict[int, tuple[int, int]]) -> None:
-        """Give the sinks their next block (waits until the previous one is written); a
-        sink's error is raised here, in the loop's thread."""
-        if self._thread is None:
-            self._write(ranges)
-        else:
+    def wait(self) -> None:
+        """Until the block in flight is written; a sink's error is raised here."""
+        if self._thread is not None:
             self._queue.join()
-            if self.error is None:
-                self._queue.put(ranges)
         if self.error is not None:
             raise self.error
 
-    def finish(self, last: dict[int, tuple[int, int]], events: list) -> None:
+    def hand_over(self, ranges: dict[int, tuple[int, int]], base: int = 0) -> None:
+        """Give the sinks their next block (waits until the previous one is written); a
+        sink's error is raised here, in the loop's thread."""
+        self.wait()
+        if self._thread is None:
+            self._write(ranges, base)
+        else:
+            self._queue.put((ranges, base))
+        if self.error is not None:
+            raise self.error
+
+    def finish(self, last: dict[int, tuple[int, int]], events: list, base: int = 0) -> None:
         """The last rows (unless a sink failed) and ``close(events)`` of every sink, in the
         caller's thread, after the block in flight is written; then the first error."""
         if self._thread is not None:
@@ -2074,7 +2141,7 @@ class _SinkWriter:
                 self._thread.join()
             finally:
                 _fast_switch(False)
-        self._write(last)
+        self._write(last, base)
         for k in last:
             for sink in self.sinks[k]:
                 try:

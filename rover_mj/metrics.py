@@ -3,6 +3,10 @@
 ``paper_metrics(result)`` returns one row per quantity the paper reports (Sec. VII),
 with the paper's value, ours and the difference; the windows are found from the
 run's own events (phase starts, saturation signals), not from fixed times.
+
+Every metric reads the run's metric series (rover_mj.record.Series): a Result's own rows,
+or, for a bounded run, the series its digest kept (every row up to rover_mj.digest's
+budget, every s-th past it: ``Series.stride``).
 """
 
 from __future__ import annotations
@@ -11,6 +15,8 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from .record import Series
 
 #: Eq. 68 for follower 1 on the saturating patch: (45 - 0.3 30 3.7) / (0.28 30 3.7)
 V_BAR_EQ68 = (45.0 - 0.3 * 30.0 * 3.7) / (0.28 * 30.0 * 3.7)
@@ -56,6 +62,13 @@ def paper_phases(kinds: dict[int, str]) -> dict[str, int]:
             "convoy": first("convoy"), "switch": last("switch"), "stop": last("stop")}
 
 
+def series_of(res) -> Series:
+    """The metric series of ``res``: a bounded run's digest, or the Result's own rows."""
+    if isinstance(res, Series):
+        return res
+    return res.series if res.series is not None else Series.of(res)
+
+
 def _phase_t(res, kind_index: int) -> float:
     for e in res.events:
         if e.kind == "phase_start" and e.text.startswith(f"phase {kind_index}:"):
@@ -74,6 +87,7 @@ def _max(values: np.ndarray, mask: np.ndarray) -> float:
 
 def paper_metrics(res, follower: str = "follower1") -> list[Row]:
     """The paper's numbers against this run's (see docs/paper-mission.md for each window)."""
+    res = series_of(res)
     f = res.names.index(follower)
     # reports while on rougher ground than the run's easiest (the saturating patch)
     mu_easy = float(res.mu[:, f].min())
@@ -159,6 +173,7 @@ def t_patch_exit(res, f: int, t_on: float) -> float:
     """When rover f leaves the saturating zone it was on at t_on (end of the run if never)."""
     if math.isnan(t_on):
         return math.nan
+    res = series_of(res)
     i = int(np.searchsorted(res.t_s, t_on))
     z = res.zone[i, f]
     later = np.flatnonzero(res.zone[i:, f] != z)
@@ -214,11 +229,18 @@ def clearance(res, sc, terrain) -> dict:
     off; < 0: it overlapped one), the obstacle and the time, and the fleet's smallest; None
     where there is no obstacle or no step (JSON-ready)."""
     per: dict[str, dict | None] = {n: None for n in res.names}
-    smallest = [] if terrain is None else terrain.smallest_clearance(res.xy_m, hull_radii(sc))
+    kept = series_of(res).clearance  # a bounded run's, over every row
+    if kept is not None:
+        smallest = kept
+    elif terrain is None:
+        smallest = []
+    else:
+        smallest = [(c, obstacle, float(res.t_s[j])) for c, obstacle, j
+                    in terrain.smallest_clearance(res.xy_m, hull_radii(sc))]
     if not smallest:
         return {"min_clearance_m": None, "per_rover": per}
-    for name, (c, obstacle, j) in zip(res.names, smallest, strict=True):
-        per[name] = {"clearance_m": c, "obstacle": obstacle, "t_s": float(res.t_s[j])}
+    for name, (c, obstacle, t) in zip(res.names, smallest, strict=True):
+        per[name] = {"clearance_m": c, "obstacle": obstacle, "t_s": t}
     return {"min_clearance_m": min(c for c, _, _ in smallest), "per_rover": per}
 
 
@@ -249,29 +271,30 @@ def hull_radii(sc) -> np.ndarray:
 def summarize(res, sc, terrain=None) -> dict:
     """Headline numbers of a run (JSON-ready); with the run's ``terrain``, the clearance to
     its obstacles (:func:`clearance`)."""
+    kept = res
+    res = series_of(res)
     speed = res.speed_m_s()
-    rows = int(res.t_s.size)  # 0 for a run of no step (no phases, or a duration below dt)
+    rows = res.rows  # 0 for a run of no step (no phases, or a duration below dt)
     return {
         "scenario": sc.name,
         "duration_s": float(res.t_s[-1]) if rows else 0.0,
         "steps": rows,
-        "max_formation_error": float(res.formation_error.max()) if rows else 0.0,
+        "max_formation_error": max(res.phase_max.values(), default=0.0),
         "max_formation_error_after_rendezvous": _after_rendezvous_max(res, sc),
         "max_formation_error_outside_step_switches": _outside_step_switches_max(res, sc),
         "final_formation_error": float(res.formation_error[-1]) if rows else 0.0,
         "final_speed_m_s": {n: float(speed[-1, i]) if rows else 0.0
                             for i, n in enumerate(res.names)},
-        "saturated_fraction": {n: float(res.saturated[:, i].mean()) if rows else 0.0
+        "saturated_fraction": {n: float(res.saturated_rows[i] / rows) if rows else 0.0
                                for i, n in enumerate(res.names)},
-        "clearance": clearance(res, sc, terrain),
+        "clearance": clearance(kept, sc, terrain),
     }
 
 
 def _after_rendezvous_max(res, sc) -> float:
-    """Largest formation error once the rendezvous (if any) is over."""
+    """Largest formation error once the rendezvous (if any) is over (``res``: a Series)."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
-    mask = res.phase >= first
-    return float(res.formation_error[mask].max()) if mask.any() else 0.0
+    return max((v for p, v in res.phase_max.items() if p >= first), default=0.0)
 
 
 def step_switch_phases(sc) -> list[int]:
@@ -284,8 +307,9 @@ def _outside_step_switches_max(res, sc) -> float:
     """Largest formation error after the rendezvous, leaving out the phases that start with a
     step switch of formation (the error restarts there by design: the slots jump)."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
-    mask = (res.phase >= first) & ~np.isin(res.phase, step_switch_phases(sc))
-    return float(res.formation_error[mask].max()) if mask.any() else 0.0
+    skip = set(step_switch_phases(sc))
+    return max((v for p, v in res.phase_max.items() if p >= first and p not in skip),
+               default=0.0)
 
 
 def is_paper_timeline(sc) -> bool:

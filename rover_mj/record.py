@@ -163,6 +163,67 @@ class LogLayout:
         return out
 
 
+#: the metric series: the fields rover_mj.metrics reads, by name and axis ("t", "n", "k")
+SERIES_FIELDS = ("t_s", "formation_error", "v_cmd_m_s", "omega_cmd_rad_s", "phase", "mu",
+                 "zone", "saturated")
+
+
+def phase_maxima(phase: np.ndarray, value: np.ndarray, into: dict | None = None) -> dict:
+    """The largest ``value`` (T,) in each phase index of ``phase`` (T,), merged ``into`` the
+    maxima of earlier rows (index -> float)."""
+    out = dict(into or {})
+    if phase.size == 0:
+        return out
+    index, where = np.unique(phase, return_inverse=True)
+    top = np.full(index.size, -np.inf)
+    np.maximum.at(top, where, value)
+    for p, v in zip(index.tolist(), top.tolist(), strict=True):
+        out[p] = max(out.get(p, v), v)
+    return out
+
+
+@dataclass
+class Series:
+    """What rover_mj.metrics reads of a run, at most every ``stride``-th row (1: every row):
+    t_s (T,), formation_error, v_cmd_m_s, omega_cmd_rad_s, phase (T,); speed (T, N) (m/s),
+    mu, zone, saturated (T, N). A bounded run keeps these (rover_mj.digest) beside a thinner
+    log for the figures. Over every row, whatever the stride: ``rows`` logged,
+    ``phase_max`` (the largest formation error in each phase index), ``saturated_rows`` (N,)
+    and ``clearance``, each rover's smallest clearance to the obstacles,
+    ``(c_m, obstacle, t_s)`` (None: not kept, computed from the log's positions)."""
+
+    names: tuple[str, ...]
+    t_s: np.ndarray
+    formation_error: np.ndarray
+    v_cmd_m_s: np.ndarray
+    omega_cmd_rad_s: np.ndarray
+    phase: np.ndarray
+    speed: np.ndarray
+    mu: np.ndarray
+    zone: np.ndarray
+    saturated: np.ndarray
+    events: list = field(default_factory=list)
+    phase_kinds: dict = field(default_factory=dict)
+    stride: int = 1
+    rows: int = 0
+    phase_max: dict = field(default_factory=dict)
+    saturated_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    clearance: list | None = None
+
+    @classmethod
+    def of(cls, res: Result) -> Series:
+        """A log's own series: views of its rows (no copy; speed computed)."""
+        return cls(res.names, **{f: getattr(res, f) for f in SERIES_FIELDS},
+                   speed=res.speed_m_s(), events=res.events, phase_kinds=res.phase_kinds,
+                   stride=res.row_stride, rows=int(res.t_s.size),
+                   phase_max=phase_maxima(res.phase, res.formation_error),
+                   saturated_rows=res.saturated.sum(axis=0))
+
+    def speed_m_s(self) -> np.ndarray:
+        """(T, N) speeds (as :meth:`Result.speed_m_s`)."""
+        return self.speed
+
+
 @dataclass
 class Result:
     """Everything a run logged, one row per logged step (see :data:`FIELDS` for each
@@ -209,6 +270,13 @@ class Result:
     phase_kinds: dict = field(default_factory=dict)  # phase index -> kind
     zone_names: tuple[str, ...] = field(default=())
     aborted: str = ""  # why the mission stopped early ("" = it did not)
+    #: the run's row number of this log's row 0: > 0 in a sliding window of a bounded run
+    #: (sinks number rows from the run's start: ``row0 + i``)
+    row0: int = 0
+    #: a bounded run's digest keeps every ``row_stride``-th row (rover_mj.digest); 1 = all
+    row_stride: int = 1
+    #: the metric series (rover_mj.metrics reads them): None = this log's own rows
+    series: Series | None = None
 
     @classmethod
     def empty(cls, names: tuple[str, ...], rows: int, zone_names: tuple[str, ...] = ()) -> Result:
@@ -218,12 +286,28 @@ class Result:
                                   for name, _, _, dtype, _, _ in FIELDS}
         return cls(names=tuple(names), zone_names=tuple(zone_names), **arrays)
 
-    def head(self, rows: int) -> Result:
+    def head(self, rows: int, row0: int = 0) -> Result:
         """This log's first ``rows`` rows as views (metadata and the event list shared): what a
-        sink is handed, so that it never reads a row the loop has not written yet."""
-        arrays = {name: getattr(self, name)[:rows] for name in FIELD_NAMES}
+        sink is handed, so that it never reads a row the loop has not written yet; ``row0``:
+        the run's row number of row 0."""
+        arrays: dict[str, Any] = {name: getattr(self, name)[:rows] for name in FIELD_NAMES}
+        return Result(names=self.names, events=self.events, phase_kinds=self.phase_kinds,
+                      zone_names=self.zone_names, aborted=self.aborted, row0=row0, **arrays)
+
+    def take(self, rows: np.ndarray) -> Result:
+        """A copy of the rows ``rows`` (indices into this log; metadata shared)."""
+        arrays: dict[str, Any] = {name: getattr(self, name)[rows] for name in FIELD_NAMES}
         return Result(names=self.names, events=self.events, phase_kinds=self.phase_kinds,
                       zone_names=self.zone_names, aborted=self.aborted, **arrays)
+
+    @classmethod
+    def concat(cls, parts: list[Result]) -> Result:
+        """The rows of ``parts`` one after another (metadata of the first)."""
+        first = parts[0]
+        arrays: dict[str, Any] = {name: np.concatenate([getattr(p, name) for p in parts])
+                                  for name in FIELD_NAMES}
+        return cls(names=first.names, events=first.events, phase_kinds=first.phase_kinds,
+                   zone_names=first.zone_names, aborted=first.aborted, **arrays)
 
     def speed_m_s(self) -> np.ndarray:
         """(T, N) speeds."""
@@ -237,7 +321,7 @@ class Result:
 def _check_fields() -> None:
     """Result declares exactly the FIELDS arrays (plus its metadata)."""
     arrays = {f.name for f in fields(Result)} - {"names", "events", "phase_kinds", "zone_names",
-                                                 "aborted"}
+                                                 "aborted", "row0", "row_stride", "series"}
     assert arrays == set(FIELD_NAMES), arrays ^ set(FIELD_NAMES)
 
 

@@ -389,6 +389,15 @@ def run_time_s(sc: Scenario) -> float:
     return ROUTE_TIME_MARGIN * nominal_time_s(sc, plan_route(sc))
 
 
+def run_length_key(sc: Scenario, duration_s: float | None = None) -> tuple[str, str]:
+    """The (file, key) that set a run's length, for the messages that refuse it:
+    ``--duration`` when the command line gives one, else the scenario's ``duration_s``, or
+    its phases over ``physics.dt_s``."""
+    if duration_s is not None:
+        return "<cli>", "--duration"
+    return sc.source, "duration_s" if sc.duration_s > 0 else "physics.dt_s"
+
+
 def nominal_time_s(sc: Scenario, plan: RoutePlan) -> float:
     """The mission's time at its commanded speeds (s): each phase's length on the route over
     its speed, a timed phase's duration, a rendezvous's timeout."""

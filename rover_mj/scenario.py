@@ -137,6 +137,8 @@ def merge_overrides(data: dict, overrides: dict, file: str = "<overrides>") -> d
 #: the largest start coordinate accepted (m): beyond it float32 rendering and MuJoCo's
 #: contact tolerances lose the centimetres the laws work in
 MAX_COORDINATE_M = 1e6
+#: the finest physics step a run may take (s): 1 us (a run of MAX_STEPS is then 12 days)
+MIN_DT_S = 1e-6
 
 
 def _check_link(file: str, key: str, ch: ChannelSpec) -> None:
@@ -178,6 +180,9 @@ def validate_scenario(sc: Scenario) -> None:
     _positive(f, "physics.dt_s", sc.physics.dt_s)
     if sc.physics.dt_s > 0.01:
         raise InputError(f, "physics.dt_s", f"{sc.physics.dt_s} s is too coarse (at most 0.01 s)")
+    if sc.physics.dt_s < MIN_DT_S:
+        raise InputError(f, "physics.dt_s", f"{sc.physics.dt_s:g} s is finer than the "
+                         f"{MIN_DT_S:g} s a run may step (a rover's dynamics need no finer)")
     _positive(f, "physics.g_m_s2", sc.physics.g_m_s2)
     _positive(f, "duration_s", sc.duration_s, strict=False)
     _positive(f, "uniform_mu", sc.uniform_mu, strict=False)

@@ -57,7 +57,7 @@ class Simulation:
 
     def run(self, duration_s: float | None = None, log_every: int = 1, sinks: Sequence = (),
             block_s: float = 1.0, monitors: Sequence = (),
-            should_stop: Callable[[], bool] | None = None) -> Result:
+            should_stop: Callable[[], bool] | None = None, bounded: bool = False) -> Result:
         """Run for ``duration_s``; by default until the mission ends (or the scenario's
         ``duration_s`` when it sets one). A mission aborted (rendezvous timeout) ends the run.
 
@@ -66,10 +66,12 @@ class Simulation:
         ``block_s`` of simulated time the new rows go to each sink; at the end, also after a
         stop request or an error, the sinks get the last rows and are closed (``close(events)``),
         so their files are complete. ``Result.aborted`` says "interrupted" after a stop request.
+        ``bounded``: memory bounded by the block, not by the run; the Result is then the run's
+        digest (``FleetLoop.drive``, rover_mj.digest).
         """
         monitors = tuple((_bind(fn, self), every) for fn, every in monitors)
         return self.loop.drive(duration_s, log_every, {0: tuple(sinks)}, block_s, monitors,
-                               should_stop)[0]
+                               should_stop, bounded=bounded)[0]
 
 
 def _bind(fn: Callable, sim: Simulation) -> Callable[[], None]:

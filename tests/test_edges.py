@@ -133,3 +133,53 @@ def test_two_writers_on_one_output_folder_are_refused(tmp_path, capsys):
                  "--duration", "0.1"]) == 0
     assert main(["run", str(sc), "--out", str(out), "--progress", "off", "--no-rrd",
                  "--duration", "0.1"]) == 0  # the lock went with the first run
+
+
+def test_a_disk_that_fills_stops_the_run_with_its_files_complete(tmp_path, capsys, monkeypatch):
+    """The disk's free space falls below what the run keeps to close its files after 2 s of
+    a 3 s run (statvfs faked: the guard is the only reader). Before, a full disk ended in a
+    traceback (or, in the Rerun writer, hung) with two .part files. Now: one line naming the
+    folder and the time, exit status 1, run.mcap and run.rrd complete up to the block
+    before; the archive reads back."""
+    from rover_mj.sinks import space
+
+    written = {"blocks": 0}
+
+    def free(path) -> int:
+        written["blocks"] += 1  # the archive's room, the guard's start, then each 0.5 s block
+        return 10 * space.MIN_FREE_BYTES if written["blocks"] <= 6 else space.MIN_FREE_BYTES - 1
+
+    monkeypatch.setattr(space, "free_bytes", free)
+    sc = tmp_path / "scenario.toml"
+    sc.write_text(SOLO)
+    out = tmp_path / "out"
+    assert main(["run", str(sc), "--out", str(out), "--progress", "off"]) == 1
+    err = _err(capsys)
+    assert len(err) == 1 and str(out) in err[0] and "free on its disk" in err[0]
+    assert "at t = 2.000 s" in err[0]
+    assert {"run.mcap", "run.rrd"} <= {p.name for p in out.iterdir()}
+    assert not list(out.glob("*.part"))
+    _, _, res = result_from_archive(out / "run.mcap")
+    assert res.t_s[-1] == pytest.approx(1.99, abs=1e-9)  # the blocks before (100 Hz rows)
+
+
+def test_a_disk_already_full_refuses_the_run_before_it_writes(tmp_path, capsys, monkeypatch):
+    """No room for the run's archive: refused as input (exit 2, one line naming the key that
+    sets the run's length), nothing written. Room for the archive's estimate but not for the
+    margin the guard keeps: refused by the guard before the first block (exit 1)."""
+    from rover_mj.sinks import space
+
+    monkeypatch.setattr(space, "free_bytes", lambda path: 0)
+    sc = tmp_path / "scenario.toml"
+    sc.write_text(SOLO)
+    out = tmp_path / "out"
+    assert main(["run", str(sc), "--out", str(out), "--progress", "off"]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "phases: 3 s at 100 Hz needs an archive" in err[0]
+    assert "GB free" in err[0] and not out.exists()
+    calls = iter([10 * space.MIN_FREE_BYTES] + [space.MIN_FREE_BYTES - 1] * 10)
+    monkeypatch.setattr(space, "free_bytes", lambda path: next(calls))
+    assert main(["run", str(sc), "--out", str(out), "--progress", "off"]) == 1
+    err = _err(capsys)
+    assert len(err) == 1 and "before the run" in err[0]
+    assert {p.name for p in out.iterdir()} <= {".rover_mj.lock"}

@@ -223,21 +223,38 @@ def test_terrain_files_that_are_not_text_are_refused_too(tmp_path):
 
 
 def test_a_run_too_long_to_log_is_refused_before_anything_is_written(tmp_path):
-    """--duration 1e9 (a 739 470 GiB log) and dt_s = 1e-9 on the demo: exit 2, one line
-    naming the key, and no output folder (issue 18)."""
+    """--duration 1e9 on the demo (bounded: its archive, >= 60 TB, cannot fit on the disk)
+    and dt_s = 1e-9 (finer than a run may step): exit 2, one line naming the key, and no
+    output folder (issue 18). A run that keeps its whole log (Simulation.run) is refused
+    past MAX_LOG_BYTES, naming the key too."""
     import subprocess
     import sys
 
+    from rover_mj.fleet_loop import check_run_size
     from rover_mj.paths import experiments_dir
 
     demo = experiments_dir() / "demo" / "scenario.toml"
     (tmp_path / "dt.toml").write_text(f'extends = "{demo.as_posix()}"\n[physics]\ndt_s = 1e-9\n')
-    for args, key in ((["run", str(demo), "--duration", "1e9"], "<cli>: --duration"),
-                      (["run", str(tmp_path / "dt.toml")], "physics.dt_s")):
+    for args, key, words in ((["run", str(demo), "--duration", "1e9"], "<cli>: --duration",
+                              "GB free"),
+                             (["run", str(tmp_path / "dt.toml")], "physics.dt_s", "finer than")):
         out = tmp_path / "out"
         p = subprocess.run([sys.executable, "-m", "rover_mj", *args, "--out", str(out)],
                            capture_output=True, text=True, timeout=120)
         assert p.returncode == 2, p.stderr
         lines = p.stderr.strip().splitlines()
-        assert len(lines) == 1 and key in lines[0] and "GiB" in lines[0], p.stderr
+        assert len(lines) == 1 and key in lines[0] and words in lines[0], p.stderr
         assert not out.exists()
+    sc = load_scenario(demo)
+    with pytest.raises(InputError, match="--duration: the run's log would take .* GiB"):
+        check_run_size([sc], 1e6)
+    check_run_size([sc], 1e6, bounded=True)  # a bounded run holds no whole log
+
+
+def test_a_key_or_file_name_with_a_newline_is_quoted_on_one_line(tmp_path):
+    """A TOML key may hold any character; the refusal quotes it escaped (the fuzz found a
+    two-line message for ``"a\\nb" = 1`` under [formation])."""
+    path = write(tmp_path, 'name = "x"\n[[rovers]]\nname = "leader"\n[formation]\n"a\\nb" = 1\n')
+    with pytest.raises(InputError) as err:
+        load_scenario(path)
+    assert "\n" not in str(err.value) and "formation.a\\nb: unknown key" in str(err.value)

@@ -33,6 +33,7 @@ from mcap.well_known import MessageEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from ..errors import OutputError
 from ..inputs import resolved_inputs
 from ..metrics import hull_radii
 from .schemas import (
@@ -203,7 +204,7 @@ class McapSink:
         """Row indices of [start, stop) to write: every ``decim``-th, plus every row where a
         saturation flag or signal changes (exact decisions)."""
         idx = np.arange(start, stop)
-        keep = idx % self.decim == 0
+        keep = (idx + log.row0) % self.decim == 0  # (every decim-th row of the run)
         if stop > start:
             lo = max(start - 1, 0)
             flags = np.concatenate([log.saturated[lo:stop], log.signal[lo:stop]], axis=1)
@@ -294,8 +295,12 @@ class McapSink:
         t_end = float(log.t_s[stop - 1]) if stop > 0 else 0.0
         self._write_clearance(log, start, stop)
         self.write_events(log.events, t_end)
-        self._w.flush()  # a chunk per block: a killed run loses at most this block
-        os.fsync(self._fd)
+        try:
+            self._w.flush()  # a chunk per block: a killed run loses at most this block
+            os.fsync(self._fd)
+        except (OSError, RuntimeError) as exc:  # (foxglove's writer raises RuntimeError)
+            raise OutputError(self.part, f"writing the archive failed at t = {t_end:.3f} s: "
+                              f"{exc}; `rover-mj recover` keeps the blocks before") from exc
 
     def _write_clearance(self, log: Any, start: int, stop: int) -> None:
         """``/rovers/<name>/clearance``: each rover's smallest clearance to the obstacles over

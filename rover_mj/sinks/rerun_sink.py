@@ -80,10 +80,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from ..record import Result
 from ..world import KIND_RGBA
 
 if TYPE_CHECKING:
-    from ..record import Result
     from ..scenario import Scenario
     from ..terrain import TerrainMap
 
@@ -100,6 +100,11 @@ MARKER_SCALE = 2.0
 CIRCLE_VERTICES = 48
 #: default upper bound on the rate of the sent rows (Hz)
 MAX_RATE_HZ = 100.0
+#: a recording sends at most about this many rows of a run that says how long it is
+#: (``duration_s``): 10 min at MAX_RATE_HZ; a longer run is sent at a lower rate. The
+#: viewer holds the whole recording in memory, and so does the SDK while writing it
+#: (its memory grows with what it has sent: rerun-io/rerun#12623)
+MAX_ROWS = 60_000
 
 LEADER_RGB = (220, 40, 40)
 FOLLOWER_RGB = ((30, 110, 220), (30, 160, 70), (150, 70, 200), (230, 140, 0), (0, 170, 170),
@@ -226,6 +231,8 @@ class RerunSink:
         application_id: Rerun application id (the blueprint applies to it).
         trail_s: trailing window of the traces on the map (s); None = the whole past.
         max_rate_hz: send rows at most this often (see the module docstring).
+        duration_s: the run's planned length (s), if known: rows are then sent at most every
+            ``duration_s / MAX_ROWS`` s as well.
 
     With neither ``path`` nor ``spawn`` the data stay buffered in the stream.
     """
@@ -233,7 +240,7 @@ class RerunSink:
     def __init__(self, scenario: Scenario, terrain: TerrainMap, names: tuple[str, ...],
                  path: str | Path | None = None, spawn: bool = False,
                  application_id: str = "rover_mj", *, trail_s: float | None = 20.0,
-                 max_rate_hz: float = MAX_RATE_HZ) -> None:
+                 max_rate_hz: float = MAX_RATE_HZ, duration_s: float | None = None) -> None:
         self.names = tuple(names)
         n = len(self.names)
         if n != len(scenario.rovers):
@@ -241,19 +248,24 @@ class RerunSink:
         self.path = Path(path) if path is not None else None
         self.trail_s = trail_s
         self.min_period_s = 1.0 / max_rate_hz
+        if duration_s is not None and duration_s > 0:  # at most ~MAX_ROWS rows of the run
+            self.min_period_s = max(self.min_period_s, float(duration_s) / MAX_ROWS)
         self.stride: int | None = None  # decided at the first block with two rows
         self.rows_sent = 0  # rows sent so far (the same for every time series)
         self._closed = False
         self._last_xy: np.ndarray | None = None  # last sent position per rover (traces)
         self._events_sent: set[int] = set()
-        self._log: Result | None = None
+        self._events: list | None = None  # the run's (live) event list
         self._dt_row: float | None = None
         self._first_block = True
         # rows handed over but not sent yet: sent in batches of ``send_every_s`` of simulated
         # time (one send_columns per entity and batch costs ~0.2 ms; per 1 s block that was
-        # most of the sink's time), every block when a live viewer watches
-        self.send_every_s = 1.0 if spawn else 10.0
-        self._pending: tuple[int, int] | None = None
+        # most of the sink's time), every block when a live viewer watches; a long run in at
+        # most ~30 batches: the SDK keeps ~1.4 kB per chunk sent until the file is closed
+        self.send_every_s = 1.0 if spawn else max(10.0, (duration_s or 0.0) / 30.0)
+        # (copies of the rows picked: a bounded run's log window moves on under the sink)
+        self._pending: list[Result] = []
+        self._span: tuple[float, float] | None = None  # t of the first and last row handed over
         self.rover_paths = [f"{MAP}/rovers/{_part(nm)}" for nm in self.names]
         # rovers with a sensing model: what their laws saw is drawn beside the truth
         self._sensed = [r.sensing is not None for r in scenario.rovers]
@@ -448,7 +460,7 @@ class RerunSink:
         idx = np.arange(start, stop)
         if stride == 1:
             return idx
-        keep = idx % stride == 0
+        keep = (idx + log.row0) % stride == 0  # (every stride-th row of the run)
         lo, hi = max(start - 1, 0), min(stop + 1, len(t))  # one row either side, if there
         flags = np.concatenate([log.saturated[lo:hi], log.signal[lo:hi]], axis=1)
         changed = lo + 1 + np.flatnonzero((flags[1:] != flags[:-1]).any(axis=1))  # row where it flips
@@ -465,42 +477,41 @@ class RerunSink:
             raise RuntimeError("RerunSink is closed")
         if not 0 <= start <= stop <= len(log.t_s):
             raise ValueError(f"rows [{start}, {stop}) outside the Result's {len(log.t_s)} rows")
-        self._log = log
+        self._events = log.events
         if stop <= start:
             return
-        first = start if self._pending is None else self._pending[0]
-        self._pending = (first, stop)
-        if float(log.t_s[stop - 1]) - float(log.t_s[first]) >= self.send_every_s - 1e-9:
-            self._send_pending(log)
+        rows = self._rows(log, start, stop)
+        if rows.size:
+            self._pending.append(log.take(rows))
+        first = float(log.t_s[start]) if self._span is None else self._span[0]
+        self._span = (first, float(log.t_s[stop - 1]))
+        if self._span[1] - first >= self.send_every_s - 1e-9:
+            self._send_pending()
 
-    def _send_pending(self, log: Result) -> None:
+    def _send_pending(self) -> None:
         """Send the rows handed over so far (and the events of their time range)."""
-        if self._pending is None:
+        if self._span is None:
             return
-        start, stop = self._pending
-        self._pending = None
-        if stop > start:
-            rows = self._rows(log, start, stop)
-            if rows.size:
-                self._send_rows(log, rows)
-            t_start = -math.inf if self._first_block else float(log.t_s[start])
-            if stop < len(log.t_s):
-                t_end = float(log.t_s[stop])
-            else:  # the last row so far: up to where the next row would be
-                t_end = float(log.t_s[stop - 1]) + (self._dt_row or 1e-9)
-            self._send_events(log, t_start, t_end)
-            self._first_block = False
+        (t_first, t_last), self._span = self._span, None
+        if self._pending:
+            self._send_rows(Result.concat(self._pending))
+            self._pending = []
+        t_start = -math.inf if self._first_block else t_first
+        # up to where the next row will be
+        self._send_events(self._events or [], t_start, t_last + (self._dt_row or 1e-9))
+        self._first_block = False
 
-    def _send_rows(self, log: Result, rows: np.ndarray) -> None:
+    def _send_rows(self, log: Result) -> None:
+        """Send every row of ``log`` (the rows picked)."""
         rec = self.rec
-        time = [_time_column(log.t_s[rows])]
-        k = rows.size
+        time = [_time_column(log.t_s)]
+        k = log.t_s.size
 
         def scalars(path: str, values: np.ndarray) -> None:
             rec.send_columns(path, time, rr.Scalars.columns(scalars=np.asarray(values, dtype=float)))
 
-        xy = log.xy_m[rows]  # (k, N, 2)
-        psi = log.heading_rad[rows]
+        xy = log.xy_m  # (k, N, 2)
+        psi = log.heading_rad
         prev = xy[0] if self._last_xy is None else self._last_xy
         seg_start = np.concatenate([prev[None], xy[:-1]], axis=0)  # (k, N, 2)
         for i, base in enumerate(self.rover_paths):
@@ -514,32 +525,32 @@ class RerunSink:
             rec.send_columns(f"{base}/trace", time, rr.LineStrips2D.columns(strips=strips))
             if self._sensed[i]:
                 rec.send_columns(f"{base}/sensed", time,
-                                 rr.Points2D.columns(positions=log.xy_sensed_m[rows, i]))
+                                 rr.Points2D.columns(positions=log.xy_sensed_m[:, i]))
         self._last_xy = xy[-1].copy()
         if self.elevated:  # each rover at its ground height, its centre a radius above
             for i, nm in enumerate(self.names):
-                pos = np.c_[xy[:, i], log.z_m[rows, i] + self.radius_m[i]]
+                pos = np.c_[xy[:, i], log.z_m[:, i] + self.radius_m[i]]
                 rec.send_columns(f"{WORLD}/rovers/{_part(nm)}", time,
                                  rr.Points3D.columns(positions=pos))
         p = PLOTS
-        scalars(f"{p}/commands/speed/v_cmd", log.v_cmd_m_s[rows])
-        scalars(f"{p}/commands/speed/v_mission", log.v_mission_m_s[rows])
-        scalars(f"{p}/commands/speed/speed_factor", log.speed_factor[rows])
-        scalars(f"{p}/commands/turn_rate/omega_cmd", log.omega_cmd_rad_s[rows])
-        scalars(f"{p}/commands/turn_rate/omega_mission", log.omega_mission_rad_s[rows])
-        scalars(f"{p}/commands/turn_rate/omega_0", log.omega_0_rad_s[rows])
-        scalars(f"{p}/formation_error/percent", 100.0 * log.formation_error[rows])
+        scalars(f"{p}/commands/speed/v_cmd", log.v_cmd_m_s)
+        scalars(f"{p}/commands/speed/v_mission", log.v_mission_m_s)
+        scalars(f"{p}/commands/speed/speed_factor", log.speed_factor)
+        scalars(f"{p}/commands/turn_rate/omega_cmd", log.omega_cmd_rad_s)
+        scalars(f"{p}/commands/turn_rate/omega_mission", log.omega_mission_rad_s)
+        scalars(f"{p}/commands/turn_rate/omega_0", log.omega_0_rad_s)
+        scalars(f"{p}/formation_error/percent", 100.0 * log.formation_error)
         scalars(f"{p}/formation_error/perceived_percent",
-                100.0 * log.formation_error_perceived[rows])
-        force = np.hypot(log.f_applied_n[rows, :, 0], log.f_applied_n[rows, :, 1])
-        speed = np.hypot(log.v_m_s[rows, :, 0], log.v_m_s[rows, :, 1])
+                100.0 * log.formation_error_perceived)
+        force = np.hypot(log.f_applied_n[:, :, 0], log.f_applied_n[:, :, 1])
+        speed = np.hypot(log.v_m_s[:, :, 0], log.v_m_s[:, :, 1])
         for i, nm in enumerate(self.names):
             part = _part(nm)
             scalars(f"{p}/force/{part}", force[:, i])
             scalars(f"{p}/speed/{part}", speed[:, i])
-            scalars(f"{p}/flags/saturated/{part}", log.saturated[rows, i])
-            scalars(f"{p}/flags/signal/{part}", log.signal[rows, i])
-        theta = log.theta[rows]  # (k, F, 4, 2)
+            scalars(f"{p}/flags/saturated/{part}", log.saturated[:, i])
+            scalars(f"{p}/flags/signal/{part}", log.signal[:, i])
+        theta = log.theta  # (k, F, 4, 2)
         for f, nm in enumerate(self.follower_names):
             for q, (kn, k0), truth in (("mu", (0, 1), log.mu), ("beta", (2, 3), log.beta_s_per_m)):
                 base = f"{p}/estimates/{_part(nm)}/{q}"
@@ -547,13 +558,13 @@ class RerunSink:
                 scalars(f"{base}/{q}_n_y", theta[:, f, kn, 1])
                 scalars(f"{base}/{q}_0n_x", theta[:, f, k0, 0])
                 scalars(f"{base}/{q}_0n_y", theta[:, f, k0, 1])
-                scalars(f"{base}/true_{q}_n", truth[rows, f + 1])
-                scalars(f"{base}/true_{q}_0", truth[rows, 0])
+                scalars(f"{base}/true_{q}_n", truth[:, f + 1])
+                scalars(f"{base}/true_{q}_0", truth[:, 0])
         self.rows_sent += k
 
-    def _send_events(self, log: Result, t_start: float, t_end: float | None) -> None:
+    def _send_events(self, events: list, t_start: float, t_end: float | None) -> None:
         """Send the unsent events with t in [t_start, t_end) (all of them if t_end is None)."""
-        picked = [(j, e) for j, e in enumerate(log.events) if j not in self._events_sent
+        picked = [(j, e) for j, e in enumerate(events) if j not in self._events_sent
                   and (t_end is None or t_start <= e.t_s < t_end)]
         if not picked:
             return
@@ -569,10 +580,9 @@ class RerunSink:
         if self._closed:
             return
         self._closed = True
-        log = self._log
-        if log is not None:
-            self._send_pending(log)
-            self._send_events(log, -math.inf, None)
+        if self._events is not None:
+            self._send_pending()
+            self._send_events(self._events, -math.inf, None)
         self.rec.flush()
         self.rec.disconnect()  # drops the sinks: the file sink writes its footer and closes
         if self._part is not None and self._part.exists():

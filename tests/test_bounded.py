@@ -1,0 +1,142 @@
+"""Bounded runs (issue 18): memory bounded by the block, not by the run.
+
+A bounded run's log is a sliding window that the sinks read block by block, and what the
+figures and metrics need is kept by a digest (rover_mj.digest). The run itself is the same
+bits; the sinks get the same rows; the metrics are those of the whole log (exactly while
+the series stride is 1, and over every row for the maxima, saturation counts and clearance
+at any stride).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from test_batch import PAPER
+
+from rover_mj.digest import Digest, stride_for
+from rover_mj.experiment import recording_sinks
+from rover_mj.metrics import paper_metrics, summarize
+from rover_mj.record import FIELD_NAMES, LogLayout, Series
+from rover_mj.scenario import load_scenario
+from rover_mj.sim import Simulation
+from rover_mj.sinks.mcap_sink import read_archive
+
+
+def _thinned(full: np.ndarray, stride: int) -> np.ndarray:
+    """Every stride-th row of ``full`` and its last row."""
+    keep = full[::stride]
+    return keep if (full.shape[0] - 1) % stride == 0 else np.concatenate([keep, full[-1:]])
+
+
+class _Copy:
+    """A sink that copies every row it is handed, in the run's numbering (log.row0)."""
+
+    def __init__(self) -> None:
+        self.next_row, self.parts = 0, []
+
+    def write_block(self, log, start: int, stop: int) -> None:
+        assert log.row0 + start == self.next_row  # every row once, in order
+        if start > 0:  # the row before a block is there (the sinks' flag-change rule)
+            assert log.t_s[start - 1] < log.t_s[start]
+        self.parts.append({nm: getattr(log, nm)[start:stop].copy() for nm in FIELD_NAMES})
+        self.next_row = log.row0 + stop
+
+    def close(self, events) -> None:
+        pass
+
+    def rows(self) -> dict:
+        return {nm: np.concatenate([p[nm] for p in self.parts]) for nm in FIELD_NAMES}
+
+
+def test_the_paper_mission_bounded_keeps_its_metrics_and_its_bits():
+    """The whole paper mission, bounded and not: the same summary and paper table (the
+    series stride is 1 at 98 000 rows), the digest's rows are the log's every s-th and
+    last, the events are the same, and the loop's log holds a window, not the run."""
+    sc = load_scenario(PAPER)
+    full_sim, bounded_sim = Simulation(sc), Simulation(sc)
+    full = full_sim.run()
+    res = bounded_sim.run(bounded=True)
+    assert res.series.stride == 1 and res.row_stride > 1
+    assert bounded_sim.loop._log.rows < full.t_s.size // 10  # a window of a few blocks
+    assert summarize(res, sc, bounded_sim.terrain) == summarize(full, sc, full_sim.terrain)
+    a, b = paper_metrics(full), paper_metrics(res)
+    assert [r.key for r in a] == [r.key for r in b]
+    assert np.array_equal([r.ours for r in a], [r.ours for r in b], equal_nan=True)
+    for name in FIELD_NAMES:
+        assert np.array_equal(getattr(res, name), _thinned(getattr(full, name), res.row_stride)), name
+    assert res.events == full.events and res.aborted == full.aborted
+    assert summarize(full, sc, full_sim.terrain)["clearance"]["min_clearance_m"] is not None
+
+
+def test_a_sliding_window_hands_every_row_once_with_the_bits_of_a_whole_log():
+    """Blocks of 7 ms slide the window every few blocks: a sink still gets every row once,
+    in order, each one the row of an unbounded run; the threaded writer and a stop poll
+    change nothing."""
+    sc = load_scenario(PAPER)
+    full = Simulation(sc).run(6.0)
+    for threaded in (True, False):
+        sink = _Copy()
+        sim = Simulation(sc)
+        sim.loop.drive(6.0, 1, {0: (sink,)}, block_s=0.007, should_stop=lambda: False,
+                       threaded=threaded, bounded=True)
+        got = sink.rows()
+        for name in FIELD_NAMES:
+            assert np.array_equal(got[name], getattr(full, name)), (name, threaded)
+
+
+def test_a_bounded_run_writes_the_archive_of_an_unbounded_one(tmp_path):
+    """The MCAP archive is written from the window as from a whole log: every message the
+    same (the decimation and the flag-change rows count rows of the run)."""
+    sc = load_scenario(PAPER)
+    topics = []
+    for bounded in (False, True):
+        sim = Simulation(sc)
+        out = tmp_path / str(bounded)
+        out.mkdir()
+        sim.run(12.0, sinks=recording_sinks(sc, sim, out, rrd=False), bounded=bounded)
+        topics.append(read_archive(out / "run.mcap").topics)
+    assert topics[0].keys() == topics[1].keys()
+    for name in topics[0]:
+        assert [(t, m.SerializeToString()) for t, m in topics[0][name]] == \
+               [(t, m.SerializeToString()) for t, m in topics[1][name]], name
+
+
+def test_a_digest_past_its_budget_keeps_every_s_th_row_and_exact_extremes():
+    """A digest with budgets too small for the run: its series are every s-th row (and the
+    last), while the phase maxima, saturation counts and smallest clearances are those of
+    every row, whatever the blocks."""
+    sc = load_scenario(PAPER)
+    sim = Simulation(sc)
+    full = sim.run(40.0)
+    rows = full.t_s.size
+    radius = np.array([r.radius_m for r in sc.rovers])
+    digest = Digest(full.names, rows, full.zone_names, full.phase_kinds, sim.terrain, radius,
+                    series_bytes=200_000, log_bytes=400_000)
+    assert digest.series_stride == stride_for(rows, 36 + 21 * 3, 200_000) > 1
+    cuts = [0, 1, 2, 999, 5000, 5001, 17_321, rows - 1, rows]
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        digest.write_block(full.head(b), a, b)
+    digest.close(full.events)
+    res = digest.result()
+    whole = Series.of(full)
+    s = res.series
+    for name in ("t_s", "formation_error", "v_cmd_m_s", "phase", "speed", "mu", "zone",
+                 "saturated"):
+        assert np.array_equal(getattr(s, name), _thinned(getattr(whole, name), s.stride)), name
+    assert s.rows == rows and s.phase_max == whole.phase_max
+    assert np.array_equal(s.saturated_rows, whole.saturated_rows)
+    assert s.saturated_rows[1] > 0  # the saturating patch is in these 40 s
+    # the exact extremes give the summary of the whole log, but for nothing
+    assert summarize(res, sc, sim.terrain) == summarize(full, sc, sim.terrain)
+    assert res.row_stride == stride_for(rows, LogLayout(3, 2, 1).row_bytes, 400_000) > 1
+
+
+def test_an_interrupted_bounded_run_keeps_its_last_row():
+    sc = load_scenario(PAPER)
+    polls = []
+    res = Simulation(sc).run(30.0, bounded=True,
+                             should_stop=lambda: polls.append(1) or len(polls) > 55)
+    assert res.aborted == "interrupted"
+    assert math.isclose(res.t_s[-1], res.series.t_s[-1])
+    assert res.series.rows == 5501 and math.isclose(res.t_s[-1], 5.5, abs_tol=1e-9)
