@@ -8,6 +8,16 @@ terrain map with zones, one fleet each, logged every step. Printed, measured in 
 bare ``mj_step`` from Python, bare ``mj_step`` from compiled code (the physical limit), the
 loop, and the loop's ratio to each. Target (issue 13): <= 1.5x at 3 rovers.
 
+Two ways of running the loop are measured:
+
+* ``run_to``: the compiled loop alone, writing a whole log (the Python API's runs, the
+  experiment scripts). Each new log page is zeroed by the kernel on first touch (~0.9 us a
+  step at 3 rovers, 800 bytes a row).
+* ``bounded``: a whole run as ``rover-mj run`` runs it (``Simulation.run(bounded=True)``):
+  the loop writes a sliding window that the digest reads in its own thread, so the log's
+  pages are reused. It is timed from the call to its return, and bare ``mj_step`` takes as
+  many steps from the same state.
+
     python benchmarks/bench_loop.py [--steps 3000]
 """
 
@@ -46,6 +56,36 @@ def header() -> None:
           "   (us per step)")
 
 
+def bounded(label: str, sc, tm, duration_s: float, rounds: int = 3) -> None:
+    """Print a whole bounded run's seconds per step against bare mj_step (Python and
+    compiled) for as many steps from the same start: best of ``rounds`` alternations."""
+    import time
+
+    import mujoco
+    from bench_physics import bare_compiled
+
+    Simulation(sc, terrain=tm).run(0.01, bounded=True)  # warm-up
+    steps = int(round(duration_s / sc.physics.dt_s))
+    b = c = f = float("inf")
+    for _ in range(rounds):
+        sim = Simulation(sc, terrain=tm)
+        m, d = sim.plant.model, mujoco.MjData(sim.plant.model)
+        mujoco.mj_copyData(d, m, sim.plant.data)
+        fast = bare_compiled(m, d)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+        b = min(b, (time.perf_counter() - t0) / steps)
+        t0 = time.perf_counter()
+        fast(steps)
+        c = min(c, (time.perf_counter() - t0) / steps)
+        t0 = time.perf_counter()
+        sim.run(duration_s, bounded=True)
+        f = min(f, (time.perf_counter() - t0) / steps)
+    print(f"{label:>22} {b * 1e6:>9.2f} {c * 1e6:>9.2f} {f * 1e6:>9.2f} {f / b:>9.2f} "
+          f"{f / c:>9.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=3000)
@@ -54,7 +94,9 @@ def main() -> None:
     header()
     for n in (3, 30, 300):
         sim = Simulation(scenario_from_dict(fleet(n)), terrain=tm)
-        report(f"{n} rovers, one fleet", sim.loop, sim.plant, args.steps)
+        report(f"{n} rovers, run_to", sim.loop, sim.plant, args.steps)
+    for n, duration_s in ((3, 20.0), (30, 5.0)):
+        bounded(f"{n} rovers, bounded", scenario_from_dict(fleet(n)), tm, duration_s)
 
 
 if __name__ == "__main__":

@@ -63,10 +63,11 @@ def recording_sinks(sc: Scenario, sim: Simulation, out: Path, rate_hz: float = 1
                             sim.plant.world.to_xml(), sc.physics.dt_s, seed=sc.seed,
                             rate_hz=rate_hz, extra_metadata=run)]
     if rrd or spawn:
-        from .route import run_time_s
+        from .route import expected_time_s
         from .sinks.rerun_sink import RerunSink  # imported only when recording
 
         sinks.append(RerunSink(sc, sim.terrain, sim.plant.names,
                                path=out / "run.rrd" if rrd else None, spawn=spawn,
-                               duration_s=run_time_s(sc) if duration_s is None else duration_s))
+                               duration_s=expected_time_s(sc) if duration_s is None
+                               else duration_s))
     return sinks

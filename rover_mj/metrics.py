@@ -230,10 +230,10 @@ def clearance(res, sc, terrain) -> dict:
     where there is no obstacle or no step (JSON-ready)."""
     per: dict[str, dict | None] = {n: None for n in res.names}
     kept = series_of(res).clearance  # a bounded run's, over every row
-    if kept is not None:
-        smallest = kept
-    elif terrain is None:
+    if terrain is None:
         smallest = []
+    elif kept is not None:
+        smallest = kept
     else:
         smallest = [(c, obstacle, float(res.t_s[j])) for c, obstacle, j
                     in terrain.smallest_clearance(res.xy_m, hull_radii(sc))]

@@ -178,7 +178,7 @@ def phase_maxima(phase: np.ndarray, value: np.ndarray, into: dict | None = None)
     top = np.full(index.size, -np.inf)
     np.maximum.at(top, where, value)
     for p, v in zip(index.tolist(), top.tolist(), strict=True):
-        out[p] = max(out.get(p, v), v)
+        out[p] = float(np.maximum(out.get(p, v), v))  # (a NaN stays, as in one pass)
     return out
 
 

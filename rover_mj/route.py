@@ -389,6 +389,15 @@ def run_time_s(sc: Scenario) -> float:
     return ROUTE_TIME_MARGIN * nominal_time_s(sc, plan_route(sc))
 
 
+def expected_time_s(sc: Scenario) -> float:
+    """Simulated time a run of ``sc`` is expected to take (s): as :func:`run_time_s`, but a
+    route mission's is its nominal time, not the bound its log is sized for (for estimates:
+    the archive's size, the recording's rate)."""
+    if sc.duration_s > 0 or not is_route(sc):
+        return sc.total_duration_s()
+    return nominal_time_s(sc, plan_route(sc))
+
+
 def run_length_key(sc: Scenario, duration_s: float | None = None) -> tuple[str, str]:
     """The (file, key) that set a run's length, for the messages that refuse it:
     ``--duration`` when the command line gives one, else the scenario's ``duration_s``, or

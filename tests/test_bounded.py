@@ -12,15 +12,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from test_batch import PAPER
 
-from rover_mj.digest import Digest, stride_for
+from rover_mj.digest import Digest
 from rover_mj.experiment import recording_sinks
 from rover_mj.metrics import paper_metrics, summarize
+from rover_mj.paths import experiments_dir
 from rover_mj.record import FIELD_NAMES, LogLayout, Series
 from rover_mj.scenario import load_scenario
 from rover_mj.sim import Simulation
 from rover_mj.sinks.mcap_sink import read_archive
+
+ROUTE = experiments_dir() / "paper_mission_path" / "scenario.toml"
 
 
 def _thinned(full: np.ndarray, stride: int) -> np.ndarray:
@@ -49,11 +53,13 @@ class _Copy:
         return {nm: np.concatenate([p[nm] for p in self.parts]) for nm in FIELD_NAMES}
 
 
-def test_the_paper_mission_bounded_keeps_its_metrics_and_its_bits():
-    """The whole paper mission, bounded and not: the same summary and paper table (the
-    series stride is 1 at 98 000 rows), the digest's rows are the log's every s-th and
-    last, the events are the same, and the loop's log holds a window, not the run."""
-    sc = load_scenario(PAPER)
+@pytest.mark.parametrize("mission", [PAPER, ROUTE])
+def test_the_paper_mission_bounded_keeps_its_metrics_and_its_bits(mission):
+    """The whole paper mission, timed and by route, bounded and not: the same summary and
+    paper table (the series stride is 1 at 98 000 rows; the route mission's log is sized
+    for 3x its nominal time, which must not thin it), the digest's rows are the log's every
+    s-th and last, the events are the same, and the loop's log holds a window."""
+    sc = load_scenario(mission)
     full_sim, bounded_sim = Simulation(sc), Simulation(sc)
     full = full_sim.run()
     res = bounded_sim.run(bounded=True)
@@ -113,7 +119,6 @@ def test_a_digest_past_its_budget_keeps_every_s_th_row_and_exact_extremes():
     radius = np.array([r.radius_m for r in sc.rovers])
     digest = Digest(full.names, rows, full.zone_names, full.phase_kinds, sim.terrain, radius,
                     series_bytes=200_000, log_bytes=400_000)
-    assert digest.series_stride == stride_for(rows, 36 + 21 * 3, 200_000) > 1
     cuts = [0, 1, 2, 999, 5000, 5001, 17_321, rows - 1, rows]
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         digest.write_block(full.head(b), a, b)
@@ -129,7 +134,10 @@ def test_a_digest_past_its_budget_keeps_every_s_th_row_and_exact_extremes():
     assert s.saturated_rows[1] > 0  # the saturating patch is in these 40 s
     # the exact extremes give the summary of the whole log, but for nothing
     assert summarize(res, sc, sim.terrain) == summarize(full, sc, sim.terrain)
-    assert res.row_stride == stride_for(rows, LogLayout(3, 2, 1).row_bytes, 400_000) > 1
+    # the smallest powers of 2 whose rows fit: 200 kB of 99-byte series rows, 400 kB of log rows
+    fits = [2020, 400_000 // LogLayout(3, 2, 1).row_bytes]
+    for stride, capacity in zip((s.stride, res.row_stride), fits, strict=True):
+        assert stride > 1 and -(-rows // stride) <= capacity < -(-rows // (stride // 2))
 
 
 def test_an_interrupted_bounded_run_keeps_its_last_row():
@@ -140,3 +148,15 @@ def test_an_interrupted_bounded_run_keeps_its_last_row():
     assert res.aborted == "interrupted"
     assert math.isclose(res.t_s[-1], res.series.t_s[-1])
     assert res.series.rows == 5501 and math.isclose(res.t_s[-1], 5.5, abs_tol=1e-9)
+
+
+def test_phase_maxima_merged_by_blocks_are_those_of_one_pass():
+    """Also with a NaN in a later block (a value logged as MuJoCo warns): it stays."""
+    from rover_mj.record import phase_maxima
+
+    phase = np.array([0, 0, 0, 1, 1, 0])
+    value = np.array([1.0, 2.0, np.nan, 0.5, 3.0, 0.25])
+    whole = phase_maxima(phase, value)
+    for cut in range(phase.size + 1):
+        merged = phase_maxima(phase[cut:], value[cut:], phase_maxima(phase[:cut], value[:cut]))
+        assert merged.keys() == whole.keys() and math.isnan(merged[0]) and merged[1] == 3.0

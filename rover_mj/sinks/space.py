@@ -61,9 +61,9 @@ def check_room(sc, duration_s: float | None, rate_hz: float, out: str | Path) ->
     under ``out`` (or its nearest existing parent): an InputError naming the key that sets
     the run's length. ``rate_hz``: the archive's rate; ``duration_s``: the CLI's, if any."""
     from ..errors import InputError
-    from ..route import run_length_key, run_time_s
+    from ..route import expected_time_s, run_length_key
 
-    total_s = run_time_s(sc) if duration_s is None else float(duration_s)
+    total_s = expected_time_s(sc) if duration_s is None else float(duration_s)
     rows = min(total_s / sc.physics.dt_s, total_s * rate_hz) + 1
     need = rows * ARCHIVE_BYTES_PER_ROVER_ROW * len(sc.rovers)
     where = Path(out).absolute()
