@@ -92,4 +92,10 @@ def memory() -> None:
 
 
 if __name__ == "__main__":
-    memory() if "--memory" in sys.argv[1:] else main()
+    if "--memory" in sys.argv[1:]:
+        memory()
+    else:
+        from rover_mj.mjc import profiler_off
+
+        with profiler_off():  # bare mj_step as the loop steps: MuJoCo's profiler off
+            main()

@@ -47,4 +47,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from rover_mj.mjc import profiler_off
+
+    with profiler_off():  # bare mj_step as the loop steps: MuJoCo's profiler off
+        main()

@@ -1831,6 +1831,12 @@ class FleetLoop:
         SN = (self.sn_on, self.sn_params, self.sn_state, self.sn_rand, xs, vs)
         elev = phys[9]  # (on, ramps, grid, meta, z, grad, grade, cos_t): Plant.kernel
         grades = (elev[0], elev[6], elev[7], self._mu_eff, self._beta_eff, elev[4])
+        with plant.profiler_off():  # (the loop reads no mjData.timer)
+            return self._run_to(LI, LF, obs, S, C, log, SN, grades, compiled, abi, phys)
+
+    def _run_to(self, LI, LF, obs, S, C, log, SN, grades, compiled, abi, phys) -> bool:
+        """:meth:`run_to`'s loop: the compiled calls and Python's part between them."""
+        plant = self.plant
         while True:
             P = (self.path_xy, self.path_psi, self.path_s, self.route_pc)  # (path: may grow)
             why = _run(LI, LF, self.g, self.dt, S, C, P, self._work, self.f_desired,

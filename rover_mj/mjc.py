@@ -16,6 +16,7 @@ list of a probe with two contacts must then agree with the bindings' ``data.cont
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import os
@@ -59,6 +60,31 @@ def _unique(base: int, start: int, ctype, setter, values) -> int:
     if hits is None or len(hits) != 1:
         raise RuntimeError(f"mjData layout: expected one offset, found {sorted(hits or ())}")
     return hits.pop()
+
+
+@functools.lru_cache(maxsize=1)
+def _time_callback() -> ctypes.c_void_p:
+    """MuJoCo's global ``mjcb_time`` (the profiler's clock), as a settable pointer."""
+    return ctypes.c_void_p.in_dll(_library(), "mjcb_time")
+
+
+@contextlib.contextmanager
+def profiler_off() -> typing.Iterator[None]:
+    """MuJoCo's profiler off for the block, then as it was.
+
+    The Python bindings install a clock as ``mjcb_time`` when they load. With it set, each
+    ``mj_step`` times its stages into ``mjData.timer``: about 20 clock reads a step, ~0.8
+    us of a 3.3 us step of three point masses, and a quarter of a 300-rover world's step.
+    The mission loop never reads ``mjData.timer``, so it steps with the clock unset
+    (docs/mission-loop.md, "MuJoCo's profiler"). The pointer is global to the process: a
+    viewer's profiler shows no timings while a run steps."""
+    cb = _time_callback()
+    saved = cb.value
+    cb.value = None
+    try:
+        yield
+    finally:
+        cb.value = saved
 
 
 @functools.lru_cache(maxsize=1)

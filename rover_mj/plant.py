@@ -123,6 +123,10 @@ class Plant:
                 return group, int(hit[0])
         raise IndexError(rover)
 
+    def profiler_off(self):
+        """A context in which MuJoCo steps without its profiler's clock (rover_mj.mjc)."""
+        return mjc.profiler_off()
+
     def reset_warnings(self) -> None:
         """Zero MuJoCo's warning counters: a run counts only its own (MuJoCo's automatic
         reset also zeroes them and then counts 1, which a non-zero start would hide)."""

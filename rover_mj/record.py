@@ -176,7 +176,8 @@ def phase_maxima(phase: np.ndarray, value: np.ndarray, into: dict | None = None)
         return out
     index, where = np.unique(phase, return_inverse=True)
     top = np.full(index.size, -np.inf)
-    np.maximum.at(top, where, value)
+    with np.errstate(invalid="ignore"):  # (a NaN is kept, as max() keeps it)
+        np.maximum.at(top, where, value)
     for p, v in zip(index.tolist(), top.tolist(), strict=True):
         out[p] = float(np.maximum(out.get(p, v), v))  # (a NaN stays, as in one pass)
     return out

@@ -165,3 +165,24 @@ def test_a_failing_sink_stops_every_sink_without_a_gap_and_all_are_closed(thread
     assert bad.closed and good.closed
     assert bad.rows == good.rows > 0  # both stopped after the first block
     assert good.rows < 5000
+
+
+def test_the_loop_steps_without_mujocos_profiler_and_puts_it_back():
+    """The bindings' clock (mjcb_time) times every mj_step into mjData.timer (~20 clock
+    reads a step, which the loop never reads): the loop steps with it unset, and sets it
+    back when it returns to its caller."""
+    import mujoco
+
+    from rover_mj.mjc import _time_callback
+
+    before = _time_callback().value
+    assert before  # (installed by the bindings on import)
+    sim = Simulation(load_scenario(PAPER))
+    timer = sim.plant.data.timer[mujoco.mjtTimer.mjTIMER_STEP]
+    n0, spent0 = timer.number, timer.duration
+    sim.run(0.5)
+    assert _time_callback().value == before
+    step = sim.plant.data.timer[mujoco.mjtTimer.mjTIMER_STEP]
+    assert step.number == n0 + 500 and step.duration == spent0  # counted, not timed
+    mujoco.mj_step(sim.plant.model, sim.plant.data)  # (outside the loop: timed again)
+    assert sim.plant.data.timer[mujoco.mjtTimer.mjTIMER_STEP].duration > 0.0
