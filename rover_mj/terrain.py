@@ -65,6 +65,8 @@ _ALL_ZONE_KEYS = _COMMON_ZONE_KEYS + ("vertices_m", "center_m", "size_m", "angle
 
 # Largest accepted coordinate or length (m); keeps every geometric product finite.
 _MAX_COORD_M = 1e9
+#: the most vertices a polygon may have: 100 000 validate in ~2 s, 400 000 took 15 s
+MAX_POLYGON_VERTICES = 100_000
 
 
 # --------------------------------------------------------------------------------------------
@@ -518,6 +520,10 @@ def _parse_vertices(value: Any, file: str, key: str, label: str) -> np.ndarray:
     if not isinstance(value, (list, tuple)):
         raise InputError(file, key, f"{label}vertices_m must be a list of [x, y] pairs, "
                                     f"got {_show(value)}")
+    if len(value) > MAX_POLYGON_VERTICES:
+        raise InputError(file, key, f"{label}{len(value)} vertices, more than the "
+                         f"{MAX_POLYGON_VERTICES} a polygon may have (its checks take ~2 s "
+                         "there): simplify the outline or split the zone")
     pts = [_pair(p, file, f"{key}[{i}]", label, "vertex") for i, p in enumerate(value)]
     if len(pts) >= 2 and pts[0] != pts[-1]:
         raise InputError(file, key, f"{label}unclosed polygon: the last vertex {list(pts[-1])} "

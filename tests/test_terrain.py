@@ -652,3 +652,19 @@ def test_the_views_label_at_most_50_zones_the_largest():
     from rover_mj.sinks.mcap_sink import terrain_scene
 
     assert sum(len(e.texts) for e in terrain_scene(tm).entities) == 50
+
+
+def test_a_polygon_of_more_vertices_than_a_polygon_may_have_is_refused_in_one_line():
+    """400 000 vertices took 15 s to validate: past MAX_POLYGON_VERTICES (100 000, ~2 s)
+    the zone is refused before its checks run, naming the key."""
+    from rover_mj.terrain import MAX_POLYGON_VERTICES
+
+    k = MAX_POLYGON_VERTICES + 1
+    ang = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+    ring = np.c_[np.cos(ang), np.sin(ang)].tolist()
+    zone = {"name": "p", "kind": "difficult", "mu": 0.2, "beta_s_per_m": 0.1,
+            "shape": "polygon", "vertices_m": ring + ring[:1]}
+    with pytest.raises(InputError, match=r"zones\[0\]\.vertices_m: .*100002 vertices, more "
+                                         r"than the 100000 a polygon may have"):
+        terrain_from_dict({"default": {"name": "e", "kind": "easy", "mu": 0.1,
+                                       "beta_s_per_m": 0.07}, "zones": [zone]})
