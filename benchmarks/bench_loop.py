@@ -59,29 +59,14 @@ def header() -> None:
 def bounded(label: str, sc, tm, duration_s: float, rounds: int = 3) -> None:
     """Print a whole bounded run's seconds per step against bare mj_step (Python and
     compiled) for as many steps from the same start: best of ``rounds`` alternations."""
-    import time
-
-    import mujoco
-    from bench_physics import bare_compiled
+    from bench_physics import against_bare
 
     Simulation(sc, terrain=tm).run(0.01, bounded=True)  # warm-up
     steps = int(round(duration_s / sc.physics.dt_s))
-    b = c = f = float("inf")
-    for _ in range(rounds):
-        sim = Simulation(sc, terrain=tm)
-        m, d = sim.plant.model, mujoco.MjData(sim.plant.model)
-        mujoco.mj_copyData(d, m, sim.plant.data)
-        fast = bare_compiled(m, d)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            mujoco.mj_step(m, d)
-        b = min(b, (time.perf_counter() - t0) / steps)
-        t0 = time.perf_counter()
-        fast(steps)
-        c = min(c, (time.perf_counter() - t0) / steps)
-        t0 = time.perf_counter()
-        sim.run(duration_s, bounded=True)
-        f = min(f, (time.perf_counter() - t0) / steps)
+    sims = [Simulation(sc, terrain=tm) for _ in range(rounds)]  # (built before the timing)
+    plant = sims[0].plant
+    b, c, f = against_bare(plant.model, plant.data, steps,
+                           lambda: sims.pop().run(duration_s, bounded=True), rounds)
     print(f"{label:>22} {b * 1e6:>9.2f} {c * 1e6:>9.2f} {f * 1e6:>9.2f} {f / b:>9.2f} "
           f"{f / c:>9.2f}")
 

@@ -87,21 +87,28 @@ def loop_against_bare(loop, m, d, block: int, rounds: int = 7) -> tuple[float, f
     mj_step from Python, bare mj_step from compiled code and the mission loop
     (``loop.run_to``), each on its own copy of the world's state (the bare steps run on a
     copy, so the loop's fleet keeps its own trajectory)."""
+    return against_bare(m, d, block, lambda: loop.run_to(loop.k + block), rounds)
+
+
+def against_bare(m, d, steps: int, run, rounds: int = 7) -> tuple[float, float, float]:
+    """Seconds per step, best of ``rounds`` alternations, of ``steps`` bare mj_step from
+    Python, as many from compiled code (both on a copy of ``d``) and ``run()`` (which runs
+    the loop ``steps`` steps)."""
     d2 = mujoco.MjData(m)
     mujoco.mj_copyData(d2, m, d)
     fast = bare_compiled(m, d2)
     b = c = f = float("inf")
     for _ in range(rounds):
         t0 = time.perf_counter()
-        for _ in range(block):
+        for _ in range(steps):
             mujoco.mj_step(m, d2)
-        b = min(b, (time.perf_counter() - t0) / block)
+        b = min(b, (time.perf_counter() - t0) / steps)
         t0 = time.perf_counter()
-        fast(block)
-        c = min(c, (time.perf_counter() - t0) / block)
+        fast(steps)
+        c = min(c, (time.perf_counter() - t0) / steps)
         t0 = time.perf_counter()
-        loop.run_to(loop.k + block)
-        f = min(f, (time.perf_counter() - t0) / block)
+        run()
+        f = min(f, (time.perf_counter() - t0) / steps)
     return b, c, f
 
 
