@@ -180,10 +180,13 @@ def save_figures(res, terrain, masses, f_max, out: Path) -> list[Path]:
     """Write fig2_map.png ... fig6_estimates.png into ``out``."""
     out = Path(out)
     made = []
-    for name, fig in (("fig2_map", fig_map(res, terrain, masses)), ("fig3_commands", fig_commands(res)),
-                      ("fig4_formation_error", fig_error(res)),
-                      ("fig5_force_speed", fig_force_speed(res, f_max)),
-                      ("fig6_estimates", fig_estimates(res))):
+    # one figure at a time: each is drawn, written and closed before the next exists
+    for name, draw in (("fig2_map", lambda: fig_map(res, terrain, masses)),
+                       ("fig3_commands", lambda: fig_commands(res)),
+                       ("fig4_formation_error", lambda: fig_error(res)),
+                       ("fig5_force_speed", lambda: fig_force_speed(res, f_max)),
+                       ("fig6_estimates", lambda: fig_estimates(res))):
+        fig = draw()
         path = out / f"{name}.png"
         fig.tight_layout()
         fig.savefig(path.with_suffix(".png.part"), dpi=110, format="png")
