@@ -215,7 +215,7 @@ class _Timed:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from . import IMPORTED_AT
-    from .route import run_time_s
+    from .route import expected_time_s
     from .scenario import load_scenario
     from .sim import Simulation
 
@@ -258,7 +258,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if mode == "auto":
         mode = "bar" if sys.stderr.isatty() else "off"
     if mode != "off":
-        total = args.duration if args.duration else run_time_s(sc)
+        total = args.duration if args.duration else expected_time_s(sc)
         sinks.append(Progress(total, bar=mode == "bar"))
     stop = {"requested": False}
 

@@ -50,7 +50,7 @@ class OutputError(OSError):
     written up to there stays readable (docs/mission-loop.md, "A full disk")."""
 
     def __init__(self, path: str | os.PathLike, message: str) -> None:
-        self.path = str(path)
+        self.path = printable(str(path))
         self.message = "; ".join(line.strip() for line in str(message).splitlines()
                                  if line.strip())
         super().__init__(f"{self.path}: {self.message}")

@@ -279,7 +279,7 @@ def summarize(res, sc, terrain=None) -> dict:
         "scenario": sc.name,
         "duration_s": float(res.t_s[-1]) if rows else 0.0,
         "steps": rows,
-        "max_formation_error": max(res.phase_max.values(), default=0.0),
+        "max_formation_error": _top(res.phase_max.values()),
         "max_formation_error_after_rendezvous": _after_rendezvous_max(res, sc),
         "max_formation_error_outside_step_switches": _outside_step_switches_max(res, sc),
         "final_formation_error": float(res.formation_error[-1]) if rows else 0.0,
@@ -294,7 +294,13 @@ def summarize(res, sc, terrain=None) -> dict:
 def _after_rendezvous_max(res, sc) -> float:
     """Largest formation error once the rendezvous (if any) is over (``res``: a Series)."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
-    return max((v for p, v in res.phase_max.items() if p >= first), default=0.0)
+    return _top(v for p, v in res.phase_max.items() if p >= first)
+
+
+def _top(values) -> float:
+    """The largest of ``values`` (0 for none; NaN if any is NaN, whatever their order)."""
+    values = list(values)
+    return float(np.max(values)) if values else 0.0
 
 
 def step_switch_phases(sc) -> list[int]:
@@ -308,8 +314,7 @@ def _outside_step_switches_max(res, sc) -> float:
     step switch of formation (the error restarts there by design: the slots jump)."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
     skip = set(step_switch_phases(sc))
-    return max((v for p, v in res.phase_max.items() if p >= first and p not in skip),
-               default=0.0)
+    return _top(v for p, v in res.phase_max.items() if p >= first and p not in skip)
 
 
 def is_paper_timeline(sc) -> bool:

@@ -20,6 +20,7 @@ import contextlib
 import ctypes
 import functools
 import os
+import threading
 import typing
 
 import mujoco
@@ -68,23 +69,34 @@ def _time_callback() -> ctypes.c_void_p:
     return ctypes.c_void_p.in_dll(_library(), "mjcb_time")
 
 
+_PROFILER: dict[str, typing.Any] = {"depth": 0, "saved": None}
+_PROFILER_LOCK = threading.Lock()
+
+
 @contextlib.contextmanager
 def profiler_off() -> typing.Iterator[None]:
     """MuJoCo's profiler off for the block, then as it was.
 
     The Python bindings install a clock as ``mjcb_time`` when they load. With it set, each
     ``mj_step`` times its stages into ``mjData.timer``: about 20 clock reads a step, ~0.8
-    us of a 3.3 us step of three point masses, and a quarter of a 300-rover world's step.
-    The mission loop never reads ``mjData.timer``, so it steps with the clock unset
-    (docs/mission-loop.md, "MuJoCo's profiler"). The pointer is global to the process: a
-    viewer's profiler shows no timings while a run steps."""
+    us of a 3.3 us step of three point masses. The mission loop never reads
+    ``mjData.timer``, so it steps with the clock unset (docs/mission-loop.md, "MuJoCo's
+    profiler"). The pointer is global to the process: a viewer's profiler shows no timings
+    while a run steps. Counted: with runs in several threads (dask's threaded workers) the
+    clock comes back when the last of them returns."""
     cb = _time_callback()
-    saved = cb.value
-    cb.value = None
+    with _PROFILER_LOCK:
+        if _PROFILER["depth"] == 0:
+            _PROFILER["saved"] = cb.value
+            cb.value = None
+        _PROFILER["depth"] += 1
     try:
         yield
     finally:
-        cb.value = saved
+        with _PROFILER_LOCK:
+            _PROFILER["depth"] -= 1
+            if _PROFILER["depth"] == 0:
+                cb.value = _PROFILER["saved"]
 
 
 @functools.lru_cache(maxsize=1)

@@ -65,7 +65,8 @@ _ALL_ZONE_KEYS = _COMMON_ZONE_KEYS + ("vertices_m", "center_m", "size_m", "angle
 
 # Largest accepted coordinate or length (m); keeps every geometric product finite.
 _MAX_COORD_M = 1e9
-#: the most vertices a polygon may have: 100 000 validate in ~2 s, 400 000 took 15 s
+#: the most entries a polygon's vertices_m may have (the closing repeat of the first one
+#: included): 100 000 validate in ~2 s, 400 000 took 15 s
 MAX_POLYGON_VERTICES = 100_000
 
 

@@ -160,3 +160,13 @@ def test_phase_maxima_merged_by_blocks_are_those_of_one_pass():
     for cut in range(phase.size + 1):
         merged = phase_maxima(phase[cut:], value[cut:], phase_maxima(phase[:cut], value[:cut]))
         assert merged.keys() == whole.keys() and math.isnan(merged[0]) and merged[1] == 3.0
+
+
+def test_a_nan_phase_maximum_reaches_the_summary_whatever_the_phase_order():
+    """Rows after the mission are phase -1: a digest meets them last, a whole log sorts them
+    first; the largest formation error is NaN either way when one phase's is."""
+    from rover_mj.metrics import _top
+
+    assert math.isnan(_top({-1: math.nan, 0: 1.0}.values()))
+    assert math.isnan(_top({0: 1.0, -1: math.nan}.values()))
+    assert _top({}.values()) == 0.0 and _top([0.5, 2.0]) == 2.0

@@ -156,7 +156,7 @@ def table(cls, keep: float = 0.1, required: tuple = ()):
 def rover_table(draw, i: int):
     rnd = draw(RANDOM)
     r = draw(table(types_.Rover, keep=0.04))
-    if rnd.random() < 0.9:
+    if rnd.random() < 0.97:
         r["name"] = f"rover{i}"  # unique most of the time
     if rnd.random() < 0.3:
         r["model"] = draw(st.sampled_from([*sorted(REGISTRY), "tank"]))
@@ -185,8 +185,11 @@ def _span(lo: float, hi: float):
     return st.floats(lo, hi, allow_nan=False)
 
 
-def _pairs(lo: float, hi: float, k: int):
-    return st.lists(st.lists(_span(lo, hi), min_size=2, max_size=2), min_size=k, max_size=k + 3)
+def _ring(center, radius: float, k: int) -> list:
+    """A closed convex ring of ``k`` vertices around ``center`` (a valid polygon)."""
+    ang = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+    ring = np.round(np.c_[center[0] + radius * np.cos(ang), center[1] + radius * np.sin(ang)], 6)
+    return [*ring.tolist(), ring[0].tolist()]
 
 
 #: the terrain format's values, as a careful user writes them (drawn most of the time) ...
@@ -195,8 +198,9 @@ _TERRAIN_GOOD = {
     "kind": st.sampled_from(["easy", "difficult", "saturating", "impassable", "obstacle"]),
     "mu": _span(0.0, 1.0), "beta_s_per_m": _span(0.0, 2.0), "height_m": _span(0.01, 2.0),
     "shape": st.sampled_from(["polygon", "rectangle", "circle"]),
-    "vertices_m": _pairs(-20.0, 20.0, 3), "center_m": st.lists(_span(-20, 20), min_size=2,
-                                                                max_size=2),
+    "vertices_m": st.builds(_ring, st.tuples(_span(-20, 20), _span(-20, 20)),
+                            _span(0.5, 10.0), st.integers(3, 12)),
+    "center_m": st.lists(_span(-20, 20), min_size=2, max_size=2),
     "size_m": st.lists(_span(0.1, 10.0), min_size=2, max_size=2), "radius_m": _span(0.1, 10.0),
     "angle_deg": _span(-180.0, 180.0), "start_m": st.lists(_span(-20, 20), min_size=2,
                                                              max_size=2),
@@ -223,9 +227,9 @@ def _keyed(keys, keep: float = 0.7, name: str | None = None):
         for k in keys:
             if rnd.random() < keep:
                 u = rnd.random()
-                if u < 0.03:
+                if u < 0.02:
                     out[k] = draw(WRONG)
-                elif u < 0.85 and k in _TERRAIN_GOOD:
+                elif u < 0.93 and k in _TERRAIN_GOOD:
                     out[k] = draw(_TERRAIN_GOOD[k])
                 else:
                     out[k] = draw(_TERRAIN_WILD.get(k, FLOATS))
@@ -236,6 +240,21 @@ def _keyed(keys, keep: float = 0.7, name: str | None = None):
 
 
 @st.composite
+def zone_table(draw, i: int):
+    """A zone: the common keys, then one shape's own (now and then another shape's too)."""
+    rnd = draw(RANDOM)
+    zone = draw(_keyed(terrain_format._COMMON_ZONE_KEYS, 0.9, name=f"zone{i}"))
+    if zone.get("kind") != "obstacle" and rnd.random() < 0.9:
+        zone.pop("height_m", None)  # (an obstacle's own key)
+    shape = zone.get("shape")
+    own = terrain_format._SHAPE_KEYS.get(shape, ()) if isinstance(shape, str) else ()
+    zone.update(draw(_keyed(own, 0.95)))
+    if rnd.random() < 0.1:
+        zone.update(draw(_keyed(terrain_format._ALL_ZONE_KEYS, 0.15)))
+    return zone
+
+
+@st.composite
 def terrain_doc(draw):
     rnd = draw(RANDOM)
     doc = draw(_keyed(("name", "description"), 0.3))
@@ -243,8 +262,7 @@ def terrain_doc(draw):
         doc["default"] = draw(_keyed(terrain_format._DEFAULT_KEYS, 0.97, name="ground"))
         if doc["default"].get("kind") == "obstacle" and rnd.random() < 0.9:
             doc["default"]["kind"] = "easy"
-    doc["zones"] = [draw(_keyed(terrain_format._ALL_ZONE_KEYS, 0.85, name=f"zone{i}"))
-                    for i in range(int(4 * rnd.random()))]
+    doc["zones"] = [draw(zone_table(i)) for i in range(int(4 * rnd.random()))]
     if rnd.random() < 0.3:
         el = draw(_keyed(("grid_m", "cell_m", "origin_m"), 0.5))
         el["ramps"] = [draw(_keyed(terrain_format._RAMP_KEYS, 0.6, name=f"ramp{i}"))

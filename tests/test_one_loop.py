@@ -186,3 +186,29 @@ def test_the_loop_steps_without_mujocos_profiler_and_puts_it_back():
     assert step.number == n0 + 500 and step.duration == spent0  # counted, not timed
     mujoco.mj_step(sim.plant.model, sim.plant.data)  # (outside the loop: timed again)
     assert sim.plant.data.timer[mujoco.mjtTimer.mjTIMER_STEP].duration > 0.0
+
+
+def test_the_profiler_comes_back_when_the_last_of_overlapping_runs_returns():
+    """Two threads whose runs overlap (dask's threaded workers): the clock is unset while
+    either runs and set back only when both have returned (a save-and-restore per call
+    left it unset for good when the first to enter left first)."""
+    import threading
+
+    from rover_mj.mjc import _time_callback, profiler_off
+
+    before = _time_callback().value
+    entered, release = threading.Event(), threading.Event()
+
+    def second() -> None:
+        with profiler_off():
+            entered.set()
+            release.wait(5)
+
+    with profiler_off():
+        t = threading.Thread(target=second)
+        t.start()
+        entered.wait(5)
+    assert _time_callback().value is None  # the second run still steps
+    release.set()
+    t.join(5)
+    assert _time_callback().value == before
