@@ -26,7 +26,15 @@ from typing import Any
 
 import numpy as np
 
-from .record import FIELD_NAMES, SERIES_FIELDS, LogLayout, Result, Series, phase_maxima
+from .record import (
+    FIELD_NAMES,
+    SERIES_FIELDS,
+    LogLayout,
+    Result,
+    Series,
+    phase_maxima,
+    speed_of,
+)
 
 #: memory for the metric series: 12 MiB is every row of 3 rovers for 127 s at 1 kHz
 SERIES_BYTES = 12 << 20
@@ -114,7 +122,7 @@ class Digest:
         self._clearance: list | None = None
         self._phase_max: dict = {}  # over every row
         self._saturated_rows = np.zeros(n, dtype=np.int64)
-        self._last: Result | None = None  # the last row seen (a copy)
+        self._last: dict[str, np.ndarray] | None = None  # the last row seen (copies, (1, ...))
         self._last_row = -1  # its row number in the run
 
     @property
@@ -141,16 +149,15 @@ class Digest:
         if self._terrain is not None:
             self._merge_clearance(self._terrain.smallest_clearance(block["xy_m"], self._radius),
                                   log, start)
-        self._last = log.take(np.array([stop - 1]))
+        self._last = {name: arr[-1:].copy() for name, arr in block.items()}
         self._last_row = int(run_row[-1])
 
     def close(self, events: list | None = None) -> None:  # noqa: ARG002 - sink interface
         """The last row joins the digest if its strides left it out."""
         if self._last is None:
             return
-        last = {name: getattr(self._last, name) for name in FIELD_NAMES}
-        self._log.add_last(self._last_row, last)
-        self._series.add_last(self._last_row, _series_values(last))
+        self._log.add_last(self._last_row, self._last)
+        self._series.add_last(self._last_row, _series_values(self._last))
         self._last = None
 
     def _merge_clearance(self, block: list, log: Result, start: int) -> None:
@@ -181,6 +188,5 @@ class Digest:
 
 
 def _series_values(rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The metric series' values of some rows of every field (speed as Result.speed_m_s)."""
-    v = rows["v_m_s"]
-    return {name: rows[name] for name in SERIES_FIELDS} | {"speed": np.hypot(v[..., 0], v[..., 1])}
+    """The metric series' values of some rows of every field."""
+    return {name: rows[name] for name in SERIES_FIELDS} | {"speed": speed_of(rows["v_m_s"])}

@@ -19,6 +19,12 @@ def printable(text: str) -> str:
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
+def one_line(message: str) -> str:
+    """``message`` on one line: its non-blank lines joined by "; " (MuJoCo's XML parser
+    writes several)."""
+    return "; ".join(line.strip() for line in str(message).splitlines() if line.strip())
+
+
 class InputError(ValueError):
     """Bad user input: ``file: key: message``.
 
@@ -32,9 +38,7 @@ class InputError(ValueError):
     def __init__(self, file: str, key: str, message: str) -> None:
         self.file = printable(str(file))
         self.key = key = printable(key)  # (a key may hold any character: "a\nb" = 1)
-        # one line, always: a multi-line message (MuJoCo's XML parser, for one) is joined
-        message = "; ".join(line.strip() for line in str(message).splitlines() if line.strip())
-        self.message = message
+        self.message = message = one_line(message)
         where = f"{self.file}: {key}" if key else self.file
         super().__init__(f"{where}: {message}")
 
@@ -51,6 +55,5 @@ class OutputError(OSError):
 
     def __init__(self, path: str | os.PathLike, message: str) -> None:
         self.path = printable(str(path))
-        self.message = "; ".join(line.strip() for line in str(message).splitlines()
-                                 if line.strip())
+        self.message = one_line(message)
         super().__init__(f"{self.path}: {self.message}")

@@ -1267,9 +1267,6 @@ def check_run_size(scs: Sequence[Scenario], duration_s: float | None = None,
     (``--duration`` when given, else the scenario's ``duration_s`` or ``physics.dt_s``)."""
     from .errors import InputError
 
-    def where(sc: Scenario) -> tuple[str, str]:  # (file, key) that set the run's length
-        return run_length_key(sc, duration_s)
-
     nf = sum(len(sc.rovers) - 1 for sc in scs)
     layout = LogLayout(sum(len(sc.rovers) for sc in scs), nf, len(scs))
     most = 0
@@ -1277,16 +1274,16 @@ def check_run_size(scs: Sequence[Scenario], duration_s: float | None = None,
         total = run_time_s(sc) if duration_s is None else float(duration_s)
         steps = total / sc.physics.dt_s
         if not (math.isfinite(steps) and steps <= MAX_STEPS):
-            raise InputError(*where(sc), f"{total:g} s at dt = {sc.physics.dt_s:g} s is "
+            raise InputError(*run_length_key(sc, duration_s), f"{total:g} s at dt = {sc.physics.dt_s:g} s is "
                              f"{steps:.3g} steps, more than the {MAX_STEPS:.3g} a run may take")
         most = max(most, int(round(steps)))
     rows = (most - 1) // max(1, log_every) + 1
     need = rows * layout.row_bytes
     if need > MAX_LOG_BYTES and not bounded:
-        raise InputError(*where(scs[0]), f"the run's log would take {need / 2**30:.1f} GiB "
-                         f"({rows} rows of {layout.row_bytes} bytes), more than the "
-                         f"{MAX_LOG_BYTES / 2**30:.0f} GiB a run may hold: run shorter, log "
-                         "less often, or split it")
+        raise InputError(*run_length_key(scs[0], duration_s),
+                         f"the run's log would take {need / 2**30:.1f} GiB ({rows} rows of "
+                         f"{layout.row_bytes} bytes), more than the {MAX_LOG_BYTES / 2**30:.0f} "
+                         "GiB a run may hold: run shorter, log less often, or split it")
 
 
 def _groups(downs_per_fleet: list[list]) -> list[int]:
@@ -1918,12 +1915,13 @@ class FleetLoop:
         digests = {}
         if bounded:
             from .digest import Digest
+            from .metrics import hull_radii
 
             for k in range(self.kk):
                 tm = self.tms[k]
                 digests[k] = Digest(self.names[k], int(self.planned_rows[k]), tm.zone_names(),
                                     self._phase_kinds(k), terrain=tm,
-                                    radius_m=np.array([r.radius_m for r in self.scs[k].rovers]))
+                                    radius_m=hull_radii(self.scs[k]))
                 sinks[k] = (digests[k],) + sinks.get(k, ())
         views = {k: self.result_view(k) for k in sinks}
         writer = _SinkWriter(sinks, views, threaded)

@@ -163,9 +163,14 @@ class LogLayout:
         return out
 
 
-#: the metric series: the fields rover_mj.metrics reads, by name and axis ("t", "n", "k")
+#: the metric series: the fields rover_mj.metrics reads (with each rover's speed)
 SERIES_FIELDS = ("t_s", "formation_error", "v_cmd_m_s", "omega_cmd_rad_s", "phase", "mu",
                  "zone", "saturated")
+
+
+def speed_of(v_m_s: np.ndarray) -> np.ndarray:
+    """Speeds |v| (m/s) of velocities ``v_m_s`` (..., 2)."""
+    return np.hypot(v_m_s[..., 0], v_m_s[..., 1])
 
 
 def phase_maxima(phase: np.ndarray, value: np.ndarray, into: dict | None = None) -> dict:
@@ -291,28 +296,27 @@ class Result:
         """This log's first ``rows`` rows as views (metadata and the event list shared): what a
         sink is handed, so that it never reads a row the loop has not written yet; ``row0``:
         the run's row number of row 0."""
-        arrays: dict[str, Any] = {name: getattr(self, name)[:rows] for name in FIELD_NAMES}
-        return Result(names=self.names, events=self.events, phase_kinds=self.phase_kinds,
-                      zone_names=self.zone_names, aborted=self.aborted, row0=row0, **arrays)
+        return self._with_rows({name: getattr(self, name)[:rows] for name in FIELD_NAMES},
+                               row0=row0)
 
     def take(self, rows: np.ndarray) -> Result:
         """A copy of the rows ``rows`` (indices into this log; metadata shared)."""
-        arrays: dict[str, Any] = {name: getattr(self, name)[rows] for name in FIELD_NAMES}
-        return Result(names=self.names, events=self.events, phase_kinds=self.phase_kinds,
-                      zone_names=self.zone_names, aborted=self.aborted, **arrays)
+        return self._with_rows({name: getattr(self, name)[rows] for name in FIELD_NAMES})
 
     @classmethod
     def concat(cls, parts: list[Result]) -> Result:
         """The rows of ``parts`` one after another (metadata of the first)."""
-        first = parts[0]
-        arrays: dict[str, Any] = {name: np.concatenate([getattr(p, name) for p in parts])
-                                  for name in FIELD_NAMES}
-        return cls(names=first.names, events=first.events, phase_kinds=first.phase_kinds,
-                   zone_names=first.zone_names, aborted=first.aborted, **arrays)
+        return parts[0]._with_rows({name: np.concatenate([getattr(p, name) for p in parts])
+                                    for name in FIELD_NAMES})
+
+    def _with_rows(self, arrays: dict[str, Any], row0: int = 0) -> Result:
+        """A Result of ``arrays`` (every field) with this one's metadata (shared)."""
+        return Result(names=self.names, events=self.events, phase_kinds=self.phase_kinds,
+                      zone_names=self.zone_names, aborted=self.aborted, row0=row0, **arrays)
 
     def speed_m_s(self) -> np.ndarray:
         """(T, N) speeds."""
-        return np.hypot(self.v_m_s[..., 0], self.v_m_s[..., 1])
+        return speed_of(self.v_m_s)
 
     def events_of(self, kind: str) -> list:
         """Events of one kind."""

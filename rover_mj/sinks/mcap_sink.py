@@ -55,6 +55,11 @@ METADATA_NAME = "rover_mj"
 MESH_CELLS = 100
 
 
+def archive_stride(rate_hz: float, row_dt_s: float) -> int:
+    """The archive writes every this many rows (rows ``row_dt_s`` apart) for ``rate_hz``."""
+    return max(1, int(round(1.0 / (rate_hz * row_dt_s)))) if rate_hz > 0 else 1
+
+
 def _ns(t_s: float) -> int:
     return int(round(t_s * 1e9))
 
@@ -133,7 +138,7 @@ class McapSink:
         self.names = names
         self.nf = len(names) - 1
         row_dt = dt_s * log_every
-        self.decim = max(1, int(round(1.0 / (rate_hz * row_dt)))) if rate_hz > 0 else 1
+        self.decim = archive_stride(rate_hz, row_dt)
         import foxglove
 
         # foxglove-sdk's writer (compiled; ~4x less per message than the pure-Python mcap

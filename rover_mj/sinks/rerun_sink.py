@@ -543,7 +543,7 @@ class RerunSink:
         scalars(f"{p}/formation_error/perceived_percent",
                 100.0 * log.formation_error_perceived)
         force = np.hypot(log.f_applied_n[:, :, 0], log.f_applied_n[:, :, 1])
-        speed = np.hypot(log.v_m_s[:, :, 0], log.v_m_s[:, :, 1])
+        speed = log.speed_m_s()
         for i, nm in enumerate(self.names):
             part = _part(nm)
             scalars(f"{p}/force/{part}", force[:, i])

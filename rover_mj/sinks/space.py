@@ -62,9 +62,11 @@ def check_room(sc, duration_s: float | None, rate_hz: float, out: str | Path) ->
     the run's length. ``rate_hz``: the archive's rate; ``duration_s``: the CLI's, if any."""
     from ..errors import InputError
     from ..route import expected_time_s, run_length_key
+    from .mcap_sink import archive_stride
 
     total_s = expected_time_s(sc) if duration_s is None else float(duration_s)
-    rows = min(total_s / sc.physics.dt_s, total_s * rate_hz) + 1
+    row_dt_s = sc.physics.dt_s * archive_stride(rate_hz, sc.physics.dt_s)  # (as the archive)
+    rows = total_s / row_dt_s + 1
     need = rows * ARCHIVE_BYTES_PER_ROVER_ROW * len(sc.rovers)
     where = Path(out).absolute()
     while not where.exists() and where != where.parent:
@@ -73,6 +75,6 @@ def check_room(sc, duration_s: float | None, rate_hz: float, out: str | Path) ->
     if need + MIN_FREE_BYTES > free:
         file, key = run_length_key(sc, duration_s)
         raise InputError(file, "phases" if key == "physics.dt_s" else key,  # (their sum)
-                         f"{total_s:g} s at {min(rate_hz, 1.0 / sc.physics.dt_s):g} Hz needs an "
+                         f"{total_s:g} s at {1.0 / row_dt_s:g} Hz needs an "
                          f"archive of at least {need / 1e9:.3g} GB, and {where} has "
                          f"{free / 1e9:.3g} GB free: run shorter or lower --log-rate")
