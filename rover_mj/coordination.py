@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from .laws._jit import njit, njit_hot
+from .laws._jit import njit, njit_hot, njit_inline
 
 
 @njit
@@ -71,7 +71,7 @@ MIN_SLOT_SPEED_M_S = 0.05
 IMPASSABLE_LAMBDA = 0.02
 
 
-@njit_hot
+@njit_inline
 def regulator_kernel(reports_on: np.ndarray, report_speed: np.ndarray, slot_speed: np.ndarray,
                      min_slot_speed: float, latched: np.ndarray, active: np.ndarray, lam: float,
                      restore_per_s: float, dt: float, enabled: bool) -> float:
@@ -102,7 +102,7 @@ def regulator_kernel(reports_on: np.ndarray, report_speed: np.ndarray, slot_spee
 STARTUP_ACCEL_M_S2 = 0.05
 
 
-@njit_hot
+@njit_inline
 def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
                  speed: np.ndarray, speed_prev: np.ndarray, e: np.ndarray, e_dot: np.ndarray,
                  v_cmd: float,
@@ -121,16 +121,18 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
     """
     changed = False
     for i in range(saturated.shape[0]):
-        c, s = math.cos(heading[i]), math.sin(heading[i])
-        fx, fy = force[i, 0], force[i, 1]
-        forward = fx * c + fy * s > 0.5 * math.hypot(fx, fy)
-        if i == 0:
-            behind = speed[0] < v_cmd
-        else:
-            behind = e[i - 1, 0] * c + e[i - 1, 1] * s > 0.0
+        drive = False
+        if saturated[i]:  # (unsaturated, nothing else counts: no cos, sin, hypot)
+            c, s = math.cos(heading[i]), math.sin(heading[i])
+            fx, fy = force[i, 0], force[i, 1]
+            forward = fx * c + fy * s > 0.5 * math.hypot(fx, fy)
+            if i == 0:
+                behind = speed[0] < v_cmd
+            else:
+                behind = e[i - 1, 0] * c + e[i - 1, 1] * s > 0.0
+            drive = forward and behind
         steady = (speed[i] - speed_prev[i]) / dt < STARTUP_ACCEL_M_S2
         speed_prev[i] = speed[i]
-        drive = saturated[i] and forward and behind
         before = signal_on[i]
         _signal_row(i, drive and steady, drive, speed, tau_s, hold_s, dt, sat_time, free_time,
                     signal_on, report_speed, i == 0)

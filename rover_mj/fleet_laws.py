@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from .formations import _path_point
-from .laws._jit import njit, njit_hot
+from .laws._jit import njit, njit_hot, njit_inline
 from .laws.follower import (
     estimator_rates_into,
     follower_adaptive_into,
@@ -32,7 +32,7 @@ REST_SPEED_M_S = 1e-3
 LAMBDA_DROP_PER_S = 2.0
 
 
-@njit_hot
+@njit_inline
 def leader_kernel(v_cmd: float, w_cmd: float, psi_cmd: float, v0: np.ndarray, psi0: float,
                    integral: np.ndarray, k_p: np.ndarray, k_i: np.ndarray,
                    f_max_per_kg: np.ndarray, dt: float, sense: np.ndarray,
@@ -82,7 +82,7 @@ def leader_kernel(v_cmd: float, w_cmd: float, psi_cmd: float, v0: np.ndarray, ps
     return sat
 
 
-@njit_hot
+@njit_inline
 def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.ndarray,
                      rest0: bool, a0: np.ndarray, q: np.ndarray, q_d: np.ndarray, q_dd: np.ndarray,
                      rn: np.ndarray, vn: np.ndarray, psin: np.ndarray, theta: np.ndarray,
@@ -178,7 +178,7 @@ def convoy_into(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarray,
         q_dd[f, 1] = a_s * ty + c * tx - a0[0, 1]
 
 
-@njit_hot
+@njit_inline
 def true_error_sum(r0: np.ndarray, psi0: float, rn: np.ndarray, q_n: np.ndarray,
                    q_s: np.ndarray, convoy: bool, s: np.ndarray, xy: np.ndarray,
                    psi: np.ndarray, pos: np.ndarray, hk: np.ndarray) -> float:

@@ -53,7 +53,7 @@ from .fleet_laws import (
     true_error_sum,
 )
 from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
-from .laws._jit import njit_hot
+from .laws._jit import njit_hot, njit_inline
 from .laws.follower import ADAPTATION, robust_estimators_inplace
 from .mission import Mission
 from .plant_kernel import data_time, physics_step, warning_count
@@ -470,7 +470,7 @@ class Columns:
                 off += width
 
 
-@njit_hot
+@njit_inline
 def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarray,
          RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
          up_buf: np.ndarray) -> bool:
@@ -530,14 +530,8 @@ def _pre(t: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray, RF: np.ndarra
     return any_due
 
 
-@njit_hot
-def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
-          RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
-          theta: np.ndarray, rates: np.ndarray, dn_arr: np.ndarray, dn_lead: np.ndarray,
-          dn_conv: np.ndarray, dn_slot: np.ndarray, dn_lost: np.ndarray, msg_lead: np.ndarray,
-          msg_slot: np.ndarray, dn_rand: np.ndarray, blackouts: np.ndarray, msg_ext: np.ndarray,
-          dn_jit: np.ndarray, path_xy: np.ndarray, path_psi: np.ndarray, path_s: np.ndarray,
-          route_pc: np.ndarray,
+@njit_inline
+def _post(t: float, dt: float, g: float, S: tuple, C: tuple, P: tuple,
           xy: np.ndarray, v: np.ndarray, xy_true: np.ndarray, heading: np.ndarray,
           yaw_rate: np.ndarray, mu: np.ndarray, beta: np.ndarray, f_desired: np.ndarray,
           work: np.ndarray, grades: tuple) -> int:
@@ -555,6 +549,10 @@ def _post(t: float, dt: float, g: float, FF: np.ndarray, FB: np.ndarray, FI: np.
     mu_eff (N,), beta_eff (N,)): on a map with elevation, the ground's grade under each rover
     (rover_mj.elevation.grade_kernel) and scratch for the friction under the normal load.
     """
+    FF, FB, FI, RF, RB, OF, OB, OI, theta, rates = S
+    (dn_arr, dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand, _up_buf, _up_rand, blackouts,
+     msg_ext, dn_jit) = C
+    path_xy, path_psi, path_s, route_pc = P
     status = 0
     graded, grade, cos_t, mu_eff, beta_eff = grades[0], grades[1], grades[2], grades[3], grades[4]
     if graded[0]:  # the effective friction mu cos(theta), beta cos(theta): V's truth (Eq. 54)
@@ -938,7 +936,7 @@ def _pack(row: np.ndarray, r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0:
     row[11] = sense[4]
 
 
-@njit_hot
+@njit_inline
 def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: np.ndarray,
            RF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray, OI: np.ndarray,
            theta: np.ndarray, rates: np.ndarray, up_buf: np.ndarray, up_rand: np.ndarray,
@@ -1082,13 +1080,13 @@ assert FIELD_NAMES == ("t_s", "xy_m", "v_m_s", "heading_rad", "mu", "beta_s_per_
     "the log tuple's indices above follow rover_mj.record.FIELDS"
 
 
-@njit_hot
+@njit_inline
 def _put1(buf: np.ndarray, row: int, off: int, src: np.ndarray) -> None:
     for i in range(src.shape[0]):
         buf[row, off + i] = src[i]
 
 
-@njit_hot
+@njit_inline
 def _put2(buf: np.ndarray, row: int, off: int, src: np.ndarray) -> None:
     w = src.shape[1]
     for i in range(src.shape[0]):
@@ -1096,7 +1094,7 @@ def _put2(buf: np.ndarray, row: int, off: int, src: np.ndarray) -> None:
             buf[row, off + i * w + j] = src[i, j]
 
 
-@njit_hot
+@njit_inline
 def _put_col(buf: np.ndarray, row: int, off: int, src: np.ndarray, col: int, width: int) -> None:
     """Columns col:col + width of every row of ``src`` (a packed state array)."""
     for i in range(src.shape[0]):
@@ -1104,7 +1102,7 @@ def _put_col(buf: np.ndarray, row: int, off: int, src: np.ndarray, col: int, wid
             buf[row, off + i * width + j] = src[i, col + j]
 
 
-@njit_hot
+@njit_inline
 def _log_before(log: tuple, off: np.ndarray, row: int, t: float, obs: tuple,
                 theta: np.ndarray, xs: np.ndarray, vs: np.ndarray, z: np.ndarray) -> None:
     """What step ``row`` acts on: the observation and the estimates it uses (packed row)."""
@@ -1127,7 +1125,7 @@ def _log_before(log: tuple, off: np.ndarray, row: int, t: float, obs: tuple,
     _put1(lf, row, off[_LZ], z)  # the ground's height under each rover (0: flat)
 
 
-@njit_hot
+@njit_inline
 def _log_after(log: tuple, off: np.ndarray, row: int, f_desired: np.ndarray, obs: tuple,
                FF: np.ndarray, RB: np.ndarray, OF: np.ndarray, OB: np.ndarray,
                phase: np.ndarray) -> None:
@@ -1210,11 +1208,8 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
                 return Y_DUE
         elif stage == 1:
             LI[L_STAGE] = 2
-            status = _post(LF[0], dt, g, FF, FB, FI, RF, RB, OF, OB, OI, theta, rates, dn_arr,
-                           dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand,
-                           blackouts, msg_ext, dn_jit,
-                           path_xy, path_psi, path_s, route_pc, xs, vs, xy, heading, yaw_rate,
-                           mu, beta, f_desired, work, grades)
+            status = _post(LF[0], dt, g, S, C, P, xs, vs, xy, heading, yaw_rate, mu, beta,
+                           f_desired, work, grades)
             if status:
                 LI[L_STATUS] = status
                 return Y_POST

@@ -19,7 +19,7 @@ import numpy as np
 
 from .cabi import call_mj, load_f64, load_i32, load_i64
 from .elevation import elevation_kernel, grade_kernel, normal_load_kernel
-from .laws._jit import njit_hot
+from .laws._jit import njit_hot, njit_inline
 from .laws.saturation import dead_axes_row, saturate_row
 from .rovers.point_mass_kernels import read_kernel, snap_kernel, terrain_kernel
 from .rovers.wheeled_kernels import (
@@ -165,7 +165,7 @@ def _wheeled_read(idx: np.ndarray, wh: tuple, xy: np.ndarray, v: np.ndarray,
         heading[i], yaw_rate[i] = g_h[g], wz[g]
 
 
-@njit_hot
+@njit_inline
 def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, wh_idx: np.ndarray,
                  wh: tuple, probe: tuple, scratch: tuple, f_desired: np.ndarray, obs: tuple,
                  yaw_rate: np.ndarray, zones: tuple, tables: tuple, geoms: tuple,

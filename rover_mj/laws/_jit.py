@@ -50,3 +50,19 @@ def njit_hot(fn):
     the parent array's count per view (measured with perf on the Monte Carlo's batches).
     """
     return _njit(cache=True, fastmath=False, nogil=True, _nrt=False)(fn)
+
+
+def njit_inline(fn):
+    """``njit_hot``, inlined into its compiled callers at numba's IR level.
+
+    For the mission loop's stages and the per-fleet laws they call. A call between compiled
+    functions passes each array argument as its whole struct (data pointer, shapes, strides,
+    ...) on the stack: the loop pushed ~1650 words a step into its five stages (766 into the
+    physics step alone), and a fleet's follower law ~220 more per fleet (read in the
+    generated assembly); LLVM does not inline functions that large. Inlined, the caller's
+    arrays are used in place: the 3-rover loop went from 4.9 to 3.7 us a step (bare
+    ``mj_step`` 2.1 us; benchmarks/bench_loop.py). The function stays callable from Python
+    and from tests. A call with more than 30 arguments cannot be inlined (CPython passes
+    them as ``*args``), so the stages take the loop's state as tuples.
+    """
+    return _njit(cache=True, fastmath=False, nogil=True, _nrt=False, inline="always")(fn)

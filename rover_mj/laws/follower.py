@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit, njit_hot
+from ._jit import njit, njit_hot, njit_inline
 
 MU_N, MU_0N, BETA_N, BETA_0N = 0, 1, 2, 3
 #: robust modifications of the estimators (docs/robust-adaptation.md), per follower
@@ -145,7 +145,7 @@ def estimators_inplace(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray,
                               np.zeros((n, 4)), np.zeros(n), np.zeros(n), np.zeros((n, 2)))
 
 
-@njit_hot
+@njit_inline
 def robust_estimators_inplace(theta: np.ndarray, rates: np.ndarray, frozen: np.ndarray,
                               dt: float, mode: np.ndarray, theta_max: np.ndarray,
                               theta0: np.ndarray, sigma: np.ndarray, dead_zone_m: np.ndarray,

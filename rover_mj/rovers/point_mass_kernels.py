@@ -28,8 +28,10 @@ def read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading:
         xy_m[i, 1] = offset[i, 1] + qpos[i, 1]
         v_m_s[i, 0], v_m_s[i, 1] = vx, vy
         speed = math.hypot(vx, vy)
-        forward = vx * math.cos(heading[i]) + vy * math.sin(heading[i]) > 0.0
-        if speed > HEADING_HOLD_SPEED_M_S and (forward or speed > REVERSE_HOLD_SPEED_M_S):
+        # (whether it moves forward matters only between the two speeds: no cos, sin above)
+        if speed > HEADING_HOLD_SPEED_M_S and (
+                speed > REVERSE_HOLD_SPEED_M_S
+                or vx * math.cos(heading[i]) + vy * math.sin(heading[i]) > 0.0):
             # psi = atan2(v_Y, v_X)   (Eq. 5, argument order as in the notes); held at rest
             heading[i] = math.atan2(vy, vx)
         heading_rad[i] = heading[i]
