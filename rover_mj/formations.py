@@ -88,9 +88,12 @@ def slot_q_into(q_n: np.ndarray, q_s: np.ndarray, dq_n: np.ndarray, dq_s: np.nda
                 ddq_n: np.ndarray, ddq_s: np.ndarray, psi0: np.ndarray, omega0: np.ndarray,
                 omega0_dot: np.ndarray, q: np.ndarray, q_d: np.ndarray, q_dd: np.ndarray) -> None:
     """:func:`slot_q` into ``q``, ``q_d``, ``q_dd`` (F, 2) (no allocation: the fleet loop)."""
+    one = psi0.shape[0] == 1  # one heading for all (a group's message): cos, sin once
+    s0 = complex(math.cos(psi0[0]), math.sin(psi0[0])) if one else 0j
     for f in range(q_n.shape[0]):
-        i = 0 if psi0.shape[0] == 1 else f
-        s0 = complex(math.cos(psi0[i]), math.sin(psi0[i]))
+        i = 0 if one else f
+        if not one:
+            s0 = complex(math.cos(psi0[i]), math.sin(psi0[i]))
         w, wd = omega0[i], omega0_dot[i]
         z = complex(q_s[f], q_n[f])
         zd = complex(dq_s[f], dq_n[f])
