@@ -4,8 +4,9 @@
 carrying message objects, the mission, the shaper, the regulator). Here the same laws
 and the same coordination run for all fleets of a batch at once: the state of every
 fleet lives in flat arrays (per fleet (K, ...), per rover (N, ...), per follower (F, ...),
-with each fleet's index ranges), and each control step is three compiled calls over all
-fleets (:func:`_pre`, :func:`_post` before the physics, :func:`_after` after it). They
+with each fleet's index ranges), and each control step is three stages over all fleets
+(:func:`_pre`, :func:`_post` before the physics, :func:`_after` after it), inlined into the
+compiled loop :func:`_run` (docs/mission-loop.md, "The stages inlined into the loop"). They
 call the very same compiled laws as ``Simulation`` on each fleet's rows (leader PI,
 follower law, estimators, regulator, flags, slot geometry, convoy path), so every fleet's
 arithmetic is the same, in the same order, as alone: tests/test_batch.py checks bit
@@ -537,6 +538,9 @@ def _post(t: float, dt: float, g: float, S: tuple, C: tuple, P: tuple,
           work: np.ndarray, grades: tuple) -> int:
     """After the mission step: slots, regulator, shaper, leader PI, down-link, follower law.
 
+    ``S``, ``C``, ``P``: the loop's state, channel and path tuples, as :func:`_run` takes them
+    (one tuple each rather than their ~30 arrays: a call with more than 30 arguments cannot
+    be inlined).
     ``xy``, ``v``: the rovers' sensed positions and velocities (rover_mj.sensing: what the
     laws see; the truth itself without a sensing model); ``xy_true``: the truth (the formation
     error of Eq. 36 is measured on it).
@@ -1176,9 +1180,7 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
     stage to resume, so after Python's part the next call goes on where this one stopped.
     """
     FF, FB, FI, RF, RB, OF, OB, OI, theta, rates = S
-    (dn_arr, dn_lead, dn_conv, dn_slot, dn_lost, msg_lead, msg_slot, dn_rand, up_buf, up_rand,
-     blackouts, msg_ext, dn_jit) = C
-    path_xy, path_psi, path_s, route_pc = P
+    up_buf, up_rand, blackouts = C[8], C[9], C[10]  # (the up-links: _pre, _after; C, P: _post)
     sn_on, sn_params, sn_state, sn_rand, xs, vs = SN  # xs, vs: xy, v themselves without sensing
     xy, v, heading, speed, mu, beta, zone, f_applied, saturated = obs
     pm_idx, pm, wh_idx, wh, probe, scratch, zones, tables, geoms, elev = phys

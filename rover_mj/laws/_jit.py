@@ -60,8 +60,8 @@ def njit_inline(fn):
     ...) on the stack: the loop pushed ~1650 words a step into its five stages (766 into the
     physics step alone), and a fleet's follower law ~220 more per fleet (read in the
     generated assembly); LLVM does not inline functions that large. Inlined, the caller's
-    arrays are used in place: the 3-rover loop went from 4.9 to 3.7 us a step (bare
-    ``mj_step`` 2.1 us; benchmarks/bench_loop.py). The function stays callable from Python
+    arrays are used in place: the 3-rover loop went from 5.1-5.8 to 3.8-3.9 us a step (bare
+    ``mj_step`` 2.45 us; benchmarks/bench_loop.py). The function stays callable from Python
     and from tests. A call with more than 30 arguments cannot be inlined (CPython passes
     them as ``*args``), so the stages take the loop's state as tuples.
     """
