@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from .laws._jit import njit, njit_hot, njit_inline
+from .laws.planar import norm2, norm2_array
 
 
 @njit
@@ -59,8 +60,9 @@ def _signal_row(i: int, start_ok: bool, keep_ok: bool, speed: np.ndarray, tau_s:
 
 
 def slot_mission_speed(v0: float, omega0: float, q_n: np.ndarray, q_s: np.ndarray) -> np.ndarray:
-    """|v_nd| = sqrt((v0 + omega0 Q_N)^2 + (omega0 Q_S)^2) per slot (m/s)."""
-    return np.hypot(v0 + omega0 * q_n, omega0 * q_s)
+    """|v_nd| = sqrt((v0 + omega0 Q_N)^2 + (omega0 Q_S)^2) per slot (m/s), as the loop
+    computes it (rover_mj.laws.planar)."""
+    return norm2_array(v0 + omega0 * q_n, omega0 * q_s)
 
 
 #: rate at which a report's latched ratio may follow a rising report (1/s)
@@ -125,7 +127,7 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
         if saturated[i]:  # (unsaturated, nothing else counts: no cos, sin, hypot)
             c, s = math.cos(heading[i]), math.sin(heading[i])
             fx, fy = force[i, 0], force[i, 1]
-            forward = fx * c + fy * s > 0.5 * math.hypot(fx, fy)
+            forward = fx * c + fy * s > 0.5 * norm2(fx, fy)
             if i == 0:
                 behind = speed[0] < v_cmd
             else:
@@ -138,7 +140,7 @@ def flags_kernel(saturated: np.ndarray, force: np.ndarray, heading: np.ndarray,
                     signal_on, report_speed, i == 0)
         changed = changed or before != signal_on[i]
     for f in range(inform.shape[0]):
-        ok = (math.hypot(e[f, 0], e[f, 1]) < tol_m) and (math.hypot(e_dot[f, 0], e_dot[f, 1]) < tol_m_s)
+        ok = (norm2(e[f, 0], e[f, 1]) < tol_m) and (norm2(e_dot[f, 0], e_dot[f, 1]) < tol_m_s)
         inform_time[f] = inform_time[f] + dt if ok else 0.0
         now = inform_time[f] >= inform_hold_s - 1e-12
         changed = changed or now != inform[f]

@@ -20,6 +20,7 @@ from .laws.follower import (
     tracking_errors_into,
 )
 from .laws.leader import leader_pi_row
+from .laws.planar import norm2
 from .laws.saturation import saturate_row
 from .rovers.point_mass_kernels import REVERSE_HOLD_SPEED_M_S
 
@@ -53,7 +54,7 @@ def leader_kernel(v_cmd: float, w_cmd: float, psi_cmd: float, v0: np.ndarray, ps
     a0_out[0, 1] = (v0[0, 1] - sense[3]) / dt
     sense[2], sense[3] = v0[0, 0], v0[0, 1]
     at_rest = (v_cmd == 0.0 and w_cmd == 0.0
-               and math.hypot(v0[0, 0], v0[0, 1]) <= REST_SPEED_M_S)
+               and norm2(v0[0, 0], v0[0, 1]) <= REST_SPEED_M_S)
     sense[4] = 1.0 if at_rest else 0.0
     if at_rest:
         integral[0, 0] = integral[0, 1] = 0.0  # released: stiction holds the rover
@@ -66,7 +67,7 @@ def leader_kernel(v_cmd: float, w_cmd: float, psi_cmd: float, v0: np.ndarray, ps
     f0d_out[0, 0], f0d_out[0, 1] = fx, fy
     # F_0 = sat{m f_0d, F_0^max} u_0   (Eq. 30)
     f0_out[0, 0], f0_out[0, 1], _ = saturate_row(fx, fy, f_max_per_kg[0])
-    speed = max(math.hypot(v0[0, 0], v0[0, 1]), OMEGA_SPEED_GUARD_M_S)
+    speed = max(norm2(v0[0, 0], v0[0, 1]), OMEGA_SPEED_GUARD_M_S)
     # omega_0 = f_0 . n_0 / v_0: lateral acceleration over speed (lateral force dropped)
     omega0 = (-f0_out[0, 0] * math.sin(psi0) + f0_out[0, 1] * math.cos(psi0)) / speed
     if not math.isnan(yaw_rate):
@@ -121,7 +122,7 @@ def follower_kernel(r0: np.ndarray, v0: np.ndarray, f0: np.ndarray, psi0: np.nda
     lyapunov_into(e, e_dot, theta, mu_n, mu_0, beta_n, beta_0, k, c, p, g, v_out, v_dot_out)
     total = 0.0
     for f in range(e.shape[0]):
-        e_norm_out[f] = math.hypot(e[f, 0], e[f, 1])  # |e_n|
+        e_norm_out[f] = norm2(e[f, 0], e[f, 1])  # |e_n|
         total += e_norm_out[f]
     return total
 
@@ -134,7 +135,7 @@ def travel_heading(v0x: float, v0y: float, psi0: float) -> float:
     p = P + d s moves at atan(d omega / v) off the chassis heading in a turn (4 deg in the
     paper mission's 4 m convoy turn). For a point mass the two are the same number: its
     heading is atan2(v) above that speed (Eq. 5, rover_mj.rovers.point_mass_kernels)."""
-    if math.hypot(v0x, v0y) > REVERSE_HOLD_SPEED_M_S:
+    if norm2(v0x, v0y) > REVERSE_HOLD_SPEED_M_S:
         return math.atan2(v0y, v0x)
     return psi0
 
@@ -159,12 +160,12 @@ def convoy_into(s: np.ndarray, xy: np.ndarray, psi: np.ndarray, r0: np.ndarray,
     """:func:`convoy_kernel` into ``q``, ``q_d``, ``q_dd`` (F, 2); ``pos``, ``hk`` (F, 2)
     are work space (the path points, their heading and curvature)."""
     n = s.shape[0] - 1
-    head_arc = s[n] + math.hypot(r0[0, 0] - xy[n, 0], r0[0, 1] - xy[n, 1])
+    head_arc = s[n] + norm2(r0[0, 0] - xy[n, 0], r0[0, 1] - xy[n, 1])
     head, kappa = hk[:, 0], hk[:, 1]
     nf = q_s.shape[0]
     for f in range(nf):
         _path_point(s, xy, psi, head_arc - q_s[f], 0.05, pos, head, kappa, f)
-    speed = math.hypot(v0[0, 0], v0[0, 1])
+    speed = norm2(v0[0, 0], v0[0, 1])
     s0x, s0y = math.cos(psi0), math.sin(psi0)
     a_s = a0[0, 0] * s0x + a0[0, 1] * s0y  # the leader's acceleration along its heading
     for f in range(nf):
@@ -194,15 +195,15 @@ def true_error_sum(r0: np.ndarray, psi0: float, rn: np.ndarray, q_n: np.ndarray,
     nf = rn.shape[0]
     if convoy:
         n = s.shape[0] - 1
-        head_arc = s[n] + math.hypot(r0[0] - xy[n, 0], r0[1] - xy[n, 1])
+        head_arc = s[n] + norm2(r0[0] - xy[n, 0], r0[1] - xy[n, 1])
         for f in range(nf):
             _path_point(s, xy, psi, head_arc - q_s[f], 0.05, pos, hk[:, 0], hk[:, 1], f)
-            total += math.hypot(pos[f, 0] - rn[f, 0], pos[f, 1] - rn[f, 1])
+            total += norm2(pos[f, 0] - rn[f, 0], pos[f, 1] - rn[f, 1])
         return total
     c, sn = math.cos(psi0), math.sin(psi0)
     for f in range(nf):
         # e_n = r_0 - r_n + q_n,  q_n = -Q_N n_0 - Q_S s_0   (Eqs. 23, 32)
         ex = r0[0] - rn[f, 0] + q_n[f] * sn - q_s[f] * c
         ey = r0[1] - rn[f, 1] - q_n[f] * c - q_s[f] * sn
-        total += math.hypot(ex, ey)
+        total += norm2(ex, ey)
     return total

@@ -56,6 +56,7 @@ from .fleet_laws import (
 from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
 from .laws._jit import njit_hot, njit_inline
 from .laws.follower import ADAPTATION, robust_estimators_inplace
+from .laws.planar import norm2
 from .mission import Mission
 from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
@@ -585,7 +586,7 @@ def _post(t: float, dt: float, g: float, S: tuple, C: tuple, P: tuple,
             FI[k, FI_ROUTE_I], FF[k, F_ROUTE_S], FF[k, F_ROUTE_E] = i, s_ref, e_ct
             w_t = v_t * kap  # omega_0d = v_0d kappa: the route's turn rate at the mission speed
             FF[k, F_W_T] = w_t
-            FB[k, FB_ARRIVED] = (FF[k, F_GOAL + 2] > 0.0 and np.hypot(
+            FB[k, FB_ARRIVED] = (FF[k, F_GOAL + 2] > 0.0 and norm2(
                 xy[r0, 0] - FF[k, F_GOAL], xy[r0, 1] - FF[k, F_GOAL + 1]) <= FF[k, F_GOAL + 2])
         # speed regulator (Eqs. 68-71): lambda from the most limiting report
         st = FI[k, FI_M_STATE]
@@ -593,7 +594,7 @@ def _post(t: float, dt: float, g: float, S: tuple, C: tuple, P: tuple,
                    and FB[k, FB_SEG_ADAPT] and (not FB[k, FB_LAD_ON] or FB[k, FB_LAD_ADAPT]))
         RF[r0, R_SLOT_SPEED] = v_t
         for f in range(nf):  # |v_nd| per slot (coordination.slot_mission_speed)
-            RF[r0 + 1 + f, R_SLOT_SPEED] = np.hypot(v_t + w_t * slot[f, 0], w_t * slot[f, 1])
+            RF[r0 + 1 + f, R_SLOT_SPEED] = norm2(v_t + w_t * slot[f, 0], w_t * slot[f, 1])
         lam_reg = regulator_kernel(RB[r0:re, RB_LV_SAT], RF[r0:re, R_LV_SPEED],
                                    RF[r0:re, R_SLOT_SPEED], MIN_SLOT_SPEED_M_S,
                                    RF[r0:re, R_LATCHED], RB[r0:re, RB_REG_ACTIVE],
@@ -778,7 +779,7 @@ def _post(t: float, dt: float, g: float, S: tuple, C: tuple, P: tuple,
             same = (fresh and OB[o, OB_MSG_CONV] == FB[k, FB_CONVOY]
                     and not FB[k, FB_SENSED] and not FB[k, FB_EXTRAPOLATE])
             for u in range(gs):  # each follower's error, in follower order (Eq. 36)
-                OB[o + u, OB_AT_REST] = np.hypot(v[r + u, 0], v[r + u, 1]) <= REST_SPEED_M_S
+                OB[o + u, OB_AT_REST] = norm2(v[r + u, 0], v[r + u, 1]) <= REST_SPEED_M_S
                 if RB[r + u, RB_LOST]:  # lost: out of the formation, brakes, f_nd = -c_n v_n
                     for j in range(2):
                         f_desired[r + u, j] = -OF[o + u, O_C] * v[r + u, j] * RF[r + u, R_MASS]
@@ -979,7 +980,7 @@ def _after(step: int, t: float, dt: float, FF: np.ndarray, FB: np.ndarray, FI: n
             for f in range(a, b):
                 if RB[r0 + 1 + f - a, RB_LOST]:
                     continue
-                err = np.hypot(OF[f, O_E], OF[f, O_E + 1])
+                err = norm2(OF[f, O_E], OF[f, O_E + 1])
                 if err < 0.99 * OF[f, O_BEST_ERR]:
                     OF[f, O_BEST_ERR], OF[f, O_BEST_TIME] = err, t
                 if (not OB[f, OB_INFORM] and t - OF[f, O_BEST_TIME] >= FF[k, F_STALL_S]

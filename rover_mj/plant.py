@@ -22,6 +22,7 @@ import numpy as np
 
 from . import mjc
 from .elevation import elevation_kernel, grade_kernel, normal_load_kernel
+from .laws.planar import norm2_array
 from .plant_kernel import KIND_POINT_MASS, KIND_WHEELED
 from .scenario import Scenario
 from .terrain import TerrainMap
@@ -241,7 +242,7 @@ class Plant:
                 self.xy_m[sl], self.v_m_s[sl], self.heading_rad[sl] = xy, v, h
         for group, idx in self._yaw_groups:
             self.yaw_rate_rad_s[idx] = group.yaw_rate()
-        np.hypot(self.v_m_s[:, 0], self.v_m_s[:, 1], out=self.speed_m_s)
+        norm2_array(self.v_m_s[:, 0], self.v_m_s[:, 1], out=self.speed_m_s)  # (as the loop)
         if self._elevation is not None:
             elevation_kernel(self.xy_m, *self._elevation_arrays, self.z_m, self._grad)
             grade_kernel(self._grad, self.grade, self.cos_t)

@@ -20,6 +20,7 @@ import numpy as np
 from .cabi import call_mj, load_f64, load_i32, load_i64
 from .elevation import elevation_kernel, grade_kernel, normal_load_kernel
 from .laws._jit import njit_hot, njit_inline
+from .laws.planar import norm2
 from .laws.saturation import dead_axes_row, saturate_row
 from .rovers.point_mass_kernels import read_kernel, snap_kernel, terrain_kernel
 from .rovers.wheeled_kernels import (
@@ -199,7 +200,7 @@ def physics_step(abi: np.ndarray, pm_idx: np.ndarray, pm: tuple, wh_idx: np.ndar
     if wh_idx.shape[0]:
         _wheeled_read(wh_idx, wh, xy, v, heading, yaw_rate, w_xy, w_v, w_h)
     for i in range(xy.shape[0]):
-        speed[i] = np.hypot(v[i, 0], v[i, 1])
+        speed[i] = norm2(v[i, 0], v[i, 1])
     if on[0]:  # the ground's height and grade under each rover (Plant._read)
         elevation_kernel(xy, ramps, grid, meta, z, grad)
         grade_kernel(grad, grade, cos_t)

@@ -16,6 +16,7 @@ import numpy as np
 
 from rover_mj.coordination import IMPASSABLE_LAMBDA, MIN_SLOT_SPEED_M_S, regulator_kernel
 from rover_mj.formations import _path_at, path_add
+from rover_mj.laws.planar import norm2
 
 
 class CommandShaper:
@@ -120,7 +121,7 @@ class LeaderPath:
     def head_arc(self, r0: np.ndarray) -> float:
         """Arc length of the leader's current position r0 (beyond the last sample)."""
         n = self.n - 1
-        return self.s[n] + math.hypot(r0[0] - self.xy[n, 0], r0[1] - self.xy[n, 1])
+        return self.s[n] + norm2(r0[0] - self.xy[n, 0], r0[1] - self.xy[n, 1])
 
     def at(self, arc: np.ndarray, window_m: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position (F, 2), heading (F,) and curvature (F,) at arc lengths (F,)."""

@@ -38,6 +38,7 @@ from rover_mj.fleet_laws import travel_heading as _travel_heading
 from rover_mj.fleet_laws import true_error_sum as _true_error_sum
 from rover_mj.formations import Ladder, formation_size_m, slot_q, slots
 from rover_mj.laws.follower import estimators_inplace
+from rover_mj.laws.planar import norm2, norm2_array
 from rover_mj.mission import Mission
 from rover_mj.plant import Plant
 from rover_mj.record import Event, Result, rover_event
@@ -285,7 +286,7 @@ class OracleSimulation:
             total += e_f
             if msg.t_s == t and msg.convoy == self.convoy:  # this step's true state
                 true_err[f] = e_f
-            self._at_rest[f] = np.hypot(self._v_f[f, 0], self._v_f[f, 1]) <= REST_SPEED_M_S
+            self._at_rest[f] = norm2(self._v_f[f, 0], self._v_f[f, 1]) <= REST_SPEED_M_S
             np.multiply(self._f_nd[one], self._mass_f[one], out=self.f_desired[1 + f:2 + f])
         if any(m is not None for m in msgs):
             self.e_perceived = total / self.size_m  # Eq. 36 on the received states
@@ -396,7 +397,7 @@ class OracleSimulation:
 
     def _stall(self, t: float) -> None:
         """Rendezvous: report followers whose error has not shrunk for ``stall_s``."""
-        err = np.hypot(self.e[:, 0], self.e[:, 1])
+        err = norm2_array(self.e[:, 0], self.e[:, 1])
         better = err < 0.99 * self._best_err
         self._best_err = np.where(better, err, self._best_err)
         self._best_time = np.where(better, t, self._best_time)

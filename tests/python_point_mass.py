@@ -3,9 +3,9 @@ rover_mj.rovers.point_mass, with ``kernel_kind = 0``.
 
 The mission loop cannot step it inside compiled code, so it returns to Python at every step
 and calls this group's methods (the per-step fallback, docs/mission-loop.md). The arithmetic
-is the compiled adapter's, operation for operation, in Python floats: libm's hypot (through
-numpy; CPython's math.hypot rounds differently), cos, sin and atan2, so the trajectory must be
-identical (tests/test_one_loop.py).
+is the compiled adapter's, operation for operation, in Python floats: the loop's norm
+(rover_mj.laws.planar.norm2: sqrt of the squares, libm's hypot at the extremes), libm's cos,
+sin and atan2, so the trajectory must be identical (tests/test_one_loop.py).
 """
 
 from __future__ import annotations
@@ -14,14 +14,15 @@ import math
 
 import numpy as np
 
+from rover_mj.laws.planar import norm2
 from rover_mj.rovers.point_mass import PointMass, PointMassGroup
 from rover_mj.rovers.point_mass_kernels import HEADING_HOLD_SPEED_M_S, REVERSE_HOLD_SPEED_M_S
 
 _GUARD = 1.0 - 4.0 * np.finfo(np.float64).eps  # rover_mj.laws.saturation._ULP_GUARD
 
 
-def _hypot(x: float, y: float) -> float:
-    return float(np.hypot(x, y))
+def _norm(x: float, y: float) -> float:
+    return float(norm2(x, y))  # the compiled kernels' own norm
 
 
 class PythonPointMassGroup(PointMassGroup):
@@ -35,7 +36,7 @@ class PythonPointMassGroup(PointMassGroup):
             xy_m[i, 0] = self._offset[i, 0] + self._qpos[i, 0]
             xy_m[i, 1] = self._offset[i, 1] + self._qpos[i, 1]
             v_m_s[i, 0], v_m_s[i, 1] = vx, vy
-            speed = _hypot(vx, vy)
+            speed = _norm(vx, vy)
             h = float(self._heading[i])
             forward = vx * math.cos(h) + vy * math.sin(h) > 0.0
             if speed > HEADING_HOLD_SPEED_M_S and (forward or speed > REVERSE_HOLD_SPEED_M_S):
@@ -45,7 +46,7 @@ class PythonPointMassGroup(PointMassGroup):
     def actuate(self, f_desired_n, f_out_n):
         for i in range(self.n):
             fx, fy, fmax = float(f_desired_n[i, 0]), float(f_desired_n[i, 1]), float(self.f_max_n[i])
-            norm = _hypot(fx, fy)
+            norm = _norm(fx, fy)
             self._saturated[i] = norm >= fmax  # Eq. 10
             scale = min(1.0, fmax * _GUARD / norm) if norm > 0.0 else 1.0  # Eq. 9
             f_out_n[i, 0], f_out_n[i, 1] = fx * scale, fy * scale
@@ -60,7 +61,7 @@ class PythonPointMassGroup(PointMassGroup):
             qx = vx + dt * float(self._ctrl[i, 0]) / mx
             qy = vy + dt * float(self._ctrl[i, 1]) / my
             coulomb = float(mu[i]) * m_g
-            speed = _hypot(qx, qy)
+            speed = _norm(qx, qy)
             if speed * mx <= dt * coulomb:
                 self._stop[i] = True
                 fcx, fcy = -mx / dt * qx, -my / dt * qy

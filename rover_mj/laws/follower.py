@@ -12,11 +12,10 @@ leader shared by all followers.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ._jit import njit, njit_hot, njit_inline
+from .planar import norm2
 
 MU_N, MU_0N, BETA_N, BETA_0N = 0, 1, 2, 3
 #: robust modifications of the estimators (docs/robust-adaptation.md), per follower
@@ -166,7 +165,7 @@ def robust_estimators_inplace(theta: np.ndarray, rates: np.ndarray, frozen: np.n
         if frozen[f]:
             continue
         m = mode[f]
-        if m == ADAPT_DEAD_ZONE and math.hypot(e[f, 0], e[f, 1]) <= dead_zone_m[f]:
+        if m == ADAPT_DEAD_ZONE and norm2(e[f, 0], e[f, 1]) <= dead_zone_m[f]:
             continue  # theta_hat_dot = 0 while |e_n| <= e_0   (dead zone)
         for a in range(4):
             for j in range(2):
@@ -232,5 +231,5 @@ def formation_error(e: np.ndarray, fleet_of: np.ndarray, size_m: np.ndarray) -> 
     """
     total = np.zeros(size_m.shape[0])
     for f in range(e.shape[0]):
-        total[fleet_of[f]] += math.hypot(e[f, 0], e[f, 1])
+        total[fleet_of[f]] += norm2(e[f, 0], e[f, 1])
     return total / size_m

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from ._jit import njit, njit_hot
+from .planar import norm2
 
 
 @njit
@@ -64,7 +65,7 @@ def leader_pi_row(v0d: float, psi0d: float, v0x: float, v0y: float, ix0: float, 
     # f_0d = k_P (v_0d - v_0) + k_I int (v_0d - v_0) dt   (Eq. 29)
     fx = k_p * ex + k_i * ix
     fy = k_p * ey + k_i * iy
-    sat = math.hypot(fx, fy) >= f_max_per_kg  # sat{m_0 f_0d, F_0^max}   (Eq. 30)
+    sat = norm2(fx, fy) >= f_max_per_kg  # sat{m_0 f_0d, F_0^max}   (Eq. 30)
     if sat and fx * ex + fy * ey > 0.0:
         # anti-windup (conditional integration): the error pushes the output further
         # out of the disc, so the integral is held and the output recomputed

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ._jit import njit_hot
+from .planar import norm2
 
 _ULP_GUARD = 1.0 - 4.0 * np.finfo(np.float64).eps
 
@@ -23,7 +22,7 @@ def saturate_norm_into(f_desired: np.ndarray, f_max: np.ndarray, out: np.ndarray
 @njit_hot
 def saturate_row(fx: float, fy: float, f_max: float) -> tuple[float, float, bool]:
     """One force vector: (F_x, F_y, saturated) (Eqs. 9-10)."""
-    norm = math.hypot(fx, fy)
+    norm = norm2(fx, fy)
     saturated = norm >= f_max  # |w| >= sigma   (Eq. 10)
     # sat{|F_d|, F_max} u: scale by sigma/|w| when saturated   (Eq. 9);
     # the guard keeps |F| <= sigma despite rounding
@@ -42,7 +41,7 @@ def dead_axes_row(fx: float, fy: float, gx: float, gy: float, f_max: float,
     """A saturated force (Eqs. 9-10) through actuators that may be dead: axis gains gx, gy
     (1 alive, 0 dead). Returns the force delivered and whether the rover is saturated: as
     before, or because the dead axis withholds more than DEAD_SAT_FRACTION of F_max."""
-    withheld = math.hypot(fx * (1.0 - gx), fy * (1.0 - gy))
+    withheld = norm2(fx * (1.0 - gx), fy * (1.0 - gy))
     return fx * gx, fy * gy, saturated or withheld > DEAD_SAT_FRACTION * f_max
 
 

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from ..laws._jit import njit_hot
+from ..laws.planar import norm2
 
 #: speed below which a rover keeps its last heading (m/s)
 HEADING_HOLD_SPEED_M_S = 1e-3
@@ -27,7 +28,7 @@ def read_kernel(offset: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, heading:
         xy_m[i, 0] = offset[i, 0] + qpos[i, 0]
         xy_m[i, 1] = offset[i, 1] + qpos[i, 1]
         v_m_s[i, 0], v_m_s[i, 1] = vx, vy
-        speed = math.hypot(vx, vy)
+        speed = norm2(vx, vy)
         # (whether it moves forward matters only between the two speeds: no cos, sin above)
         if speed > HEADING_HOLD_SPEED_M_S and (
                 speed > REVERSE_HOLD_SPEED_M_S
@@ -65,7 +66,7 @@ def terrain_kernel(mu: np.ndarray, beta: np.ndarray, m_g: np.ndarray, m_eff: np.
         qy = qvel[i, 1] + dt * (ctrl[i, 1] + fsy) / m_eff[i, 1]
         m_g_n = m_g[i] * cos_t[i]  # the normal load m g cos(theta)
         coulomb = mu[i] * m_g_n  # |F_Coulomb| = mu m g cos(theta)   (Eq. 12)
-        speed = math.hypot(qx, qy)
+        speed = norm2(qx, qy)
         if speed * m_eff[i, 0] <= dt * coulomb:
             # Coulomb can stop the rover within this step: cancel q, no viscous force left
             stop[i] = True
