@@ -1752,14 +1752,14 @@ class FleetLoop:
             inf, iprev = fo.inform[a:b], self._inform_prev[a:b]
             for i in np.flatnonzero(inf & ~iprev & ~rv.lost[sl][1:]):
                 self.events[k].append(rover_event(t, "in_formation", names[i + 1],
-                                                  np.hypot(*fo.e[a + i])))
+                                                  norm2(*fo.e[a + i])))  # (the flags' norm)
             prev[:] = on
             iprev[:] = inf
         for f in np.flatnonzero(fo.stall_new):
             kf = int(np.searchsorted(fl.fe, f, side="right"))
             name = self.names[kf][f - int(fl.fs[kf]) + 1]
             self.events[kf].append(rover_event(t, "rendezvous_stalled", name,
-                                              np.hypot(fo.e[f, 0], fo.e[f, 1]), fl.stall_s[kf]))
+                                              norm2(fo.e[f, 0], fo.e[f, 1]), fl.stall_s[kf]))
         fo.stall_new[:] = False
 
     # -- the run -------------------------------------------------------------------------

@@ -370,7 +370,7 @@ class OracleSimulation:
                 self.events.append(rover_event(t, kind, names[i], obs.speed_m_s[i]))
             for i in np.flatnonzero(self.flags_in_formation & ~self._inform_prev):
                 self.events.append(rover_event(t, "in_formation", names[i + 1],
-                                               np.hypot(*self.e[i])))
+                                               norm2(*self.e[i])))
             self._signal_prev[:] = self.signal_on
             self._inform_prev[:] = self.flags_in_formation
         if not nf:

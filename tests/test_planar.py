@@ -48,3 +48,12 @@ def test_out_and_broadcast():
     r = norm2_array(np.array([3.0, 1e200, 0.0]), np.array([4.0, 1e200, 0.0]), out=out)
     assert r is out and np.array_equal(out, np.hypot([3.0, 1e200, 0.0], [4.0, 1e200, 0.0]))
     assert np.array_equal(norm2_array(np.array([3.0, 6.0]), 4.0), [5.0, np.hypot(6.0, 4.0)])
+
+
+def test_out_may_be_an_input_and_scalars_work():
+    x, y = np.array([1e200, 3.0, 1e-170]), np.array([1e200, 4.0, 0.0])
+    want = np.hypot(x, y)
+    r = norm2_array(x, y, out=x)  # the fallback's inputs are read before out is written
+    assert r is x and np.array_equal(x, want)
+    assert float(norm2_array(3.0, 4.0)) == 5.0
+    assert float(norm2_array(np.float64(1e200), 1e200)) == np.hypot(1e200, 1e200)

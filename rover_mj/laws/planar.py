@@ -6,7 +6,10 @@ and underflow, and that guard matters. Without it, an extreme force that a scena
 give squares to inf, the saturation scales it to 0, and an unstable run goes on quietly
 (tests/test_edges.py). So the norm here is ``sqrt(x*x + y*y)`` when that sum is a finite
 normal number, and ``hypot`` otherwise: the same values as ``hypot`` at the extremes, NaN
-and inf included, and within an ulp of it elsewhere.
+and inf included, and elsewhere at most 1 ulp from it (measured over 200 000 pairs; the test
+allows 2, the sum of both formulas' bounds). The guard's ``s < inf`` and NaN tests hold only
+because the project compiles without fastmath (rover_mj.laws._jit): with numba's nnan and
+ninf flags LLVM could fold them away.
 
 The same formula in numpy (:func:`norm2_array`) or in Python floats gives the same bits:
 IEEE multiply, add and sqrt, and no fused multiply-add, since numba does not contract
@@ -38,11 +41,17 @@ def norm2(x: float, y: float) -> float:
 
 
 def norm2_array(x: np.ndarray, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """:func:`norm2` elementwise, with numpy (the same bits); ``out`` as numpy's."""
-    with np.errstate(over="ignore", under="ignore", invalid="ignore"):  # (hypot's cases)
+    """:func:`norm2` elementwise over float64 arrays (broadcast), with numpy: the same bits.
+    ``out`` as numpy's, and it may be ``x`` or ``y`` itself."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    with np.errstate(all="ignore"):  # (the extremes: hypot's own cases, as the kernel)
         s = x * x + y * y
-        r = np.sqrt(s, out=out)
         bad = ~((s >= _TINY) & (s < _INF))
-    if bad.any():
-        r[bad] = np.hypot(np.broadcast_to(x, s.shape)[bad], np.broadcast_to(y, s.shape)[bad])
+        fix = (np.hypot(np.broadcast_to(x, s.shape)[bad], np.broadcast_to(y, s.shape)[bad])
+               if bad.any() else None)  # (before out is written: out may be x or y)
+        r = np.sqrt(s, out=out)
+    if s.ndim == 0:  # a 0-d input: numpy returns a scalar
+        return np.asarray(fix[0] if fix is not None else r)
+    if fix is not None:
+        r[bad] = fix
     return r
