@@ -70,8 +70,11 @@ class Elevation:
             a = math.radians(r.uphill_deg)
             ramps[i] = (r.start_m[0], r.start_m[1], math.cos(a), math.sin(a), r.length_m,
                         math.tan(math.radians(r.grade_deg)))
+        # a writable copy, whatever the map holds (the loader's grid is read-only): numba
+        # types a read-only array apart, and one compiled the whole mission loop a second
+        # time for graded maps (~70-100 s, in every fresh environment)
         grid = (np.zeros((0, 0)) if self.grid_m is None
-                else np.ascontiguousarray(self.grid_m, dtype=np.float64))
+                else np.array(self.grid_m, dtype=np.float64, order="C"))
         meta = np.array([self.origin_m[0], self.origin_m[1], self.cell_m])
         object.__setattr__(self, "_packed", (ramps, grid, meta))
 

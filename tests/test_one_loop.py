@@ -212,3 +212,21 @@ def test_the_profiler_comes_back_when_the_last_of_overlapping_runs_returns():
     release.set()
     t.join(5)
     assert _time_callback().value == before
+
+
+def test_flat_and_graded_worlds_share_one_compiled_loop():
+    """Every world passes the compiled loop arguments of the same types, so it is compiled
+    once (~70-100 s cold). A map's height grid used to reach it read-only, a type of its
+    own in numba: the first graded run compiled the whole loop a second time (~100 s of the
+    suite, in every fresh environment)."""
+    from rover_mj.fleet_loop import _run
+    from rover_mj.terrain import terrain_from_dict
+
+    ground = {"name": "ground", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07}
+    graded = terrain_from_dict({"default": ground, "elevation": {
+        "grid_m": [[0.0, 0.2], [0.1, 0.3]], "cell_m": 2.0, "origin_m": [-1.0, -1.0]}})
+    assert not graded.elevation.grid_m.flags.writeable  # (the map's own grid stays frozen)
+    sc = load_scenario(PAPER)
+    for tm in (terrain_of(sc), graded):
+        Simulation(sc, terrain=tm).run(0.01)
+    assert len(_run.signatures) == 1, _run.signatures
