@@ -131,6 +131,7 @@ def test_ruff_is_clean():
     assert done.returncode == 0, done.stdout + done.stderr
 
 
+@pytest.mark.slow
 def test_mypy_is_clean():
     """The library type-checks (pyproject.toml [tool.mypy])."""
     done = _tool("mypy")

@@ -47,6 +47,7 @@ def assert_same(a, b) -> None:
     assert (a.names, a.zone_names, a.phase_kinds) == (b.names, b.zone_names, b.phase_kinds)
 
 
+@pytest.mark.slow
 def test_batched_fleets_follow_their_lone_trajectories_exactly():
     sc0 = load_scenario(PAPER)
     tm0 = terrain_of(sc0)
@@ -66,6 +67,7 @@ def test_batched_fleets_follow_their_lone_trajectories_exactly():
         assert_same(a, b)
 
 
+@pytest.mark.slow
 def test_batched_wheeled_fleets_with_contacts_are_exact_too():
     """Three wheeled fleets: 72 dofs together, 24 alone. MuJoCo's jacobian "auto" would make
     the shared world sparse (>= 60 dofs) and each fleet alone dense (different rounding:
@@ -160,6 +162,7 @@ def feature_scenarios():
     return [scenario_from_dict(x) for x in (a, b, c, d, e)], terrain_from_dict(FEATURE_MAP)
 
 
+@pytest.mark.slow
 def test_every_branch_of_the_loop_is_exact_in_a_batch():
     """Rendezvous done and timed out (stall, contact, abort), a turn ended on its heading,
     ladder and step switches, a convoy, a final stop, lossy delayed links both ways, a
@@ -179,6 +182,7 @@ def test_every_branch_of_the_loop_is_exact_in_a_batch():
         assert_same(a, b)
 
 
+@pytest.mark.slow
 def test_fleets_cut_on_the_step_of_a_flag_or_phase_change_are_exact():
     """A fleet whose run ends on the very step of an in-formation flag (the step's events
     belong to it) or of a phase start (its mission must not advance after it has stopped,
@@ -202,6 +206,7 @@ def test_fleets_cut_on_the_step_of_a_flag_or_phase_change_are_exact():
         assert_same(a, b)
 
 
+@pytest.mark.slow
 def test_draw_refills_and_path_growth_are_exact():
     """The rare paths of the fleet loop forced often: lossy channels' random draws refilled
     every few steps (both links of fleet b; a block of 8 draws), and the convoy path buffer

@@ -18,6 +18,7 @@ def load(name: str, script: str = "run.py"):
     return mod
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_mission", "paper_mission_path", "wedge_random",
                                   "paper_mission_wheeled"])
 def test_experiment_scripts_run_headless(name, tmp_path):
@@ -68,6 +69,7 @@ def test_random_maps_are_reproducible():
     assert a.to_dict() == b.to_dict() and a.to_dict() != c.to_dict()
 
 
+@pytest.mark.slow
 def test_wedge_of_five_on_a_random_map_start_to_stop(tmp_path):
     mod = load("wedge_random")
     res = mod.main(["--out", str(tmp_path)])
@@ -80,6 +82,7 @@ def test_wedge_of_five_on_a_random_map_start_to_stop(tmp_path):
     assert res.speed_m_s()[-1].max() < 0.01  # at rest at the end
 
 
+@pytest.mark.slow
 def test_mixed_fleet_wedge_start_to_stop(tmp_path):
     """Point-mass leader, four wheeled followers (non-contiguous groups in the plant: rover 0
     point mass, 1-4 diff_drive), the same map and timeline: the same checks as above
@@ -96,6 +99,7 @@ def test_mixed_fleet_wedge_start_to_stop(tmp_path):
     assert res.speed_m_s()[-1].max() < 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec", ["spec.toml", "spec_path.toml"])
 def test_monte_carlo_runs_headless(tmp_path, spec):
     """The Monte Carlo script on each spec (timed, route), cut short: 4 missions of 3 s (2
@@ -120,6 +124,7 @@ def test_monte_carlo_runs_headless(tmp_path, spec):
     assert (tmp_path / "summary.md").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_noise_monte_carlo_runs_headless(tmp_path):
     """experiments/faults/noise_mc.py cut short: 4 missions of 2 s through the sweep, the
     figure and the table, one row per grid point run, each with its 4 missions."""
@@ -132,6 +137,7 @@ def test_noise_monte_carlo_runs_headless(tmp_path):
         assert (tmp_path / f).stat().st_size > 0, f
 
 
+@pytest.mark.slow
 def test_slopes_script_runs_headless(tmp_path):
     """experiments/slopes cut to 8 s: both variants, the table, the figure."""
     mod = load("slopes")

@@ -21,6 +21,7 @@ import typing
 import warnings
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -287,6 +288,7 @@ FUZZ = settings(max_examples=120, deadline=None,
                                        HealthCheck.filter_too_much, HealthCheck.data_too_large])
 
 
+@pytest.mark.slow
 @FUZZ
 @given(doc=scenario_doc())
 def test_random_scenarios_load_and_run_or_are_refused_in_one_line(tmp_path, doc):

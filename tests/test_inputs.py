@@ -97,6 +97,7 @@ def test_cli_bad_arguments(tmp_path):
     assert proc.returncode == 2 and "file not found" in proc.stderr and "nope.toml" in proc.stderr
 
 
+@pytest.mark.slow
 def test_cli_runs_a_scenario(tmp_path):
     out = tmp_path / "run"
     proc = _cli("run", "--duration", "0.5", "--out", str(out), cwd=tmp_path)
@@ -127,6 +128,7 @@ def test_cli_viewer_without_display_says_so_before_running(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_cli_render_writes_png_frames(tmp_path):
     frames = tmp_path / "frames"
     proc = _cli("run", "--duration", "1", "--render", str(frames), "--render-fps", "5",

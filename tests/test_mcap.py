@@ -153,6 +153,7 @@ def _wait_for_lines(proc: subprocess.Popen, n: int, timeout: float = 120.0) -> l
     return lines
 
 
+@pytest.mark.slow
 def test_sigkill_then_recover_loses_at_most_one_second(tmp_path):
     proc = _child(tmp_path, 40.0)
     lines = _wait_for_lines(proc, 4)
@@ -175,6 +176,7 @@ def test_sigkill_then_recover_loses_at_most_one_second(tmp_path):
     assert json.loads(arch.metadata["scenario_json"])["name"] == "demo"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupt_finishes_a_valid_file(tmp_path, sig):
     proc = _child(tmp_path, 40.0)
@@ -190,6 +192,7 @@ def test_interrupt_finishes_a_valid_file(tmp_path, sig):
     assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_view_rebuilds_the_run_from_the_archive(demo_run, tmp_path):
     # rover-mj view: the archive alone gives the same rows to the Rerun layout
     from rerun.chunk import RrdReader  # noqa: F401 - the reader exists in this rerun version
@@ -211,6 +214,7 @@ def test_view_rebuilds_the_run_from_the_archive(demo_run, tmp_path):
     assert rrd.stat().st_size > 10000
 
 
+@pytest.mark.slow
 def test_an_archive_reruns_alone_bit_identical(tmp_path, monkeypatch):
     """A scenario in a subfolder that ``extends`` a base in another, whose map lies in a
     third: its archive attaches the resolved scenario (extends merged, map pointing at the

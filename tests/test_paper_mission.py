@@ -16,6 +16,8 @@ from rover_mj.paths import experiments_dir
 from rover_mj.scenario import load_scenario
 from rover_mj.sim import Simulation
 
+pytestmark = pytest.mark.slow  # (every test here runs a whole mission)
+
 SCENARIO = experiments_dir() / "paper_mission" / "scenario.toml"
 ROUTE = experiments_dir() / "paper_mission_path" / "scenario.toml"
 

@@ -17,6 +17,8 @@ from rover_mj.paths import experiments_dir
 from rover_mj.scenario import load_scenario
 from rover_mj.sim import Simulation
 
+pytestmark = pytest.mark.slow  # (every test here runs a whole mission)
+
 SCENARIO = experiments_dir() / "paper_mission_wheeled" / "scenario.toml"
 
 

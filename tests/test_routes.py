@@ -127,6 +127,7 @@ def test_phases_end_within_one_step_of_their_distance(paper_route):
     assert checked >= 9
 
 
+@pytest.mark.slow
 def test_route_version_lies_on_the_timed_trace(paper_route):
     """At nominal terrain the route version's leader trace lies within 0.2 m of the timed
     mission's (both ways), and the leader stays within 5 cm of its route after the start."""

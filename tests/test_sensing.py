@@ -66,6 +66,7 @@ def test_a_sample_rate_holds_each_sample():
     assert (xs[changed] - r.xy_m[changed, 1]).std() == pytest.approx(0.01, rel=0.32)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rate_hz", [0.0, 50.0])
 def test_a_random_walk_bias_grows_as_sigma_squared_t(rate_hz):
     """200 independent followers (seeds) with a position random walk of 0.01 m/sqrt(s),

@@ -123,6 +123,7 @@ def test_a_grid_beyond_the_node_limit_is_refused_before_it_is_read(tmp_path):
 
 
 # -- the point mass on a grade -----------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("uphill_deg", [0.0, 135.0])
 @pytest.mark.parametrize(("grade_deg", "up"), [(15.0, True), (15.0, False), (5.0, True)])
 def test_pushed_at_f_max_the_point_mass_reaches_eq68_on_the_grade(grade_deg, up, uphill_deg):
@@ -310,6 +311,7 @@ WHEELED = {"rovers": [{"name": "solo", "model": "diff_drive", "start_heading_deg
            "phases": [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 60.0}]}
 
 
+@pytest.mark.slow
 def test_a_wheeled_rover_climbs_a_10_deg_heightfield_at_eq68():
     """The elevation becomes a MuJoCo hfield; the diff-drive rover drives up it under
     MuJoCo's gravity, pushed at F_max (its torque limit, 2 tau / r = F_max). Its terrain
@@ -342,6 +344,7 @@ def test_a_wheeled_rover_that_tips_over_is_an_event():
     assert tip.rover == "solo" and tip.t_s < 1.0 and tip.value > math.radians(60.0)
 
 
+@pytest.mark.slow
 def test_the_wheeled_paper_mission_over_the_hills():
     """experiments/slopes/wheeled.toml: three diff-drive rovers on the hills as a
     heightfield, the followers with the slope estimator. Nobody tips (tilt below 20 deg

@@ -342,6 +342,7 @@ def test_same_results_on_dask(spec, missions, serial_rows):
     assert same_bits(metric_values(rows, spec.metrics), metric_values(serial_rows, spec.metrics))
 
 
+@pytest.mark.slow
 def test_a_mission_that_raises_is_a_failed_row_and_is_rerun_on_resume(tmp_path, spec, missions,
                                                                      monkeypatch):
     out = tmp_path / "out"
@@ -433,6 +434,7 @@ def _sweep_cmd(spec_path: Path, out: Path) -> list[str]:
             "--engine", "process", "--workers", "1", "--batch-size", "1", "--progress"]
 
 
+@pytest.mark.slow
 def test_sigint_stops_the_sweep_and_the_same_command_resumes_it(tmp_path):
     spec_path = write_spec(tmp_path, fixture_body(missions=3))  # 6 missions
     out = tmp_path / "out"
@@ -463,6 +465,7 @@ def test_sigint_stops_the_sweep_and_the_same_command_resumes_it(tmp_path):
     assert (out / "summary.md").is_file() and (out / "hist_peak_error_saturated.png").is_file()
 
 
+@pytest.mark.slow
 def test_summary_and_plots(tmp_path, spec, missions, serial_rows):
     out = tmp_path / "out"
     PartWriter(out, schema_for(spec)).write(serial_rows)
@@ -533,6 +536,7 @@ def _messages(path: Path) -> dict:
             for topic, rows in arch.topics.items()}
 
 
+@pytest.mark.slow
 def test_record_archives_chosen_missions_as_a_lone_run_would(tmp_path, spec, missions, serial_rows):
     """--record first:2 of a sweep batched 4 fleets per world: each chosen mission's archive
     holds exactly the messages of that mission's lone run archived at the same interval
@@ -558,6 +562,7 @@ def test_record_archives_chosen_missions_as_a_lone_run_would(tmp_path, spec, mis
     assert same_bits(metric_values(rows, spec.metrics), metric_values(serial_rows, spec.metrics))
 
 
+@pytest.mark.slow
 def test_workers_and_forkserver_die_with_a_killed_driver(tmp_path):
     """SIGKILL the sweep driver while its workers run (each mission sleeps 30 s): the
     forkserver dies with it (PR_SET_PDEATHSIG) and each worker with the forkserver, well

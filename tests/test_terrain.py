@@ -247,6 +247,7 @@ def test_lookup_matches_bruteforce(data: dict, seed: int, extra: list) -> None:
         assert (idx[k], mu[k], beta[k]) == (ridx, rmu, rbeta), (px, py)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(data=map_spec(), seed=st.integers(0, 2**32 - 1))
 def test_lookup_on_and_near_borders_matches_bruteforce(data: dict, seed: int) -> None:
@@ -618,6 +619,7 @@ def _first_intersection_every_pair(v: np.ndarray):
     return None
 
 
+@pytest.mark.slow
 def test_the_self_intersection_test_finds_what_every_pair_finds():
     """The grid broad phase (issue 18: a 20 000-vertex polygon took 224 s over every pair)
     gives the very pair the every-pair test gives, first by i then j, on 400 random rings:
