@@ -8,6 +8,7 @@ implements. The run's :class:`Result`, the compiled loop's log buffers
 
 from __future__ import annotations
 
+import mmap
 from dataclasses import dataclass, field, fields
 from typing import Any, cast
 
@@ -119,6 +120,31 @@ def field_shape(name: str, rows: int, n: int, nf: int, kk: int | None = None
 _BUFFER = {np.float64: 0, np.bool_: 1, np.int32: 2}
 
 
+#: below this many bytes a buffer is plain np.zeros (a mapping costs a system call or two)
+POPULATE_MIN_BYTES = 64 * 1024
+
+
+def zeros_populated(shape: tuple[int, int], dtype: type) -> np.ndarray:
+    """A zeroed, writable, C-contiguous array whose pages the kernel maps when it is made.
+
+    np.zeros leaves the pages unmapped, so the loop's first write to each 4 KiB of the log
+    faulted, one page at a time, inside the mission loop: a 74 KiB row of 100 fleets cost
+    128 us to write the first time and 12 us after (numpy asks for huge pages on large
+    arrays, which this machine compacts on the fault; 38 us without). Mapped with
+    MAP_POPULATE, the same 57 MB take 23 ms in the kernel at allocation, against ~97 ms of
+    faults in the loop (docs/mission-loop.md, "The log's memory"). Without MAP_POPULATE
+    (not Linux), or below :data:`POPULATE_MIN_BYTES`, it is np.zeros.
+    """
+    dt = np.dtype(dtype)
+    nbytes = int(np.prod(shape)) * dt.itemsize
+    populate = getattr(mmap, "MAP_POPULATE", 0)
+    if not populate or nbytes < POPULATE_MIN_BYTES:
+        return np.zeros(shape, dt)
+    flags = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0) | populate
+    buf = mmap.mmap(-1, nbytes, flags=flags)  # (anonymous: zeroed; unmapped with the array)
+    return np.frombuffer(buf, dtype=dt).reshape(shape)
+
+
 class LogLayout:
     """Where each field of :data:`FIELDS` lives in the packed row buffers of a run's log.
 
@@ -148,9 +174,11 @@ class LogLayout:
         return 8 * self.widths[0] + self.widths[1] + 4 * self.widths[2]
 
     def allocate(self, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Zeroed (rows, W) buffers: float64, bool, int32."""
-        return (np.zeros((rows, self.widths[0])), np.zeros((rows, self.widths[1]), bool),
-                np.zeros((rows, self.widths[2]), np.int32))
+        """Zeroed (rows, W) buffers: float64, bool, int32, their memory mapped at once
+        (:func:`zeros_populated`)."""
+        return (zeros_populated((rows, self.widths[0]), np.float64),
+                zeros_populated((rows, self.widths[1]), np.bool_),
+                zeros_populated((rows, self.widths[2]), np.int32))
 
     def view(self, buffers: tuple, name: str) -> np.ndarray:
         """Field ``name`` of ``buffers`` as a (T, N | F | K, ...) view."""

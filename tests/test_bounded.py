@@ -10,6 +10,8 @@ at any stride).
 from __future__ import annotations
 
 import math
+import mmap
+import os
 
 import numpy as np
 import pytest
@@ -170,3 +172,30 @@ def test_a_nan_phase_maximum_reaches_the_summary_whatever_the_phase_order():
     assert math.isnan(_top({-1: math.nan, 0: 1.0}.values()))
     assert math.isnan(_top({0: 1.0, -1: math.nan}.values()))
     assert _top({}.values()) == 0.0 and _top([0.5, 2.0]) == 2.0
+
+
+def _resident_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+@pytest.mark.skipif(not getattr(mmap, "MAP_POPULATE", 0), reason="MAP_POPULATE is Linux's")
+def test_the_log_is_mapped_when_allocated_and_unmapped_with_it():
+    """The log's pages are mapped at allocation, not faulted one by one inside the loop (a
+    first write cost ~10x a second there), and the mapping goes with the array."""
+    import numba
+
+    from rover_mj.record import POPULATE_MIN_BYTES, zeros_populated
+
+    for shape, dtype in (((4096, 2048), np.float64), ((3, 5), np.bool_), ((200, 300), np.int32)):
+        a = zeros_populated(shape, dtype)
+        assert a.shape == shape and a.dtype == dtype and not a.any()
+        # what the compiled loop is typed on: a read-only array would compile it again
+        assert numba.typeof(a) == numba.typeof(np.zeros(shape, dtype))
+    assert 3 * 5 < POPULATE_MIN_BYTES < 200 * 300 * 4
+    before = _resident_mb()
+    big = zeros_populated((4096, 4096), np.float64)  # 128 MiB, not yet written
+    mapped = _resident_mb() - before
+    del big
+    left = _resident_mb() - before
+    assert mapped > 120.0 and left < 8.0, (mapped, left)  # (np.zeros: ~0 mapped)
