@@ -95,7 +95,11 @@ def instrumented():
     src = _replace(src, "    m, d = abi[_MODEL], abi[_DATA]\n",
                    "    m, d = abi[_MODEL], abi[_DATA]\n    last = _cycles()\n")
     for j, marker in enumerate(PHYSICS):
-        line = next(ln for ln in src.split("\n") if marker in ln)
+        hits = [ln for ln in src.split("\n") if marker in ln]
+        if len(hits) != 1:
+            raise SystemExit(f"profile_stages: {marker!r} is not once in the source; "
+                             "update the script")
+        line = hits[0]
         end = src.index(line) + len(line)
         while src[end + 1:].startswith("        "):  # (the rest of a multi-line call or block)
             end = src.index("\n", end + 1)

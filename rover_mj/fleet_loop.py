@@ -60,7 +60,7 @@ from .laws.planar import norm2
 from .mission import Mission
 from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
-from .route import PIECE_COLS, route_reference, run_length_key, run_time_s
+from .route import PIECE_COLS, expected_time_s, route_reference, run_length_key, run_time_s
 from .scenario import Scenario, follower_links
 from .sensing import DRAWS, STATE_COLS, sense_kernel, sensing_params
 from .terrain import TerrainMap
@@ -1775,15 +1775,23 @@ class FleetLoop:
         fl = self.fl
         # (before anything is allocated; a window holds no whole log)
         check_run_size(self.scs, duration_s, log_every, bounded=window_rows is not None)
+        expected = np.zeros(len(self.scs), dtype=np.int64)
         for k, sc in enumerate(self.scs):
             total = run_time_s(sc) if duration_s is None else duration_s
             fl.until_end[k] = duration_s is None and sc.duration_s <= 0
             fl.steps[k] = int(round(total / self.dt))
+            likely = expected_time_s(sc) if duration_s is None else duration_s
+            expected[k] = int(round(likely / self.dt))
         self.planned_rows = np.where(fl.steps > 0, (fl.steps - 1) // log_every + 1, 0)
         rows = int(self.planned_rows.max(initial=0))
         if window_rows is not None:
             rows = min(rows, window_rows)
-        self._log = _Log(rows, self.plant.n, self.kk, len(self.fo.k))
+        # the log's pages are mapped at once if the run is expected to write every row: not
+        # a route mission's, sized for ROUTE_TIME_MARGIN x its nominal time (record.py)
+        likely_rows = int(np.where(expected > 0, (expected - 1) // log_every + 1, 0).max(
+            initial=0))
+        self.__dict__.pop("_log", None)  # (a run before: its log goes before the next comes)
+        self._log = _Log(rows, self.plant.n, self.kk, len(self.fo.k), likely_rows >= rows)
         fl.active[:] = fl.steps > 0
         self._rows_run = np.zeros(self.kk, dtype=np.int64)
         self._phase = np.full(self.kk, -1, dtype=np.int32)
@@ -2042,10 +2050,10 @@ class _Log:
     and ``arrays``, each field of rover_mj.record.FIELDS (in order) as a (T, N | K | F, ...)
     view of them; split per fleet by FleetLoop.results."""
 
-    def __init__(self, rows: int, n: int, kk: int, nf: int) -> None:
+    def __init__(self, rows: int, n: int, kk: int, nf: int, populate: bool = True) -> None:
         self.rows = rows
         self.layout = LogLayout(n, nf, kk)
-        self.buffers = self.layout.allocate(rows)
+        self.buffers = self.layout.allocate(rows, populate)
         self.arrays = tuple(self.layout.view(self.buffers, name) for name in FIELD_NAMES)
 
 

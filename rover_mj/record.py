@@ -122,26 +122,35 @@ _BUFFER = {np.float64: 0, np.bool_: 1, np.int32: 2}
 
 #: below this many bytes a buffer is plain np.zeros (a mapping costs a system call or two)
 POPULATE_MIN_BYTES = 64 * 1024
+#: above this many bytes it is plain np.zeros too: a huge log is not made resident up front
+POPULATE_MAX_BYTES = 1 << 30
 
 
-def zeros_populated(shape: tuple[int, int], dtype: type) -> np.ndarray:
+def zeros_populated(shape: tuple[int, int], dtype: type, populate: bool = True) -> np.ndarray:
     """A zeroed, writable, C-contiguous array whose pages the kernel maps when it is made.
 
     np.zeros leaves the pages unmapped, so the loop's first write to each 4 KiB of the log
     faulted, one page at a time, inside the mission loop: a 74 KiB row of 100 fleets cost
-    128 us to write the first time and 12 us after (numpy asks for huge pages on large
+    105-128 us to write the first time and 11 us after (numpy asks for huge pages on large
     arrays, which this machine compacts on the fault; 38 us without). Mapped with
-    MAP_POPULATE, the same 57 MB take 23 ms in the kernel at allocation, against ~97 ms of
-    faults in the loop (docs/mission-loop.md, "The log's memory"). Without MAP_POPULATE
-    (not Linux), or below :data:`POPULATE_MIN_BYTES`, it is np.zeros.
+    MAP_POPULATE, the same 57 MB take 19-23 ms in the kernel at allocation, against ~100 ms
+    of faults in the loop (docs/mission-loop.md, "The log's memory").
+
+    It is np.zeros (pages mapped as they are written) when ``populate`` is false (a log
+    sized beyond the rows the run is expected to write), without MAP_POPULATE (not Linux),
+    below :data:`POPULATE_MIN_BYTES`, above :data:`POPULATE_MAX_BYTES`, or if the mapping
+    is refused.
     """
     dt = np.dtype(dtype)
     nbytes = int(np.prod(shape)) * dt.itemsize
-    populate = getattr(mmap, "MAP_POPULATE", 0)
-    if not populate or nbytes < POPULATE_MIN_BYTES:
+    flag = getattr(mmap, "MAP_POPULATE", 0)
+    if not (populate and flag and POPULATE_MIN_BYTES <= nbytes <= POPULATE_MAX_BYTES):
         return np.zeros(shape, dt)
-    flags = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0) | populate
-    buf = mmap.mmap(-1, nbytes, flags=flags)  # (anonymous: zeroed; unmapped with the array)
+    flags = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0) | flag
+    try:
+        buf = mmap.mmap(-1, nbytes, flags=flags)  # (anonymous: zeroed; unmapped with the array)
+    except OSError:
+        return np.zeros(shape, dt)
     return np.frombuffer(buf, dtype=dt).reshape(shape)
 
 
@@ -173,12 +182,13 @@ class LogLayout:
         """Bytes of one logged row (float64, bool, int32 buffers)."""
         return 8 * self.widths[0] + self.widths[1] + 4 * self.widths[2]
 
-    def allocate(self, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Zeroed (rows, W) buffers: float64, bool, int32, their memory mapped at once
-        (:func:`zeros_populated`)."""
-        return (zeros_populated((rows, self.widths[0]), np.float64),
-                zeros_populated((rows, self.widths[1]), np.bool_),
-                zeros_populated((rows, self.widths[2]), np.int32))
+    def allocate(self, rows: int, populate: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Zeroed (rows, W) buffers: float64, bool, int32, their memory mapped at once if
+        ``populate`` (:func:`zeros_populated`)."""
+        return (zeros_populated((rows, self.widths[0]), np.float64, populate),
+                zeros_populated((rows, self.widths[1]), np.bool_, populate),
+                zeros_populated((rows, self.widths[2]), np.int32, populate))
 
     def view(self, buffers: tuple, name: str) -> np.ndarray:
         """Field ``name`` of ``buffers`` as a (T, N | F | K, ...) view."""

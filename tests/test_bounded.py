@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import mmap
-import os
 
 import numpy as np
 import pytest
@@ -55,6 +54,7 @@ class _Copy:
         return {nm: np.concatenate([p[nm] for p in self.parts]) for nm in FIELD_NAMES}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mission", [PAPER, ROUTE])
 def test_the_paper_mission_bounded_keeps_its_metrics_and_its_bits(mission):
     """The whole paper mission, timed and by route, bounded and not: the same summary and
@@ -174,28 +174,54 @@ def test_a_nan_phase_maximum_reaches_the_summary_whatever_the_phase_order():
     assert _top({}.values()) == 0.0 and _top([0.5, 2.0]) == 2.0
 
 
-def _resident_mb() -> float:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+def _mapping_rss_kib(address: int) -> int | None:
+    """Resident KiB of the mapping that starts at ``address`` (None: no such mapping)."""
+    with open("/proc/self/smaps") as f:
+        lines = f.read().split("\n")
+    head = f"{address:x}-"
+    for i, line in enumerate(lines):
+        if line.startswith(head):
+            rss = next(ln for ln in lines[i + 1:] if ln.startswith("Rss:"))
+            return int(rss.split()[1])
+    return None
+
+
+def _mapped(a: np.ndarray) -> bool:
+    """Whether ``a``'s memory is an mmap (zeros_populated's) rather than numpy's own."""
+    base = a
+    while isinstance(base, np.ndarray):
+        base = base.base
+    return isinstance(getattr(base, "obj", base), mmap.mmap)
 
 
 @pytest.mark.skipif(not getattr(mmap, "MAP_POPULATE", 0), reason="MAP_POPULATE is Linux's")
 def test_the_log_is_mapped_when_allocated_and_unmapped_with_it():
     """The log's pages are mapped at allocation, not faulted one by one inside the loop (a
-    first write cost ~10x a second there), and the mapping goes with the array."""
+    first write cost ~10x a second there), and the mapping goes with the array. A log sized
+    beyond what its run is expected to write (a route mission's margin) is not."""
     import numba
 
     from rover_mj.record import POPULATE_MIN_BYTES, zeros_populated
 
-    for shape, dtype in (((4096, 2048), np.float64), ((3, 5), np.bool_), ((200, 300), np.int32)):
+    for shape, dtype in (((256, 256), np.float64), ((3, 5), np.bool_), ((200, 300), np.int32)):
         a = zeros_populated(shape, dtype)
         assert a.shape == shape and a.dtype == dtype and not a.any()
         # what the compiled loop is typed on: a read-only array would compile it again
         assert numba.typeof(a) == numba.typeof(np.zeros(shape, dtype))
-    assert 3 * 5 < POPULATE_MIN_BYTES < 200 * 300 * 4
-    before = _resident_mb()
-    big = zeros_populated((4096, 4096), np.float64)  # 128 MiB, not yet written
-    mapped = _resident_mb() - before
+        assert _mapped(a) == (a.nbytes >= POPULATE_MIN_BYTES)
+    big = zeros_populated((2048, 4096), np.float64)  # 64 MiB, not yet written
+    address = big.ctypes.data
+    assert _mapping_rss_kib(address) == 64 * 1024  # every page resident (np.zeros: ~0)
     del big
-    left = _resident_mb() - before
-    assert mapped > 120.0 and left < 8.0, (mapped, left)  # (np.zeros: ~0 mapped)
+    assert _mapping_rss_kib(address) is None  # unmapped
+    lazy = zeros_populated((2048, 4096), np.float64, populate=False)
+    assert not _mapped(lazy)
+    # the loop's own log: mapped for a timed mission, not for a route mission's margin
+    sims = {}
+    for name in ("paper_mission", "paper_mission_path"):
+        sc = load_scenario(experiments_dir() / name / "scenario.toml")
+        sim = Simulation(sc)
+        sim.loop.begin()
+        sims[name] = sim.loop._log.buffers[0]
+    assert _mapped(sims["paper_mission"]) and not _mapped(sims["paper_mission_path"])

@@ -29,6 +29,7 @@ def test_experiment_scripts_run_headless(name, tmp_path):
         assert (tmp_path / f).stat().st_size > 0, f
 
 
+@pytest.mark.slow
 def test_the_faults_scenario_runs_and_rides_out_its_faults():
     """experiments/faults, whole (100 s) and headless. The 3 s blackout at 60 s stops both
     followers (leader_lost at 61 s, 1 s of expiry), the fleet waits, and at 63 s they are
@@ -54,6 +55,7 @@ def test_the_faults_scenario_runs_and_rides_out_its_faults():
     assert res.formation_error_perceived[res.t_s > 90.0].max() < 0.01
 
 
+@pytest.mark.slow
 def test_drift_script_runs_headless(tmp_path):
     mod = load("drift")
     res = mod.main(["--out", str(tmp_path), "--duration", "8"])

@@ -61,6 +61,8 @@ def test_a_follower_moves_the_same_however_many_follow_its_leader(runs):
     e = big.e_m
     assert np.allclose(e[0], (-OFFSET_M[0], -OFFSET_M[1]), rtol=0, atol=1e-12)
     assert np.abs(e - e[:, :1]).max() < 1e-9
+    # the estimates integrate those errors' rates (Eqs. 45-48, gains p <= 2.25 1/s, 2 s):
+    # the same rounding, within the same 1e-9
     assert np.abs(big.theta - big.theta[:, :1]).max() < 1e-9
 
 

@@ -227,6 +227,7 @@ def test_flat_and_graded_worlds_share_one_compiled_loop():
         "grid_m": [[0.0, 0.2], [0.1, 0.3]], "cell_m": 2.0, "origin_m": [-1.0, -1.0]}})
     assert not graded.elevation.grid_m.flags.writeable  # (the map's own grid stays frozen)
     sc = load_scenario(PAPER)
-    for tm in (terrain_of(sc), graded):
-        Simulation(sc, terrain=tm).run(0.01)
-    assert len(_run.signatures) == 1, _run.signatures
+    Simulation(sc, terrain=terrain_of(sc)).run(0.01)
+    flat = len(_run.signatures)
+    Simulation(sc, terrain=graded).run(0.01)
+    assert len(_run.signatures) == flat, _run.signatures  # the graded world added none

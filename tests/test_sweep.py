@@ -292,6 +292,7 @@ def test_rows_have_every_column(spec, missions, serial_rows):
     assert serial_rows[0]["peak_error_saturated"] < serial_rows[1]["peak_error_saturated"]
 
 
+@pytest.mark.slow
 def test_same_results_from_every_engine(tmp_path, spec, missions, serial_rows):
     ref = metric_values(serial_rows, spec.metrics)
     engines = {"serial": (SerialEngine(), 3), "process1": (ProcessEngine(1), 4),
@@ -333,6 +334,7 @@ def test_same_results_however_many_fleets_share_a_world(spec, missions, serial_r
         batch.BatchSimulation.__init__ = real
 
 
+@pytest.mark.slow
 def test_same_results_on_dask(spec, missions, serial_rows):
     pytest.importorskip("distributed", reason="dask[distributed] is not installed "
                         "(pip install 'rover_mj[dask]')")
@@ -363,6 +365,7 @@ def test_a_mission_that_raises_is_a_failed_row_and_is_rerun_on_resume(tmp_path, 
     assert every.num_rows == 5  # the failed row is kept in its part; the table has one row per id
 
 
+@pytest.mark.slow
 def test_a_killed_worker_is_replaced_and_its_batch_retried(tmp_path, spec, missions, monkeypatch):
     marker = tmp_path / "killed-once"
     monkeypatch.setenv(FAULT_ENV, json.dumps({"kill": {"index": 2, "marker": str(marker)}}))
@@ -374,6 +377,7 @@ def test_a_killed_worker_is_replaced_and_its_batch_retried(tmp_path, spec, missi
     assert [r["index"] for r in rows] == [0, 1, 2, 3] and all(r["ok"] for r in rows)
 
 
+@pytest.mark.slow
 def test_a_batch_that_always_kills_its_worker_fails_alone(tmp_path, spec, missions, monkeypatch):
     monkeypatch.setenv(FAULT_ENV, json.dumps({"kill": {"index": 1, "marker": ""}}))
     engine = ProcessEngine(2)
