@@ -1257,6 +1257,13 @@ def _run(LI: np.ndarray, LF: np.ndarray, g: float, dt: float, S: tuple, C: tuple
             LI[L_STAGE] = 0
 
 
+def logged_rows(steps: np.ndarray | int, log_every: int) -> np.ndarray:
+    """Rows a log of ``steps`` control steps holds, logging every ``log_every``-th step
+    (from step 0; no steps, no rows), elementwise."""
+    steps = np.asarray(steps)
+    return np.where(steps > 0, (steps - 1) // log_every + 1, 0)
+
+
 def check_run_size(scs: Sequence[Scenario], duration_s: float | None = None,
                    log_every: int = 1, bounded: bool = False) -> None:
     """Refuse, before anything runs or is written, a run whose steps exceed MAX_STEPS or
@@ -1275,7 +1282,7 @@ def check_run_size(scs: Sequence[Scenario], duration_s: float | None = None,
             raise InputError(*run_length_key(sc, duration_s), f"{total:g} s at dt = {sc.physics.dt_s:g} s is "
                              f"{steps:.3g} steps, more than the {MAX_STEPS:.3g} a run may take")
         most = max(most, int(round(steps)))
-    rows = (most - 1) // max(1, log_every) + 1
+    rows = int(logged_rows(most, max(1, log_every)))
     need = rows * layout.row_bytes
     if need > MAX_LOG_BYTES and not bounded:
         raise InputError(*run_length_key(scs[0], duration_s),
@@ -1782,14 +1789,13 @@ class FleetLoop:
             fl.steps[k] = int(round(total / self.dt))
             likely = expected_time_s(sc) if duration_s is None else duration_s
             expected[k] = int(round(likely / self.dt))
-        self.planned_rows = np.where(fl.steps > 0, (fl.steps - 1) // log_every + 1, 0)
+        self.planned_rows = logged_rows(fl.steps, log_every)
         rows = int(self.planned_rows.max(initial=0))
         if window_rows is not None:
             rows = min(rows, window_rows)
         # the log's pages are mapped at once if the run is expected to write every row: not
         # a route mission's, sized for ROUTE_TIME_MARGIN x its nominal time (record.py)
-        likely_rows = int(np.where(expected > 0, (expected - 1) // log_every + 1, 0).max(
-            initial=0))
+        likely_rows = int(logged_rows(expected, log_every).max(initial=0))
         self.__dict__.pop("_log", None)  # (a run before: its log goes before the next comes)
         self._log = _Log(rows, self.plant.n, self.kk, len(self.fo.k), likely_rows >= rows)
         fl.active[:] = fl.steps > 0

@@ -174,7 +174,6 @@ def test_a_nan_phase_maximum_reaches_the_summary_whatever_the_phase_order():
     assert _top({}.values()) == 0.0 and _top([0.5, 2.0]) == 2.0
 
 
-
 def _mapping_rss_kib(address: int) -> int | None:
     """Resident KiB of the mapping that starts at ``address`` (None: no such mapping)."""
     with open("/proc/self/smaps") as f:
