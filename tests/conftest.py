@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering; set before mujoco is imported
 
@@ -12,6 +14,27 @@ import pytest
 from rover_mj.plant import Plant
 from rover_mj.scenario import scenario_from_dict
 from rover_mj.terrain import terrain_from_dict, uniform_terrain
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under xdist (``-n 2``), compile the mission loop once before the workers start.
+
+    In a fresh environment each worker would compile the loop itself, in parallel, ~130 s
+    each on a 2-core machine, and so would the CLI tests' child processes that run before a
+    worker's compile is on disk: the suite's largest single cost. One compile here
+    (``rover_mj.sweep.runner.warm_up``, in a child process, into numba's disk cache) and
+    every worker loads it (README, Dependencies). With the cache already warm: ~3 s.
+    """
+    if os.environ.get("PYTEST_XDIST_WORKER") or config.getoption("dist", "no") == "no":
+        return
+    try:  # (a failed or slow warm-up leaves the workers to compile: slower, not wrong)
+        subprocess.run([sys.executable, "-c",
+                        "from rover_mj.sweep.runner import warm_up; warm_up()"],
+                       check=False, timeout=900, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        pass
+
 
 G = 3.7  # Mars gravity used throughout (m/s^2)
 
