@@ -3,7 +3,10 @@
 Part 1, per rover-step: the mission loop of K = 1, 10, 100 fleets (the bench_loop fleet of 3
 on a terrain map with zones, a straight mission; logged every 10 steps, as sweeps log)
 against bare ``mj_step`` of the same batched world (from Python and from compiled code),
-measured in one run and printed as ratios (target, issue 13: <= 1.3x at 100 fleets).
+measured in one run and printed as ratios (target, issue 13: <= 1.3x at 100 fleets). At 100
+fleets it also prints bare ``mj_step`` of the world with its collision bits as written: the
+bench map has no obstacles, so rover_mj.world.prune_collision_bits takes every hull out of
+MuJoCo's broadphase (docs/mission-loop.md, "Measured").
 
 Part 2, throughput (``--missions N``, default 0 = skip): the paper mission, N missions with
 the sweep's process engine on 2 workers, batched 8 fleets per world against one world per
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import mujoco
 from bench_loop import fleet, header, report
 from bench_physics import bench_terrain
 
@@ -33,6 +37,16 @@ def per_rover_step(steps: int) -> None:
         # logged every 10 steps, as sweeps log
         full = report(f"{k} fleets of 3", batch.loop, batch.plant, steps, log_every=10)
         print(f"{'':>22} {full / (3 * k) * 1e6:.2f} us per rover-step")
+        if k == 100:  # the world as written, before rover_mj.world.prune_collision_bits
+            written = batch.plant.world.spec.compile()
+            data = mujoco.MjData(written)
+            mujoco.mj_copyData(data, written, batch.plant.data)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                mujoco.mj_step(written, data)
+            bare = (time.perf_counter() - t0) / steps
+            print(f"{'':>22} bare mj_step with the collision bits as written: {bare * 1e6:.2f} us "
+                  f"(loop / that: {full / bare:.2f}x)")
 
 
 def throughput(missions: int) -> None:

@@ -170,6 +170,52 @@ def _add_heightfield(spec: Any, terrain: TerrainMap, cx: float, cy: float, half:
     return True
 
 
+def prune_collision_bits(model: Any) -> int:
+    """Zero the collision bits of every geom whose bits no other geom's bits can match;
+    returns how many geoms were pruned.
+
+    Such a geom can never touch anything: MuJoCo's bitmask filter rejects each of its pairs
+    (contype_1 & conaffinity_2 or contype_2 & conaffinity_1, docs: "Collision detection").
+    But MuJoCo only drops a body from its broadphase when the body's bits are all zero, so
+    before that filter it swept and paired every such body with every other one whose box
+    overlapped: a point mass's hull (contype 2) on a map without obstacles (the only geoms
+    with conaffinity bit 2), and in a batch's world each fleet's rovers overlap every other
+    fleet's copy of them. 100 fleets of 3 on such a map: the broadphase was 177 of 285 us
+    of a bare ``mj_step``, with no contact ever found. The contacts, and so the run, are the
+    same bit for bit (tests/test_world.py); the spec (``World.to_xml``) keeps the bits as
+    written, and a world built from it prunes them again.
+    """
+    ct = np.asarray(model.geom_contype, np.int64)
+    ca = np.asarray(model.geom_conaffinity, np.int64)
+    if ct.size == 0 or model.nflex:  # (flexes collide by their own bits: not pruned)
+        return 0
+    bits = 1 << np.arange(32, dtype=np.int64)
+    # per bit, how many geoms set it; a geom's own bit does not count (it cannot touch itself)
+    n_ct = ((ct[:, None] & bits) != 0).sum(axis=0)
+    n_ca = ((ca[:, None] & bits) != 0).sum(axis=0)
+    other_ct = ((n_ct[None, :] - ((ct[:, None] & bits) != 0)) > 0) @ bits  # (G,) bit sets
+    other_ca = ((n_ca[None, :] - ((ca[:, None] & bits) != 0)) > 0) @ bits
+    dead = ((ct & other_ca) == 0) & ((ca & other_ct) == 0) & ((ct != 0) | (ca != 0))
+    if not dead.any():
+        return 0
+    body = np.asarray(model.geom_bodyid)
+    before_ct = np.zeros(model.nbody, np.int64)
+    before_ca = np.zeros(model.nbody, np.int64)
+    np.bitwise_or.at(before_ct, body, ct)
+    np.bitwise_or.at(before_ca, body, ca)
+    if not (np.array_equal(before_ct, model.body_contype)
+            and np.array_equal(before_ca, model.body_conaffinity)):
+        return 0  # (a MuJoCo whose body bits are not its geoms' union: leave it as compiled)
+    ct, ca = np.where(dead, 0, ct), np.where(dead, 0, ca)
+    model.geom_contype[:], model.geom_conaffinity[:] = ct, ca
+    body_ct = np.zeros(model.nbody, np.int64)
+    body_ca = np.zeros(model.nbody, np.int64)
+    np.bitwise_or.at(body_ct, body, ct)  # a body's bits: its geoms' union, as MuJoCo compiles
+    np.bitwise_or.at(body_ca, body, ca)
+    model.body_contype[:], model.body_conaffinity[:] = body_ct, body_ca
+    return int(dead.sum())
+
+
 def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -> World:
     """Compose, compile and bind the world of ``scenario`` on ``terrain``.
 
@@ -263,6 +309,7 @@ def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -
         model = world.compile()
     except Exception as exc:  # noqa: BLE001
         raise InputError(scenario.source, "", f"the world does not compile: {exc}") from None
+    prune_collision_bits(model)
     data = mujoco.MjData(model)
     groups = []
     for (model_name, _), members in by_model.items():

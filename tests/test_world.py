@@ -89,3 +89,76 @@ def test_map_is_visible_from_the_overview_camera(demo_world):
     assert np.abs(img[r, c] - ground).max() > 30
     assert np.abs(img[rp, cp] - ground).max() > 30
     assert np.abs(img[r, c] - img[rp, cp]).max() > 30
+
+
+def test_geoms_that_can_touch_nothing_lose_their_bits_and_nothing_else():
+    """prune_collision_bits zeroes a geom's bits only when no other geom's bits match them
+    (the bitmask filter would reject each of its pairs), and the bodies' bits follow."""
+    from rover_mj.world import prune_collision_bits
+
+    xml = """<mujoco><worldbody>
+      <geom name="floor" type="plane" size="5 5 .1" contype="0" conaffinity="1"/>
+      <body name="a" pos="0 0 1"><freejoint/><geom name="a" size=".1" contype="1" conaffinity="0"/></body>
+      <body name="b" pos="1 0 1"><freejoint/><geom name="b" size=".1" contype="2" conaffinity="0"/>
+        <geom name="b2" size=".1" pos="0 .3 0" contype="1" conaffinity="0"/></body>
+      <body name="c" pos="2 0 1"><freejoint/><geom name="c" size=".1" contype="8" conaffinity="8"/></body>
+      <body name="d" pos="3 0 1"><freejoint/><geom name="d" size=".1" contype="16" conaffinity="16"/></body>
+      <body name="e" pos="4 0 1"><freejoint/><geom name="e" size=".1" contype="16" conaffinity="0"/></body>
+    </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    assert prune_collision_bits(m) == 2  # b (bit 2: nobody's affinity) and c (bit 8: only itself)
+    bits = {m.geom(i).name: (int(m.geom_contype[i]), int(m.geom_conaffinity[i]))
+            for i in range(m.ngeom)}
+    assert bits == {"floor": (0, 1), "a": (1, 0), "b": (0, 0), "b2": (1, 0), "c": (0, 0),
+                    "d": (16, 16), "e": (16, 0)}
+    body = {m.body(i).name: (int(m.body_contype[i]), int(m.body_conaffinity[i]))
+            for i in range(m.nbody)}
+    assert body["b"] == (1, 0) and body["c"] == (0, 0) and body["d"] == (16, 16)
+    assert prune_collision_bits(m) == 0  # (nothing left to prune)
+
+
+@pytest.mark.parametrize("model", ["point_mass", "diff_drive"])
+def test_a_world_without_obstacles_runs_bit_for_bit_as_compiled(model, monkeypatch):
+    """On a map without obstacles a point mass's hull can touch nothing: its body leaves
+    MuJoCo's broadphase. Wheeled rovers keep their tires' contacts with the ground. Either
+    way every logged array and event is the one of the world with its bits as written."""
+    import rover_mj.world as world_mod
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sim import Simulation
+    from rover_mj.terrain import uniform_terrain
+
+    sc = scenario_from_dict({
+        "rovers": [{"name": f"r{i}", "model": model, "start_xy_m": [-1.5 * i, 0.3 * i]}
+                   for i in range(3)],
+        "phases": [{"kind": "straight", "duration_s": 1.0, "speed_m_s": 0.5},
+                   {"kind": "turn", "duration_s": 1.0, "speed_m_s": 0.5, "turn_rate_rad_s": 0.3}]})
+    tm = uniform_terrain(0.1, 0.07)
+    pruned = Simulation(sc, terrain=tm)
+    m = pruned.plant.model
+    hulls = [i for i in range(m.ngeom) if m.geom(i).name.endswith("hull")]
+    assert hulls and all(m.geom_contype[i] == 0 for i in hulls)
+    if model == "point_mass":
+        assert not m.body_contype.any() and not m.body_conaffinity.any()
+    else:
+        assert m.geom_contype.any() and m.geom_conaffinity.any()  # (tires and ground)
+    a = pruned.run()
+    monkeypatch.setattr(world_mod, "prune_collision_bits", lambda model: 0)
+    plain = Simulation(sc, terrain=tm)
+    assert any(plain.plant.model.geom_contype[i] for i in hulls)
+    b = plain.run()
+    if model == "diff_drive":
+        assert plain.plant.data.ncon > 0  # (the comparison covers contacts)
+    from test_batch import assert_same
+
+    assert_same(a, b)
+
+
+def test_hulls_keep_their_bits_where_obstacles_are(demo_world):
+    """With an obstacle on the map (conaffinity 6) every hull may touch it: nothing pruned."""
+    from rover_mj.world import prune_collision_bits
+
+    _, _, w = demo_world
+    m = w.model
+    hulls = [i for i in range(m.ngeom) if m.geom(i).name.endswith("hull")]
+    assert hulls and all(m.geom_contype[i] == 2 for i in hulls)
+    assert prune_collision_bits(m) == 0
