@@ -216,6 +216,103 @@ def prune_collision_bits(model: Any) -> int:
     return int(dead.sum())
 
 
+#: at most this many world geoms a moving geom may touch for its contacts to be listed as
+#: explicit pairs: each pair costs a bounding-sphere test every step (~15 ns)
+MAX_STATIC_PARTNERS = 16
+
+
+def pair_static_contacts(spec: Any, model: Any) -> int:
+    """List the contacts of moving bodies that can touch only world geoms as explicit
+    ``<pair>``s, and take those bodies out of MuJoCo's broadphase; returns the pairs added
+    to ``spec`` (0: ``spec`` unchanged). ``model``: ``spec`` compiled.
+
+    A point mass's hull can touch only the map's obstacles, which are world geoms. MuJoCo
+    still sweeps every collidable body against every other one (the broadphase) before its
+    bitmask filter drops each hull-hull pair: in a batch's world, where every fleet's rovers
+    overlap every other fleet's copies of them, 8 fleets of the paper mission spent 7.6 of a
+    bare step's 20.4 us on collisions that never happen. An explicit pair is tested every
+    step with a bounding-sphere check, without the sweep. Each pair gets the parameters
+    MuJoCo mixes for the dynamic contact, and the pairs are listed in the order MuJoCo sorts
+    that body pair's contacts, so the contacts are the same, in the same order (tests/
+    test_world.py checks a collision run bit for bit). Done only where that is exact: two
+    geoms of the same priority and solmix with equal solref and solimp (their mix is then
+    the value itself), named geoms, at most MAX_STATIC_PARTNERS partners each, no flexes,
+    no pairs or excludes written already.
+    """
+    if model.nflex or model.npair or model.nexclude:
+        return 0
+    ct = np.asarray(model.geom_contype, np.int64)
+    ca = np.asarray(model.geom_conaffinity, np.int64)
+    body = np.asarray(model.geom_bodyid)
+    world = np.flatnonzero(body == 0)
+    moving = np.flatnonzero((body != 0) & ((ct != 0) | (ca != 0)))
+    if world.size == 0 or moving.size == 0:
+        return 0
+    match = (((ct[moving, None] & ca[None, :]) | (ca[moving, None] & ct[None, :])) != 0)
+    match[np.arange(moving.size), moving] = False
+    pairs = []
+    listed = set()
+    for row, g in enumerate(moving):
+        partners = np.flatnonzero(match[row])
+        if np.any(body[partners] == body[g]):
+            continue  # (its own body's geoms: never a contact, but not for explicit pairs)
+        if np.any(body[partners] != 0):
+            continue  # it may touch another moving body: it stays in the broadphase
+        if partners.size > MAX_STATIC_PARTNERS:
+            return 0
+        for w in partners:
+            if not _same_mix(model, int(w), int(g)):
+                return 0
+        listed.add(int(g))
+        pairs += [(int(body[g]), int(w), int(g)) for w in partners]
+    # a body leaves the broadphase only if all its geoms did
+    out = {b for b in {int(body[g]) for g in listed}
+           if all(int(g) in listed for g in moving[body[moving] == b])}
+    pairs = [p for p in pairs if p[0] in out]
+    if not pairs:
+        return 0
+    names = {g: model.geom(g).name for _, w, g in pairs} | {w: model.geom(w).name for _, w, _ in pairs}
+    if not all(names.values()):
+        return 0
+    # MuJoCo's order: by body pair, then (within one) by the contact's geoms, lower geom type
+    # first (engine_collision_driver.c, contactcompare)
+    def key(p):
+        b, w, g = p
+        first, second = (g, w) if model.geom_type[g] < model.geom_type[w] else (w, g)
+        return b, first, second
+    for _b, w, g in sorted(pairs, key=key):
+        pair = spec.add_pair()
+        pair.geomname1, pair.geomname2 = names[w], names[g]
+        pair.condim = int(max(model.geom_condim[w], model.geom_condim[g]))  # same priority: max
+        mix = (np.minimum if model.opt.fricmix == mujoco.mjtFricMix.mjFRICMIX_MIN
+               else np.maximum)  # (geometric: only equal frictions, so either)
+        fri = mix(model.geom_friction[w], model.geom_friction[g])
+        pair.friction = [fri[0], fri[0], fri[1], fri[2], fri[2]]  # 3 -> 5, as MuJoCo expands
+        pair.solref = list(model.geom_solref[g])  # (equal on both: their average)
+        pair.solimp = list(model.geom_solimp[g])
+        pair.margin = float(model.geom_margin[w] + model.geom_margin[g])  # margins and gaps add
+        pair.gap = float(model.geom_gap[w] + model.geom_gap[g])
+        pair.adhesion = 0.0
+    for g in {g for b, _, g in pairs}:
+        geom = spec.geom(names[g])
+        geom.contype, geom.conaffinity = 0, 0
+    return len(pairs)
+
+
+def _same_mix(model: Any, a: int, b: int) -> bool:
+    """Whether MuJoCo's mix of two geoms' contact parameters is exactly what
+    :func:`pair_static_contacts` writes (docs: "Contact parameters"): the same priority,
+    solref and solimp under ``solmix="average"`` (the average of two equal values is that
+    value), friction mixed by ``max`` or ``min`` or equal, and no adhesion."""
+    return bool(model.opt.solmix == mujoco.mjtSolMix.mjSOLMIX_AVERAGE
+                and model.geom_priority[a] == model.geom_priority[b]
+                and np.array_equal(model.geom_solref[a], model.geom_solref[b])
+                and np.array_equal(model.geom_solimp[a], model.geom_solimp[b])
+                and model.geom_adhesion[a] == 0.0 and model.geom_adhesion[b] == 0.0
+                and (model.opt.fricmix != mujoco.mjtFricMix.mjFRICMIX_GEOMETRIC
+                     or np.array_equal(model.geom_friction[a], model.geom_friction[b])))
+
+
 def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -> World:
     """Compose, compile and bind the world of ``scenario`` on ``terrain``.
 
@@ -309,6 +406,8 @@ def build_world(scenario: Scenario, terrain: TerrainMap, jacobian: Any = None) -
         model = world.compile()
     except Exception as exc:  # noqa: BLE001
         raise InputError(scenario.source, "", f"the world does not compile: {exc}") from None
+    if pair_static_contacts(world, model):
+        model = world.compile()  # (the same world, its static contacts as explicit pairs)
     prune_collision_bits(model)
     data = mujoco.MjData(model)
     groups = []

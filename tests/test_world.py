@@ -41,8 +41,11 @@ def test_zones_are_visual_and_obstacles_collide(demo_world):
     m = w.model
     for zone in tm.zones:
         g = m.geom(f"zone/{zone.name}")
-        if zone.kind == "obstacle":
-            assert m.geom_contype[g.id] == 0 and m.geom_conaffinity[g.id] & 2
+        if zone.kind == "obstacle":  # every hull touches it: by its bits, or by a pair
+            hulls = [i for i in range(m.ngeom) if m.geom(i).name.endswith("hull")]
+            paired = {int(h) for w, h in zip(m.pair_geom1, m.pair_geom2, strict=True) if w == g.id}
+            assert m.geom_contype[g.id] == 0 and (m.geom_conaffinity[g.id] & 2
+                                                  or paired == set(hulls))
         else:
             assert m.geom_contype[g.id] == 0 and m.geom_conaffinity[g.id] == 0
         assert np.allclose(m.geom_rgba[g.id, :3], KIND_RGBA[zone.kind][:3])
@@ -153,12 +156,59 @@ def test_a_world_without_obstacles_runs_bit_for_bit_as_compiled(model, monkeypat
     assert_same(a, b)
 
 
-def test_hulls_keep_their_bits_where_obstacles_are(demo_world):
-    """With an obstacle on the map (conaffinity 6) every hull may touch it: nothing pruned."""
-    from rover_mj.world import prune_collision_bits
+def test_contacts_with_obstacles_as_explicit_pairs_are_the_same_bit_for_bit(monkeypatch):
+    """Point masses driving into a cylinder and a prism obstacle: their hulls leave the
+    broadphase, their contacts become explicit pairs (rover_mj.world.pair_static_contacts),
+    and every logged array and event is the one of the world as written, contacts included."""
+    from test_batch import assert_same
 
-    _, _, w = demo_world
-    m = w.model
-    hulls = [i for i in range(m.ngeom) if m.geom(i).name.endswith("hull")]
-    assert hulls and all(m.geom_contype[i] == 2 for i in hulls)
-    assert prune_collision_bits(m) == 0
+    import rover_mj.world as world_mod
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sim import Simulation
+    from rover_mj.terrain import terrain_from_dict
+
+    sc = scenario_from_dict({
+        "rovers": [{"name": f"r{i}", "start_xy_m": [0.0, 1.2 * i]} for i in range(3)],
+        "formation": {"shape": "line", "spacing_m": 1.2},
+        "phases": [{"kind": "straight", "duration_s": 6.0, "speed_m_s": 1.0}]})
+    tm = terrain_from_dict({
+        "default": {"name": "e", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07},
+        "zones": [{"name": "rock", "kind": "obstacle", "shape": "circle", "center_m": [0.0, 3.0],
+                   "radius_m": 1.0, "height_m": 0.6},
+                  {"name": "wall", "kind": "obstacle", "shape": "polygon", "height_m": 0.6,
+                   "vertices_m": [[2.0, 3.0], [2.9, 3.0], [2.9, 4.0], [2.0, 4.0], [2.0, 3.0]]}]})
+    paired = Simulation(sc, terrain=tm)
+    m = paired.plant.model
+    assert m.npair == 3 * 2 and not m.body_contype[1:].any()  # each hull with each obstacle
+    a = paired.run()
+    monkeypatch.setattr(world_mod, "pair_static_contacts", lambda spec, model: 0)
+    monkeypatch.setattr(world_mod, "prune_collision_bits", lambda model: 0)
+    plain = Simulation(sc, terrain=tm)
+    assert plain.plant.model.npair == 0 and plain.plant.model.body_contype[1:].all()
+    b = plain.run()
+    hits = {e.rover for e in b.events if e.kind == "collision"}
+    assert hits == {"r0", "r1", "r2"}, "the comparison covers contacts (rock and wall)"
+    assert_same(a, b)
+
+
+def test_rovers_that_may_touch_each_other_stay_in_the_broadphase():
+    """Geoms whose bits match a moving geom (here: hulls that touch each other) keep them, and
+    no pair is written: explicit pairs only stand in for contacts with the world's geoms."""
+    from rover_mj.world import pair_static_contacts
+
+    xml = """<mujoco><worldbody>
+      <geom name="rock" type="cylinder" size=".5 .3" contype="0" conaffinity="2"/>
+      <body name="a" pos="2 0 .3"><joint type="slide" axis="1 0 0"/>
+        <geom name="a" size=".3" contype="2" conaffinity="2"/></body>
+      <body name="b" pos="4 0 .3"><joint type="slide" axis="1 0 0"/>
+        <geom name="b" size=".3" contype="2" conaffinity="0"/></body>
+    </worldbody></mujoco>"""
+    spec = mujoco.MjSpec.from_string(xml)
+    m = spec.compile()
+    assert pair_static_contacts(spec, m) == 0  # b may touch a (a moving geom): nothing moves
+    spec2 = mujoco.MjSpec.from_string(xml.replace('contype="2" conaffinity="2"/>',
+                                                  'contype="2" conaffinity="0"/>'))
+    m2 = spec2.compile()
+    assert pair_static_contacts(spec2, m2) == 2
+    m3 = spec2.compile()
+    assert m3.npair == 2 and not m3.geom_contype[1:].any() and not m3.body_contype[1:].any()
