@@ -252,7 +252,8 @@ def pair_static_contacts(spec: Any, model: Any) -> int:
     match[np.arange(moving.size), moving] = False
     pairs = []
     listed = set()
-    for row, g in enumerate(moving):
+    for row, gid in enumerate(moving):
+        g = int(gid)
         partners = np.flatnonzero(match[row])
         if np.any(body[partners] == body[g]):
             continue  # (its own body's geoms: never a contact, but not for explicit pairs)
@@ -260,14 +261,13 @@ def pair_static_contacts(spec: Any, model: Any) -> int:
             continue  # it may touch another moving body: it stays in the broadphase
         if partners.size > MAX_STATIC_PARTNERS:
             return 0
-        for w in partners:
-            if not _same_mix(model, int(w), int(g)):
-                return 0
-        listed.add(int(g))
-        pairs += [(int(body[g]), int(w), int(g)) for w in partners]
+        if not all(_same_mix(model, int(wid), g) for wid in partners):
+            return 0
+        listed.add(g)
+        pairs += [(int(body[g]), int(wid), g) for wid in partners]
     # a body leaves the broadphase only if all its geoms did
     out = {b for b in {int(body[g]) for g in listed}
-           if all(int(g) in listed for g in moving[body[moving] == b])}
+           if all(int(h) in listed for h in moving[body[moving] == b])}
     pairs = [p for p in pairs if p[0] in out]
     if not pairs:
         return 0
