@@ -38,6 +38,7 @@ def per_rover_step(steps: int) -> None:
         full = report(f"{k} fleets of 3", batch.loop, batch.plant, steps, log_every=10)
         print(f"{'':>22} {full / (3 * k) * 1e6:.2f} us per rover-step")
         if k == 100:  # the world as written, before rover_mj.world.prune_collision_bits
+            assert batch.plant.model.npair == 0  # (no obstacle on the bench map: no pairs)
             written = batch.plant.world.spec.compile()
             data = mujoco.MjData(written)
             mujoco.mj_copyData(data, written, batch.plant.data)

@@ -182,8 +182,9 @@ def prune_collision_bits(model: Any) -> int:
     with conaffinity bit 2), and in a batch's world each fleet's rovers overlap every other
     fleet's copy of them. 100 fleets of 3 on such a map: the broadphase was 177 of 285 us
     of a bare ``mj_step``, with no contact ever found. The contacts, and so the run, are the
-    same bit for bit (tests/test_world.py); the spec (``World.to_xml``) keeps the bits as
-    written, and a world built from it prunes them again.
+    same bit for bit (tests/test_world.py). The spec (``World.to_xml``) keeps the bits as
+    written (a world built from it prunes them again), except those that
+    :func:`pair_static_contacts` zeroed there.
     """
     ct = np.asarray(model.geom_contype, np.int64)
     ca = np.asarray(model.geom_conaffinity, np.int64)
@@ -234,18 +235,28 @@ def pair_static_contacts(spec: Any, model: Any) -> int:
     step with a bounding-sphere check, without the sweep. Each pair gets the parameters
     MuJoCo mixes for the dynamic contact, and the pairs are listed in the order MuJoCo sorts
     that body pair's contacts, so the contacts are the same, in the same order (tests/
-    test_world.py checks a collision run bit for bit). Done only where that is exact: two
-    geoms of the same priority and solmix with equal solref and solimp (their mix is then
-    the value itself), named geoms, at most MAX_STATIC_PARTNERS partners each, no flexes,
-    no pairs or excludes written already.
+    test_world.py checks a collision run and contact lists bit for bit). Done only where
+    that is exact, geom by geom (a body leaves the broadphase only if all its geoms do):
+    partners of the same priority with equal solref and solimp (their average is then the
+    value itself, :func:`_same_mix`), no heightfield partner (MuJoCo lists its contacts
+    last), named geoms, at most MAX_STATIC_PARTNERS partners; the world not at all with
+    flexes, pairs or excludes written already, or the midphase off.
+
+    The spec then holds the pairs and the zeroed bits: ``World.to_xml`` (``rover-mj world
+    --xml``, an archive's ``model.xml``) writes the world as it runs. An obstacle added to
+    that file by hand would need its pairs too; a scenario's map gets them from here.
     """
-    if model.nflex or model.npair or model.nexclude:
-        return 0
+    if (model.nflex or model.npair or model.nexclude
+            or model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MIDPHASE):
+        return 0  # (without the midphase MuJoCo orders a body pair's contacts by geom id)
     ct = np.asarray(model.geom_contype, np.int64)
     ca = np.asarray(model.geom_conaffinity, np.int64)
     body = np.asarray(model.geom_bodyid)
     world = np.flatnonzero(body == 0)
-    moving = np.flatnonzero((body != 0) & ((ct != 0) | (ca != 0)))
+    weld = np.asarray(model.body_weldid)[body]
+    dofs = np.asarray(model.body_dofnum)[weld]
+    # a moving geom: on a body with degrees of freedom (not welded to the world, not mocap)
+    moving = np.flatnonzero((weld != 0) & (dofs > 0) & ((ct != 0) | (ca != 0)))
     if world.size == 0 or moving.size == 0:
         return 0
     match = (((ct[moving, None] & ca[None, :]) | (ca[moving, None] & ct[None, :])) != 0)
@@ -258,11 +269,13 @@ def pair_static_contacts(spec: Any, model: Any) -> int:
         if np.any(body[partners] == body[g]):
             continue  # (its own body's geoms: never a contact, but not for explicit pairs)
         if np.any(body[partners] != 0):
-            continue  # it may touch another moving body: it stays in the broadphase
+            continue  # it may touch another body than the world's: it stays in the broadphase
+        if np.any(model.geom_type[partners] == mujoco.mjtGeom.mjGEOM_HFIELD):
+            continue  # (MuJoCo lists a heightfield's contacts after the others': not this order)
         if partners.size > MAX_STATIC_PARTNERS:
-            return 0
+            continue  # (a test per pair and step: the sweep is cheaper)
         if not all(_same_mix(model, int(wid), g) for wid in partners):
-            return 0
+            continue  # (the mix would not be exactly either geom's own: stays dynamic)
         listed.add(g)
         pairs += [(int(body[g]), int(wid), g) for wid in partners]
     # a body leaves the broadphase only if all its geoms did

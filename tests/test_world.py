@@ -212,3 +212,74 @@ def test_rovers_that_may_touch_each_other_stay_in_the_broadphase():
     assert pair_static_contacts(spec2, m2) == 2
     m3 = spec2.compile()
     assert m3.npair == 2 and not m3.geom_contype[1:].any() and not m3.body_contype[1:].any()
+
+
+def _written_and_paired(xml: str):
+    """(the model as written, the model with its static contacts paired and bits pruned,
+    the pairs added) for an MJCF string."""
+    from rover_mj.world import pair_static_contacts, prune_collision_bits
+
+    written = mujoco.MjSpec.from_string(xml).compile()
+    spec = mujoco.MjSpec.from_string(xml)
+    n = pair_static_contacts(spec, spec.compile())
+    paired = spec.compile()
+    prune_collision_bits(paired)
+    return written, paired, n
+
+
+def test_a_body_touching_several_world_geoms_gets_the_same_contacts_in_the_same_order():
+    """A box (condim 3, its own friction) pressed into a mesh, a cylinder, a sphere and the
+    ground at once, with margins: the paired world's contact list (geoms, positions, frames,
+    distances, parameters) and state equal the dynamic world's, step by step, bit for bit."""
+    xml = """<mujoco><option gravity="0 0 -9.81"/>
+      <asset><mesh name="m" vertex="0 0 0  1 0 0  0 1 0  0 0 1  1 1 0  1 0 1  0 1 1  1 1 1"/></asset>
+      <worldbody>
+        <geom name="ground" type="plane" size="5 5 .1" friction="0.8 0.01 0.001" contype="0" conaffinity="1"/>
+        <geom name="wall" type="mesh" mesh="m" pos="0.24 -0.5 0" contype="0" conaffinity="1" margin="0.01"/>
+        <geom name="post" type="cylinder" size=".2 .3" pos="-0.44 0 .3" contype="0" conaffinity="1"/>
+        <geom name="ball" type="sphere" size=".15" pos="0 0.39 .15" contype="0" conaffinity="1"
+              friction="1.3 0.02 0.002"/>
+        <body name="box" pos="0 0 .25"><freejoint/>
+          <geom name="box" type="box" size=".25 .25 .25" condim="3" friction="0.5 0.005 0.0001"
+                contype="1" conaffinity="0" margin="0.005"/></body>
+      </worldbody></mujoco>"""
+    written, paired, n = _written_and_paired(xml)
+    assert n == 4 and paired.npair == 4 and paired.body_contype[1] == 0
+    d0, d1 = mujoco.MjData(written), mujoco.MjData(paired)
+    d0.qvel[:3] = d1.qvel[:3] = [0.0, 0.3, 0.0]  # wedged between the wall and the post
+    most = 0
+    for _ in range(300):
+        mujoco.mj_step(written, d0)
+        mujoco.mj_step(paired, d1)
+        assert d0.ncon == d1.ncon
+        most = max(most, len({int(c.geom[0]) for c in d0.contact}
+                             | {int(c.geom[1]) for c in d0.contact}) - 1)
+        for c0, c1 in zip(d0.contact, d1.contact, strict=True):
+            assert (list(c0.geom), c0.dim) == (list(c1.geom), c1.dim)
+            for f in ("pos", "frame", "dist", "friction", "solref", "solimp", "includemargin"):
+                assert np.array_equal(getattr(c0, f), getattr(c1, f)), f
+        assert np.array_equal(d0.qpos, d1.qpos) and np.array_equal(d0.qvel, d1.qvel)
+    assert most == 4, "the box touches the four world geoms at once"
+
+
+def test_heightfields_jointless_bodies_and_mocap_bodies_keep_their_dynamic_contacts():
+    """Not paired: a geom that may touch a heightfield (MuJoCo lists those contacts last),
+    a body welded to the world or a mocap body (no degrees of freedom: MuJoCo never tests
+    it against the world), a world with the midphase off."""
+    hfield = """<mujoco><asset><hfield name="h" nrow="4" ncol="4" size="2 2 .2 .1"/></asset>
+      <worldbody><geom name="h" type="hfield" hfield="h" contype="0" conaffinity="1"/>
+        <geom name="rock" type="box" size=".2 .2 .2" pos="1 0 .2" contype="0" conaffinity="1"/>
+        <body name="b" pos="0 0 .5"><freejoint/><geom name="b" size=".1" contype="1" conaffinity="0"/></body>
+      </worldbody></mujoco>"""
+    assert _written_and_paired(hfield)[2] == 0
+    still = """<mujoco><worldbody>
+        <geom name="rock" type="box" size=".2 .2 .2" contype="0" conaffinity="1"/>
+        <body name="fixed" pos="1 0 .5"><geom name="f" size=".1" contype="1" conaffinity="0"/></body>
+        <body name="hand" mocap="true" pos="2 0 .5">
+          <geom name="m" size=".1" contype="1" conaffinity="0"/></body>
+      </worldbody></mujoco>"""
+    assert _written_and_paired(still)[2] == 0
+    moving = still.replace('<body name="fixed" pos="1 0 .5">', '<body name="fixed" pos="1 0 .5"><freejoint/>')
+    assert _written_and_paired(moving)[2] == 1  # (the same body with a joint: paired)
+    off = moving.replace("<worldbody>", '<option><flag midphase="disable"/></option><worldbody>', 1)
+    assert _written_and_paired(off)[2] == 0
