@@ -54,7 +54,7 @@ from .fleet_laws import (
     true_error_sum,
 )
 from .formations import Ladder, formation_size_m, ladder_slots, path_add, slot_q_into, slots
-from .laws._jit import njit_hot, njit_inline
+from .laws._jit import compile_once, njit_hot, njit_inline
 from .laws.follower import ADAPTATION, robust_estimators_inplace
 from .laws.planar import norm2
 from .mission import Mission
@@ -1848,11 +1848,12 @@ class FleetLoop:
         plant = self.plant
         while True:
             P = (self.path_xy, self.path_psi, self.path_s, self.route_pc)  # (path: may grow)
-            why = _run(LI, LF, self.g, self.dt, S, C, P, self._work, self.f_desired,
-                       self._phase, self._rows_run, obs, plant.yaw_rate_rad_s, compiled, abi,
-                       phys, self._touching,
-                       self._fleet_of_rover, log, self._log.layout.offset, self._sensing, SN,
-                       grades)
+            args = (LI, LF, self.g, self.dt, S, C, P, self._work, self.f_desired, self._phase,
+                    self._rows_run, obs, plant.yaw_rate_rad_s, compiled, abi, phys,
+                    self._touching, self._fleet_of_rover, log, self._log.layout.offset,
+                    self._sensing, SN, grades)
+            compile_once(_run, args)  # (one process compiles, others load its cache)
+            why = _run(*args)
             t = float(LF[0])
             if why == Y_DONE or why == Y_YIELD:
                 plant.sync()

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering; set before mujoco is imported
 
@@ -15,25 +13,21 @@ from rover_mj.plant import Plant
 from rover_mj.scenario import scenario_from_dict
 from rover_mj.terrain import terrain_from_dict, uniform_terrain
 
+#: run first: its Python oracle needs no compiled loop for its first ~110 s (numba compiles
+#: the oracle's kernels, then it steps 60000 times in Python)
+ORACLE_FIRST = "tests/test_batch.py::test_batched_fleets_follow_their_lone_trajectories_exactly"
 
-def pytest_configure(config: pytest.Config) -> None:
-    """Under xdist (``-n 2``), compile the mission loop once before the workers start.
 
-    In a fresh environment each worker would compile the loop itself, in parallel, ~130 s
-    each on a 2-core machine, and so would the CLI tests' child processes that run before a
-    worker's compile is on disk: the suite's largest single cost. One compile here
-    (``rover_mj.sweep.runner.warm_up``, in a child process, into numba's disk cache) and
-    every worker loads it (README, Dependencies). With the cache already warm: ~3 s.
+def pytest_collection_modifyitems(items: list) -> None:
+    """The longest Python-oracle test first.
+
+    On a fresh numba cache the mission loop takes ~2 min to compile. The first process to
+    need it compiles it under a lock (rover_mj.laws._jit.compile_once) and the others wait,
+    then load it. Under ``-n 2`` xdist hands each worker a run of consecutive tests: with
+    this test first, one worker spends those minutes in the oracle while the other
+    compiles, instead of both compiling (README, Dependencies).
     """
-    if os.environ.get("PYTEST_XDIST_WORKER") or config.getoption("dist", "no") == "no":
-        return
-    try:  # (a failed or slow warm-up leaves the workers to compile: slower, not wrong)
-        subprocess.run([sys.executable, "-c",
-                        "from rover_mj.sweep.runner import warm_up; warm_up()"],
-                       check=False, timeout=900, stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL)
-    except subprocess.TimeoutExpired:
-        pass
+    items.sort(key=lambda item: item.nodeid != ORACLE_FIRST)  # (stable: the rest in order)
 
 
 G = 3.7  # Mars gravity used throughout (m/s^2)

@@ -136,3 +136,35 @@ def test_mypy_is_clean():
     """The library type-checks (pyproject.toml [tool.mypy])."""
     done = _tool("mypy")
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_the_suites_first_test_is_the_longest_oracle_test():
+    """tests/conftest.py runs this test first (one worker works while the other compiles
+    the loop): a rename must not leave the name behind."""
+    import conftest
+    import test_batch
+
+    module, name = conftest.ORACLE_FIRST.split("::")
+    assert module == "tests/test_batch.py" and callable(getattr(test_batch, name))
+
+
+def test_compile_once_compiles_the_signature_a_call_uses(tmp_path, monkeypatch):
+    """rover_mj.laws._jit.compile_once: one signature, the one the call then uses (a second
+    would mean a second compile, outside the lock), and the lock file in the cache folder."""
+    import numba
+    import numpy as np
+
+    from rover_mj.laws._jit import compile_once
+
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+
+    @numba.njit
+    def f(a, t, flag):
+        return a[0] + t[1][0, 0] + (1.0 if flag else 0.0)
+
+    args = (np.ones(3), (np.zeros(2, np.int64), np.full((2, 2), 2.0)), True)
+    compile_once(f, args)
+    assert len(f.signatures) == 1 and (tmp_path / "compile.lock").exists()
+    assert f(*args) == 4.0 and len(f.signatures) == 1
+    compile_once(f, args)  # (compiled already: nothing to do)
+    assert len(f.signatures) == 1

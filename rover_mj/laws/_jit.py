@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numba
 from numba import njit as _njit
+from numba.core.typing.typeof import Purpose, typeof
 
 
 def _source_hash() -> str:
@@ -66,3 +67,31 @@ def njit_inline(fn):
     them as ``*args``), so the stages take the loop's state as tuples.
     """
     return _njit(cache=True, fastmath=False, nogil=True, _nrt=False, inline="always")(fn)
+
+
+def compile_once(dispatcher, args: tuple) -> None:
+    """Compile ``dispatcher`` for ``args`` (its first call's arguments) under a file lock in
+    numba's cache folder, unless this process has it already.
+
+    The mission loop takes ~2 min to compile (docs/mission-loop.md, "Choices and limits").
+    Processes that start together on a fresh cache (the test suite's workers and the CLI
+    runs they start, a sweep's workers) each compiled it themselves, in parallel. Under
+    the lock the first one compiles and writes the cache; the others wait for it and load
+    the cache (~1 s), and the CPU they would have spent is left to other work. Without
+    ``fcntl`` (Windows) it compiles without the lock.
+    """
+    if dispatcher.signatures:
+        return
+    sig = tuple(typeof(a, Purpose.argument) for a in args)  # (as the dispatcher types a call)
+    try:
+        import fcntl
+
+        folder = Path(numba.config.CACHE_DIR)  # type: ignore[attr-defined]
+        folder.mkdir(parents=True, exist_ok=True)
+        handle = open(folder / "compile.lock", "a")
+    except (ImportError, OSError):
+        dispatcher.compile(sig)
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)  # (released when the file closes, or the process dies)
+        dispatcher.compile(sig)  # (loads numba's disk cache if another process wrote it)
