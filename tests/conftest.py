@@ -16,18 +16,31 @@ from rover_mj.terrain import terrain_from_dict, uniform_terrain
 #: run first: its Python oracle needs no compiled loop for its first ~110 s (numba compiles
 #: the oracle's kernels, then it steps 60000 times in Python)
 ORACLE_FIRST = "tests/test_batch.py::test_batched_fleets_follow_their_lone_trajectories_exactly"
+#: then tests that never run the mission loop (~50 s of CPU in 75 tests): the plant on a
+#: grade, the rover models' conformance, the terrain maps. Fewer than the 97 tests xdist
+#: hands the first worker at once, so the second worker's first tests need the loop and it
+#: starts compiling at once.
+LOOP_FREE = ("tests/test_slopes.py::test_pushed_at_f_max_", "tests/test_rover_models.py::",
+             "tests/test_terrain.py::")
+
+
+def _order(item) -> int:
+    if item.nodeid == ORACLE_FIRST:
+        return 0
+    return 1 if item.nodeid.startswith(LOOP_FREE) else 2
 
 
 def pytest_collection_modifyitems(items: list) -> None:
-    """The longest Python-oracle test first.
+    """The longest Python-oracle test first, then tests that need no compiled loop.
 
-    On a fresh numba cache the mission loop takes ~2 min to compile. The first process to
-    need it compiles it under a lock (rover_mj.laws._jit.compile_once) and the others wait,
-    then load it. Under ``-n 2`` xdist hands each worker a run of consecutive tests: with
-    this test first, one worker spends those minutes in the oracle while the other
-    compiles, instead of both compiling (README, Dependencies).
+    On a fresh numba cache the mission loop takes ~2-3 min to compile. The first process
+    to need it compiles it under a lock (rover_mj.laws._jit.compile_once) and the others
+    wait, then load it. Under ``-n 2`` xdist hands each worker a run of consecutive tests:
+    in this order the first worker spends those minutes on work that needs no loop while
+    the second compiles, instead of both compiling, or one waiting (README, Dependencies).
+    The order changes nothing else: each test stands alone.
     """
-    items.sort(key=lambda item: item.nodeid != ORACLE_FIRST)  # (stable: the rest in order)
+    items.sort(key=_order)  # (stable: the rest in their order)
 
 
 G = 3.7  # Mars gravity used throughout (m/s^2)

@@ -146,6 +146,10 @@ def test_the_suites_first_test_is_the_longest_oracle_test():
 
     module, name = conftest.ORACLE_FIRST.split("::")
     assert module == "tests/test_batch.py" and callable(getattr(test_batch, name))
+    root = Path(__file__).resolve().parent.parent
+    for prefix in conftest.LOOP_FREE:  # (each names tests that exist)
+        path, _, start = prefix.partition("::")
+        assert f"def {start}" in (root / path).read_text(), prefix
 
 
 def test_compile_once_compiles_the_signature_a_call_uses(tmp_path, monkeypatch):
