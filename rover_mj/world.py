@@ -191,30 +191,30 @@ def prune_collision_bits(model: Any) -> int:
     if ct.size == 0 or model.nflex:  # (flexes collide by their own bits: not pruned)
         return 0
     bits = 1 << np.arange(32, dtype=np.int64)
-    # per bit, how many geoms set it; a geom's own bit does not count (it cannot touch itself)
-    n_ct = ((ct[:, None] & bits) != 0).sum(axis=0)
-    n_ca = ((ca[:, None] & bits) != 0).sum(axis=0)
-    other_ct = ((n_ct[None, :] - ((ct[:, None] & bits) != 0)) > 0) @ bits  # (G,) bit sets
-    other_ca = ((n_ca[None, :] - ((ca[:, None] & bits) != 0)) > 0) @ bits
+    has_ct, has_ca = (ct[:, None] & bits) != 0, (ca[:, None] & bits) != 0  # (G, 32)
+    # a bit set by another geom than this one (a geom cannot touch itself): (G,) bit sets
+    other_ct = ((has_ct.sum(axis=0)[None, :] - has_ct) > 0) @ bits
+    other_ca = ((has_ca.sum(axis=0)[None, :] - has_ca) > 0) @ bits
     dead = ((ct & other_ca) == 0) & ((ca & other_ct) == 0) & ((ct != 0) | (ca != 0))
     if not dead.any():
         return 0
     body = np.asarray(model.geom_bodyid)
-    before_ct = np.zeros(model.nbody, np.int64)
-    before_ca = np.zeros(model.nbody, np.int64)
-    np.bitwise_or.at(before_ct, body, ct)
-    np.bitwise_or.at(before_ca, body, ca)
-    if not (np.array_equal(before_ct, model.body_contype)
-            and np.array_equal(before_ca, model.body_conaffinity)):
+    body_ct, body_ca = _body_bits(model.nbody, body, ct), _body_bits(model.nbody, body, ca)
+    if not (np.array_equal(body_ct, model.body_contype)
+            and np.array_equal(body_ca, model.body_conaffinity)):
         return 0  # (a MuJoCo whose body bits are not its geoms' union: leave it as compiled)
     ct, ca = np.where(dead, 0, ct), np.where(dead, 0, ca)
     model.geom_contype[:], model.geom_conaffinity[:] = ct, ca
-    body_ct = np.zeros(model.nbody, np.int64)
-    body_ca = np.zeros(model.nbody, np.int64)
-    np.bitwise_or.at(body_ct, body, ct)  # a body's bits: its geoms' union, as MuJoCo compiles
-    np.bitwise_or.at(body_ca, body, ca)
-    model.body_contype[:], model.body_conaffinity[:] = body_ct, body_ca
+    model.body_contype[:] = _body_bits(model.nbody, body, ct)
+    model.body_conaffinity[:] = _body_bits(model.nbody, body, ca)
     return int(dead.sum())
+
+
+def _body_bits(nbody: int, body: np.ndarray, geom_bits: np.ndarray) -> np.ndarray:
+    """A body's collision bits: the union of its geoms', as MuJoCo compiles them (nbody,)."""
+    out = np.zeros(nbody, np.int64)
+    np.bitwise_or.at(out, body, geom_bits)
+    return out
 
 
 #: at most this many world geoms a moving geom may touch for its contacts to be listed as
@@ -252,12 +252,11 @@ def pair_static_contacts(spec: Any, model: Any) -> int:
     ct = np.asarray(model.geom_contype, np.int64)
     ca = np.asarray(model.geom_conaffinity, np.int64)
     body = np.asarray(model.geom_bodyid)
-    world = np.flatnonzero(body == 0)
     weld = np.asarray(model.body_weldid)[body]
     dofs = np.asarray(model.body_dofnum)[weld]
     # a moving geom: on a body with degrees of freedom (not welded to the world, not mocap)
     moving = np.flatnonzero((weld != 0) & (dofs > 0) & ((ct != 0) | (ca != 0)))
-    if world.size == 0 or moving.size == 0:
+    if not np.any(body == 0) or moving.size == 0:
         return 0
     match = (((ct[moving, None] & ca[None, :]) | (ca[moving, None] & ct[None, :])) != 0)
     match[np.arange(moving.size), moving] = False
@@ -293,12 +292,12 @@ def pair_static_contacts(spec: Any, model: Any) -> int:
         b, w, g = p
         first, second = (g, w) if model.geom_type[g] < model.geom_type[w] else (w, g)
         return b, first, second
+    mix = (np.minimum if model.opt.fricmix == mujoco.mjtFricMix.mjFRICMIX_MIN
+           else np.maximum)  # (geometric: only equal frictions, so either)
     for _b, w, g in sorted(pairs, key=key):
         pair = spec.add_pair()
         pair.geomname1, pair.geomname2 = names[w], names[g]
         pair.condim = int(max(model.geom_condim[w], model.geom_condim[g]))  # same priority: max
-        mix = (np.minimum if model.opt.fricmix == mujoco.mjtFricMix.mjFRICMIX_MIN
-               else np.maximum)  # (geometric: only equal frictions, so either)
         fri = mix(model.geom_friction[w], model.geom_friction[g])
         pair.friction = [fri[0], fri[0], fri[1], fri[2], fri[2]]  # 3 -> 5, as MuJoCo expands
         pair.solref = list(model.geom_solref[g])  # (equal on both: their average)
