@@ -13,34 +13,49 @@ from rover_mj.plant import Plant
 from rover_mj.scenario import scenario_from_dict
 from rover_mj.terrain import terrain_from_dict, uniform_terrain
 
-#: run first: its Python oracle needs no compiled loop for its first ~110 s (numba compiles
-#: the oracle's kernels, then it steps 60000 times in Python)
+#: the longest Python-oracle test: its oracle (~45 s cold: numba compiles the oracle's
+#: kernels, then 60000 Python steps) needs no compiled loop; its batch at the end does
 ORACLE_FIRST = "tests/test_batch.py::test_batched_fleets_follow_their_lone_trajectories_exactly"
-#: then tests that never run the mission loop (~50 s of CPU in 75 tests): the plant on a
-#: grade, the rover models' conformance, the terrain maps. Fewer than the 97 tests xdist
-#: hands the first worker at once, so the second worker's first tests need the loop and it
-#: starts compiling at once.
-LOOP_FREE = ("tests/test_slopes.py::test_pushed_at_f_max_", "tests/test_rover_models.py::",
-             "tests/test_terrain.py::")
 
 
 def _order(item) -> int:
-    if item.nodeid == ORACLE_FIRST:
+    if item.get_closest_marker("no_loop") is not None:
         return 0
-    return 1 if item.nodeid.startswith(LOOP_FREE) else 2
+    return 1 if item.nodeid == ORACLE_FIRST else 2
 
 
 def pytest_collection_modifyitems(items: list) -> None:
-    """The longest Python-oracle test first, then tests that need no compiled loop.
+    """Tests marked ``no_loop`` first, then the longest Python-oracle test, then the rest.
 
     On a fresh numba cache the mission loop takes ~2-3 min to compile. The first process
     to need it compiles it under a lock (rover_mj.laws._jit.compile_once) and the others
-    wait, then load it. Under ``-n 2`` xdist hands each worker a run of consecutive tests:
-    in this order the first worker spends those minutes on work that needs no loop while
-    the second compiles, instead of both compiling, or one waiting (README, Dependencies).
-    The order changes nothing else: each test stands alone.
+    wait, then load it. Under ``-n 2`` xdist hands each worker a run of consecutive tests
+    (a quarter of its share: 97 of 776). In this order the first worker spends those
+    minutes on ~95 tests that need no loop (~60 s) and the oracle's Python part (~45 s),
+    while the second worker's first test needs the loop and compiles it at once, instead of
+    both compiling, or one waiting (README, Dependencies). The order changes nothing else:
+    each test stands alone. A ``no_loop`` test that runs the loop fails (below).
     """
     items.sort(key=_order)  # (stable: the rest in their order)
+    COLLECTED[:] = [sum(_order(it) == 0 for it in items), len(items)]
+
+
+#: (tests marked no_loop, tests collected) in this session (tests/test_architecture.py)
+COLLECTED = [0, 0]
+
+
+@pytest.fixture(autouse=True)
+def _no_loop_means_no_loop(request, monkeypatch):
+    """A test marked ``no_loop`` (it runs first, while the loop compiles) fails if it runs
+    the mission loop: a mark that has gone stale would make a worker wait for the compile."""
+    if request.node.get_closest_marker("no_loop") is None:
+        return
+    import rover_mj.fleet_loop
+
+    def refuse(*_args):
+        raise AssertionError("marked no_loop, but it runs the mission loop: remove the mark")
+
+    monkeypatch.setattr(rover_mj.fleet_loop, "compile_once", refuse)
 
 
 G = 3.7  # Mars gravity used throughout (m/s^2)

@@ -138,18 +138,20 @@ def test_mypy_is_clean():
     assert done.returncode == 0, done.stdout + done.stderr
 
 
-def test_the_suites_first_test_is_the_longest_oracle_test():
-    """tests/conftest.py runs this test first (one worker works while the other compiles
-    the loop): a rename must not leave the name behind."""
+def test_the_suites_order_still_names_what_it_meant():
+    """tests/conftest.py runs the no_loop tests, then this oracle test, first (one worker
+    works while the other compiles the loop): a rename must not leave the name behind, and
+    the no_loop tests and the oracle must fit in the run of tests xdist hands the first of
+    two workers at once (an eighth of the suite), or the second starts with them."""
     import conftest
     import test_batch
 
     module, name = conftest.ORACLE_FIRST.split("::")
     assert module == "tests/test_batch.py" and callable(getattr(test_batch, name))
-    root = Path(__file__).resolve().parent.parent
-    for prefix in conftest.LOOP_FREE:  # (each names tests that exist)
-        path, _, start = prefix.partition("::")
-        assert f"def {start}" in (root / path).read_text(), prefix
+    marked, total = conftest.COLLECTED
+    assert marked > 0
+    if total > 700:  # (the whole suite collected)
+        assert marked + 1 <= total // 2 // 4, (marked, total)
 
 
 def test_compile_once_compiles_the_signature_a_call_uses(tmp_path, monkeypatch):

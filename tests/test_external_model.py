@@ -51,6 +51,7 @@ def test_tendon_map_and_limits_come_from_the_model():
     assert g.effective_mass_kg[0] == pytest.approx(31.5, rel=1e-6)
 
 
+@pytest.mark.no_loop
 def test_straight_drive_reaches_f_max_through_the_tendons():
     """Saturated straight ahead: both wheels at F_max r / 2, so the drive force is F_max. The
     file's own wheel-joint damping c_d = 0.05 N m s/rad is a real drag of 2 c_d / r^2 = 10 N s/m
@@ -91,6 +92,7 @@ def test_follows_a_formation_with_the_paper_laws():
     assert res.speed_m_s()[-1, 0] == pytest.approx(0.5, rel=0.02)
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize("change,key,words", [
     ({"external": {"actuators": ["forward", "yaw"]}}, "actuator 'yaw'", "needs a actuator named 'yaw'"),
     ({"external": {"body": "rover"}}, "body 'rover'", "set it in [rovers.external]"),

@@ -23,6 +23,7 @@ def run(plant, force, steps):
     return plant.observe()
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize("angle_deg", [0.0, 37.0, 90.0])
 def test_terminal_speed_on_patch_matches_eq68(angle_deg):
     # m=30 kg, F_max=45 N, mu=0.3, beta=0.28, g=3.7: v_bar = 0.3764 m/s (Eq. 68).
@@ -58,6 +59,7 @@ def coast_closed_form(v0, mu, beta, g):
     return t_stop, d_stop
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize("mu,beta", [(0.1, 0.07), (0.2, 0.14), (0.3, 0.28)])
 def test_coast_down_time_distance_and_exact_stop(mu, beta):
     p = make_plant(one_rover(), mu=mu, beta=beta)
@@ -84,6 +86,7 @@ def test_coast_down_time_distance_and_exact_stop(mu, beta):
     assert np.array_equal(p.observe().xy_m[0], x_stop)
 
 
+@pytest.mark.no_loop
 def test_stiction_below_breakaway_every_direction():
     # 24 rovers, each pushed in its own direction at 0.95 mu m g, for 10 s
     n, mu, m = 24, 0.3, 30.0
@@ -99,6 +102,7 @@ def test_stiction_below_breakaway_every_direction():
     assert np.all(p.observe().v_m_s == 0.0)
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize("angle_deg", [0.0, 45.0, 200.0])
 def test_breakaway_acceleration(angle_deg):
     # |F| > mu m g from rest: a = (|F| - mu m g) / m   (beta = 0 isolates Coulomb)
@@ -115,6 +119,7 @@ def test_breakaway_acceleration(angle_deg):
     assert np.allclose(acc / np.linalg.norm(acc), u, atol=1e-9)
 
 
+@pytest.mark.no_loop
 @settings(max_examples=60, deadline=None)
 @given(fx=st.floats(-1e4, 1e4), fy=st.floats(-1e4, 1e4))
 def test_applied_force_never_exceeds_fmax(fx, fy):
@@ -143,6 +148,7 @@ def test_diagonal_command_is_limited_on_the_norm_not_the_box():
     assert f[0] == pytest.approx(45.0 / math.sqrt(2), rel=1e-12)  # a box would give 45 per axis
 
 
+@pytest.mark.no_loop
 def test_zone_border_step_change():
     # constant drive east across x = 2: the truth flips exactly where x crosses 2
     p = make_plant(one_rover(30.0, 45.0, xy=(0.0, 0.0)), patch_map(2.0, 0.3, 0.28))
@@ -160,6 +166,7 @@ def test_zone_border_step_change():
     assert np.all(beta[inside] == 0.28) and np.all(beta[~inside] == 0.07)
 
 
+@pytest.mark.no_loop
 def test_obstacle_blocks_a_rover():
     tm = terrain_from_dict({
         "default": {"name": "easy", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07},
@@ -194,6 +201,7 @@ def test_collision_is_an_event():
     assert res.xy_m[i, 0, 1] == pytest.approx(4.7, abs=0.02)
 
 
+@pytest.mark.no_loop
 def test_same_inputs_bit_identical():
     def trajectory():
         p = make_plant({"rovers": [
@@ -209,6 +217,7 @@ def test_same_inputs_bit_identical():
     assert np.array_equal(trajectory(), trajectory())
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize("n", [1, 3, 100])
 def test_worlds_compile_and_step(n):
     rovers = [{"name": f"r{i}", "start_xy_m": [3.0 * (i % 10), 3.0 * (i // 10)]} for i in range(n)]
@@ -219,6 +228,7 @@ def test_worlds_compile_and_step(n):
     assert np.all(np.isfinite(p.data.qpos))
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize("beta", [1e4, 1e300])
 def test_a_stiff_viscous_patch_is_stable(beta):
     """beta g dt = 37 and 3.7e297, far beyond an explicit step's limit of 2 (beta > 540 s/m

@@ -21,7 +21,8 @@ def test_extremes_are_hypot_itself(x, y):
     # the guard exists for these: a force of 1e200 N must stay 1e200 N, not inf or 0
     # (an inf norm would scale the force to 0 and hide an unstable run, tests/test_edges.py)
     want = np.hypot(x, y)
-    for got in (norm2(x, y), float(norm2_array(np.array([x]), np.array([y]))[0])):
+    for got in (norm2(x, y), float(norm2_array(np.array([x]), np.array([y]))[0]),
+                float(norm2_array(np.array([[x]]), np.array([[y]]))[0, 0])):  # (numpy's path)
         assert got == want or (math.isnan(got) and math.isnan(want))
 
 
@@ -31,10 +32,12 @@ def test_ordinary_norms_within_one_ulp_of_hypot_and_the_same_bits_everywhere():
     x = rng.standard_normal(20000) * 10.0 ** rng.uniform(-150, 150, 20000)
     y = rng.standard_normal(20000) * 10.0 ** rng.uniform(-150, 150, 20000)
     ref = np.hypot(x, y)
-    arr = norm2_array(x, y)
+    arr = norm2_array(x, y)  # (1-D: the compiled kernel, one call)
+    numpy_path = norm2_array(x[:, None], y[:, None])[:, 0]  # (2-D: numpy's formula)
     scalar = np.array([norm2(a, b) for a, b in zip(x, y, strict=True)])
     python = np.array([math.sqrt(a * a + b * b) for a, b in zip(x, y, strict=True)])
-    assert np.array_equal(arr, scalar)  # numpy and the compiled kernel: the same bits
+    assert np.array_equal(arr, scalar)  # the kernel over the array and per pair
+    assert np.array_equal(numpy_path, scalar)  # numpy and the compiled kernel: the same bits
     ok = (x * x + y * y >= np.finfo(np.float64).tiny)
     assert np.array_equal(scalar[ok], python[ok])  # and plain Python floats
     # sqrt of a correctly rounded sum of two correctly rounded squares: <= 1 ulp off the

@@ -43,6 +43,7 @@ def test_every_model_file_has_an_adapter():
         assert path.name in BY_FILE, f"{path.name} has no adapter in rover_mj.rovers.REGISTRY"
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize("path,adapter,extra", CASES, ids=IDS)
 def test_compiles_alone_and_attached(path, adapter, extra):
     model = mujoco.MjModel.from_xml_path(str(path))  # alone
@@ -56,6 +57,7 @@ def test_compiles_alone_and_attached(path, adapter, extra):
                 assert getattr(p.model, kind)(f"r{i}/{name}").id >= 0
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize("path,adapter,extra", CASES, ids=IDS)
 def test_state_force_saturation_rest_determinism(path, adapter, extra):
     def run():

@@ -80,6 +80,7 @@ def test_a_grid_from_a_npy_file(tmp_path):
     assert h[0] == pytest.approx(1.5) and g[0] == pytest.approx([0.1, 0.2])
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize(("elevation", "key", "words"), [
     ({"grid_m": [[0.0, float("nan")], [0.0, 0.0]], "cell_m": 1.0}, "elevation.grid_m[0][1]",
      "finite"),
@@ -123,6 +124,7 @@ def test_a_grid_beyond_the_node_limit_is_refused_before_it_is_read(tmp_path):
 
 
 # -- the point mass on a grade -----------------------------------------------------------------
+@pytest.mark.no_loop
 @pytest.mark.slow
 @pytest.mark.parametrize("uphill_deg", [0.0, 135.0])
 @pytest.mark.parametrize(("grade_deg", "up"), [(15.0, True), (15.0, False), (5.0, True)])
@@ -145,6 +147,7 @@ def test_pushed_at_f_max_the_point_mass_reaches_eq68_on_the_grade(grade_deg, up,
     assert p.saturated[0]
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize(("grade_deg", "mu"), [(5.0, 0.1), (5.7, 0.1), (10.0, 0.1),
                                                (20.0, 0.3)])
 def test_at_rest_it_holds_when_tan_theta_below_mu_and_slides_otherwise(grade_deg, mu):
@@ -311,6 +314,7 @@ WHEELED = {"rovers": [{"name": "solo", "model": "diff_drive", "start_heading_deg
            "phases": [{"kind": "straight", "speed_m_s": 1.0, "duration_s": 60.0}]}
 
 
+@pytest.mark.no_loop
 @pytest.mark.slow
 def test_a_wheeled_rover_climbs_a_10_deg_heightfield_at_eq68():
     """The elevation becomes a MuJoCo hfield; the diff-drive rover drives up it under

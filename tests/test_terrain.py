@@ -231,6 +231,7 @@ def sample_points(data: dict, seed: int, n_random: int) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
+@pytest.mark.no_loop
 @settings(SETTINGS, max_examples=150)
 @given(data=map_spec(), seed=st.integers(0, 2**32 - 1),
        extra=st.lists(st.tuples(coord, coord), max_size=10))
@@ -247,6 +248,7 @@ def test_lookup_matches_bruteforce(data: dict, seed: int, extra: list) -> None:
         assert (idx[k], mu[k], beta[k]) == (ridx, rmu, rbeta), (px, py)
 
 
+@pytest.mark.no_loop
 @pytest.mark.slow
 @SETTINGS
 @given(data=map_spec(), seed=st.integers(0, 2**32 - 1))
@@ -263,6 +265,7 @@ def test_lookup_on_and_near_borders_matches_bruteforce(data: dict, seed: int) ->
         assert (idx[k], mu[k], beta[k]) == (ridx, rmu, rbeta), (px, py)
 
 
+@pytest.mark.no_loop
 @FAST_SETTINGS
 @given(data=map_spec(), seed=st.integers(0, 2**32 - 1))
 def test_lookup_into_equals_lookup_and_round_trip(data: dict, seed: int) -> None:
@@ -619,6 +622,7 @@ def _first_intersection_every_pair(v: np.ndarray):
     return None
 
 
+@pytest.mark.no_loop
 @pytest.mark.slow
 def test_the_self_intersection_test_finds_what_every_pair_finds():
     """The grid broad phase (issue 18: a 20 000-vertex polygon took 224 s over every pair)

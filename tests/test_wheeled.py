@@ -43,6 +43,7 @@ def test_effective_mass_is_above_the_body_mass():
     assert g.effective_mass_kg[0] == pytest.approx(31.5, rel=1e-9)
 
 
+@pytest.mark.no_loop
 def test_steady_speed_on_patch_matches_eq68():
     m, fmax, mu, beta = 30.0, 45.0, 0.3, 0.28
     v_bar = (fmax - mu * m * G) / (beta * m * G)  # Eq. 68: 0.3764 m/s (M_v does not enter)
@@ -58,6 +59,7 @@ def test_steady_speed_on_patch_matches_eq68():
     assert p.observe().speed_m_s[0] == pytest.approx(v_bar, rel=1.5e-3)  # measured: -0.08 %
 
 
+@pytest.mark.no_loop
 @pytest.mark.parametrize("mu,beta", [(0.1, 0.07), (0.2, 0.14), (0.3, 0.28)])
 def test_coast_down_stop_time(mu, beta):
     p = make_plant(wheeled(), mu=mu, beta=beta)
@@ -77,6 +79,7 @@ def test_coast_down_stop_time(mu, beta):
     assert steps * DT == pytest.approx(t_stop, rel=0.03)  # measured within 0.15 %
 
 
+@pytest.mark.no_loop
 def test_no_drift_at_rest_under_a_push_below_breakaway():
     # four rovers, each pushed (after settling) in its own direction relative to its heading,
     # scaled so that the larger wheel torque is 90 % of the wheel's breakaway mu m g r / 2
@@ -126,6 +129,7 @@ def test_bad_wheeled_parameters_are_refused(key, value):
     assert "diff_drive" in err.value.message
 
 
+@pytest.mark.no_loop
 def test_terrain_is_taken_under_each_wheel():
     """A rover astride a zone border: each wheel hinge gets the resistance of its own zone.
 

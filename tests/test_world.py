@@ -62,6 +62,7 @@ def test_compiled_xml_round_trips_for_simulate(demo_world, tmp_path):
         assert m2.geom(f"zone/{zone.name}").id >= 0
 
 
+@pytest.mark.no_loop
 @pytest.mark.skipif(os.environ.get("MUJOCO_GL", "egl") not in ("egl", "osmesa"),
                     reason="offscreen rendering needs MUJOCO_GL=egl or osmesa")
 def test_map_is_visible_from_the_overview_camera(demo_world):
@@ -227,6 +228,7 @@ def _written_and_paired(xml: str):
     return written, paired, n
 
 
+@pytest.mark.no_loop
 def test_a_body_touching_several_world_geoms_gets_the_same_contacts_in_the_same_order():
     """A box (condim 3, its own friction) pressed into a mesh, a cylinder, a sphere and the
     ground at once, with margins: the paired world's contact list (geoms, positions, frames,

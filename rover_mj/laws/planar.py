@@ -40,10 +40,22 @@ def norm2(x: float, y: float) -> float:
     return math.hypot(x, y)
 
 
+@njit_hot
+def _norm2_into(x: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:
+    for i in range(x.shape[0]):
+        out[i] = norm2(x[i], y[i])
+
+
 def norm2_array(x: np.ndarray, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """:func:`norm2` elementwise over float64 arrays (broadcast), with numpy: the same bits.
     ``out`` as numpy's, and it may be ``x`` or ``y`` itself."""
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if x.ndim == 1 and x.shape == y.shape and (out is None or out.shape == x.shape):
+        # (the per-step callers' case: the kernel itself, one call; numpy's ~10 calls on
+        # a few elements cost ~20-50 us, most of the Python plant's read)
+        r = np.empty_like(x) if out is None else out
+        _norm2_into(x, y, r)  # (elementwise: out may be x or y)
+        return r
     with np.errstate(all="ignore"):  # (the extremes: hypot's own cases, as the kernel)
         s = x * x + y * y
         bad = ~((s >= _TINY) & (s < _INF))
