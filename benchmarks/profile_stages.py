@@ -145,6 +145,7 @@ def main() -> None:
                              for i in range(args.fleets)])
     loop = batch.loop
     fl._run = lambda *a: run(*a, acc, acc_p, acc_q)  # (this process only)
+    fl.compile_once = lambda *_: None  # (the instrumented copy compiles on its first call)
     clock = njit(lambda: _cycles())
     loop.begin((args.steps + 500) * batch.plant.dt, log_every=args.log_every)
     with profiler_off():

@@ -68,8 +68,19 @@ def test_every_topic_present_and_equal_to_the_run(demo_run):
     ev = arch.topics["/fleet/events"]
     assert [m.kind for _, m in ev] == [e.kind for e in res.events]
     assert [t for t, _ in ev] == [round(e.t_s * 1e9) for e in res.events]
-    poses = arch.topics["/rovers/poses"][10][1]
-    assert len(poses.poses) == len(names) and poses.frame_id == "world"
+    poses = arch.topics["/rovers/poses"]  # every rover's position and heading, each row
+    assert [t for t, _ in poses] == t_log.tolist()
+    assert all(len(m.poses) == len(names) and m.frame_id == "world" for _, m in poses)
+    stamp = np.array([m.timestamp.seconds * 10**9 + m.timestamp.nanos for _, m in poses])
+    assert np.array_equal(stamp, t_log)
+    for i in range(len(names)):
+        px = np.array([[m.poses[i].position.x, m.poses[i].position.y, m.poses[i].position.z]
+                       for _, m in poses])
+        assert np.array_equal(px[:, :2], res.xy_m[rows, i]) and np.array_equal(px[:, 2], res.z_m[rows, i])
+        q = np.array([[getattr(m.poses[i].orientation, a) for a in "xyzw"] for _, m in poses])
+        half = res.heading_rad[rows, i] / 2.0  # (a rotation by the heading about +Z)
+        assert np.array_equal(q[:, :2], np.zeros((rows.size, 2)))
+        assert np.array_equal(q[:, 2], np.sin(half)) and np.array_equal(q[:, 3], np.cos(half))
     scene = arch.topics["/terrain/map"][0][1]
     assert {e.id for e in scene.entities} == {f"zone/{z.name}" for z in sim_terrain(sc).zones}
     # the clearance monitor: per block the smallest clearance over every row, at its time
@@ -277,3 +288,36 @@ def test_the_inputs_carry_a_terrain_given_in_code(tmp_path):
     again = load_scenario(path)
     assert again.terrain_map == "terrain.toml"
     assert load_terrain_map(again.terrain_path()).to_dict() == tm.to_dict()
+
+
+def test_the_block_encoders_give_what_protobuf_decodes_to_the_same_values():
+    """rover_mj.sinks.schemas encodes the archive's per-row messages for a block at once,
+    without protobuf's objects: each decodes with protobuf to exactly the values given."""
+    from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    from rover_mj.sinks.schemas import MESSAGES, FixedEncoder, RoverState, poses_in_frame
+    from rover_mj.sinks.schemas import _timestamp_fields as stamps
+
+    # the varints of a Timestamp at its edges: 0 left out, 7-bit boundaries, 2**62 s
+    sec = np.array([0, 0, 1, 127, 128, 16383, 16384, 2**40, 2**62, 97])
+    nanos = np.array([0, 5, 0, 127, 128, 999_999_999, 1, 0, 7, 654_000_001])
+    assert stamps(sec, nanos) == [Timestamp(seconds=int(s), nanos=int(n)).SerializeToString()
+                                  for s, n in zip(sec, nanos, strict=True)]
+    rng = np.random.default_rng(3)
+    x, y, z, h = (rng.normal(size=(4, 3)) * 10.0 for _ in range(4))
+    z[0], h[1, 2] = 0.0, -0.0
+    t_ns = [0, 999_999_999, 1_000_000_000, 97_654_000_001]
+    for r, raw in enumerate(poses_in_frame(t_ns, x, y, z, h)):
+        m = PosesInFrame.FromString(raw)
+        assert m.frame_id == "world" and m.timestamp.seconds * 10**9 + m.timestamp.nanos == t_ns[r]
+        got = [(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
+                p.orientation.z, p.orientation.w) for p in m.poses]
+        half = h[r] / 2.0
+        assert got == list(zip(x[r], y[r], z[r], [0.0] * 3, [0.0] * 3, np.sin(half),
+                               np.cos(half), strict=True))
+    fields = [f for f, k in MESSAGES["RoverState"] if k in ("double", "bool")]
+    cols = {f: rng.normal(size=5) for f in fields}
+    for r, raw in enumerate(FixedEncoder("RoverState", fields).encode(cols)):
+        m = RoverState.FromString(raw)
+        assert [getattr(m, f) for f in fields] == [cols[f][r] for f in fields]

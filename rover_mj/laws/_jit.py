@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import weakref
 from pathlib import Path
 
 import numba
@@ -69,6 +70,10 @@ def njit_inline(fn):
     return _njit(cache=True, fastmath=False, nogil=True, _nrt=False, inline="always")(fn)
 
 
+#: the dispatchers compile_once has compiled or found compiled in this process
+_COMPILED: weakref.WeakSet = weakref.WeakSet()
+
+
 def compile_once(dispatcher, args: tuple) -> None:
     """Compile ``dispatcher`` for ``args`` (its first call's arguments) under a file lock in
     numba's cache folder, unless this process has it already.
@@ -79,8 +84,15 @@ def compile_once(dispatcher, args: tuple) -> None:
     the lock the first one compiles and writes the cache; the others wait for it and load
     the cache (~1 s), and the CPU they would have spent is left to other work. Without
     ``fcntl`` (Windows) it compiles without the lock.
+
+    It runs each time the compiled loop hands back to Python (~1200 times in the paper
+    mission), so it remembers what it did: numba's ``dispatcher.signatures`` hashes the
+    loop's nested argument types each time it is read (~1.3 ms, 1.5 s a run under cProfile).
     """
+    if dispatcher in _COMPILED:
+        return
     if dispatcher.signatures:
+        _COMPILED.add(dispatcher)
         return
     sig = tuple(typeof(a, Purpose.argument) for a in args)  # (as the dispatcher types a call)
     try:
@@ -91,7 +103,9 @@ def compile_once(dispatcher, args: tuple) -> None:
         handle = open(folder / "compile.lock", "a")
     except (ImportError, OSError):
         dispatcher.compile(sig)
+        _COMPILED.add(dispatcher)
         return
     with handle:
         fcntl.flock(handle, fcntl.LOCK_EX)  # (released when the file closes, or the process dies)
         dispatcher.compile(sig)  # (loads numba's disk cache if another process wrote it)
+    _COMPILED.add(dispatcher)

@@ -47,6 +47,7 @@ from .schemas import (
     RoverState,
     Tracking,
     field_bytes,
+    poses_in_frame,
 )
 
 METADATA_NAME = "rover_mj"
@@ -272,31 +273,31 @@ class McapSink:
             kinds = getattr(log, "phase_kinds", {})
             error = enc["error"].encode({"value": log.formation_error[rows],
                                          "perceived": log.formation_error_perceived[rows]})
-            psi_half = (log.heading_rad[rows] / 2.0).tolist()
-            xy_rows = log.xy_m[rows].tolist()
-            z_rows = log.z_m[rows].tolist()  # (the ground's height: 0 on flat ground)
-            ch_state = [self._channel(f"/rovers/{nm}/state", RoverState) for nm in names]
-            ch_control = [self._channel(f"/rovers/{nm}/control", RoverControl) for nm in names]
-            ch_track = [self._channel(f"/rovers/{nm}/tracking", Tracking) for nm in names[1:]]
-            ch_cmd = self._channel("/leader/command", LeaderCommand)
-            ch_err = self._channel("/fleet/formation_error", FormationError)
-            ch_poses = self._channel("/rovers/poses", PosesInFrame)
-            for r in range(k):
-                t, when = float(t_rows[r]), ns[r]
-                poses = PosesInFrame(timestamp=_stamp(t), frame_id="world")
+            xy_r = log.xy_m[rows]
+            poses = poses_in_frame(ns, xy_r[..., 0], xy_r[..., 1], log.z_m[rows],
+                                   log.heading_rad[rows])  # (z: the ground's height, 0 if flat)
+            state = [m + zone_tail[z] for m, z in zip(state, zones, strict=True)]
+            command = [m + self._phase_bytes(kinds, ph) for m, ph in zip(command, phases,
+                                                                          strict=True)]
+            # (the compiled channels' log methods, looked up once a block)
+            put_state = [self._channel(f"/rovers/{nm}/state", RoverState).log for nm in names]
+            put_control = [self._channel(f"/rovers/{nm}/control", RoverControl).log
+                           for nm in names]
+            put_track = [self._channel(f"/rovers/{nm}/tracking", Tracking).log
+                         for nm in names[1:]]
+            put_cmd = self._channel("/leader/command", LeaderCommand).log
+            put_err = self._channel("/fleet/formation_error", FormationError).log
+            put_poses = self._channel("/rovers/poses", PosesInFrame).log
+            for r in range(k):  # (in time order, each row's messages together, as before)
+                when, j, jf = ns[r], r * n, r * nf
                 for i in range(n):
-                    j = r * n + i
-                    ch_state[i].log(state[j] + zone_tail[zones[j]], when, None)
-                    ch_control[i].log(control[j], when, None)
-                    h, p = psi_half[r][i], xy_rows[r][i]
-                    poses.poses.append(Pose(position=Vector3(x=p[0], y=p[1], z=z_rows[r][i]),
-                                            orientation=Quaternion(z=math.sin(h), w=math.cos(h))))
+                    put_state[i](state[j + i], when, None)
+                    put_control[i](control[j + i], when, None)
                 for f in range(nf):
-                    ch_track[f].log(tracking[r * nf + f], when, None)
-                ph = phases[r]
-                ch_cmd.log(command[r] + self._phase_bytes(kinds, ph), when, None)
-                ch_err.log(error[r], when, None)
-                ch_poses.log(poses.SerializeToString(), when, None)
+                    put_track[f](tracking[jf + f], when, None)
+                put_cmd(command[r], when, None)
+                put_err(error[r], when, None)
+                put_poses(poses[r], when, None)
         t_end = float(log.t_s[stop - 1]) if stop > 0 else 0.0
         self._write_clearance(log, start, stop)
         self.write_events(log.events, t_end)

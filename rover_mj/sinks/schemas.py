@@ -129,3 +129,63 @@ class FixedEncoder:
             arr[f] = columns[f]
         buf, size = arr.tobytes(), self.dtype.itemsize
         return [buf[i * size:(i + 1) * size] for i in range(rows)]
+
+
+#: one ``foxglove.PosesInFrame.poses`` entry, every field written: field 3 (a Pose of 67
+#: bytes: position = Vector3 {x, y, z} as field 1, orientation = Quaternion {x, y, z, w} as
+#: field 2; doubles are fields 1.. with wire type 1)
+_POSE_ENTRY = np.dtype([("tag", "V2"), ("tag_pos", "V2"), ("tag_px", "V1"), ("px", "<f8"),
+                        ("tag_py", "V1"), ("py", "<f8"), ("tag_pz", "V1"), ("pz", "<f8"),
+                        ("tag_ori", "V2"), ("tag_qx", "V1"), ("qx", "<f8"), ("tag_qy", "V1"),
+                        ("qy", "<f8"), ("tag_qz", "V1"), ("qz", "<f8"), ("tag_qw", "V1"),
+                        ("qw", "<f8")])
+_POSE_TAGS = {"tag": b"\x1a\x43", "tag_pos": b"\x0a\x1b", "tag_px": b"\x09", "tag_py": b"\x11",
+              "tag_pz": b"\x19", "tag_ori": b"\x12\x24", "tag_qx": b"\x09", "tag_qy": b"\x11",
+              "tag_qz": b"\x19", "tag_qw": b"\x21"}
+
+
+def poses_in_frame(t_ns: list[int], x: np.ndarray, y: np.ndarray, z: np.ndarray,
+                   heading_rad: np.ndarray, frame_id: str = "world") -> list[bytes]:
+    """``foxglove.PosesInFrame`` messages, one per row: the rovers' poses (rows, N) at
+    ``(x, y, z)`` (m) with the orientation a rotation by ``heading_rad`` about +Z, stamped
+    ``t_ns``. The same values protobuf's encoder gives, with every field written (zeros
+    too), encoded for all rows at once (protobuf's objects cost ~35 us a row of 3)."""
+    rows, n = heading_rad.shape
+    arr = np.empty(rows * n, dtype=_POSE_ENTRY)
+    for name, tag in _POSE_TAGS.items():
+        arr[name] = np.frombuffer(tag, dtype=f"V{len(tag)}")[0]
+    half = heading_rad.ravel() / 2.0
+    arr["px"], arr["py"], arr["pz"] = x.ravel(), y.ravel(), z.ravel()
+    arr["qx"], arr["qy"], arr["qz"], arr["qw"] = 0.0, 0.0, np.sin(half), np.cos(half)
+    buf, size = arr.tobytes(), n * _POSE_ENTRY.itemsize
+    frame = field_bytes_raw(2, frame_id.encode())
+    sec, nanos = np.divmod(np.asarray(t_ns, dtype=np.int64), 1_000_000_000)
+    head = _timestamp_fields(sec, nanos)
+    return [b"\x0a" + bytes((len(h),)) + h + frame + buf[r * size:(r + 1) * size]
+            for r, h in enumerate(head)]
+
+
+def _timestamp_fields(sec: np.ndarray, nanos: np.ndarray) -> list[bytes]:
+    """google.protobuf.Timestamp's fields (seconds = 1, nanos = 2, varints, zeros left out
+    as protobuf leaves them) for each row: 0 <= sec < 2**63, 0 <= nanos < 10**9."""
+    rows = sec.shape[0]
+    out = np.zeros((rows, 22), dtype=np.uint8)  # (two tags and two varints of <= 10 bytes)
+    used = np.zeros(rows, dtype=np.int64)
+    for tag, value in ((0x08, sec.astype(np.uint64)), (0x10, nanos.astype(np.uint64))):
+        on = value != 0
+        out[on, used[on]] = tag
+        used += on
+        more = on.copy()
+        while more.any():  # (seven bits a byte, the high bit set on all but the last)
+            rest = value >> np.uint64(7)
+            byte = (value & np.uint64(0x7F)).astype(np.uint8) | np.where(rest != 0, 0x80, 0).astype(np.uint8)
+            out[more, used[more]] = byte[more]
+            used += more
+            value, more = rest, more & (rest != 0)
+    flat = out.tobytes()
+    return [flat[r * 22:r * 22 + used[r]] for r in range(rows)]
+
+
+def field_bytes_raw(number: int, data: bytes) -> bytes:
+    """A length-delimited field ``number`` holding ``data``."""
+    return _varint((number << 3) | 2) + _varint(len(data)) + data
