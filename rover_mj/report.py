@@ -6,8 +6,13 @@ matplotlib Figure; :func:`save_figures` writes them all as PNG files.
 
 from __future__ import annotations
 
+import gc
 import json
+import os
+import warnings
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -176,24 +181,70 @@ def fig_estimates(res):
     return fig
 
 
-def save_figures(res, terrain, masses, f_max, out: Path) -> list[Path]:
-    """Write fig2_map.png ... fig6_estimates.png into ``out``."""
+def _save_one(name: str, draw: Callable[[], Any], out: Path) -> None:
+    """Draw one figure, write it as ``out/<name>.png`` (whole or not at all), close it."""
+    fig = draw()
+    path = out / f"{name}.png"
+    fig.tight_layout()
+    fig.savefig(path.with_suffix(".png.part"), dpi=110, format="png")
+    path.with_suffix(".png.part").replace(path)
+    plt.close(fig)
+
+
+def save_figures(res, terrain, masses, f_max, out: Path, parallel: bool = True) -> list[Path]:
+    """Write fig2_map.png ... fig6_estimates.png into ``out``.
+
+    ``parallel`` (and a machine with ``os.fork`` and two cores): a forked child draws two
+    of the five (about half of the ~2.5 s matplotlib takes) while this process draws the
+    others. matplotlib is not thread-safe, and a child forked now needs no imports and no
+    copy of the run. If the child fails, this process draws its figures too: the same
+    files either way (tests/test_edges.py compares them byte for byte)."""
     out = Path(out)
-    made = []
+    jobs = [("fig2_map", lambda: fig_map(res, terrain, masses)),
+            ("fig3_commands", lambda: fig_commands(res)),
+            ("fig4_formation_error", lambda: fig_error(res)),
+            ("fig5_force_speed", lambda: fig_force_speed(res, f_max)),
+            ("fig6_estimates", lambda: fig_estimates(res))]
+    theirs = [jobs[2], jobs[4]] if (parallel and hasattr(os, "fork")
+                                    and (os.cpu_count() or 1) > 1) else []
+    child = _fork_drawing(theirs, out) if theirs else None
     # one figure at a time: each is drawn, written and closed before the next exists
-    for name, draw in (("fig2_map", lambda: fig_map(res, terrain, masses)),
-                       ("fig3_commands", lambda: fig_commands(res)),
-                       ("fig4_formation_error", lambda: fig_error(res)),
-                       ("fig5_force_speed", lambda: fig_force_speed(res, f_max)),
-                       ("fig6_estimates", lambda: fig_estimates(res))):
-        fig = draw()
-        path = out / f"{name}.png"
-        fig.tight_layout()
-        fig.savefig(path.with_suffix(".png.part"), dpi=110, format="png")
-        path.with_suffix(".png.part").replace(path)
-        plt.close(fig)
-        made.append(path)
-    return made
+    try:
+        for name, draw in jobs:
+            if child is None or (name, draw) not in theirs:
+                _save_one(name, draw, out)
+    finally:
+        ok = child is None or os.waitstatus_to_exitcode(os.waitpid(child, 0)[1]) == 0
+    if not ok:  # (the child could not: the same figures, drawn here)
+        for name, draw in theirs:
+            _save_one(name, draw, out)
+    return [out / f"{name}.png" for name, _ in jobs]
+
+
+def _fork_drawing(jobs: list, out: Path) -> int | None:
+    """Fork a child that draws ``jobs`` and exits (0: all written); its pid, or None when
+    the fork fails. The child leaves by ``os._exit``: no exit handlers (the Rerun recording's
+    flush, the folder lock) and no buffered output of this process run twice; the objects
+    that exist now are frozen out of its garbage collector, so it finalises nothing of the
+    parent's (a sink's handle, a thread's lock)."""
+    gc.freeze()
+    try:
+        with warnings.catch_warnings():  # (Python >= 3.12 warns of fork beside threads)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pid = os.fork()
+    except OSError:
+        gc.unfreeze()
+        return None
+    if pid:
+        gc.unfreeze()
+        return pid
+    code = 1
+    try:
+        for name, draw in jobs:
+            _save_one(name, draw, out)
+        code = 0
+    finally:
+        os._exit(code)
 
 
 def write_outputs(res, sc, sim, out: Path, wall_s: float, timing_s: dict | None = None,

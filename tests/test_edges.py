@@ -183,3 +183,40 @@ def test_a_disk_already_full_refuses_the_run_before_it_writes(tmp_path, capsys, 
     err = _err(capsys)
     assert len(err) == 1 and "before the run" in err[0]
     assert {p.name for p in out.iterdir()} <= {".rover_mj.lock"}
+
+
+def test_figures_from_the_forked_child_are_the_ones_drawn_alone(tmp_path, monkeypatch):
+    """rover_mj.report.save_figures: two figures drawn by a forked child, the others here,
+    give the same files byte for byte as all five drawn in one process; and when the child
+    fails, this process draws its figures itself."""
+    import os
+
+    from rover_mj import report
+    from rover_mj.paths import experiments_dir
+    from rover_mj.scenario import load_scenario
+    from rover_mj.sim import Simulation
+
+    sc = load_scenario(experiments_dir() / "demo" / "scenario.toml")
+    sim = Simulation(sc)
+    res = sim.run(3.0, log_every=10)
+    args = (res, sim.terrain, list(sim.mass), list(sim.fmax))
+    outs = {k: tmp_path / k for k in ("alone", "forked", "child_failed")}
+    for p in outs.values():
+        p.mkdir()
+    report.save_figures(*args, outs["alone"], parallel=False)
+    report.save_figures(*args, outs["forked"], parallel=True)
+    parent, real = os.getpid(), report.fig_error
+
+    def fails_in_a_child(r):
+        if os.getpid() != parent:
+            raise RuntimeError("a child that cannot draw")
+        return real(r)
+
+    monkeypatch.setattr(report, "fig_error", fails_in_a_child)
+    report.save_figures(*args, outs["child_failed"], parallel=True)
+    names = sorted(p.name for p in outs["alone"].iterdir())
+    assert names == sorted(o for o in OUTPUTS if o.endswith(".png"))
+    for other in ("forked", "child_failed"):
+        assert sorted(p.name for p in outs[other].iterdir()) == names
+        for n in names:
+            assert (outs[other] / n).read_bytes() == (outs["alone"] / n).read_bytes(), (other, n)
