@@ -164,6 +164,45 @@ def _wait_for_lines(proc: subprocess.Popen, n: int, timeout: float = 120.0) -> l
     return lines
 
 
+def test_blocks_are_flushed_each_and_fsynced_at_most_once_a_wall_second(demo_run, tmp_path,
+                                                                      monkeypatch):
+    """Every block reaches the kernel (what SIGKILL needs: the test below); the fsync, which
+    only a stopped machine needs, runs when FSYNC_EVERY_S of wall time has passed since the
+    last, and at the close. A clock that advances 0.3 s a block: blocks 4, 8, ... sync."""
+    import rover_mj.sinks.mcap_sink as ms
+
+    sc, res, _, _ = demo_run
+    clock = iter(np.arange(200) * 0.3)
+    monkeypatch.setattr(ms.time, "monotonic", lambda: float(next(clock)))
+    synced, flushed = [], []
+    real_fsync = os.fsync
+    monkeypatch.setattr(ms.os, "fsync", lambda fd: (synced.append(len(flushed)), real_fsync(fd)))
+    sim = Simulation(sc)
+    sink = McapSink(tmp_path / "run.mcap", sc, sim.terrain, sim.plant.names,
+                    sim.plant.world.to_xml(), sc.physics.dt_s, seed=sc.seed)
+    real_flush = sink._w.flush
+
+    class Writer:  # foxglove's writer, its flushes counted
+        def __getattr__(self, name):
+            return getattr(real_w, name)
+
+        def flush(self):
+            flushed.append(1)
+            return real_flush()
+
+    real_w, sink._w = sink._w, Writer()
+    block = int(round(1.0 / sc.physics.dt_s))
+    starts = range(0, res.t_s.size, block)
+    for start in starts:
+        sink.write_block(res, start, min(res.t_s.size, start + block))
+    assert len(flushed) == len(starts) == 25  # (25 s in 1 s blocks)
+    # the clock read at the open (0) and after each block (0.3 k): due at 1.2, 2.4, ...
+    assert synced == [4, 8, 12, 16, 20, 24]
+    sink.close(res.events)
+    assert synced[6:] == [25]  # the close: after the last block
+    assert len(read_archive(tmp_path / "run.mcap").topics["/rovers/leader/state"]) > 0
+
+
 @pytest.mark.slow
 def test_sigkill_then_recover_loses_at_most_one_second(tmp_path):
     proc = _child(tmp_path, 40.0)

@@ -51,6 +51,12 @@ from .schemas import (
 )
 
 METADATA_NAME = "rover_mj"
+#: the archive is fsynced at most this often (wall seconds) while a run writes it, and at
+#: its close. Every block is flushed to the kernel (a chunk each), which is what a killed
+#: process needs: SIGKILL loses at most the block being written. The fsync guards against
+#: the machine itself stopping (power, kernel), and costs ~0.8 ms a call here (0.6x the
+#: paper mission's bare mj_step time when it ran after every simulated second)
+FSYNC_EVERY_S = 1.0
 #: the /terrain/map mesh of a map with elevation has this many cells along its longer side
 #: (~10 000 vertices, ~1 MB once per archive)
 MESH_CELLS = 100
@@ -152,6 +158,7 @@ class McapSink:
         self._w = foxglove.open_mcap(str(self.part), allow_overwrite=True, context=self._ctx,
                                      writer_options=opts)
         self._fd = os.open(self.part, os.O_RDONLY)  # to fsync the blocks the writer flushed
+        self._synced_at = time.monotonic()
         self._closed = False
         self._channels: dict[str, Any] = {}
         self._schemas: dict[str, Any] = {}
@@ -303,7 +310,10 @@ class McapSink:
         self.write_events(log.events, t_end)
         try:
             self._w.flush()  # a chunk per block: a killed run loses at most this block
-            os.fsync(self._fd)
+            now = time.monotonic()
+            if now - self._synced_at >= FSYNC_EVERY_S:  # (a stopped machine: <= 1 s wall)
+                os.fsync(self._fd)
+                self._synced_at = now
         except (OSError, RuntimeError) as exc:  # (foxglove's writer raises RuntimeError)
             raise OutputError(self.part, f"writing the archive failed at t = {t_end:.3f} s: "
                               f"{exc}; `rover-mj recover` keeps the blocks before") from exc
