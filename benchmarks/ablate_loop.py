@@ -39,11 +39,12 @@ from rover_mj.scenario import scenario_from_dict
 VARIANTS = ("base", "no_log", "log_row0", "no_post", "no_after", "no_follower",
             "follower_call")
 NEVER = " and g < 0.0"  # (gravity is positive: the part is compiled, never run)
+RUN_SRC, POST_SRC = _source(fl._run), _source(fl._post)  # (before main replaces fl._run)
 
 
 def variant(name: str):
     """The loop ``_run`` with the part ``name`` skipped."""
-    rs, ps, extra = _source(fl._run), _source(fl._post), {}
+    rs, ps, extra = RUN_SRC, POST_SRC, {}
     if name == "no_log":
         rs = _replace(rs, "            if logged:  # (row", f"            if logged{NEVER}:  # (row")
         rs = _replace(rs, "            if k % LI[L_LOG_EVERY] == 0:\n                _log_after(",
