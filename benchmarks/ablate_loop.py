@@ -13,7 +13,8 @@ Variants: ``base`` (unchanged), ``no_log`` (no log rows), ``log_row0`` (every ro
 to row 0, in cache: the log's memory traffic is base - log_row0), ``no_post`` (no slots,
 regulator, leader PI, down-link or follower law), ``no_after`` (no estimator integration
 or monitors), ``no_follower`` (no follower law), ``follower_call`` (the follower law called,
-not inlined).
+not inlined), ``follower_group`` (called through a function that takes the whole arrays and
+the group's rows, and slices them itself: 18 arguments instead of 29).
 
     python benchmarks/ablate_loop.py [--fleets 1] [--variants base no_log ...]
 
@@ -37,8 +38,19 @@ from rover_mj.mjc import profiler_off
 from rover_mj.scenario import scenario_from_dict
 
 VARIANTS = ("base", "no_log", "log_row0", "no_post", "no_after", "no_follower",
-            "follower_call")
+            "follower_call", "follower_group")
 NEVER = " and g < 0.0"  # (gravity is positive: the part is compiled, never run)
+GROUP_SRC = """
+def _follower_group(m, q, q_d, q_dd, xy, v, heading, theta, OF, mu, beta, rates, w3, g, o, ge,
+                    r, r0):
+    gs = ge - o
+    follower_kernel(m[:, 0:2], m[:, 2:4], m[:, 4:6], m[:, 6], m[0, 11] != 0.0, m[:, 9:11], q,
+                    q_d, q_dd, xy[r:r + gs], v[r:r + gs], heading[r:r + gs], theta[o:ge],
+                    OF[o:ge, O_K], OF[o:ge, O_C], OF[o:ge, O_P], g, mu[r:r + gs],
+                    mu[r0:r0 + 1], beta[r:r + gs], beta[r0:r0 + 1], OF[o:ge, O_F_ND:O_F_ND + 2],
+                    OF[o:ge, O_E:O_E + 2], OF[o:ge, O_E_DOT:O_E_DOT + 2], OF[o:ge, O_V],
+                    OF[o:ge, O_V_DOT], rates[o:ge], OF[o:ge, O_TRUE_ERR], w3)
+"""
 RUN_SRC, POST_SRC = _source(fl._run), _source(fl._post)  # (before main replaces fl._run)
 
 
@@ -63,6 +75,14 @@ def variant(name: str):
     elif name == "follower_call":
         extra = {"follower_kernel": njit(_nrt=False, nogil=True, inline="never")(
             fla.follower_kernel.py_func)}
+    elif name == "follower_group":
+        old = ps[ps.index("            follower_kernel(m_r0,"):ps.index("work[3])\n") + 9]
+        ps = _replace(ps, old, "            _follower_group(m, q, q_d, q_dd, xy, v, heading, theta, OF, mu,"
+                      " beta, rates, work[3], g, o, ge, r, r0)\n")
+        ns = dict(vars(fl))
+        exec(compile(GROUP_SRC, "<follower_group>", "exec"), ns)
+        extra = {"_follower_group": njit(_nrt=False, nogil=True, inline="never")(
+            ns["_follower_group"])}
     elif name != "base":
         raise SystemExit(f"ablate_loop: no variant {name!r}; one of {', '.join(VARIANTS)}")
     post = _compile(ps, fl, "_post", extra, True)
