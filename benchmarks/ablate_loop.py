@@ -14,7 +14,8 @@ to row 0, in cache: the log's memory traffic is base - log_row0), ``no_post`` (n
 regulator, leader PI, down-link or follower law), ``no_after`` (no estimator integration
 or monitors), ``no_follower`` (no follower law), ``follower_call`` (the follower law called,
 not inlined), ``follower_group`` (called through a function that takes the whole arrays and
-the group's rows, and slices them itself: 18 arguments instead of 29).
+the group's rows, and slices them itself: 18 arguments instead of 29), ``log_rowview``
+(each log helper writes through a 1-D view of its row).
 
     python benchmarks/ablate_loop.py [--fleets 1] [--variants base no_log ...]
 
@@ -38,7 +39,7 @@ from rover_mj.mjc import profiler_off
 from rover_mj.scenario import scenario_from_dict
 
 VARIANTS = ("base", "no_log", "log_row0", "no_post", "no_after", "no_follower",
-            "follower_call", "follower_group")
+            "follower_call", "follower_group", "log_rowview")
 NEVER = " and g < 0.0"  # (gravity is positive: the part is compiled, never run)
 GROUP_SRC = """
 def _follower_group(m, q, q_d, q_dd, xy, v, heading, theta, OF, mu, beta, rates, w3, g, o, ge,
@@ -51,12 +52,33 @@ def _follower_group(m, q, q_d, q_dd, xy, v, heading, theta, OF, mu, beta, rates,
                     OF[o:ge, O_E:O_E + 2], OF[o:ge, O_E_DOT:O_E_DOT + 2], OF[o:ge, O_V],
                     OF[o:ge, O_V_DOT], rates[o:ge], OF[o:ge, O_TRUE_ERR], w3)
 """
+ROWVIEW_SRC = """
+def _put1(buf, row, off, src):
+    b = buf[row]
+    for i in range(src.shape[0]):
+        b[off + i] = src[i]
+
+
+def _put2(buf, row, off, src):
+    b = buf[row]
+    w = src.shape[1]
+    for i in range(src.shape[0]):
+        for j in range(w):
+            b[off + i * w + j] = src[i, j]
+
+
+def _put_col(buf, row, off, src, col, width):
+    b = buf[row]
+    for i in range(src.shape[0]):
+        for j in range(width):
+            b[off + i * width + j] = src[i, col + j]
+"""
 RUN_SRC, POST_SRC = _source(fl._run), _source(fl._post)  # (before main replaces fl._run)
 
 
 def variant(name: str):
     """The loop ``_run`` with the part ``name`` skipped."""
-    rs, ps, extra = RUN_SRC, POST_SRC, {}
+    rs, ps, extra, rs_extra = RUN_SRC, POST_SRC, {}, {}
     if name == "no_log":
         rs = _replace(rs, "            if logged:  # (row", f"            if logged{NEVER}:  # (row")
         rs = _replace(rs, "            if k % LI[L_LOG_EVERY] == 0:\n                _log_after(",
@@ -83,10 +105,21 @@ def variant(name: str):
         exec(compile(GROUP_SRC, "<follower_group>", "exec"), ns)
         extra = {"_follower_group": njit(_nrt=False, nogil=True, inline="never")(
             ns["_follower_group"])}
+    elif name == "log_rowview":
+        ns = dict(vars(fl))
+        exec(compile(ROWVIEW_SRC, "<rowview>", "exec"), ns)
+        hot = njit(_nrt=False, nogil=True, inline="always")
+        for fn in ("_put1", "_put2", "_put_col"):
+            ns[fn] = hot(ns[fn])
+        for fn in ("_log_before", "_log_after"):
+            exec(compile(_source(getattr(fl, fn)), f"<{fn}>", "exec"), ns)
+            extra[fn] = ns[fn] = hot(ns[fn])
+        rs_extra.update(extra)
+        extra = {}
     elif name != "base":
         raise SystemExit(f"ablate_loop: no variant {name!r}; one of {', '.join(VARIANTS)}")
     post = _compile(ps, fl, "_post", extra, True)
-    return _compile(rs, fl, "_run", {"_post": post}, False)
+    return _compile(rs, fl, "_run", {"_post": post} | rs_extra, False)
 
 
 def main() -> None:
