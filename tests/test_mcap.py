@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -173,7 +174,9 @@ def test_blocks_are_flushed_each_and_fsynced_at_most_once_a_wall_second(demo_run
 
     sc, res, _, _ = demo_run
     clock = iter(np.arange(200) * 0.3)
-    monkeypatch.setattr(ms.time, "monotonic", lambda: float(next(clock)))
+    fake = SimpleNamespace(**{n: getattr(time, n) for n in dir(time) if not n.startswith("_")})
+    fake.monotonic = lambda: float(next(clock))
+    monkeypatch.setattr(ms, "time", fake)  # (the sink's clock alone; time itself untouched)
     synced, flushed = [], []
     real_fsync = os.fsync
     monkeypatch.setattr(ms.os, "fsync", lambda fd: (synced.append(len(flushed)), real_fsync(fd)))
