@@ -9,6 +9,9 @@ from __future__ import annotations
 import gc
 import json
 import os
+import signal
+import sys
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -41,6 +44,10 @@ def _color(i: int) -> str:
 
 #: a plotted time series keeps at most this many points (2 per bucket: its min and max)
 PLOT_POINTS = 4000
+#: the forked child gets this long to draw its figures (s; ~1 s here); past it, it is
+#: killed and this process draws them: a child stuck on a lock that a thread of the parent
+#: held at the fork costs this, not a hang
+CHILD_TIMEOUT_S = 60.0
 
 
 def envelope(t: np.ndarray, y: np.ndarray, points: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -194,18 +201,20 @@ def _save_one(name: str, draw: Callable[[], Any], out: Path) -> None:
 def save_figures(res, terrain, masses, f_max, out: Path, parallel: bool = True) -> list[Path]:
     """Write fig2_map.png ... fig6_estimates.png into ``out``.
 
-    ``parallel`` (and a machine with ``os.fork`` and two cores): a forked child draws two
-    of the five (about half of the ~2.5 s matplotlib takes) while this process draws the
-    others. matplotlib is not thread-safe, and a child forked now needs no imports and no
-    copy of the run. If the child fails, this process draws its figures too: the same
-    files either way (tests/test_edges.py compares them byte for byte)."""
+    ``parallel`` (and Linux, and two cores): a forked child draws two of the five (about
+    half of the ~2.5 s matplotlib takes) while this process draws the others. matplotlib
+    is not thread-safe, and a child forked now needs no imports and no copy of the run. If
+    the child fails, or is not done within CHILD_TIMEOUT_S (it is then killed), this
+    process draws its figures too: the same files either way (tests/test_edges.py compares
+    them byte for byte)."""
     out = Path(out)
     jobs = [("fig2_map", lambda: fig_map(res, terrain, masses)),
             ("fig3_commands", lambda: fig_commands(res)),
             ("fig4_formation_error", lambda: fig_error(res)),
             ("fig5_force_speed", lambda: fig_force_speed(res, f_max)),
             ("fig6_estimates", lambda: fig_estimates(res))]
-    theirs = [jobs[2], jobs[4]] if (parallel and hasattr(os, "fork")
+    # (fork only on Linux: macOS's system libraries are not safe to use in a forked child)
+    theirs = [jobs[2], jobs[4]] if (parallel and sys.platform.startswith("linux")
                                     and (os.cpu_count() or 1) > 1) else []
     child = _fork_drawing(theirs, out) if theirs else None
     # one figure at a time: each is drawn, written and closed before the next exists
@@ -214,11 +223,27 @@ def save_figures(res, terrain, masses, f_max, out: Path, parallel: bool = True) 
             if child is None or (name, draw) not in theirs:
                 _save_one(name, draw, out)
     finally:
-        ok = child is None or os.waitstatus_to_exitcode(os.waitpid(child, 0)[1]) == 0
-    if not ok:  # (the child could not: the same figures, drawn here)
+        ok = child is None or _reap(child, CHILD_TIMEOUT_S)
+    if not ok:  # (the child could not, or not in time: the same figures, drawn here)
         for name, draw in theirs:
             _save_one(name, draw, out)
     return [out / f"{name}.png" for name, _ in jobs]
+
+
+def _reap(pid: int, timeout_s: float) -> bool:
+    """Wait for the child ``pid`` at most ``timeout_s``; whether it exited with status 0.
+    A child still running then is killed (SIGKILL) and reaped."""
+    deadline, pause = time.monotonic() + timeout_s, 0.001
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return os.waitstatus_to_exitcode(status) == 0
+        if time.monotonic() >= deadline:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            return False
+        time.sleep(pause)
+        pause = min(2 * pause, 0.05)
 
 
 def _fork_drawing(jobs: list, out: Path) -> int | None:
@@ -252,8 +277,6 @@ def write_outputs(res, sc, sim, out: Path, wall_s: float, timing_s: dict | None 
     """Figures (PNG), results.json and results.md of a finished run. ``timing_s``: wall time
     by phase so far (s); the figures' and the results' own are added to it. ``extra``: more
     entries for results.json."""
-    import time
-
     t0 = time.perf_counter()
     save_figures(res, sim.terrain, list(sim.mass), list(sim.fmax), out)
     t1 = time.perf_counter()

@@ -188,8 +188,9 @@ def test_a_disk_already_full_refuses_the_run_before_it_writes(tmp_path, capsys, 
 def test_figures_from_the_forked_child_are_the_ones_drawn_alone(tmp_path, monkeypatch):
     """rover_mj.report.save_figures: two figures drawn by a forked child, the others here,
     give the same files byte for byte as all five drawn in one process; and when the child
-    fails, this process draws its figures itself."""
+    fails, or hangs past CHILD_TIMEOUT_S, this process draws its figures itself."""
     import os
+    import time
 
     from rover_mj import report
     from rover_mj.paths import experiments_dir
@@ -214,9 +215,22 @@ def test_figures_from_the_forked_child_are_the_ones_drawn_alone(tmp_path, monkey
 
     monkeypatch.setattr(report, "fig_error", fails_in_a_child)
     report.save_figures(*args, outs["child_failed"], parallel=True)
+
+    def hangs_in_a_child(r):  # (a lock a thread of the parent held at the fork, say)
+        if os.getpid() != parent:
+            time.sleep(60.0)
+        return real(r)
+
+    monkeypatch.setattr(report, "fig_error", hangs_in_a_child)
+    monkeypatch.setattr(report, "CHILD_TIMEOUT_S", 1.0)
+    outs["child_stuck"] = tmp_path / "child_stuck"
+    outs["child_stuck"].mkdir()
+    t0 = time.monotonic()
+    report.save_figures(*args, outs["child_stuck"], parallel=True)
+    assert time.monotonic() - t0 < 30.0  # killed after 1 s, not waited for (60 s)
     names = sorted(p.name for p in outs["alone"].iterdir())
     assert names == sorted(o for o in OUTPUTS if o.endswith(".png"))
-    for other in ("forked", "child_failed"):
+    for other in ("forked", "child_failed", "child_stuck"):
         assert sorted(p.name for p in outs[other].iterdir()) == names
         for n in names:
             assert (outs[other] / n).read_bytes() == (outs["alone"] / n).read_bytes(), (other, n)
