@@ -44,9 +44,9 @@ def _color(i: int) -> str:
 
 #: a plotted time series keeps at most this many points (2 per bucket: its min and max)
 PLOT_POINTS = 4000
-#: the forked child gets this long to draw its figures (s; ~1 s here); past it, it is
-#: killed and this process draws them: a child stuck on a lock that a thread of the parent
-#: held at the fork costs this, not a hang
+#: the forked child gets this long from the fork to draw its figures (s; ~1 s here); past
+#: it, it is killed and this process draws them: a child stuck on a lock that a thread of
+#: the parent held at the fork costs this, not a hang
 CHILD_TIMEOUT_S = 60.0
 
 
@@ -216,6 +216,7 @@ def save_figures(res, terrain, masses, f_max, out: Path, parallel: bool = True) 
     # (fork only on Linux: macOS's system libraries are not safe to use in a forked child)
     theirs = [jobs[2], jobs[4]] if (parallel and sys.platform.startswith("linux")
                                     and (os.cpu_count() or 1) > 1) else []
+    deadline = time.monotonic() + CHILD_TIMEOUT_S
     child = _fork_drawing(theirs, out) if theirs else None
     # one figure at a time: each is drawn, written and closed before the next exists
     try:
@@ -223,27 +224,44 @@ def save_figures(res, terrain, masses, f_max, out: Path, parallel: bool = True) 
             if child is None or (name, draw) not in theirs:
                 _save_one(name, draw, out)
     finally:
-        ok = child is None or _reap(child, CHILD_TIMEOUT_S)
+        ok = child is None or _reap(child, deadline)
     if not ok:  # (the child could not, or not in time: the same figures, drawn here)
         for name, draw in theirs:
             _save_one(name, draw, out)
     return [out / f"{name}.png" for name, _ in jobs]
 
 
-def _reap(pid: int, timeout_s: float) -> bool:
-    """Wait for the child ``pid`` at most ``timeout_s``; whether it exited with status 0.
-    A child still running then is killed (SIGKILL) and reaped."""
-    deadline, pause = time.monotonic() + timeout_s, 0.001
-    while True:
-        done, status = os.waitpid(pid, os.WNOHANG)
-        if done:
-            return os.waitstatus_to_exitcode(status) == 0
-        if time.monotonic() >= deadline:
-            os.kill(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
-            return False
-        time.sleep(pause)
-        pause = min(2 * pause, 0.05)
+def _reap(pid: int, deadline: float) -> bool:
+    """Wait for the child ``pid`` until ``deadline`` (time.monotonic); whether it exited
+    with status 0. A child still running then is killed (SIGKILL) and reaped, and so is one
+    left behind by an exception here (Ctrl-C): no orphan draws on into the folder. A child
+    reaped by someone else (SIGCHLD ignored) counts as failed: its figures are redrawn."""
+    pause = 0.001
+    try:
+        while True:
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                return os.waitstatus_to_exitcode(status) == 0
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(pause)
+            pause = min(2 * pause, 0.05)
+    except ChildProcessError:
+        return False
+    except BaseException:
+        _kill(pid)
+        raise
+    _kill(pid)
+    return False
+
+
+def _kill(pid: int) -> None:
+    """SIGKILL the child ``pid`` and reap it (nothing if it is gone already)."""
+    try:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+    except (ProcessLookupError, ChildProcessError):
+        pass
 
 
 def _fork_drawing(jobs: list, out: Path) -> int | None:

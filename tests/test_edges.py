@@ -5,6 +5,7 @@ the results, exit status 0, no traceback."""
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -185,11 +186,50 @@ def test_a_disk_already_full_refuses_the_run_before_it_writes(tmp_path, capsys, 
     assert {p.name for p in out.iterdir()} <= {".rover_mj.lock"}
 
 
+@pytest.mark.no_loop
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_an_interrupt_while_waiting_for_the_figures_child_kills_it():
+    """rover_mj.report._reap: Ctrl-C (any exception) while it waits for the forked child
+    kills and reaps the child before it propagates: no orphan goes on drawing into the run's
+    folder after the run has given it up."""
+    import signal
+    import time
+
+    from rover_mj import report
+
+    pid = os.fork()
+    if pid == 0:  # the child: a drawing that takes long
+        time.sleep(30.0)
+        os._exit(0)
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 0.3)
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            report._reap(pid, time.monotonic() + 20.0)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, old)
+    assert time.monotonic() - t0 < 10.0
+    with pytest.raises(ChildProcessError):  # killed and reaped: gone
+        os.waitpid(pid, os.WNOHANG)
+    # a child reaped by someone else counts as failed (its figures are redrawn), no error
+    pid = os.fork()
+    if pid == 0:
+        os._exit(0)
+    os.waitpid(pid, 0)
+    assert report._reap(pid, time.monotonic() + 5.0) is False
+
+
 def test_figures_from_the_forked_child_are_the_ones_drawn_alone(tmp_path, monkeypatch):
     """rover_mj.report.save_figures: two figures drawn by a forked child, the others here,
     give the same files byte for byte as all five drawn in one process; and when the child
     fails, or hangs past CHILD_TIMEOUT_S, this process draws its figures itself."""
-    import os
+    import sys
     import time
 
     from rover_mj import report
@@ -197,6 +237,16 @@ def test_figures_from_the_forked_child_are_the_ones_drawn_alone(tmp_path, monkey
     from rover_mj.scenario import load_scenario
     from rover_mj.sim import Simulation
 
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the figures are forked only on Linux")
+    monkeypatch.setattr(report.os, "cpu_count", lambda: 2)  # (it forks on two cores or more)
+    children, fork = [], report._fork_drawing
+
+    def counted_fork(*a):
+        children.append(fork(*a))
+        return children[-1]
+
+    monkeypatch.setattr(report, "_fork_drawing", counted_fork)
     sc = load_scenario(experiments_dir() / "demo" / "scenario.toml")
     sim = Simulation(sc)
     res = sim.run(3.0, log_every=10)
@@ -228,6 +278,10 @@ def test_figures_from_the_forked_child_are_the_ones_drawn_alone(tmp_path, monkey
     t0 = time.monotonic()
     report.save_figures(*args, outs["child_stuck"], parallel=True)
     assert time.monotonic() - t0 < 30.0  # killed after 1 s, not waited for (60 s)
+    assert len(children) == 3 and all(children)  # (forked each time)
+    for pid in children:  # each reaped: none left running, none a zombie
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)
     names = sorted(p.name for p in outs["alone"].iterdir())
     assert names == sorted(o for o in OUTPUTS if o.endswith(".png"))
     for other in ("forked", "child_failed", "child_stuck"):
