@@ -101,21 +101,11 @@ def variant(name: str):
         old = ps[ps.index("            follower_kernel(m_r0,"):ps.index("work[3])\n") + 9]
         ps = _replace(ps, old, "            _follower_group(m, q, q_d, q_dd, xy, v, heading, theta, OF, mu,"
                       " beta, rates, work[3], g, o, ge, r, r0)\n")
-        ns = dict(vars(fl))
-        exec(compile(GROUP_SRC, "<follower_group>", "exec"), ns)
-        extra = {"_follower_group": njit(_nrt=False, nogil=True, inline="never")(
-            ns["_follower_group"])}
+        extra = {"_follower_group": _compile(GROUP_SRC, fl, "_follower_group", {}, False)}
     elif name == "log_rowview":
-        ns = dict(vars(fl))
-        exec(compile(ROWVIEW_SRC, "<rowview>", "exec"), ns)
-        hot = njit(_nrt=False, nogil=True, inline="always")
-        for fn in ("_put1", "_put2", "_put_col"):
-            ns[fn] = hot(ns[fn])
-        for fn in ("_log_before", "_log_after"):
-            exec(compile(_source(getattr(fl, fn)), f"<{fn}>", "exec"), ns)
-            extra[fn] = ns[fn] = hot(ns[fn])
-        rs_extra.update(extra)
-        extra = {}
+        puts = {fn: _compile(ROWVIEW_SRC, fl, fn, {}, True) for fn in ("_put1", "_put2", "_put_col")}
+        rs_extra = {fn: _compile(_source(getattr(fl, fn)), fl, fn, puts, True)
+                    for fn in ("_log_before", "_log_after")}
     elif name != "base":
         raise SystemExit(f"ablate_loop: no variant {name!r}; one of {', '.join(VARIANTS)}")
     post = _compile(ps, fl, "_post", extra, True)
