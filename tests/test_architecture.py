@@ -149,9 +149,8 @@ def test_the_suites_order_still_names_what_it_meant():
     module, name = conftest.ORACLE_FIRST.split("::")
     assert module == "tests/test_batch.py" and callable(getattr(test_batch, name))
     marked, total = conftest.COLLECTED
-    assert marked > 0
-    if total > 700:  # (the whole suite collected)
-        assert marked + 1 <= total // 2 // 4, (marked, total)
+    if total > 700:  # (the whole suite collected; a file run alone may hold no no_loop test)
+        assert 0 < marked and marked + 1 <= total // 2 // 4, (marked, total)
 
 
 def test_compile_once_compiles_the_signature_a_call_uses(tmp_path, monkeypatch):

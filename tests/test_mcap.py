@@ -148,6 +148,8 @@ def test_metadata_and_attachments_rebuild_the_run(demo_run, tmp_path):
 
 
 def _child(tmp_path: Path, duration: float) -> subprocess.Popen:
+    """``rover-mj run`` of the demo for ``duration`` simulated s (120 s: ~4 s of wall time,
+    so a signal sent after the first blocks cannot arrive after the run has ended)."""
     return subprocess.Popen(
         [sys.executable, "-m", "rover_mj", "run", str(DEMO), "--out", str(tmp_path / "out"),
          "--duration", str(duration), "--progress", "lines"],
@@ -208,7 +210,7 @@ def test_blocks_are_flushed_each_and_fsynced_at_most_once_a_wall_second(demo_run
 
 @pytest.mark.slow
 def test_sigkill_then_recover_loses_at_most_one_second(tmp_path):
-    proc = _child(tmp_path, 40.0)
+    proc = _child(tmp_path, 120.0)
     lines = _wait_for_lines(proc, 4)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
@@ -232,7 +234,7 @@ def test_sigkill_then_recover_loses_at_most_one_second(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupt_finishes_a_valid_file(tmp_path, sig):
-    proc = _child(tmp_path, 40.0)
+    proc = _child(tmp_path, 120.0)
     _wait_for_lines(proc, 3)
     os.kill(proc.pid, sig)
     _, err = proc.communicate(timeout=60)

@@ -440,12 +440,15 @@ def _sweep_cmd(spec_path: Path, out: Path) -> list[str]:
 
 @pytest.mark.slow
 def test_sigint_stops_the_sweep_and_the_same_command_resumes_it(tmp_path):
-    spec_path = write_spec(tmp_path, fixture_body(missions=3))  # 6 missions
+    # 20 missions of ~0.1 s: the signal, sent within ~0.05 s of the first part, lands with
+    # ~2 s of missions left (6 missions could all finish first: a CI run saw it)
+    n = 20
+    spec_path = write_spec(tmp_path, fixture_body(missions=n // 2))
     out = tmp_path / "out"
     env = dict(os.environ, MUJOCO_GL="egl")
     proc = subprocess.Popen(_sweep_cmd(spec_path, out), cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 300  # a cold numba cache compiles first (1-3 min)
     while not part_files(out) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
     assert part_files(out), proc.communicate()
@@ -455,18 +458,44 @@ def test_sigint_stops_the_sweep_and_the_same_command_resumes_it(tmp_path):
     assert "interrupted" in stderr and "Traceback" not in stderr
     assert not list(out.glob("*.tmp")) and not (out / "summary.md").exists()
     first = read_results(out)
-    assert 1 <= first.num_rows < 6
+    assert 1 <= first.num_rows < n
     rerun = subprocess.run(_sweep_cmd(spec_path, out), cwd=ROOT, env=env, capture_output=True,
                            text=True, timeout=120)
     assert rerun.returncode == 0, rerun.stderr
     final = read_results(out)
     ids = final.column("id").to_pylist()
-    assert final.num_rows == 6 and len(set(ids)) == 6 and all(final.column("ok").to_pylist())
+    assert final.num_rows == n and len(set(ids)) == n and all(final.column("ok").to_pylist())
     assert ids == [m.id for m in expand(load_sweep(spec_path))]
     every = pa.concat_tables([pq.read_table(p) for p in part_files(out)])
-    assert every.num_rows == 6  # nothing run twice
+    assert every.num_rows == n  # nothing run twice
     assert set(first.column("id").to_pylist()) <= set(ids)
     assert (out / "summary.md").is_file() and (out / "hist_peak_error_saturated.png").is_file()
+
+
+def test_a_stop_after_the_last_batch_still_stops_and_the_same_call_writes_the_summary(
+        tmp_path, spec, missions, serial_rows):
+    out = tmp_path / "out"
+    stop = {"requested": False}
+    by_id = {r["id"]: r for r in serial_rows}
+
+    class Last:  # the stop is asked for while the last batch's rows are being handed over
+        def map_batches(self, fn, batches, should_stop=None):
+            for i, batch in enumerate(batches):
+                stop["requested"] = i == len(batches) - 1
+                yield i, [by_id[m.id] for m in batch]
+
+        def describe(self):
+            return "last"
+
+    rep = run_sweep(spec, missions, out, Last(), batch_size=2,
+                    should_stop=lambda: stop["requested"])
+    assert rep.ran == len(missions) and rep.interrupted and rep.summary == ()
+    assert not (out / "summary.md").exists()
+    stop["requested"] = False
+    again = run_sweep(spec, missions, out, Last(), batch_size=2,
+                      should_stop=lambda: stop["requested"])
+    assert again.ran == 0 and again.skipped == len(missions) and not again.interrupted
+    assert (out / "summary.md").is_file()
 
 
 @pytest.mark.slow

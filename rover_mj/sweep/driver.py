@@ -26,7 +26,8 @@ class SweepReport:
         ran: missions run now (ok + failed).
         ok: missions run now that succeeded.
         failed: missions run now that failed.
-        interrupted: stopped before every mission had a row.
+        interrupted: stopped before the summary: a mission without a row, or a stop asked
+            for after the last batch (then every row is there and the summary is not).
         wall_s: wall time of the run phase (s).
         parts: Parquet parts written now.
         summary: files of the summary (empty unless the sweep is complete).
@@ -112,7 +113,9 @@ def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path,
         if progress is not None:
             progress.close()
     have = rep.skipped + rep.ran
-    rep.interrupted = have < len(missions)
+    # a stop asked for after the last batch (during its write) still stops: no summary, and
+    # the same call again writes it (a Ctrl-C is never swallowed by a sweep that was fast)
+    rep.interrupted = have < len(missions) or (should_stop is not None and should_stop())
     if rep.parts == 0 and Path(out_dir).is_dir():
         write_manifest(out_dir, spec, schema)
     if summary and not rep.interrupted and missions:
