@@ -122,8 +122,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     missions = expand(spec, limit=args.limit, progress=validating)
     record = _record_ids(args.record, missions)
     engine = make_engine(args.engine, args.workers, args.address)
-    output_folder(out)  # (only now: bad input writes nothing)
-    _LOCKS.append(FolderLock(out))  # held until the command returns: one driver per folder
+    output_folder(out)  # (only now: bad input writes nothing; run_sweep locks it)
     tty = sys.stderr.isatty()
     progress = Progress(len(missions), bar=tty) if tty or args.progress else None
     stop = {"requested": False}
@@ -220,9 +219,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .sim import Simulation
 
     t_imported = time.perf_counter()
-    sc = load_scenario(args.scenario)
     if args.duration is not None and not args.duration > 0:
         raise InputError("<cli>", "--duration", f"must be > 0, got {args.duration}")
+    # faults and link delays are checked against the run's length: --duration, if given
+    sc = load_scenario(args.scenario, run_s=args.duration)
     if not args.log_rate > 0:
         raise InputError("<cli>", "--log-rate", f"must be > 0, got {args.log_rate}")
     if args.render and not args.render_fps > 0:
@@ -248,8 +248,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         frames = FrameRenderer(sim, args.render, fps=args.render_fps)
         monitors.append((frames, frames.every))
-    output_folder(out)
-    _LOCKS.append(FolderLock(out))  # held until the command returns: one writer per folder
+    _lock(out)
     from .experiment import recording_sinks
 
     sinks = recording_sinks(sc, sim, out, args.log_rate, rrd=not args.no_rrd, spawn=args.spawn,
@@ -357,10 +356,19 @@ def cmd_rerun(args: argparse.Namespace) -> int:
         raise InputError(str(src), "", "file not found")
     files, duration, rate = archived_inputs(src)
     out = Path(args.out)
+    _lock(out)  # (before the inputs are written into it; cmd_run's is this one)
     scenario = write_inputs(files, out / "inputs")
     argv = ["run", str(scenario), "--out", str(out), "--log-rate", repr(rate),
             "--progress", args.progress] + (["--duration", repr(duration)] if duration else [])
     return cmd_run(_parser().parse_args(argv + (["--no-rrd"] if args.no_rrd else [])))
+
+
+def _lock(out: Path) -> None:
+    """Make ``out`` and lock it until the command returns (one writer per folder); a folder
+    this command already locked (rerun, then its run) is kept as it is."""
+    output_folder(out)
+    if not any(lock.path == out / FolderLock.NAME for lock in _LOCKS):
+        _LOCKS.append(FolderLock(out))
 
 
 def _check_mcap(path: Path) -> None:

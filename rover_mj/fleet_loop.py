@@ -1793,11 +1793,13 @@ class FleetLoop:
         rows = int(self.planned_rows.max(initial=0))
         if window_rows is not None:
             rows = min(rows, window_rows)
-        # the log's pages are mapped at once if the run is expected to write every row: not
-        # a route mission's, sized for ROUTE_TIME_MARGIN x its nominal time (record.py)
+        # the log's pages are mapped at once for the rows the run is expected to write: a
+        # route mission's log (or a timed one's with turns that end on a heading) is sized
+        # for ROUTE_TIME_MARGIN x their nominal time, the rest is mapped only if written
         likely_rows = int(logged_rows(expected, log_every).max(initial=0))
         self.__dict__.pop("_log", None)  # (a run before: its log goes before the next comes)
-        self._log = _Log(rows, self.plant.n, self.kk, len(self.fo.k), likely_rows >= rows)
+        self._log = _Log(rows, self.plant.n, self.kk, len(self.fo.k),
+                         True if likely_rows >= rows else likely_rows)
         fl.active[:] = fl.steps > 0
         self._rows_run = np.zeros(self.kk, dtype=np.int64)
         self._phase = np.full(self.kk, -1, dtype=np.int32)
@@ -2057,7 +2059,7 @@ class _Log:
     and ``arrays``, each field of rover_mj.record.FIELDS (in order) as a (T, N | K | F, ...)
     view of them; split per fleet by FleetLoop.results."""
 
-    def __init__(self, rows: int, n: int, kk: int, nf: int, populate: bool = True) -> None:
+    def __init__(self, rows: int, n: int, kk: int, nf: int, populate: bool | int = True) -> None:
         self.rows = rows
         self.layout = LogLayout(n, nf, kk)
         self.buffers = self.layout.allocate(rows, populate)

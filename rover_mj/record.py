@@ -126,7 +126,8 @@ POPULATE_MIN_BYTES = 64 * 1024
 POPULATE_MAX_BYTES = 1 << 30
 
 
-def zeros_populated(shape: tuple[int, int], dtype: type, populate: bool = True) -> np.ndarray:
+def zeros_populated(shape: tuple[int, int], dtype: type, populate: bool | int = True
+                    ) -> np.ndarray:
     """A zeroed, writable, C-contiguous array whose pages the kernel maps when it is made.
 
     np.zeros leaves the pages unmapped, so the loop's first write to each 4 KiB of the log
@@ -136,21 +137,27 @@ def zeros_populated(shape: tuple[int, int], dtype: type, populate: bool = True) 
     MAP_POPULATE, the same 57 MB take 19-23 ms in the kernel at allocation, against ~100 ms
     of faults in the loop (docs/mission-loop.md, "The log's memory").
 
-    It is np.zeros (pages mapped as they are written) when ``populate`` is false (a log
-    sized beyond the rows the run is expected to write), without MAP_POPULATE (not Linux),
-    below :data:`POPULATE_MIN_BYTES`, above :data:`POPULATE_MAX_BYTES`, or if the mapping
-    is refused.
+    ``populate``: True, every row's pages; an int n, only the first n rows' (a log sized
+    beyond the rows its run is expected to write: the rest are mapped as they are written,
+    and cost no memory if never written); False or 0, none. It is np.zeros without
+    MAP_POPULATE (not Linux), when less than :data:`POPULATE_MIN_BYTES` would be mapped,
+    above :data:`POPULATE_MAX_BYTES`, or if the mapping is refused.
     """
     dt = np.dtype(dtype)
     nbytes = int(np.prod(shape)) * dt.itemsize
+    rows = int(shape[0])
+    want = rows if populate is True else min(max(int(populate), 0), rows)
+    prefix = nbytes if want >= rows else (nbytes // rows) * want if rows else 0
     flag = getattr(mmap, "MAP_POPULATE", 0)
-    if not (populate and flag and POPULATE_MIN_BYTES <= nbytes <= POPULATE_MAX_BYTES):
+    if not (flag and prefix >= POPULATE_MIN_BYTES and nbytes <= POPULATE_MAX_BYTES):
         return np.zeros(shape, dt)
-    flags = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0) | flag
-    try:
-        buf = mmap.mmap(-1, nbytes, flags=flags)  # (anonymous: zeroed; unmapped with the array)
+    flags = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0)
+    try:  # (anonymous: zeroed; unmapped with the array)
+        buf = mmap.mmap(-1, nbytes, flags=flags | (flag if prefix == nbytes else 0))
     except OSError:
         return np.zeros(shape, dt)
+    if prefix < nbytes:  # the first rows only: one write per page maps it
+        np.frombuffer(buf, dtype=np.uint8, count=prefix)[::mmap.PAGESIZE] = 0
     return np.frombuffer(buf, dtype=dt).reshape(shape)
 
 
@@ -182,10 +189,10 @@ class LogLayout:
         """Bytes of one logged row (float64, bool, int32 buffers)."""
         return 8 * self.widths[0] + self.widths[1] + 4 * self.widths[2]
 
-    def allocate(self, rows: int, populate: bool = True
+    def allocate(self, rows: int, populate: bool | int = True
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Zeroed (rows, W) buffers: float64, bool, int32, their memory mapped at once if
-        ``populate`` (:func:`zeros_populated`)."""
+        """Zeroed (rows, W) buffers: float64, bool, int32, the memory of every row (True) or
+        of the first ``populate`` rows mapped at once (:func:`zeros_populated`)."""
         return (zeros_populated((rows, self.widths[0]), np.float64, populate),
                 zeros_populated((rows, self.widths[1]), np.bool_, populate),
                 zeros_populated((rows, self.widths[2]), np.int32, populate))

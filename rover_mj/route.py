@@ -383,19 +383,46 @@ def run_time_s(sc: Scenario) -> float:
     """Simulated time of a run of ``sc`` (s): ``duration_s`` if set; a route mission's run
     lasts until its mission ends, at most ROUTE_TIME_MARGIN x its nominal time (the log is
     allocated for that, but untouched rows cost no memory: the pages are never written); a
-    timed mission's, the sum of its phases (Scenario.total_duration_s)."""
-    if sc.duration_s > 0 or not is_route(sc):
-        return sc.total_duration_s()
+    timed mission's, the sum of its phases, its turns that end only on a heading given
+    ROUTE_TIME_MARGIN x their nominal time (:func:`timed_phases_s`; the run ends with the
+    mission)."""
+    if sc.duration_s > 0:
+        return sc.duration_s
+    if not is_route(sc):
+        fixed, open_s = timed_phases_s(sc)
+        return fixed + ROUTE_TIME_MARGIN * open_s
     return ROUTE_TIME_MARGIN * nominal_time_s(sc, plan_route(sc))
 
 
 def expected_time_s(sc: Scenario) -> float:
     """Simulated time a run of ``sc`` is expected to take (s): as :func:`run_time_s`, but a
-    route mission's is its nominal time, not the bound its log is sized for (for estimates:
-    the archive's size, the recording's rate)."""
-    if sc.duration_s > 0 or not is_route(sc):
-        return sc.total_duration_s()
+    mission's nominal time, not the bound its log is sized for (for estimates: the
+    archive's size, the recording's rate)."""
+    if sc.duration_s > 0:
+        return sc.duration_s
+    if not is_route(sc):
+        return sum(timed_phases_s(sc))
     return nominal_time_s(sc, plan_route(sc))
+
+
+def timed_phases_s(sc: Scenario) -> tuple[float, float]:
+    """(fixed, open) simulated time of a timed mission's phases (s): ``fixed``, the phases'
+    durations and rendezvous timeouts (Scenario.total_duration_s); ``open``, the nominal
+    time of its turns that end only on a heading (no duration): the angle from the
+    commanded heading, the leader's start heading plus the turns before, to the phase's
+    heading, over its turn rate (the way rover_mj.mission ends the turn)."""
+    psi = math.radians(sc.rovers[0].start_heading_deg) if sc.rovers else 0.0
+    open_s = 0.0
+    for ph, (_, rate) in zip(sc.phases, phase_motion(sc), strict=True):
+        if ph.until_heading_deg is not None and rate != 0.0:
+            target = math.radians(ph.until_heading_deg)
+            t_turn = _turn_angle(psi, target, rate > 0) / abs(rate)
+            if ph.duration_s <= 0:
+                open_s += t_turn
+            psi += rate * (t_turn if ph.duration_s <= 0 else min(t_turn, ph.duration_s))
+        elif ph.kind not in ("rendezvous", "stop"):
+            psi += rate * ph.duration_s  # (a switch keeps the turn rate before it)
+    return sc.total_duration_s(), open_s
 
 
 def run_length_key(sc: Scenario, duration_s: float | None = None) -> tuple[str, str]:

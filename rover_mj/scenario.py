@@ -30,22 +30,27 @@ from .scenario_types import (
     Sensing,
     Shaping,
     follower_links,
+    phase_motion,
     turn_rate,
 )
 
 
-def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
-    """Build and validate a scenario from a mapping (as read from TOML)."""
+def scenario_from_dict(data: dict, source: str = "<dict>", run_s: float | None = None
+                       ) -> Scenario:
+    """Build and validate a scenario from a mapping (as read from TOML). ``run_s``: the
+    run's length when the caller sets it (``rover-mj run --duration``), else its own."""
     if "source" in data:
         raise InputError(source, "source", "unknown key (set by the loader)")
     sc = from_dict(Scenario, data, source)
     sc = replace(sc, source=source)
-    validate_scenario(sc)
+    validate_scenario(sc, run_s)
     return sc
 
 
-def load_scenario(path: str | Path, overrides: dict | None = None) -> Scenario:
-    """Read, type-check and validate a scenario TOML file, with optional overrides.
+def load_scenario(path: str | Path, overrides: dict | None = None,
+                  run_s: float | None = None) -> Scenario:
+    """Read, type-check and validate a scenario TOML file, with optional overrides; faults
+    and link delays are checked against ``run_s`` (s) if given (a ``--duration``).
 
     ``overrides`` is merged into the file's tables before validation (see
     :func:`merge_overrides`): ``{"coordination": {"speed_adaptation": False}}``, or a
@@ -54,7 +59,7 @@ def load_scenario(path: str | Path, overrides: dict | None = None) -> Scenario:
     data = read_scenario_tables(path)
     if overrides:
         data = merge_overrides(data, overrides, str(path))
-    return scenario_from_dict(data, str(path))
+    return scenario_from_dict(data, str(path), run_s)
 
 
 def read_scenario_tables(path: str | Path, _seen: tuple[str, ...] = ()) -> dict:
@@ -172,8 +177,9 @@ def _positive(file: str, key: str, value: float, strict: bool = True) -> None:
         raise InputError(file, key, f"must be {'>' if strict else '>='} 0, got {value!r}")
 
 
-def validate_scenario(sc: Scenario) -> None:
-    """Check everything a run needs; raise InputError naming the key."""
+def validate_scenario(sc: Scenario, run_s: float | None = None) -> None:
+    """Check everything a run needs; raise InputError naming the key. ``run_s``: the run's
+    length (s) when the caller sets it, else the scenario's (rover_mj.route.run_time_s)."""
     from .rovers import REGISTRY  # late import: rovers import mujoco
 
     f = sc.source
@@ -247,6 +253,17 @@ def validate_scenario(sc: Scenario) -> None:
                 _check_link(f, f"{key}.{name}", ch)
     for i, ph in enumerate(sc.phases):
         _validate_phase(sc, ph, f, f"phases[{i}]")
+    for i, ((speed, _), ph) in enumerate(zip(phase_motion(sc), sc.phases, strict=True)):
+        key = f"phases[{i}]"  # (each phase valid: its motion can be worked out)
+        if ph.kind == "stop" and ph.duration_s <= 0 and i < len(sc.phases) - 1:
+            raise InputError(f, f"{key}.duration_s", (
+                "a stop of duration 0 lasts to the end of the run: only the last phase may "
+                "have one, or the phases after it never run"))
+        if ph.kind in ("turn", "convoy") and speed <= 0 and turn_rate(ph, 1.0) != 0.0:
+            raise InputError(f, f"{key}.speed_m_s", (
+                "a turn at speed 0 (set here or carried over from the phase before) turns "
+                "nothing: the leader's heading is that of its velocity (Eq. 5); give it a "
+                "speed_m_s > 0"))
     for name in ("leader_to_followers", "followers_to_leader"):
         _check_link(f, f"comms.{name}", getattr(sc.comms, name))
     _positive(f, "comms.resend_s", sc.comms.resend_s)
@@ -273,8 +290,8 @@ def validate_scenario(sc: Scenario) -> None:
     from .route import RouteWarning, bounds_warning, is_route, plan_route
     from .sensing import SensingWarning, sensing_warnings
 
-    _validate_faults(sc, names)
-    _validate_link_lengths(sc)
+    _validate_faults(sc, names, run_s)
+    _validate_link_lengths(sc, run_s)
     for text in sensing_warnings(sc):
         warnings.warn(text, SensingWarning, stacklevel=2)
     zones = [] if tm is None else [tm.default, *tm.zones]
@@ -327,12 +344,10 @@ def start_grade_warnings(sc: Scenario, tm) -> list[str]:
     return out
 
 
-def _validate_link_lengths(sc: Scenario) -> None:
+def _validate_link_lengths(sc: Scenario, run_s: float | None) -> None:
     """A link's delay + jitter within the run: a message that could not arrive before the
     end means nothing, and the loop keeps (delay + jitter) / dt messages in flight."""
-    from .route import run_time_s
-
-    end = run_time_s(sc)
+    end, run = _run_end(sc, run_s)
     links = [(f"comms.{n}", getattr(sc.comms, n)) for n in ("leader_to_followers",
                                                            "followers_to_leader")]
     for i, r in enumerate(sc.rovers):
@@ -342,18 +357,24 @@ def _validate_link_lengths(sc: Scenario) -> None:
         if ch.delay_s + ch.jitter_s > end:
             raise InputError(sc.source, f"{key}.{'jitter_s' if ch.jitter_s else 'delay_s'}",
                              f"delay_s + jitter_s = {ch.delay_s + ch.jitter_s:g} s is longer "
-                             f"than the run ({end:g} s)")
+                             f"than the run ({end:g} s{run})")
 
 
-def _validate_faults(sc: Scenario, names: set[str]) -> None:
+def _run_end(sc: Scenario, run_s: float | None) -> tuple[float, str]:
+    """The run's length (s) and how the messages name it (", --duration" if the caller's)."""
+    from .route import run_time_s
+
+    return (run_s, ", --duration") if run_s is not None else (run_time_s(sc), "")
+
+
+def _validate_faults(sc: Scenario, names: set[str], run_s: float | None) -> None:
     """Each fault names a rover of the fleet, a time within the run, a fraction in (0, 1],
     an actuator its rover has (actuator_dead), a follower (rover_lost)."""
     import math
 
-    from .route import run_time_s
     from .rovers import REGISTRY  # late import: rovers import mujoco
 
-    end = run_time_s(sc)
+    end, run = _run_end(sc, run_s)
     lost_at: dict[str, float] = {}
     order = sorted(range(len(sc.faults)), key=lambda j: (sc.faults[j].t_s, j))
     for i in order:  # (in time order: a fault after its rover's loss is refused)
@@ -364,7 +385,7 @@ def _validate_faults(sc: Scenario, names: set[str]) -> None:
                              f"{', '.join(r.name for r in sc.rovers)}")
         if not (math.isfinite(fault.t_s) and 0.0 <= fault.t_s < end):
             raise InputError(sc.source, f"{key}.t_s", f"{fault.t_s!r} s is not within the run "
-                             f"([0, {end:g}) s: a fault at its end would never act)")
+                             f"([0, {end:g}) s{run}: a fault at its end would never act)")
         if fault.rover in lost_at and fault.t_s >= lost_at[fault.rover]:
             raise InputError(sc.source, f"{key}.rover", f"{fault.rover} is lost at "
                              f"{lost_at[fault.rover]:g} s (a rover_lost fault), before this one")

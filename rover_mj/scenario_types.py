@@ -274,7 +274,8 @@ class Scenario:
         return p if p.is_absolute() else self.base_dir / p
 
     def total_duration_s(self) -> float:
-        """Simulated time of a timed mission's run (s); a route mission's:
+        """``duration_s``, else the sum of the phases' durations and rendezvous timeouts (s);
+        a run's length, with the turns that end on a heading and route missions:
         rover_mj.route.run_time_s."""
         if self.duration_s > 0:
             return self.duration_s

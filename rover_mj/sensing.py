@@ -75,8 +75,11 @@ def sensing_params(rovers: list[Rover], dt_s: float) -> tuple[np.ndarray, np.nda
         row[P_VEL_BIAS:P_VEL_BIAS + 2] = s.velocity_bias_m_s
         row[P_POS_WALK], row[P_VEL_WALK] = (s.position_walk_m_per_sqrt_s,
                                             s.velocity_walk_m_s_per_sqrt_s)
-        on[i] = bool(np.any(row != 0.0))
-        row[P_PERIOD] = sample_steps(s.rate_hz, dt_s)
+        period = sample_steps(s.rate_hz, dt_s)
+        # on: noise, a bias, a walk, or a hold (a rate alone is a noise-free zero-order hold;
+        # nothing but period 1 is the truth). (Tested before the period goes into the row.)
+        on[i] = bool(np.any(row != 0.0)) or period > 1
+        row[P_PERIOD] = period
     return on, params
 
 

@@ -186,6 +186,21 @@ def _mapping_rss_kib(address: int) -> int | None:
     return None
 
 
+def _resident_kib(a: np.ndarray) -> float:
+    """Resident KiB of ``a``'s own pages (mincore(2); a smaps mapping may have merged with a
+    neighbour's)."""
+    import ctypes
+
+    page = mmap.PAGESIZE
+    start = a.ctypes.data - a.ctypes.data % page
+    n = (a.ctypes.data + a.nbytes - start + page - 1) // page
+    vec = (ctypes.c_ubyte * n)()
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.mincore.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
+    assert libc.mincore(ctypes.c_void_p(start), ctypes.c_size_t(n * page), vec) == 0
+    return sum(v & 1 for v in vec) * page / 1024
+
+
 def _mapped(a: np.ndarray) -> bool:
     """Whether ``a``'s memory is an mmap (zeros_populated's) rather than numpy's own."""
     base = a
@@ -198,7 +213,8 @@ def _mapped(a: np.ndarray) -> bool:
 def test_the_log_is_mapped_when_allocated_and_unmapped_with_it():
     """The log's pages are mapped at allocation, not faulted one by one inside the loop (a
     first write cost ~10x a second there), and the mapping goes with the array. A log sized
-    beyond what its run is expected to write (a route mission's margin) is not."""
+    beyond what its run is expected to write (a route mission's margin, the paper mission's
+    turns that end on a heading) has only the expected rows' pages mapped."""
     import numba
 
     from rover_mj.record import POPULATE_MIN_BYTES, zeros_populated
@@ -216,11 +232,25 @@ def test_the_log_is_mapped_when_allocated_and_unmapped_with_it():
     assert _mapping_rss_kib(address) is None  # unmapped
     lazy = zeros_populated((2048, 4096), np.float64, populate=False)
     assert not _mapped(lazy)
-    # the loop's own log: mapped for a timed mission, not for a route mission's margin
-    sims = {}
-    for name in ("paper_mission", "paper_mission_path"):
+    part = zeros_populated((2048, 4096), np.float64, populate=512)  # the first quarter
+    assert _mapped(part)
+    # every page of the first 512 rows (16 MiB), none after (no huge pages on a plain mmap
+    # unless the system forces them: then at most one 2 MiB page more). (Measured before
+    # anything reads it: a read maps the zero page, which mincore counts.)
+    assert 16 * 1024 <= _resident_kib(part) <= 16 * 1024 + 2048
+    assert not part.any()
+    # the loop's own log: the rows each run is expected to write (rover_mj.route)
+    from rover_mj.route import expected_time_s
+
+    for name in ("paper_mission", "paper_mission_path", "demo"):
         sc = load_scenario(experiments_dir() / name / "scenario.toml")
         sim = Simulation(sc)
         sim.loop.begin()
-        sims[name] = sim.loop._log.buffers[0]
-    assert _mapped(sims["paper_mission"]) and not _mapped(sims["paper_mission_path"])
+        buf = sim.loop._log.buffers[0]
+        assert _mapped(buf), name
+        expected = min(buf.shape[0], int(round(expected_time_s(sc) / sc.physics.dt_s)) + 1)
+        kib = expected * buf.shape[1] * 8 / 1024
+        rss = _resident_kib(buf)
+        assert kib - 4 <= rss <= kib + 2048 + 4, (name, rss, kib, buf.nbytes / 1024)
+        if name != "demo":  # (the paper's missions: sized beyond what they are expected to write)
+            assert rss < 0.9 * buf.nbytes / 1024, name

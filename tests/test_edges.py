@@ -136,6 +136,52 @@ def test_two_writers_on_one_output_folder_are_refused(tmp_path, capsys):
                  "--duration", "0.1"]) == 0  # the lock went with the first run
 
 
+def test_every_writer_of_a_folder_takes_its_lock(tmp_path, capsys):
+    """Not only the CLI's run and sweep: the library's run_sweep and run_recorded, a script's
+    Monte Carlo helper, and rerun (before it writes the inputs it reruns) are refused on a
+    folder another writer holds, and write nothing there (two Monte Carlo scripts on one
+    --out once overwrote each other's result parts)."""
+    import argparse
+    from pathlib import Path
+
+    from rover_mj.atomic import FolderLock
+    from rover_mj.errors import InputError
+    from rover_mj.experiment import run_recorded
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sweep.driver import run_script_sweep, run_sweep
+    from rover_mj.sweep.engine import SerialEngine
+    from rover_mj.sweep.spec import expand, load_sweep
+
+    spec_path = Path(__file__).parent / "fixtures" / "sweep" / "spec.toml"
+    sc = tmp_path / "solo.toml"
+    sc.write_text(SOLO)
+    src = tmp_path / "src"
+    assert main(["run", str(sc), "--out", str(src), "--progress", "off", "--no-rrd",
+                 "--duration", "0.1"]) == 0
+    capsys.readouterr()
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    held = FolderLock(busy)
+    spec = load_sweep(spec_path)
+    quick = argparse.Namespace(out=str(busy), duration=1.0, limit=2, engine="serial", workers=1)
+    calls = [
+        lambda: run_sweep(spec, expand(spec, limit=2), busy, SerialEngine()),
+        lambda: run_script_sweep(spec_path, quick),
+        lambda: run_recorded(scenario_from_dict({"rovers": [{"name": "leader"}]}), busy, 0.1),
+    ]
+    for call in calls:
+        with pytest.raises(InputError, match="in use by another rover-mj"):
+            call()
+    assert main(["rerun", str(src / "run.mcap"), "--out", str(busy), "--no-rrd"]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "in use" in err[0], err
+    assert sorted(p.name for p in busy.iterdir()) == [FolderLock.NAME]  # nothing else
+    held.close()
+    rep = run_sweep(spec, expand(spec, limit=2), busy, SerialEngine(), summary=False)
+    assert rep.ran == 2 and not rep.interrupted
+    FolderLock(busy).close()  # run_sweep released it
+
+
 def test_a_disk_that_fills_stops_the_run_with_its_files_complete(tmp_path, capsys, monkeypatch):
     """The disk's free space falls below what the run keeps to close its files after 2 s of
     a 3 s run (statvfs faked: the guard is the only reader). Before, a full disk ended in a
@@ -288,3 +334,33 @@ def test_figures_from_the_forked_child_are_the_ones_drawn_alone(tmp_path, monkey
         assert sorted(p.name for p in outs[other].iterdir()) == names
         for n in names:
             assert (outs[other] / n).read_bytes() == (outs["alone"] / n).read_bytes(), (other, n)
+
+
+def test_a_timed_turn_that_ends_on_a_heading_runs_every_phase_after_it():
+    """A timed mission whose turn ends only on a heading: the run lasts until the mission
+    ends (it once lasted the sum of the durations, 0 s for the turn, and cut the mission
+    inside the turn). Closed form: a turn from 90 to 180 deg at 0.2 rad/s takes
+    (pi/2) / 0.2 = 7.854 s; the turn's ramp is compensated at its end (rover_mj.mission).
+    Each phase starts on the step after the one its predecessor ended on, so phase k starts
+    within k + 1 steps (1 ms each) of its nominal time, and the mission ends within 5."""
+    from rover_mj.route import ROUTE_TIME_MARGIN, expected_time_s, run_time_s
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sim import Simulation
+
+    sc = scenario_from_dict({"rovers": [{"name": "leader", "start_heading_deg": 90.0}],
+                             "phases": [
+        {"kind": "straight", "duration_s": 2.0, "speed_m_s": 1.0},
+        {"kind": "turn", "turn_rate_rad_s": 0.2, "until_heading_deg": 180.0},
+        {"kind": "straight", "duration_s": 3.0},
+        {"kind": "stop", "duration_s": 2.0}]})
+    turn_s = (np.pi / 2) / 0.2
+    assert expected_time_s(sc) == pytest.approx(7.0 + turn_s)
+    assert run_time_s(sc) == pytest.approx(7.0 + ROUTE_TIME_MARGIN * turn_s)
+    r = Simulation(sc).run()
+    starts = [e.t_s for e in r.events if e.kind == "phase_start"]
+    nominal = np.cumsum([0.0, 2.0, turn_s, 3.0])
+    assert len(starts) == 4, starts
+    assert np.all(np.abs(np.array(starts) - nominal) <= 1e-3 * np.arange(1, 5) + 1e-9), starts
+    [end] = [e.t_s for e in r.events if e.kind == "mission_end"]
+    assert abs(end - (nominal[-1] + 2.0)) <= 5e-3 + 1e-9 and r.t_s[-1] == pytest.approx(end)
+    assert np.degrees(r.psi_cmd_rad[-1]) == pytest.approx(180.0, abs=0.1)  # turned to 180

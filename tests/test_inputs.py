@@ -35,6 +35,14 @@ def write(tmp_path, text, name="scenario.toml"):
     (GOOD_ROVER + '[[phases]]\nkind = "straight"\nduration_s = -1\n', "phases[0].duration_s", ">= 0"),
     (GOOD_ROVER + '[[phases]]\nkind = "turn"\nduration_s = 1\n', "phases[0]", "exactly one of"),
     (GOOD_ROVER + '[[phases]]\nkind = "turn"\nturn_radius_m = -2\n', "phases[0].turn_radius_m", "> 0"),
+    # a stop of 0 s is "to the end": not before another phase (which would never run)
+    (GOOD_ROVER + '[[phases]]\nkind = "stop"\nduration_s = 0\n[[phases]]\nkind = "straight"\n'
+     'duration_s = 1\nspeed_m_s = 1\n', "phases[0].duration_s", "only the last phase"),
+    # a turn at speed 0, set or carried over from a stop: the heading is the velocity's
+    (GOOD_ROVER + '[[phases]]\nkind = "turn"\nturn_rate_rad_s = 0.5\nduration_s = 2\n'
+     'speed_m_s = 0\n', "phases[0].speed_m_s", "turn at speed 0"),
+    (GOOD_ROVER + '[[phases]]\nkind = "stop"\nduration_s = 1\n[[phases]]\nkind = "turn"\n'
+     'turn_radius_m = 5\nuntil_heading_deg = 90\n', "phases[1].speed_m_s", "carried over"),
     ('terrain_map = "missing.toml"\n' + GOOD_ROVER, "", "No such file"),
     ('name = "x"\nrovers = 3\n', "rovers", "must be a list"),
     ('name = \n', "", "TOML syntax error"),
@@ -260,3 +268,28 @@ def test_a_key_or_file_name_with_a_newline_is_quoted_on_one_line(tmp_path):
     with pytest.raises(InputError) as err:
         load_scenario(path)
     assert "\n" not in str(err.value) and "formation.a\\nb: unknown key" in str(err.value)
+
+
+def test_faults_and_links_are_checked_against_the_duration_on_the_command_line(tmp_path, capsys):
+    """rover-mj run --duration D: a fault at 5 s of a 3 s mission is within a 6 s run (it
+    was refused against the scenario's 3 s), and a fault at 2 s is refused in a 1 s run,
+    naming --duration (it was accepted, and never acted)."""
+    from rover_mj.cli import main
+
+    body = ('[[rovers]]\nname = "leader"\n[[rovers]]\nname = "f1"\nstart_xy_m = [2.5, 0.0]\n'
+            '[[phases]]\nkind = "straight"\nduration_s = 3.0\nspeed_m_s = 1.0\n'
+            '[[faults]]\nt_s = {t}\nrover = "f1"\nkind = "f_max"\nfraction = 0.5\n')
+    late = write(tmp_path, body.format(t=5.0), "late.toml")
+    with pytest.raises(InputError, match=r"faults\[0\]\.t_s.*\[0, 3\) s"):
+        load_scenario(late)
+    out = tmp_path / "out"
+    assert main(["run", str(late), "--out", str(out), "--duration", "6", "--progress", "off",
+                 "--no-rrd"]) == 0
+    assert (out / "results.json").is_file()
+    capsys.readouterr()
+    early = write(tmp_path, body.format(t=2.0), "early.toml")
+    assert main(["run", str(early), "--out", str(tmp_path / "out2"), "--duration", "1",
+                 "--progress", "off", "--no-rrd"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "faults[0].t_s" in err[0] and "[0, 1) s, --duration" in err[0], err
+    assert not (tmp_path / "out2").exists()

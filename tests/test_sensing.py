@@ -66,6 +66,17 @@ def test_a_sample_rate_holds_each_sample():
     assert (xs[changed] - r.xy_m[changed, 1]).std() == pytest.approx(0.01, rel=0.32)
 
 
+def test_a_sample_rate_alone_is_a_noise_free_hold():
+    """rate_hz with no noise, bias or walk: the sensed position is the truth of each sample
+    step (every 100 steps at 10 Hz), held in between (it was once taken for no model)."""
+    r = run(two({"rate_hz": 10.0}, duration_s=1.0))
+    xs, xy = r.xy_sensed_m[:, 1], r.xy_m[:, 1]
+    changed = np.flatnonzero(np.any(xs[1:] != xs[:-1], axis=1)) + 1
+    assert np.array_equal(changed, np.arange(100, r.t_s.size, 100))
+    assert np.array_equal(xs[changed], xy[changed])  # the truth at the sample, no noise
+    assert np.array_equal(xs[99], xs[0]) and not np.array_equal(xy[99], xy[0])  # held
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("rate_hz", [0.0, 50.0])
 def test_a_random_walk_bias_grows_as_sigma_squared_t(rate_hz):
