@@ -84,3 +84,9 @@ class FolderLock:
         if self._fd >= 0:
             os.close(self._fd)  # (closing releases the flock)
             self._fd = -1
+
+    def __enter__(self) -> FolderLock:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -10,6 +10,7 @@ import argparse
 import time
 from pathlib import Path
 
+from .atomic import FolderLock
 from .report import write_outputs
 from .scenario import Scenario
 from .sim import Result, Simulation
@@ -39,11 +40,12 @@ def run_recorded(sc: Scenario, out: Path, duration_s: float | None = None,
     check_run_size([sc], duration_s)  # a run too long is refused before anything is written
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    sim = Simulation(sc, terrain=terrain)
-    sinks = recording_sinks(sc, sim, out, duration_s=duration_s)
-    t0 = time.perf_counter()
-    res = sim.run(duration_s, sinks=sinks, monitors=monitors)
-    summary = write_outputs(res, sc, sim, out, time.perf_counter() - t0)
+    with FolderLock(out):  # one writer per folder, as rover-mj run (a second: one line)
+        sim = Simulation(sc, terrain=terrain)
+        sinks = recording_sinks(sc, sim, out, duration_s=duration_s)
+        t0 = time.perf_counter()
+        res = sim.run(duration_s, sinks=sinks, monitors=monitors)
+        summary = write_outputs(res, sc, sim, out, time.perf_counter() - t0)
     return sim, res, summary
 
 

@@ -124,6 +124,12 @@ def test_monte_carlo_runs_headless(tmp_path, spec):
                                                                                  True, True]
     assert (tmp_path / "comparison.png").stat().st_size > 0
     assert (tmp_path / "summary.md").stat().st_size > 0
+    if spec == "spec.toml":  # the same folder, a quick look of other draws (another
+        # --duration: other ids): the paired comparison counts only its own 2 missions
+        again = mod.main(["--out", str(tmp_path), "--engine", "serial", "--limit", "2",
+                          "--duration", "2", "--spec", spec])
+        assert again["ran"] == 2 and read_results(tmp_path).num_rows == 6
+        assert again["paired"]["missions_adapted"] == again["paired"]["missions_not_adapted"] == 1
 
 
 @pytest.mark.slow

@@ -169,3 +169,33 @@ def test_wheel_joints_outside_the_chassis_are_refused(tmp_path):
         scenario_from_dict({"rovers": [car_rover(external={"file": path,
                                                            "right_joint": "spare_hinge"})]})
     assert "joint 'spare_hinge'" in str(info.value) and "not inside" in str(info.value)
+
+
+@pytest.mark.slow
+def test_an_archive_is_viewed_with_the_model_it_attached(tmp_path):
+    """rover-mj view (result_from_archive) reads an external rover's model from the archive's
+    attachment (rovers/<name>.xml), not from the file the scenario named: that file was
+    relative to the scenario, and may have moved or gone (here: deleted after the run)."""
+    import shutil
+
+    from rover_mj.cli import main
+    from rover_mj.sinks.archive import result_from_archive
+
+    work = tmp_path / "work"
+    work.mkdir()
+    shutil.copy(CAR, work / "car.xml")
+    (work / "scenario.toml").write_text(
+        'name = "car_view"\n[[rovers]]\nname = "leader"\nstart_heading_deg = 0.0\n'
+        '[[rovers]]\nname = "car"\nmodel = "external_diff_drive"\nmass_kg = 30.0\n'
+        'f_max_n = 45.0\nstart_xy_m = [0.0, -2.5]\nstart_heading_deg = 0.0\n'
+        '[rovers.external]\nfile = "car.xml"\n'
+        '[[phases]]\nkind = "straight"\nduration_s = 1.0\nspeed_m_s = 0.5\n')
+    out = tmp_path / "out"
+    assert main(["run", str(work / "scenario.toml"), "--out", str(out), "--progress", "off",
+                 "--no-rrd"]) == 0
+    shutil.rmtree(work)
+    sc, _, res = result_from_archive(out / "run.mcap")
+    assert res.names == ("leader", "car") and res.t_s.size > 0
+    assert sc.rovers[1].model == "external_diff_drive"
+    assert main(["view", str(out / "run.mcap"), "--rrd", str(tmp_path / "v.rrd")]) == 0
+    assert (tmp_path / "v.rrd").stat().st_size > 1000

@@ -269,6 +269,23 @@ def test_view_rebuilds_the_run_from_the_archive(demo_run, tmp_path):
     assert rrd.stat().st_size > 10000
 
 
+def test_a_truncated_archive_is_refused_in_one_line(demo_run, tmp_path, capsys):
+    """view (and result_from_archive) of a cut archive, or of a stub that only has MCAP's
+    magic bytes: exit 2, one line naming the file and saying to recover it; no recording."""
+    from rover_mj.cli import main
+
+    out = demo_run[2]
+    data = out.read_bytes()
+    for name, cut in (("cut.mcap", data[:100000]), ("stub.mcap", data[:20])):
+        bad = tmp_path / name
+        bad.write_bytes(cut)
+        rrd = tmp_path / f"{name}.rrd"
+        assert main(["view", str(bad), "--rrd", str(rrd)]) == 2
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(err) == 1 and str(bad) in err[0] and "recover it first" in err[0], err
+        assert not rrd.exists()
+
+
 @pytest.mark.slow
 def test_an_archive_reruns_alone_bit_identical(tmp_path, monkeypatch):
     """A scenario in a subfolder that ``extends`` a base in another, whose map lies in a

@@ -472,6 +472,26 @@ def test_sigint_stops_the_sweep_and_the_same_command_resumes_it(tmp_path):
     assert (out / "summary.md").is_file() and (out / "hist_peak_error_saturated.png").is_file()
 
 
+@pytest.mark.no_loop
+@pytest.mark.parametrize("error", [EOFError("unexpected EOF"), OSError(32, "Broken pipe")])
+def test_a_pool_that_cannot_start_its_workers_during_a_stop_just_stops(monkeypatch, error):
+    """A signal to the whole process group while the pool starts: the forkserver dies and
+    submit raises EOFError or OSError (not BrokenProcessPool). With the stop asked for,
+    the engine stops with nothing run (it was a ~40-line traceback and exit 1)."""
+    from rover_mj.sweep import engine as eng
+
+    class Dead:  # a pool whose forkserver died
+        def submit(self, fn, *a):
+            raise error
+
+        def shutdown(self, wait=True, cancel_futures=False):
+            pass
+
+    e = eng.ProcessEngine(2)
+    monkeypatch.setattr(e, "_pool", Dead)
+    assert list(e.map_batches(len, [[1], [2]], should_stop=iter([False, True, True]).__next__)) == []
+
+
 def test_a_stop_after_the_last_batch_still_stops_and_the_same_call_writes_the_summary(
         tmp_path, spec, missions, serial_rows):
     out = tmp_path / "out"
@@ -520,6 +540,25 @@ def test_summary_and_plots(tmp_path, spec, missions, serial_rows):
     for m in ("peak_error_saturated", "peak_error_unsaturated", "saturation_time_s", "mission_time_s"):
         assert (out / f"hist_{m}.png").stat().st_size > 1000
     assert json.loads((out / "sweep.json").read_text())["grid_points"] == 2
+
+
+@pytest.mark.parametrize("values", [
+    [1.0, 1.0 + 2.2e-16, 1.0 + 4.4e-16, 1.0],  # equal up to rounding: numpy refuses the bins
+    [0.0, 0.0, 0.0, 0.0],
+    [3e-300, 3e-300, 3e-300, 3.0000000000000003e-300],
+    [0.1, 0.2, 0.3, 0.4],
+])
+def test_histograms_of_values_equal_up_to_rounding_are_drawn(tmp_path, spec, values):
+    """A metric equal in every mission up to a few ULPs (a sweep of a parameter that does not
+    change it) once crashed the summary, so the sweep could never finish."""
+    from rover_mj.sweep.summary import PLOTTED, plot_distributions
+
+    plotted = [k for k in PLOTTED if k in spec.metrics]
+    cols = {"ok": np.ones(4, bool), "grid_point": np.array([0, 1, 0, 1]),
+            **{k: np.array(values) for k in plotted}}
+    files = plot_distributions(tmp_path, spec, cols)
+    assert [p.name for p in files] == [f"hist_{k}.png" for k in plotted] and plotted
+    assert all(p.stat().st_size > 1000 for p in files)
 
 
 def test_paper_mission_metrics(tmp_path):

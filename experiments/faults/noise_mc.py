@@ -14,6 +14,7 @@ the tests); ``--limit N`` runs only the first N missions.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -30,11 +31,12 @@ STYLE = {"none": dict(ls="-", lw=3.0, alpha=0.6), "projection": dict(ls="--", ma
          "sigma": dict(ls="-", marker="o"), "dead_zone": dict(ls=":", marker="^")}
 
 
-def table(out: Path) -> list[dict]:
+def table(out: Path, ids: Sequence[str] | None = None) -> list[dict]:
     """Per (noise level, modification): missions, the peak formation error (%, median and
     95th percentile), the estimates' growth rate (median, 1/s), their smallest value, the
-    followers' saturated time (median, s)."""
-    cols = to_numpy(read_results(out))
+    followers' saturated time (median, s). Over the rows of ``ids`` (the sweep's missions;
+    None: every row in ``out``)."""
+    cols = to_numpy(read_results(out, ids=ids))
     ok = np.asarray(cols["ok"], dtype=bool)
     noise = np.asarray(cols[NOISE], dtype=float)
     mode = np.asarray(cols[MODE]).astype(str)
@@ -106,7 +108,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = sweep_script_parser(__doc__, "noise_mc").parse_args(argv)
     out = Path(args.out)
     rep = run_script_sweep(SPEC, args)
-    rows = table(out)
+    rows = table(out, rep.ids)
     n = sum(r["missions"] for r in rows)
     figure(rows, out / "noise_mc.png", f"{n} missions: a follower under velocity noise, "
            "300 s (240 s straight, 60 s turn), friction +-30 %")

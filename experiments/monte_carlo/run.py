@@ -14,6 +14,7 @@ mission after S simulated seconds; ``--limit N`` runs only the first N missions.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +36,15 @@ PANELS = {"peak_error_saturated": ("peak formation error while saturated", "%", 
           "clearance_m": ("smallest clearance to an obstacle", "m", 1.0, False)}
 
 
-def comparison(out: Path, title: str = "paper mission") -> Path:
-    """comparison.png: each panel metric's distribution with vs without speed adaptation."""
+def comparison(out: Path, title: str = "paper mission", ids: Sequence[str] | None = None) -> Path:
+    """comparison.png: each panel metric's distribution with vs without speed adaptation
+    (over the rows of ``ids``, the sweep's missions; None: every row in ``out``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cols = to_numpy(read_results(out))
+    cols = to_numpy(read_results(out, ids=ids))
     ok = np.asarray(cols["ok"], dtype=bool)
     adapt = np.asarray(cols["coordination.speed_adaptation"], dtype=bool)
     fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.4))
@@ -72,14 +74,15 @@ def comparison(out: Path, title: str = "paper mission") -> Path:
     return path
 
 
-def paired(out: Path) -> dict:
+def paired(out: Path, ids: Sequence[str] | None = None) -> dict:
     """The paired comparison, draw i with vs without adaptation (common random numbers),
     written to ``paired.json``: missions with an obstacle contact per arm; among the draws
     in which a follower saturates in both arms, how often the adapted peak error while
-    saturated is the lower; the median smallest clearance per arm (m)."""
+    saturated is the lower; the median smallest clearance per arm (m). Over the rows of
+    ``ids`` (the sweep's missions; None: every row in ``out``)."""
     import json
 
-    cols = to_numpy(read_results(out))
+    cols = to_numpy(read_results(out, ids=ids))
     ok = np.asarray(cols["ok"], dtype=bool)
     adapt = np.asarray(cols["coordination.speed_adaptation"], dtype=bool)
     draw = np.asarray(cols["draw"], dtype=np.int64)
@@ -110,8 +113,8 @@ def main(argv: list[str] | None = None) -> dict:
     out = Path(args.out)
     rep = run_script_sweep(SPECS[args.spec], args)
     fig = comparison(out, "paper mission as a route" if args.spec == "spec_path.toml"
-                     else "paper mission")
-    pairs = paired(out)
+                     else "paper mission", rep.ids)
+    pairs = paired(out, rep.ids)
     print(f"monte carlo: {rep.ran} missions run ({rep.failed} failed) in {rep.wall_s:.0f} s; "
           f"{out / 'summary.md'}, {fig}; paired: {pairs}")
     return {"ran": rep.ran, "failed": rep.failed, "wall_s": rep.wall_s, "out": str(out),

@@ -7,7 +7,10 @@ same Rerun layout can be built from an archive (``rover-mj view``).
 
 from __future__ import annotations
 
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -16,13 +19,39 @@ from ..scenario import scenario_from_dict
 from ..terrain import terrain_from_dict
 from .mcap_sink import read_archive
 
+T = TypeVar("T")
+
+
+def _readable(read: Callable[[str | Path], T], path: str | Path) -> T:
+    """``read(path)``, a file the mcap reader cannot read (truncated, a killed run's .part,
+    not MCAP) refused in one line."""
+    from ..errors import InputError
+
+    try:
+        return read(path)
+    except Exception as exc:  # noqa: BLE001 - the mcap reader raises several kinds
+        raise InputError(str(path), "", f"not a readable MCAP archive ({type(exc).__name__}: "
+                         f"{exc}); a killed run's archive: rover-mj recover it first") from None
+
 
 def result_from_archive(path: str | Path):
     """(Scenario, TerrainMap, Result) from an MCAP archive written by McapSink."""
-    arch = read_archive(path)
+    arch = _readable(read_archive, path)
     scen = arch.scenario_dict()
     scen["terrain_map"] = ""  # the terrain comes from the archive itself
-    sc = scenario_from_dict(scen, source=str(path))
+    with tempfile.TemporaryDirectory() as tmp:
+        # an external rover's model comes from the archive too (rover_mj.inputs attaches it
+        # as rovers/<name><suffix>): the file it named may be relative, moved or gone
+        for r in scen.get("rovers", []):
+            ext = r.get("external") if isinstance(r, dict) else None
+            if isinstance(ext, dict) and ext.get("file"):
+                name = f"rovers/{r.get('name')}{Path(str(ext['file'])).suffix}"
+                if name in arch.attachments:
+                    copy = Path(tmp) / name
+                    copy.parent.mkdir(parents=True, exist_ok=True)
+                    copy.write_bytes(arch.attachments[name])
+                    ext["file"] = str(copy)
+        sc = scenario_from_dict(scen, source=str(path))
     terrain = terrain_from_dict(arch.terrain_dict(), source=str(path))
     names = tuple(r["name"] for r in scen["rovers"])
     n, nf = len(names), len(names) - 1
@@ -86,10 +115,7 @@ def archived_inputs(path: str | Path) -> tuple[dict[str, bytes], float | None, f
     from ..inputs import ORIGINAL_FILE, SCENARIO_FILE
     from .mcap_sink import read_inputs
 
-    try:
-        meta, att = read_inputs(path)
-    except Exception as exc:  # noqa: BLE001 - the mcap reader raises several kinds
-        raise InputError(str(path), "", f"not a readable MCAP archive: {exc}") from None
+    meta, att = _readable(read_inputs, path)
     if "run_duration_s" not in meta or SCENARIO_FILE not in att:
         raise InputError(str(path), "attachments", "this archive does not carry its resolved "
                          "inputs (written by an older rover_mj): it cannot be rerun on its own")

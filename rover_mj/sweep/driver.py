@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
+from ..atomic import FolderLock
 from .engine import Engine
 from .results import PartWriter, read_results, schema_for, write_manifest
 from .runner import failed_row, run_batch
@@ -31,6 +32,8 @@ class SweepReport:
         wall_s: wall time of the run phase (s).
         parts: Parquet parts written now.
         summary: files of the summary (empty unless the sweep is complete).
+        ids: the missions' ids, in order (``read_results(out, ids=rep.ids)``: this sweep's
+            rows alone, in a folder that also holds rows of other draws).
     """
 
     total: int
@@ -42,6 +45,7 @@ class SweepReport:
     wall_s: float = 0.0
     parts: int = 0
     summary: tuple[Path, ...] = ()
+    ids: tuple[str, ...] = ()
 
 
 class Progress:
@@ -79,15 +83,32 @@ def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path,
               batch_size: int = 8, progress: Progress | None = None,
               should_stop: Callable[[], bool] | None = None,
               batch_fn: Callable[[Sequence[Mission]], list[dict[str, Any]]] = run_batch,
-              summary: bool = True) -> SweepReport:
+              summary: bool = True, lock: bool = True) -> SweepReport:
     """Run the missions not yet done in ``out_dir``, a part per finished batch; write the
     summary (``summary.md``, plots) once every mission has a row, unless ``summary`` is
-    False. ``should_stop()`` ends it early (resumable: the same call again runs the rest)."""
+    False. ``should_stop()`` ends it early (resumable: the same call again runs the rest).
+    The folder is locked meanwhile (rover_mj.atomic.FolderLock: a second driver on it is
+    refused in one line), unless ``lock`` is False (the caller holds the lock)."""
+    if not lock:
+        return _run_sweep(spec, missions, out_dir, engine, batch_size, progress, should_stop,
+                          batch_fn, summary)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    with FolderLock(Path(out_dir)):
+        return _run_sweep(spec, missions, out_dir, engine, batch_size, progress, should_stop,
+                          batch_fn, summary)
+
+
+def _run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path,
+               engine: Engine, batch_size: int, progress: Progress | None,
+               should_stop: Callable[[], bool] | None,
+               batch_fn: Callable[[Sequence[Mission]], list[dict[str, Any]]],
+               summary: bool) -> SweepReport:
     schema = schema_for(spec)
     writer = PartWriter(out_dir, schema)  # refuses another sweep's folder before writing anything
     done = writer.finished_ids()
     todo = [m for m in missions if m.id not in done]
-    rep = SweepReport(total=len(missions), skipped=len(missions) - len(todo))
+    rep = SweepReport(total=len(missions), skipped=len(missions) - len(todo),
+                      ids=tuple(m.id for m in missions))
     batches = batches_of(todo, batch_size)
     t0 = time.perf_counter()
     if progress is not None:
@@ -149,7 +170,9 @@ def run_script_sweep(spec_path: str | Path, args: Any) -> Any:
     from .spec import expand, load_sweep, spec_with_duration
 
     out = Path(args.out)
-    path = spec_with_duration(spec_path, out, args.duration) if args.duration else spec_path
-    spec = load_sweep(path)
-    return run_sweep(spec, expand(spec, limit=args.limit), out,
-                     make_engine(args.engine, args.workers, None))
+    out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(out):  # (before the quick look's spec is written into it)
+        path = spec_with_duration(spec_path, out, args.duration) if args.duration else spec_path
+        spec = load_sweep(path)
+        return run_sweep(spec, expand(spec, limit=args.limit), out,
+                         make_engine(args.engine, args.workers, None), lock=False)

@@ -201,8 +201,12 @@ class ProcessEngine:
                         while todo and len(running) < self.max_in_flight:
                             running[pool.submit(fn, batches[todo[0]])] = todo[0]
                             todo.popleft()
-                except BrokenProcessPool:  # it died between two waits: handled below
-                    pass
+                except (BrokenProcessPool, EOFError, OSError):
+                    # it died between two waits, or its forkserver died starting a worker
+                    # (a signal to the whole process group: handled as a stop if it is one)
+                    if stop():
+                        stopped = True
+                        break
                 if not running:
                     if not todo and not retry:
                         break

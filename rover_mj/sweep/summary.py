@@ -106,6 +106,20 @@ def _num(x: float) -> str:
     return "" if math.isnan(x) else f"{x:.4g}"
 
 
+def _bin_edges(v: np.ndarray) -> np.ndarray | int:
+    """Histogram bins of ``v``: 5-30 edges over its range, or, for values equal to within
+    1e-9 of their size (numpy refuses bins narrower than a few ULPs), 10 bins of +-0.1 %
+    around them (+-0.5 around 0)."""
+    if not v.size:
+        return 10
+    lo, hi = float(v.min()), float(v.max())
+    size = max(abs(lo), abs(hi))
+    if hi - lo > 1e-9 * size:
+        return np.histogram_bin_edges(v, bins=min(30, max(5, int(np.sqrt(v.size)))))
+    half = 1e-3 * size if size > 0 else 0.5
+    return np.linspace(lo - half, hi + half, 11)
+
+
 def plot_distributions(out: Path, spec: SweepSpec, cols: dict[str, np.ndarray]) -> list[Path]:
     """One PNG per distribution metric in the spec: a histogram per grid point, side by side
     (shared axes). Returns the files written."""
@@ -124,8 +138,7 @@ def plot_distributions(out: Path, spec: SweepSpec, cols: dict[str, np.ndarray]) 
         k = len(points)
         fig, axes = plt.subplots(1, k, figsize=(min(4.0 * k, 16.0), 3.2), sharex=True, sharey=True,
                                  squeeze=False)
-        bins = np.histogram_bin_edges(allv, bins=min(30, max(5, int(np.sqrt(allv.size or 1))))) \
-            if allv.size and np.ptp(allv) > 0 else 10
+        bins = _bin_edges(allv)
         for g, ax in enumerate(axes[0]):
             d = data[g]
             if d.size:
