@@ -295,10 +295,16 @@ def cmd_run(args: argparse.Namespace) -> int:
           + f" ({time.perf_counter() - IMPORTED_AT:.1f} s in all from the package import; the "
           f"run is the loop with the sinks writing beside it in their own thread, busy "
           f"{timed.wall_s:.1f} s)")
+    err_max = summary["max_formation_error_outside_step_switches"]
+    headline = ("no formation error after the rendezvous (it never ended)" if err_max != err_max
+                else f"largest formation error after the rendezvous {100 * err_max:.2f} % (Eq. "
+                     "36; outside step switches of formation, where it restarts by design)")
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "
-          f"largest formation error after the rendezvous "
-          f"{100 * summary['max_formation_error_outside_step_switches']:.2f} % (Eq. 36; outside "
-          f"step switches of formation, where it restarts by design); output in {out}")
+          f"{headline}; output in {out}")
+    if res.aborted:  # (a timed-out rendezvous): the outputs are written, not a success
+        print(f"rover-mj: error: {sc.source}: the mission aborted: {res.aborted}; outputs in "
+              f"{out}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -288,13 +288,23 @@ def summarize(res, sc, terrain=None) -> dict:
         "saturated_fraction": {n: float(res.saturated_rows[i] / rows) if rows else 0.0
                                for i, n in enumerate(res.names)},
         "clearance": clearance(kept, sc, terrain),
+        "aborted": getattr(kept, "aborted", ""),  # why the mission stopped early ("": it did not)
     }
 
 
 def _after_rendezvous_max(res, sc) -> float:
-    """Largest formation error once the rendezvous (if any) is over (``res``: a Series)."""
+    """Largest formation error once the rendezvous (if any) is over (``res``: a Series);
+    NaN if the run had a rendezvous and never got past it (timed out: there is no such
+    error, and 0 would read as a perfect formation)."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
+    if _stuck_in_rendezvous(res, first):
+        return math.nan
     return _top(v for p, v in res.phase_max.items() if p >= first)
+
+
+def _stuck_in_rendezvous(res, first: int) -> bool:
+    """The run began with a rendezvous (``first`` 1), logged rows, and no phase after it."""
+    return first == 1 and res.rows > 0 and not any(p >= 1 for p in res.phase_max)
 
 
 def _top(values) -> float:
@@ -313,6 +323,8 @@ def _outside_step_switches_max(res, sc) -> float:
     """Largest formation error after the rendezvous, leaving out the phases that start with a
     step switch of formation (the error restarts there by design: the slots jump)."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
+    if _stuck_in_rendezvous(res, first):
+        return math.nan
     skip = set(step_switch_phases(sc))
     return _top(v for p, v in res.phase_max.items() if p >= first and p not in skip)
 

@@ -364,3 +364,26 @@ def test_a_timed_turn_that_ends_on_a_heading_runs_every_phase_after_it():
     [end] = [e.t_s for e in r.events if e.kind == "mission_end"]
     assert abs(end - (nominal[-1] + 2.0)) <= 5e-3 + 1e-9 and r.t_s[-1] == pytest.approx(end)
     assert np.degrees(r.psi_cmd_rad[-1]) == pytest.approx(180.0, abs=0.1)  # turned to 180
+
+
+def test_an_aborted_mission_is_not_reported_as_a_success(tmp_path, capsys):
+    """A rendezvous that times out (a follower 200 m away, 2 s): the outputs are written,
+    results.json says why it aborted and has no error "after the rendezvous" (NaN, not the
+    0 % of a perfect formation: no phase after it ran), and the exit status is 1 with one
+    line naming the file."""
+    import math
+
+    sc = tmp_path / "rdv.toml"
+    sc.write_text('name = "rdv"\n[[rovers]]\nname = "leader"\n[[rovers]]\nname = "f1"\n'
+                  'start_xy_m = [200.0, 0.0]\n[[phases]]\nkind = "rendezvous"\ntimeout_s = 2.0\n'
+                  '[[phases]]\nkind = "straight"\nduration_s = 5.0\nspeed_m_s = 1.0\n')
+    out = tmp_path / "out"
+    assert main(["run", str(sc), "--out", str(out), "--progress", "off", "--no-rrd"]) == 1
+    err = _err(capsys)
+    assert len(err) == 1 and str(sc) in err[0] and "rendezvous timed out" in err[0], err
+    summary = json.loads((out / "results.json").read_text())
+    assert "rendezvous timed out" in summary["aborted"]
+    assert math.isnan(summary["max_formation_error_after_rendezvous"])
+    assert math.isnan(summary["max_formation_error_outside_step_switches"])
+    assert summary["max_formation_error"] > 0.5  # 200 m off its slot the whole time
+    assert OUTPUTS - {"run.rrd"} <= {p.name for p in out.iterdir()}

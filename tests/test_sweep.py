@@ -150,6 +150,12 @@ BAD = [
      "random.rovers[1].k_s2", "already set by random.rovers[*].k_s2"),
     ('[grid]\n"rovers[1].k_s2" = [10.0]\n[random]\n"rovers[1].k_s2" = { choice = [1.0] }\n',
      "random.rovers[1].k_s2", "already set by grid.rovers[1].k_s2"),
+    # one field written twice, quoted and as a table (TOML keeps both: the driver once
+    # dropped one of them silently)
+    ('[grid]\n"coordination.speed_adaptation" = [true]\n[grid.coordination]\n'
+     'speed_adaptation = [false]\n', "grid.coordination.speed_adaptation", "is set twice"),
+    ('[random]\n"rovers[1].k_s2" = { choice = [1.0] }\n[random."rovers[1]"]\n'
+     'k_s2 = { choice = [2.0] }\n', "random.rovers[1].k_s2", "is set twice"),
     ('metrics = ["peak_eror_saturated"]\n', "metrics[0]", "did you mean 'peak_error_saturated'"),
     ('metrics = ["v_bar_follower1"]\n', "metrics[0]", "only for the paper mission's timeline"),
     ('metrics = []\n', "metrics", "at least one metric"),

@@ -315,8 +315,10 @@ def load_sweep(path: str | Path) -> SweepSpec:
     for entry, entry_targets in [(f"grid.{a.path}", a.targets) for a in grid] + \
                                 [(f"random.{r.entry}", (r.target,)) for r in random]:
         for t in entry_targets:
-            if t.path in seen and seen[t.path] != entry:
-                raise InputError(file, entry, f"{t.path} is already set by {seen[t.path]}")
+            if t.path in seen:  # (also the same entry twice: a quoted and a table key)
+                why = ("is set twice (as a quoted key and in a table?)" if seen[t.path] == entry
+                       else f"is already set by {seen[t.path]}")
+                raise InputError(file, entry, f"{t.path} {why}")
             seen[t.path] = entry
     targets = {t.path: t for a in grid for t in a.targets} | {r.path: r.target for r in random}
     columns = {a.path: a.targets[0].path for a in grid} | {r.path: r.path for r in random}
