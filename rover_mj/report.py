@@ -73,6 +73,13 @@ def _plot(ax, t: np.ndarray, y: np.ndarray, *args, **kwargs):
 
 
 
+#: a fleet larger than this gets no per-rover legend, and Fig. 6 shows only the first
+#: FIGURE_FOLLOWERS followers (a panel pair each: 499 followers made a 7 MB, 4-minute figure;
+#: every rover is in run.mcap and run.rrd)
+FIGURE_ROVERS = 12
+FIGURE_FOLLOWERS = 6
+
+
 def fig_map(res, terrain, masses, snapshots_s=(5, 15, 28, 45, 52, 70, 86, 95)):
     """Fig. 2: terrain map, traces and snapshots (markers sized by mass)."""
     fig, ax = plt.subplots(figsize=(8, 7))
@@ -105,7 +112,8 @@ def fig_map(res, terrain, masses, snapshots_s=(5, 15, 28, 45, 52, 70, 86, 95)):
     ax.set_xlabel("X east (m)")
     ax.set_ylabel("Y north (m)")
     ax.set_title("Traces of the rovers over the terrain (cf. the paper's Fig. 2)")
-    ax.legend(loc="upper left", fontsize=8)  # fixed: "best" searches ~1 s per figure
+    if len(res.names) <= FIGURE_ROVERS:
+        ax.legend(loc="upper left", fontsize=8)  # fixed: "best" searches ~1 s per figure
     return fig
 
 
@@ -147,7 +155,8 @@ def fig_force_speed(res, f_max):
         a.axhline(f_max[n], color=_color(n), ls=":", lw=0.6)
         _plot(b, res.t_s, speed[:, n], color=_color(n), lw=0.8, label=name)
     a.set_ylabel("|F| (N)")
-    a.legend(loc="upper right", fontsize=7)
+    if len(res.names) <= FIGURE_ROVERS:
+        a.legend(loc="upper right", fontsize=7)
     b.set_ylabel("speed (m/s)")
     b.set_xlabel("time (s)")
     a.set_title("Control force magnitude and speed (cf. Fig. 5)")
@@ -163,8 +172,9 @@ def fig_estimates(res):
         ax.text(0.5, 0.5, "a leader alone: no follower estimates friction", ha="center",
                 va="center")
         return fig
-    fig, axes = plt.subplots(2, nf, figsize=(4.5 * nf, 5.5), sharex=True, squeeze=False)
-    for f in range(nf):
+    shown = min(nf, FIGURE_FOLLOWERS)
+    fig, axes = plt.subplots(2, shown, figsize=(4.5 * shown, 5.5), sharex=True, squeeze=False)
+    for f in range(shown):
         a, b = axes[0, f], axes[1, f]
         th = res.theta[:, f]
         _plot(a, res.t_s, res.mu[:, f + 1], "k", lw=1.2, label="true mu (own)")
@@ -184,7 +194,8 @@ def fig_estimates(res):
         if f == 0:
             a.legend(loc="upper right", fontsize=6, ncol=2)
             b.legend(loc="upper right", fontsize=6, ncol=2)
-    fig.suptitle("Estimated and true friction (cf. Fig. 6)")
+    more = f" (followers 1-{shown} of {nf}; all are in run.mcap)" if shown < nf else ""
+    fig.suptitle(f"Estimated and true friction (cf. Fig. 6){more}")
     return fig
 
 

@@ -387,3 +387,30 @@ def test_an_aborted_mission_is_not_reported_as_a_success(tmp_path, capsys):
     assert math.isnan(summary["max_formation_error_outside_step_switches"])
     assert summary["max_formation_error"] > 0.5  # 200 m off its slot the whole time
     assert OUTPUTS - {"run.rrd"} <= {p.name for p in out.iterdir()}
+
+
+@pytest.mark.no_loop
+def test_figures_of_a_large_fleet_show_a_few_rovers_and_say_so():
+    """500 rovers once took ~4 min of figures (a Fig. 6 panel pair per follower, a 7 MB PNG,
+    legends of 500 entries). Above FIGURE_ROVERS there is no per-rover legend, and Fig. 6
+    shows FIGURE_FOLLOWERS followers with a title that says how many there are."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rover_mj.record import Result
+    from rover_mj.report import FIGURE_FOLLOWERS, FIGURE_ROVERS, fig_estimates, fig_force_speed
+
+    for n in (3, FIGURE_ROVERS + 1, 40):
+        res = Result.empty(tuple(f"r{i}" for i in range(n)), 50)
+        res.t_s[:] = np.arange(50) * 1e-3
+        fig = fig_estimates(res)
+        shown = min(n - 1, FIGURE_FOLLOWERS)
+        assert len(fig.axes) == 2 * shown
+        title = fig._suptitle.get_text()
+        assert (f"of {n - 1}" in title) == (shown < n - 1), title
+        plt.close(fig)
+        fig = fig_force_speed(res, np.full(n, 10.0))
+        assert (fig.axes[0].get_legend() is not None) == (n <= FIGURE_ROVERS)
+        plt.close(fig)
