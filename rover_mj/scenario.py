@@ -251,6 +251,8 @@ def validate_scenario(sc: Scenario, run_s: float | None = None) -> None:
                                  "a follower's downlink/uplink override [comms] for that follower")
             if ch is not None:
                 _check_link(f, f"{key}.{name}", ch)
+    if tm is not None:
+        _validate_starts_clear(sc, tm)
     for i, ph in enumerate(sc.phases):
         _validate_phase(sc, ph, f, f"phases[{i}]")
     for i, ((speed, _), ph) in enumerate(zip(phase_motion(sc), sc.phases, strict=True)):
@@ -358,6 +360,22 @@ def _validate_link_lengths(sc: Scenario, run_s: float | None) -> None:
             raise InputError(sc.source, f"{key}.{'jitter_s' if ch.jitter_s else 'delay_s'}",
                              f"delay_s + jitter_s = {ch.delay_s + ch.jitter_s:g} s is longer "
                              f"than the run ({end:g} s{run})")
+
+
+def _validate_starts_clear(sc: Scenario, tm) -> None:
+    """No rover starts with its hull inside an obstacle: MuJoCo's contact would throw it out
+    at many times what its F_max allows (a follower left at 11 m/s), or wedge a wheeled
+    rover in it."""
+    import numpy as np
+
+    xy = np.array([[r.start_xy_m for r in sc.rovers]], dtype=float)  # (1, N, 2)
+    radii = np.array([r.radius_m for r in sc.rovers], dtype=float)
+    for i, (c, name, _) in enumerate(tm.smallest_clearance(xy, radii)):
+        if c < 0.0:
+            r = sc.rovers[i]
+            raise InputError(sc.source, f"rovers[{i}].start_xy_m", (
+                f"{r.name} starts inside obstacle {name!r}: its hull (radius_m = {r.radius_m:g})"
+                f" overlaps it by {-c:.3g} m; start it outside"))
 
 
 def _run_end(sc: Scenario, run_s: float | None) -> tuple[float, str]:

@@ -293,3 +293,21 @@ def test_faults_and_links_are_checked_against_the_duration_on_the_command_line(t
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "faults[0].t_s" in err[0] and "[0, 1) s, --duration" in err[0], err
     assert not (tmp_path / "out2").exists()
+
+
+def test_a_rover_that_starts_inside_an_obstacle_is_refused(tmp_path):
+    """Its hull (0.3 m) at the centre of a 1 m rock, 1.3 m deep: refused in one line naming
+    the rover's start and the obstacle (MuJoCo threw the follower out at 11 m/s, against the
+    ~1.3 m/s its F_max allows). 1.31 m from the centre, just clear, it loads."""
+    (tmp_path / "map.toml").write_text(
+        '[default]\nname = "easy"\nkind = "easy"\nmu = 0.1\nbeta_s_per_m = 0.07\n'
+        '[[zones]]\nname = "rock"\nkind = "obstacle"\nshape = "circle"\ncenter_m = [2.5, 5.0]\n'
+        'radius_m = 1.0\n')
+    body = ('terrain_map = "map.toml"\n[[rovers]]\nname = "leader"\n[[rovers]]\nname = "f1"\n'
+            'start_xy_m = [{x}, 5.0]\n[[phases]]\nkind = "straight"\nduration_s = 1.0\n'
+            'speed_m_s = 1.0\n')
+    with pytest.raises(InputError, match=r"f1 starts inside obstacle 'rock'.*overlaps it by 1\.3"
+                       ) as info:
+        load_scenario(write(tmp_path, body.format(x=2.5)))
+    assert info.value.key == "rovers[1].start_xy_m"
+    assert load_scenario(write(tmp_path, body.format(x=2.5 + 1.31))).rovers[1].name == "f1"
