@@ -18,12 +18,31 @@ from .sinks.mcap_sink import McapSink
 from .terrain import TerrainMap
 
 
+def positive(kind: type = float):
+    """An argparse ``type``: a finite number > 0 of ``kind`` (float or int), else argparse's
+    own error (usage and one line, exit 2) before anything runs."""
+    import math
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__  # (argparse names the type in its messages)
+    return parse
+
+
 def script_parser(doc: str, name: str) -> argparse.ArgumentParser:
     """The command line every experiment script starts from: its docstring's first line,
-    ``--out`` (default ``runs/<name>-<time>``) and ``--duration`` (simulated s, a quick look)."""
+    ``--out`` (default ``runs/<name>-<time>``) and ``--duration`` (simulated s > 0, a quick
+    look)."""
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--out", default=f"runs/{name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    ap.add_argument("--duration", type=float, help="simulated time (s), for a quick look")
+    ap.add_argument("--duration", type=positive(), help="simulated time (s), for a quick look")
     return ap
 
 

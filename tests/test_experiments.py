@@ -153,3 +153,21 @@ def test_slopes_script_runs_headless(tmp_path):
     assert set(res) == {"without the estimator", "with the estimator"}
     for f in ("slopes.png", "results.md", "results.json"):
         assert (tmp_path / f).stat().st_size > 0, f
+
+
+@pytest.mark.no_loop
+@pytest.mark.parametrize("name,script,argv", [
+    ("paper_mission", "run.py", ["--duration", "-1"]),  # wrote its figures, then crashed
+    ("wedge_random", "run.py", ["--duration", "nan"]),  # ran, "max formation error nan %"
+    ("slopes", "run.py", ["--duration", "0"]),
+    ("monte_carlo", "run.py", ["--limit", "0"]),  # a traceback and a half-made folder
+    ("monte_carlo", "run.py", ["--workers", "0"]),  # silently the CPU count
+    ("faults", "noise_mc.py", ["--duration", "inf"]),
+])
+def test_a_scripts_bad_numbers_are_refused_before_anything_runs(tmp_path, capsys, name, script,
+                                                                 argv):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as info:
+        load(name, script).main(["--out", str(out), *argv])
+    assert info.value.code == 2
+    assert argv[0] in capsys.readouterr().err and not out.exists()

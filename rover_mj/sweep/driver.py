@@ -154,12 +154,15 @@ def sweep_script_parser(doc: str, name: str) -> Any:
     and ``--duration`` (every mission cut to S simulated seconds: a quick look)."""
     import argparse
 
+    from ..experiment import positive
+
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--out", default=f"runs/{name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=positive(int), default=2)
     ap.add_argument("--engine", default="process", choices=("process", "serial", "dask"))
-    ap.add_argument("--limit", type=int)
-    ap.add_argument("--duration", type=float, help="simulated seconds per mission (a quick look)")
+    ap.add_argument("--limit", type=positive(int))
+    ap.add_argument("--duration", type=positive(),
+                    help="simulated seconds per mission (a quick look)")
     return ap
 
 
