@@ -272,6 +272,7 @@ def summarize(res, sc, terrain=None) -> dict:
     """Headline numbers of a run (JSON-ready); with the run's ``terrain``, the clearance to
     its obstacles (:func:`clearance`)."""
     kept = res
+    aborted = getattr(kept, "aborted", "")
     res = series_of(res)
     speed = res.speed_m_s()
     rows = res.rows  # 0 for a run of no step (no phases, or a duration below dt)
@@ -280,31 +281,32 @@ def summarize(res, sc, terrain=None) -> dict:
         "duration_s": float(res.t_s[-1]) if rows else 0.0,
         "steps": rows,
         "max_formation_error": _top(res.phase_max.values()),
-        "max_formation_error_after_rendezvous": _after_rendezvous_max(res, sc),
-        "max_formation_error_outside_step_switches": _outside_step_switches_max(res, sc),
+        "max_formation_error_after_rendezvous": _after_rendezvous_max(res, sc, aborted),
+        "max_formation_error_outside_step_switches": _outside_step_switches_max(res, sc, aborted),
         "final_formation_error": float(res.formation_error[-1]) if rows else 0.0,
         "final_speed_m_s": {n: float(speed[-1, i]) if rows else 0.0
                             for i, n in enumerate(res.names)},
         "saturated_fraction": {n: float(res.saturated_rows[i] / rows) if rows else 0.0
                                for i, n in enumerate(res.names)},
         "clearance": clearance(kept, sc, terrain),
-        "aborted": getattr(kept, "aborted", ""),  # why the mission stopped early ("": it did not)
+        "aborted": aborted,  # why the mission stopped early ("": it did not)
     }
 
 
-def _after_rendezvous_max(res, sc) -> float:
+def _after_rendezvous_max(res, sc, aborted: str = "") -> float:
     """Largest formation error once the rendezvous (if any) is over (``res``: a Series);
-    NaN if the run had a rendezvous and never got past it (timed out: there is no such
-    error, and 0 would read as a perfect formation)."""
+    NaN if the mission aborted in its rendezvous (timed out: there is no such error, and 0
+    would read as a perfect formation)."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
-    if _stuck_in_rendezvous(res, first):
+    if _aborted_in_rendezvous(res, first, aborted):
         return math.nan
     return _top(v for p, v in res.phase_max.items() if p >= first)
 
 
-def _stuck_in_rendezvous(res, first: int) -> bool:
-    """The run began with a rendezvous (``first`` 1), logged rows, and no phase after it."""
-    return first == 1 and res.rows > 0 and not any(p >= 1 for p in res.phase_max)
+def _aborted_in_rendezvous(res, first: int, aborted: str) -> bool:
+    """The mission began with a rendezvous (``first`` 1), aborted, and never logged a row of
+    a phase after it (a rendezvous that succeeded as the only phase is not this)."""
+    return first == 1 and bool(aborted) and not any(p >= 1 for p in res.phase_max)
 
 
 def _top(values) -> float:
@@ -319,11 +321,11 @@ def step_switch_phases(sc) -> list[int]:
     return [i for i, ph in enumerate(sc.phases) if ph.kind == "switch" and ph.transition == "step"]
 
 
-def _outside_step_switches_max(res, sc) -> float:
+def _outside_step_switches_max(res, sc, aborted: str = "") -> float:
     """Largest formation error after the rendezvous, leaving out the phases that start with a
     step switch of formation (the error restarts there by design: the slots jump)."""
     first = 1 if sc.phases and sc.phases[0].kind == "rendezvous" else 0
-    if _stuck_in_rendezvous(res, first):
+    if _aborted_in_rendezvous(res, first, aborted):
         return math.nan
     skip = set(step_switch_phases(sc))
     return _top(v for p, v in res.phase_max.items() if p >= first and p not in skip)

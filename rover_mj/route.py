@@ -384,13 +384,13 @@ def run_time_s(sc: Scenario) -> float:
     lasts until its mission ends, at most ROUTE_TIME_MARGIN x its nominal time (the log is
     allocated for that, but untouched rows cost no memory: the pages are never written); a
     timed mission's, the sum of its phases, its turns that end only on a heading given
-    ROUTE_TIME_MARGIN x their nominal time (:func:`timed_phases_s`; the run ends with the
+    ROUTE_TIME_MARGIN x their bound (:func:`timed_phases_s`; the run ends with the
     mission)."""
     if sc.duration_s > 0:
         return sc.duration_s
     if not is_route(sc):
-        fixed, open_s = timed_phases_s(sc)
-        return fixed + ROUTE_TIME_MARGIN * open_s
+        fixed, _, bound = timed_phases_s(sc)
+        return fixed + ROUTE_TIME_MARGIN * bound
     return ROUTE_TIME_MARGIN * nominal_time_s(sc, plan_route(sc))
 
 
@@ -401,28 +401,44 @@ def expected_time_s(sc: Scenario) -> float:
     if sc.duration_s > 0:
         return sc.duration_s
     if not is_route(sc):
-        return sum(timed_phases_s(sc))
+        fixed, nominal, _ = timed_phases_s(sc)
+        return fixed + nominal
     return nominal_time_s(sc, plan_route(sc))
 
 
-def timed_phases_s(sc: Scenario) -> tuple[float, float]:
-    """(fixed, open) simulated time of a timed mission's phases (s): ``fixed``, the phases'
-    durations and rendezvous timeouts (Scenario.total_duration_s); ``open``, the nominal
-    time of its turns that end only on a heading (no duration): the angle from the
-    commanded heading, the leader's start heading plus the turns before, to the phase's
-    heading, over its turn rate (the way rover_mj.mission ends the turn)."""
-    psi = math.radians(sc.rovers[0].start_heading_deg) if sc.rovers else 0.0
-    open_s = 0.0
+def timed_phases_s(sc: Scenario) -> tuple[float, float, float]:
+    """(fixed, nominal, bound) simulated time of a timed mission's phases (s).
+
+    ``fixed``: the phases' durations and rendezvous timeouts (Scenario.total_duration_s).
+    ``nominal``: the time of its turns that end only on a heading (no duration), as
+    rover_mj.mission ends them: the angle from the commanded heading at the turn's start to
+    the target, over the rate. The commanded heading lags the integral of the mission's
+    rates by half the turn ramp times the rate in force (shaping.turn_ramp_s, a symmetric
+    ramp), and the turn ends that much early to land on its heading. ``bound``: the same,
+    but a full circle for a turn whose angle lies within the ramps' reach of 0 or 2 pi (the
+    shaped command may go either side of the target there)."""
+    ramp = sc.shaping.turn_ramp_s
+    psi = math.radians(sc.rovers[0].start_heading_deg) if sc.rovers else 0.0  # rates' integral
+    prev = 0.0  # the turn rate in force before this phase
+    nominal = bound = 0.0
     for ph, (_, rate) in zip(sc.phases, phase_motion(sc), strict=True):
         if ph.until_heading_deg is not None and rate != 0.0:
-            target = math.radians(ph.until_heading_deg)
-            t_turn = _turn_angle(psi, target, rate > 0) / abs(rate)
+            sign = 1.0 if rate > 0 else -1.0
+            start = psi - prev * ramp / 2.0  # the commanded heading when the turn starts
+            angle = _turn_angle(start, math.radians(ph.until_heading_deg), rate > 0)
+            t_turn = max(0.0, angle - sign * prev * ramp / 2.0) / abs(rate)
+            slack = (abs(prev) + abs(rate)) * ramp + 1e-6
+            near = angle < slack or angle > 2.0 * math.pi - slack
             if ph.duration_s <= 0:
-                open_s += t_turn
-            psi += rate * (t_turn if ph.duration_s <= 0 else min(t_turn, ph.duration_s))
+                nominal += t_turn
+                bound += (2.0 * math.pi + abs(prev) * ramp) / abs(rate) if near else t_turn
+                psi = start + sign * angle  # (where the command settles: the heading)
+            else:
+                psi += rate * min(t_turn, ph.duration_s)
         elif ph.kind not in ("rendezvous", "stop"):
             psi += rate * ph.duration_s  # (a switch keeps the turn rate before it)
-    return sc.total_duration_s(), open_s
+        prev = rate
+    return sc.total_duration_s(), nominal, bound
 
 
 def run_length_key(sc: Scenario, duration_s: float | None = None) -> tuple[str, str]:

@@ -414,3 +414,49 @@ def test_figures_of_a_large_fleet_show_a_few_rovers_and_say_so():
         fig = fig_force_speed(res, np.full(n, 10.0))
         assert (fig.axes[0].get_legend() is not None) == (n <= FIGURE_ROVERS)
         plt.close(fig)
+
+
+def test_a_rendezvous_that_succeeds_as_the_only_phase_is_not_an_abort():
+    """The NaN of an aborted rendezvous is for an abort only: a follower already at its slot,
+    a rendezvous as the only phase, done at once: the error after it is a number (0: no row
+    after it), and nothing says aborted (a review found the NaN here too)."""
+    from rover_mj.metrics import summarize
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sim import Simulation
+
+    sc = scenario_from_dict({"rovers": [{"name": "leader"},
+                                        {"name": "f1", "start_xy_m": [2.5, 0.0]}],
+                             "phases": [{"kind": "rendezvous", "timeout_s": 5.0}]})
+    res = Simulation(sc).run()
+    assert res.events_of("rendezvous_done") and not res.aborted
+    s = summarize(res, sc)
+    assert s["aborted"] == "" and s["max_formation_error_after_rendezvous"] == 0.0
+    assert s["max_formation_error_outside_step_switches"] == 0.0
+
+
+def test_a_heading_turn_whose_target_lies_in_the_ramps_lag_still_runs_to_the_end():
+    """A left turn (0.1 rad/s, 10 s: the rates' integral at 90 + 57.30 deg), then a right
+    turn until 0.5 deg short of that. The shaped command lags the integral by 0.1 x 1 s / 2 =
+    0.05 rad (2.9 deg), so it lies 2.4 deg *past* the target: the right turn goes nearly a
+    full circle (~63 s). The run's bound covers it (a review found the run cut inside it,
+    when the bound took the target as already reached), and every phase runs."""
+    from rover_mj.route import timed_phases_s
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sim import Simulation
+
+    sc = scenario_from_dict({"rovers": [{"name": "leader", "start_heading_deg": 90.0}],
+                             "phases": [
+        {"kind": "turn", "turn_rate_rad_s": 0.1, "duration_s": 10.0, "speed_m_s": 1.0},
+        {"kind": "turn", "turn_rate_rad_s": -0.1,
+         "until_heading_deg": 90.0 + np.degrees(1.0) - 0.5},
+        {"kind": "straight", "duration_s": 3.0},
+        {"kind": "stop", "duration_s": 2.0}]})
+    fixed, nominal, bound = timed_phases_s(sc)
+    # closed form: the command starts at 1 - 0.05 rad, 2.4 deg past the target going right
+    angle = 2 * np.pi - (0.05 - np.radians(0.5))
+    assert fixed == 15.0 and nominal == pytest.approx((angle + 0.05) / 0.1, rel=1e-9)
+    assert bound >= nominal
+    r = Simulation(sc).run()
+    starts = [e.t_s for e in r.events if e.kind == "phase_start"]
+    assert len(starts) == 4 and r.events_of("mission_end")
+    assert starts[2] - starts[1] == pytest.approx(nominal, abs=0.05)  # the turn's closed form

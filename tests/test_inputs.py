@@ -286,6 +286,8 @@ def test_faults_and_links_are_checked_against_the_duration_on_the_command_line(t
     assert main(["run", str(late), "--out", str(out), "--duration", "6", "--progress", "off",
                  "--no-rrd"]) == 0
     assert (out / "results.json").is_file()
+    # its archive is read back against the run it records, not the scenario's 3 s
+    assert main(["view", str(out / "run.mcap"), "--rrd", str(tmp_path / "v.rrd")]) == 0
     capsys.readouterr()
     early = write(tmp_path, body.format(t=2.0), "early.toml")
     assert main(["run", str(early), "--out", str(tmp_path / "out2"), "--duration", "1",

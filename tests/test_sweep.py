@@ -496,6 +496,13 @@ def test_a_pool_that_cannot_start_its_workers_during_a_stop_just_stops(monkeypat
     e = eng.ProcessEngine(2)
     monkeypatch.setattr(e, "_pool", Dead)
     assert list(e.map_batches(len, [[1], [2]], should_stop=iter([False, True, True]).__next__)) == []
+    # without a stop: a pool that can never start (a forkserver whose warm-up fails) is an
+    # error after MAX_DEAD_POOLS tries, not an endless rebuild (a review found one)
+    e = eng.ProcessEngine(2)
+    monkeypatch.setattr(e, "_pool", Dead)
+    with pytest.raises(RuntimeError, match="could not start its workers 3 times"):
+        list(e.map_batches(len, [[1], [2]]))
+    assert e.rebuilds == eng.MAX_DEAD_POOLS - 1
 
 
 def test_a_stop_after_the_last_batch_still_stops_and_the_same_call_writes_the_summary(

@@ -51,7 +51,10 @@ def result_from_archive(path: str | Path):
                     copy.parent.mkdir(parents=True, exist_ok=True)
                     copy.write_bytes(arch.attachments[name])
                     ext["file"] = str(copy)
-        sc = scenario_from_dict(scen, source=str(path))
+        # checked against the run it records: a --duration run's faults may lie beyond the
+        # scenario's own length
+        duration = arch.metadata.get("run_duration_s")
+        sc = scenario_from_dict(scen, source=str(path), run_s=float(duration) if duration else None)
     terrain = terrain_from_dict(arch.terrain_dict(), source=str(path))
     names = tuple(r["name"] for r in scen["rovers"])
     n, nf = len(names), len(names) - 1

@@ -201,12 +201,19 @@ class ProcessEngine:
                         while todo and len(running) < self.max_in_flight:
                             running[pool.submit(fn, batches[todo[0]])] = todo[0]
                             todo.popleft()
-                except (BrokenProcessPool, EOFError, OSError):
-                    # it died between two waits, or its forkserver died starting a worker
-                    # (a signal to the whole process group: handled as a stop if it is one)
+                except (BrokenProcessPool, EOFError, OSError) as exc:
+                    # it died between two waits, or its forkserver died starting a worker (a
+                    # signal to the whole process group: a stop, if one was asked for)
                     if stop():
                         stopped = True
                         break
+                    if not running:  # nothing submitted: the pool could not start at all
+                        dead_pools += 1
+                        if not finished_any and dead_pools >= MAX_DEAD_POOLS:
+                            raise RuntimeError(
+                                f"the process pool could not start its workers {dead_pools} "
+                                f"times ({type(exc).__name__}: {exc}); run with --engine "
+                                "serial to see why") from None
                 if not running:
                     if not todo and not retry:
                         break
