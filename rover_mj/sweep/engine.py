@@ -201,7 +201,7 @@ class ProcessEngine:
                         while todo and len(running) < self.max_in_flight:
                             running[pool.submit(fn, batches[todo[0]])] = todo[0]
                             todo.popleft()
-                except (BrokenProcessPool, EOFError, OSError) as exc:
+                except (BrokenProcessPool, EOFError, OSError) as err:
                     # it died between two waits, or its forkserver died starting a worker (a
                     # signal to the whole process group: a stop, if one was asked for)
                     if stop():
@@ -212,7 +212,7 @@ class ProcessEngine:
                         if not finished_any and dead_pools >= MAX_DEAD_POOLS:
                             raise RuntimeError(
                                 f"the process pool could not start its workers {dead_pools} "
-                                f"times ({type(exc).__name__}: {exc}); run with --engine "
+                                f"times ({type(err).__name__}: {err}); run with --engine "
                                 "serial to see why") from None
                 if not running:
                     if not todo and not retry:
