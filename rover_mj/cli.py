@@ -225,6 +225,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario, run_s=args.duration)
     if not args.log_rate > 0:
         raise InputError("<cli>", "--log-rate", f"must be > 0, got {args.log_rate}")
+    if not args.log_rate <= (1.0 + 1e-9) / sc.physics.dt_s:  # (also inf and nan)
+        raise InputError("<cli>", "--log-rate", (
+            f"at most one row per step, 1 / physics.dt_s = {1.0 / sc.physics.dt_s:g} Hz; got "
+            f"{args.log_rate:g} (the archive would say a rate it does not have)"))
     if args.render and not args.render_fps > 0:
         raise InputError("<cli>", "--render-fps", f"must be > 0, got {args.render_fps}")
     from .fleet_loop import check_run_size
@@ -336,6 +340,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     from .sinks.rerun_sink import RerunSink
 
     src = Path(args.archive)
+    if src.is_dir():
+        raise InputError(str(src), "", "is a folder: give its run.mcap")
     if not src.is_file():
         raise InputError(str(src), "", "file not found")
     _check_mcap(src)
@@ -392,7 +398,13 @@ def cmd_recover(args: argparse.Namespace) -> int:
     if not src.is_file():
         raise InputError(str(src), "", "file not found")
     _check_mcap(src)
-    n = recover(src, output_parent(Path(args.fixed), "fixed"))
+    fixed = output_parent(Path(args.fixed), "fixed")
+    n = recover(src, fixed)
+    if n == 0:  # an archive of nothing: view would refuse it; say so now, keep nothing
+        fixed.unlink(missing_ok=True)
+        print(f"rover-mj: error: {src}: no message to recover (the run wrote none before it "
+              f"stopped); {args.fixed} not written", file=sys.stderr)
+        return 1
     print(f"rover-mj: recovered {n} messages from {src} into {args.fixed}")
     return 0
 

@@ -460,3 +460,30 @@ def test_a_heading_turn_whose_target_lies_in_the_ramps_lag_still_runs_to_the_end
     starts = [e.t_s for e in r.events if e.kind == "phase_start"]
     assert len(starts) == 4 and r.events_of("mission_end")
     assert starts[2] - starts[1] == pytest.approx(nominal, abs=0.05)  # the turn's closed form
+
+
+def test_small_refusals_of_the_archive_commands(tmp_path, capsys):
+    """recover of an MCAP with no message (nothing to recover: an archive view would refuse)
+    exits 1 and writes nothing; run --log-rate above one row per step (3000 Hz, inf: the
+    archive logged every step and said 3000) and view of a folder: one line, exit 2."""
+    from mcap.writer import Writer
+
+    empty = tmp_path / "empty.mcap"
+    with empty.open("wb") as fh:
+        w = Writer(fh)
+        w.start()
+        w.finish()
+    fixed = tmp_path / "fixed.mcap"
+    assert main(["recover", str(empty), str(fixed)]) == 1
+    err = _err(capsys)
+    assert len(err) == 1 and "no message to recover" in err[0] and not fixed.exists()
+    sc = tmp_path / "solo.toml"
+    sc.write_text(SOLO)
+    for rate in ("3000", "inf"):
+        assert main(["run", str(sc), "--out", str(tmp_path / "o"), "--log-rate", rate]) == 2
+        err = _err(capsys)
+        assert len(err) == 1 and "--log-rate" in err[0] and "1000 Hz" in err[0], err
+    assert not (tmp_path / "o").exists()
+    assert main(["view", str(tmp_path), "--rrd", str(tmp_path / "v.rrd")]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "is a folder" in err[0]
