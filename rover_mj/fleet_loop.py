@@ -61,7 +61,7 @@ from .mission import Mission
 from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
 from .route import PIECE_COLS, expected_time_s, route_reference, run_length_key, run_time_s
-from .scenario import Scenario, follower_links
+from .scenario import Scenario, check_starts_clear, follower_links
 from .sensing import DRAWS, STATE_COLS, sense_kernel, sensing_params
 from .terrain import TerrainMap
 
@@ -1339,6 +1339,8 @@ class FleetLoop:
                  path_capacity: int = PATH_CAPACITY) -> None:
         """``rand_block``: random draws kept per lossy channel; ``path_capacity``: convoy
         path samples before the buffer doubles (small values exercise both in tests)."""
+        for sc, tm in zip(scs, tms, strict=True):  # (a terrain from code: not checked at load)
+            check_starts_clear(sc, tm)
         most = max((sl.stop - sl.start for sl in slices), default=1)
         if rand_block < most or path_capacity < 2:
             raise ValueError(f"rand_block must hold a step's draws (>= {most}) and "

@@ -252,7 +252,7 @@ def validate_scenario(sc: Scenario, run_s: float | None = None) -> None:
             if ch is not None:
                 _check_link(f, f"{key}.{name}", ch)
     if tm is not None:
-        _validate_starts_clear(sc, tm)
+        check_starts_clear(sc, tm)
     for i, ph in enumerate(sc.phases):
         _validate_phase(sc, ph, f, f"phases[{i}]")
     for i, ((speed, _), ph) in enumerate(zip(phase_motion(sc), sc.phases, strict=True)):
@@ -362,10 +362,11 @@ def _validate_link_lengths(sc: Scenario, run_s: float | None) -> None:
                              f"than the run ({end:g} s{run})")
 
 
-def _validate_starts_clear(sc: Scenario, tm) -> None:
-    """No rover starts with its hull inside an obstacle: MuJoCo's contact would throw it out
-    at many times what its F_max allows (a follower left at 11 m/s), or wedge a wheeled
-    rover in it."""
+def check_starts_clear(sc: Scenario, tm) -> None:
+    """No rover starts with its hull inside an obstacle of the terrain map ``tm``: MuJoCo's
+    contact would throw it out at many times what its F_max allows (a follower left at
+    11 m/s), or wedge a wheeled rover in it. Run at load for the scenario's own map, and by
+    the mission loop for a terrain given in code (experiments/wedge_random, a sweep's)."""
     import numpy as np
 
     xy = np.array([[r.start_xy_m for r in sc.rovers]], dtype=float)  # (1, N, 2)
@@ -544,5 +545,5 @@ __all__ = [
     "PathSpec",
     "Phase", "Physics",
     "Rover", "Scenario", "Sensing", "Shaping", "load_scenario",
-    "follower_links", "scenario_from_dict", "turn_rate", "validate_follower_gains",
+    "check_starts_clear", "follower_links", "scenario_from_dict", "turn_rate", "validate_follower_gains",
 ]

@@ -313,3 +313,11 @@ def test_a_rover_that_starts_inside_an_obstacle_is_refused(tmp_path):
         load_scenario(write(tmp_path, body.format(x=2.5)))
     assert info.value.key == "rovers[1].start_xy_m"
     assert load_scenario(write(tmp_path, body.format(x=2.5 + 1.31))).rovers[1].name == "f1"
+    # a terrain given in code (as experiments/wedge_random and sweeps do) is checked too
+    from rover_mj.sim import Simulation
+    from rover_mj.terrain import load_terrain_map
+
+    bare = scenario_from_dict({"rovers": [{"name": "leader"},
+                                          {"name": "f1", "start_xy_m": [2.5, 5.0]}]})
+    with pytest.raises(InputError, match="f1 starts inside obstacle 'rock'"):
+        Simulation(bare, terrain=load_terrain_map(tmp_path / "map.toml"))
