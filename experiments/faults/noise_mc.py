@@ -107,13 +107,17 @@ def figure(rows: list[dict], path: Path, title: str) -> Path:
 def main(argv: list[str] | None = None) -> list[dict]:
     args = sweep_script_parser(__doc__, "noise_mc").parse_args(argv)
     out = Path(args.out)
-    rep = run_script_sweep(SPEC, args)
-    rows = table(out, rep.ids)
-    n = sum(r["missions"] for r in rows)
-    figure(rows, out / "noise_mc.png", f"{n} missions: a follower under velocity noise, "
-           "300 s (240 s straight, 60 s turn), friction +-30 %")
-    (out / "noise_mc.md").write_text(markdown(rows))
-    (out / "noise_mc.json").write_text(json.dumps(rows, indent=2) + "\n")
+
+    def outputs(rep):  # (written while the sweep's folder is still locked)
+        rows = table(out, rep.ids)
+        n = sum(r["missions"] for r in rows)
+        figure(rows, out / "noise_mc.png", f"{n} missions: a follower under velocity noise, "
+               "300 s (240 s straight, 60 s turn), friction +-30 %")
+        (out / "noise_mc.md").write_text(markdown(rows))
+        (out / "noise_mc.json").write_text(json.dumps(rows, indent=2) + "\n")
+        return rep, rows
+
+    rep, rows = run_script_sweep(SPEC, args, then=outputs)
     print(markdown(rows))
     print(f"noise mc: {rep.ran} missions run ({rep.failed} failed) in {rep.wall_s:.0f} s; "
           f"{out / 'noise_mc.png'}")

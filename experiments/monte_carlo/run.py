@@ -111,10 +111,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--spec", default="spec.toml", choices=sorted(SPECS))
     args = ap.parse_args(argv)
     out = Path(args.out)
-    rep = run_script_sweep(SPECS[args.spec], args)
-    fig = comparison(out, "paper mission as a route" if args.spec == "spec_path.toml"
-                     else "paper mission", rep.ids)
-    pairs = paired(out, rep.ids)
+
+    def outputs(rep):  # (written while the sweep's folder is still locked)
+        title = "paper mission as a route" if args.spec == "spec_path.toml" else "paper mission"
+        return rep, comparison(out, title, rep.ids), paired(out, rep.ids)
+
+    rep, fig, pairs = run_script_sweep(SPECS[args.spec], args, then=outputs)
     print(f"monte carlo: {rep.ran} missions run ({rep.failed} failed) in {rep.wall_s:.0f} s; "
           f"{out / 'summary.md'}, {fig}; paired: {pairs}")
     return {"ran": rep.ran, "failed": rep.failed, "wall_s": rep.wall_s, "out": str(out),

@@ -166,9 +166,11 @@ def sweep_script_parser(doc: str, name: str) -> Any:
     return ap
 
 
-def run_script_sweep(spec_path: str | Path, args: Any) -> Any:
+def run_script_sweep(spec_path: str | Path, args: Any,
+                     then: Callable[[SweepReport], Any] | None = None) -> Any:
     """Run the sweep ``spec_path`` as a script's ``args`` (:func:`sweep_script_parser`) say:
-    resumable into ``args.out``; returns run_sweep's report."""
+    resumable into ``args.out``; returns run_sweep's report, or ``then(report)``'s result
+    (the script's own outputs: written while the folder is still locked)."""
     from .engine import make_engine
     from .spec import expand, load_sweep, spec_with_duration
 
@@ -177,5 +179,6 @@ def run_script_sweep(spec_path: str | Path, args: Any) -> Any:
     with FolderLock(out):  # (before the quick look's spec is written into it)
         path = spec_with_duration(spec_path, out, args.duration) if args.duration else spec_path
         spec = load_sweep(path)
-        return run_sweep(spec, expand(spec, limit=args.limit), out,
-                         make_engine(args.engine, args.workers, None), lock=False)
+        rep = run_sweep(spec, expand(spec, limit=args.limit), out,
+                        make_engine(args.engine, args.workers, None), lock=False)
+        return rep if then is None else then(rep)
