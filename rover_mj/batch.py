@@ -128,8 +128,11 @@ def _world_key(sc: Scenario, tm: TerrainMap) -> str | None:
         # wheeled rovers drive on a heightfield sized by their own mission's reach
         # (rover_mj.world): another fleet's world would sample it elsewhere
         return None
-    return json.dumps([sc.physics.dt_s, sc.physics.g_m_s2, solo_sparse(sc), cls, _geometry(tm)],
-                      sort_keys=True)
+    # wheeled fleets share only with fleets of their size: a lone wheeled leader beside a
+    # 3-rover fleet drifted from its run alone (3.4e-12 m in 30 s; 2 + 2, 3 + 3, 1 + 1 exact)
+    size = len(sc.rovers) if cls == "blocks" else None
+    return json.dumps([sc.physics.dt_s, sc.physics.g_m_s2, solo_sparse(sc), cls, _geometry(tm),
+                       size], sort_keys=True)
 
 
 def batch_groups(jobs: Sequence[tuple[Scenario, TerrainMap | None]], max_fleets: int = 64

@@ -1264,6 +1264,16 @@ def logged_rows(steps: np.ndarray | int, log_every: int) -> np.ndarray:
     return np.where(steps > 0, (steps - 1) // log_every + 1, 0)
 
 
+def _check_run_args(duration_s: float | None, log_every: int) -> None:
+    """A run's own arguments (a ValueError: they come from code, not from a file): log_every
+    an integer >= 1, duration_s None or a number >= 0 (NaN and inf: check_run_size)."""
+    if not (isinstance(log_every, int | np.integer) and not isinstance(log_every, bool)
+            and log_every >= 1):
+        raise ValueError(f"log_every must be an integer >= 1, got {log_every!r}")
+    if duration_s is not None and duration_s < 0:
+        raise ValueError(f"duration_s must be >= 0 (or None: the mission's), got {duration_s!r}")
+
+
 def check_run_size(scs: Sequence[Scenario], duration_s: float | None = None,
                    log_every: int = 1, bounded: bool = False) -> None:
     """Refuse, before anything runs or is written, a run whose steps exceed MAX_STEPS or
@@ -1782,6 +1792,7 @@ class FleetLoop:
         """Allocate the log (the whole run's rows, or a sliding window of ``window_rows``);
         every fleet with steps to run becomes active."""
         fl = self.fl
+        _check_run_args(duration_s, log_every)
         # (before anything is allocated; a window holds no whole log)
         check_run_size(self.scs, duration_s, log_every, bounded=window_rows is not None)
         expected = np.zeros(len(self.scs), dtype=np.int64)
@@ -1804,7 +1815,9 @@ class FleetLoop:
                          True if likely_rows >= rows else likely_rows)
         fl.active[:] = fl.steps > 0
         self._rows_run = np.zeros(self.kk, dtype=np.int64)
-        self._phase = np.full(self.kk, -1, dtype=np.int32)
+        # the phase each fleet is in: a second run goes on with the first one's mission
+        self._phase = np.array([seg.index if seg is not None else -1 for seg in self.segment],
+                               dtype=np.int32)
         LI = self.LI
         LI[:] = 0
         LI[L_N_ACTIVE] = int(fl.active.sum())
@@ -1922,6 +1935,10 @@ class FleetLoop:
         Result returned is the fleet's :class:`rover_mj.digest.Digest`: every row_stride-th
         row, the last, and the metric series in ``Result.series``.
         """
+        _check_run_args(duration_s, log_every)
+        for _, every in monitors:
+            if not (isinstance(every, int | np.integer) and every >= 1):
+                raise ValueError(f"a monitor's every_steps must be an integer >= 1, got {every!r}")
         sinks = {k: tuple(v) for k, v in (sinks or {}).items() if v}
         threaded = threaded and (bool(sinks) or bounded)
         block_rows = max(1, int(round((block_s / 2 if threaded else block_s)

@@ -89,8 +89,9 @@ def paper_metrics(res, follower: str = "follower1") -> list[Row]:
     """The paper's numbers against this run's (see docs/paper-mission.md for each window)."""
     res = series_of(res)
     f = res.names.index(follower)
-    # reports while on rougher ground than the run's easiest (the saturating patch)
-    mu_easy = float(res.mu[:, f].min())
+    # reports while on rougher ground than the run's easiest (the saturating patch); a run
+    # of no row has no such ground (every number is then NaN, as for a run too short)
+    mu_easy = float(res.mu[:, f].min()) if res.t_s.size else math.inf
 
     def rough(t: float) -> bool:
         i = min(int(np.searchsorted(res.t_s, t)), res.t_s.size - 1)
@@ -157,7 +158,7 @@ def paper_metrics(res, follower: str = "follower1") -> list[Row]:
     rows.append(Row("t_unsaturation", "follower 1 saturation signal off", "s", 30.0, t_off))
     rows.append(Row("t_stop", "stop command", "s", 90.0, t_stop))
     rows.append(Row("rest_speed_end", "largest rover speed at the end", "m/s", 0.0,
-                    float(speed[-1].max()), "at rest: < 0.01 m/s"))
+                    float(speed[-1].max()) if speed.size else math.nan, "at rest: < 0.01 m/s"))
     toggles = sum(1 for e in res.events if e.kind == "saturation_reported" and e.rover == follower
                   and t_on - 1.0 <= e.t_s <= t_patch_exit(res, f, t_on))
     rows.append(Row("signal_reports_patch", "follower 1 saturation reports on the patch", "",

@@ -237,6 +237,13 @@ def test_fleets_share_a_world_only_within_their_sharing_class():
     assert [sharing_class(sc) for sc in (pm, wh, mx)] == ["point_mass", "blocks", ""]
     jobs = [(pm, None), (wh, None), (mx, None), (pm, None), (wh, None), (mx, None)]
     assert batch_groups(jobs) == [[0, 3], [1, 4], [2], [5]]
+    # wheeled fleets share only with fleets of their size (a lone wheeled leader beside a
+    # larger wheeled fleet drifted: docs/sweeps.md); point-mass fleets of any size share
+    import dataclasses
+
+    wh1, pm1 = (dataclasses.replace(sc, rovers=sc.rovers[:1]) for sc in (wh, pm))
+    assert batch_groups([(wh, None), (wh1, None), (wh, None), (wh1, None)]) == [[0, 2], [1, 3]]
+    assert batch_groups([(pm, None), (pm1, None)]) == [[0, 1]]
     with pytest.raises(InputError, match=r"sharing classes .* are \[''\]"):
         BatchSimulation([(mx, None), (mx, None)])
     with pytest.raises(InputError, match=r"sharing classes .* are \['blocks', 'point_mass'\]"):

@@ -487,3 +487,35 @@ def test_small_refusals_of_the_archive_commands(tmp_path, capsys):
     assert main(["view", str(tmp_path), "--rrd", str(tmp_path / "v.rrd")]) == 2
     err = _err(capsys)
     assert len(err) == 1 and "is a folder" in err[0]
+
+
+def test_the_run_arguments_of_the_api_are_checked_and_a_second_run_goes_on():
+    """Simulation.run's own arguments from code: log_every 0, -1, 2.5 and a negative
+    duration are a ValueError (they were a ZeroDivisionError, "the log window is full ...
+    (a bug)", and a silent empty run); a monitor every 0 steps too. A second run() goes on
+    with the first one's mission: its rows carry the phase the mission is in, as one run of
+    the whole length does (they were logged as phase -1, "done"). paper_metrics of a run of
+    no row is a table of NaN, as summarize's is of zeros."""
+    from rover_mj import metrics
+    from rover_mj.scenario import scenario_from_dict
+    from rover_mj.sim import Simulation
+
+    sc = scenario_from_dict({"rovers": [{"name": "leader"},
+                                        {"name": "follower1", "start_xy_m": [2.5, 0.0]}],
+                             "phases": [{"kind": "straight", "duration_s": 1.0, "speed_m_s": 1.0},
+                                        {"kind": "straight", "duration_s": 1.0}]})
+    sim = Simulation(sc)
+    for kw in ({"log_every": 0}, {"log_every": -1}, {"log_every": 2.5}, {"duration_s": -1.0},
+               {"monitors": ((lambda: None, 0),)}):
+        with pytest.raises(ValueError, match="must be"):
+            sim.run(**({"duration_s": 0.1} | kw))
+    first = Simulation(sc)
+    first.run(duration_s=0.5)
+    second = first.run(duration_s=1.0)
+    whole = Simulation(sc).run(duration_s=1.5)
+    assert np.array_equal(second.phase, whole.phase[-second.phase.size:])
+    assert set(second.phase.tolist()) == {0, 1}
+    empty = Simulation(sc).run(duration_s=0.0)
+    rows = {r.key: r.ours for r in metrics.paper_metrics(empty)}
+    assert rows.pop("signal_reports_patch") == 0.0  # (a count: no report)
+    assert rows and all(np.isnan(v) for v in rows.values())
