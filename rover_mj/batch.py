@@ -187,8 +187,9 @@ class BatchSimulation:
             a = len(rovers)
             for r in sc.rovers:
                 r2 = dataclasses.replace(r, name=f"fleet{k}.{r.name}")
-                if r.model == "external_diff_drive":  # its file, resolved as alone
-                    path = str(REGISTRY[r.model].mjcf_path(r, sc.base_dir))
+                if r.model == "external_diff_drive":  # its file, resolved as alone (absolute:
+                    # the combined world would resolve a relative one against base_dir again)
+                    path = str(Path(REGISTRY[r.model].mjcf_path(r, sc.base_dir)).resolve())
                     r2 = dataclasses.replace(r2, external=dataclasses.replace(r.external, file=path))
                 rovers.append(r2)
             slices.append(slice(a, len(rovers)))

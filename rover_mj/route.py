@@ -313,6 +313,9 @@ def _path_pieces(sc: Scenario) -> _Builder:
         raise InputError(f, f"path.waypoints_m[{i + 1}]", f"equals the waypoint before it: "
                          f"{w[i + 1].tolist()}")
     m = len(w) - 2  # interior waypoints (corners)
+    if p.corner_radii_m and p.corner_radius_m:
+        raise InputError(f, "path.corner_radius_m", "give corner_radius_m (every corner) or "
+                         "corner_radii_m (one per corner), not both")
     radii = p.corner_radii_m if p.corner_radii_m else (p.corner_radius_m,) * m
     if len(radii) != m:
         raise InputError(f, "path.corner_radii_m", f"one radius per interior waypoint ({m}), "

@@ -229,6 +229,9 @@ def validate_scenario(sc: Scenario, run_s: float | None = None) -> None:
                 f"unknown rover model {r.model!r}; known: {', '.join(sorted(REGISTRY))}",
             )
         REGISTRY[r.model].validate(r, f, key)
+        if r.model != "diff_drive":  # (ignored by these models, but a negative size is a slip)
+            for name in ("wheel_radius_m", "track_m"):
+                _positive(f, f"{key}.{name}", getattr(r, name))
         _positive(f, f"{key}.saturation_delay_s", r.saturation_delay_s, strict=False)
         if i == 0:
             _positive(f, f"{key}.k_p_s1", r.k_p_s1)

@@ -199,3 +199,24 @@ def test_an_archive_is_viewed_with_the_model_it_attached(tmp_path):
     assert sc.rovers[1].model == "external_diff_drive"
     assert main(["view", str(out / "run.mcap"), "--rrd", str(tmp_path / "v.rrd")]) == 0
     assert (tmp_path / "v.rrd").stat().st_size > 1000
+
+
+def test_a_batch_resolves_a_relative_model_file_once(tmp_path, monkeypatch):
+    """A scenario loaded by a relative path (s/scenario.toml) whose external rover names
+    its model relative to it (car.xml): BatchSimulation builds the world (it resolved the
+    file against the scenario's folder twice: s/s/car.xml, "rover model does not load")."""
+    import shutil
+
+    from rover_mj.batch import BatchSimulation
+    from rover_mj.scenario import load_scenario
+
+    (tmp_path / "s").mkdir()
+    shutil.copy(CAR, tmp_path / "s" / "car.xml")
+    (tmp_path / "s" / "scenario.toml").write_text(
+        '[[rovers]]\nname = "car"\nmodel = "external_diff_drive"\nmass_kg = 30.0\n'
+        'f_max_n = 45.0\nstart_heading_deg = 0.0\n[rovers.external]\nfile = "car.xml"\n'
+        '[[phases]]\nkind = "straight"\nduration_s = 0.01\nspeed_m_s = 0.5\n')
+    monkeypatch.chdir(tmp_path)
+    sc = load_scenario("s/scenario.toml")
+    batch = BatchSimulation([(sc, None)])
+    assert batch.plant.n == 1

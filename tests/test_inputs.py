@@ -24,6 +24,8 @@ def write(tmp_path, text, name="scenario.toml"):
     ('[[rovers]]\nname = "a"\nmodel = "tank"\n', "rovers[0].model", "unknown rover model"),
     ('[[rovers]]\nname = "a"\nmass_kg = 0\n', "rovers[0].mass_kg", "> 0"),
     ('[[rovers]]\nname = "a"\nmass_kg = -3\n', "rovers[0].mass_kg", "> 0"),
+    # a point mass ignores wheel sizes, but a negative one is a slip, refused as elsewhere
+    ('[[rovers]]\nname = "a"\nwheel_radius_m = -1\n', "rovers[0].wheel_radius_m", "> 0"),
     ('[[rovers]]\nname = "a"\nf_max_n = 0.0\n', "rovers[0].f_max_n", "> 0"),
     ('[[rovers]]\nname = "a"\nf_max = 45.0\n', "rovers[0].f_max", "did you mean 'f_max_n'"),
     ('[[rovers]]\nname = "a"\nmass_kg = "heavy"\n', "rovers[0].mass_kg", "must be a number"),

@@ -307,6 +307,9 @@ BAD = {
     "radii count": ({"path": {"waypoints_m": [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]],
                               "corner_radii_m": [3.0, 3.0]}, "phases": [GO]},
                     "path.corner_radii_m", "one radius per interior"),
+    "both radii": ({"path": {"waypoints_m": [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]],
+                             "corner_radius_m": 9.0, "corner_radii_m": [4.0]}, "phases": [GO]},
+                   "path.corner_radius_m", "not both"),  # (corner_radii_m won, silently)
     "at_m past the end": ({"path": {"waypoints_m": [[0.0, 0.0], [10.0, 0.0]]},
                            "phases": [GO, {"kind": "stop", "at_m": 12.0}]},
                           "phases[1].at_m", "past the route's end"),
