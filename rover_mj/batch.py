@@ -34,6 +34,7 @@ import numpy as np
 from .errors import InputError
 from .fleet_loop import FleetLoop
 from .plant import Plant
+from .route import is_route
 from .scenario import Scenario
 from .sim import Result, terrain_of
 from .terrain import TerrainMap
@@ -128,9 +129,11 @@ def _world_key(sc: Scenario, tm: TerrainMap) -> str | None:
         # wheeled rovers drive on a heightfield sized by their own mission's reach
         # (rover_mj.world): another fleet's world would sample it elsewhere
         return None
-    # wheeled fleets share only with fleets of their size: a lone wheeled leader beside a
-    # 3-rover fleet drifted from its run alone (3.4e-12 m in 30 s; 2 + 2, 3 + 3, 1 + 1 exact)
-    size = len(sc.rovers) if cls == "blocks" else None
+    # wheeled fleets share only with fleets of their size and kind of mission: a lone wheeled
+    # leader beside a 3-rover fleet drifted from its run alone (3.4e-12 m in 30 s; 2 + 2,
+    # 3 + 3, 1 + 1 exact), and so did a route fleet beside a timed one (2.3e-9 m in 25 s;
+    # the cause is not found: the rule is conservative)
+    size = (len(sc.rovers), is_route(sc)) if cls == "blocks" else None
     return json.dumps([sc.physics.dt_s, sc.physics.g_m_s2, solo_sparse(sc), cls, _geometry(tm),
                        size], sort_keys=True)
 

@@ -243,6 +243,10 @@ def test_fleets_share_a_world_only_within_their_sharing_class():
 
     wh1, pm1 = (dataclasses.replace(sc, rovers=sc.rovers[:1]) for sc in (wh, pm))
     assert batch_groups([(wh, None), (wh1, None), (wh, None), (wh1, None)]) == [[0, 2], [1, 3]]
+    # (and of their kind of mission: a phase that ends on the route makes it a route mission)
+    route = dataclasses.replace(wh, phases=(dataclasses.replace(wh.phases[0], distance_m=5.0),
+                                            *wh.phases[1:]))
+    assert batch_groups([(wh, None), (route, None)]) == [[0], [1]]
     assert batch_groups([(pm, None), (pm1, None)]) == [[0, 1]]
     with pytest.raises(InputError, match=r"sharing classes .* are \[''\]"):
         BatchSimulation([(mx, None), (mx, None)])
