@@ -174,10 +174,11 @@ def test_contacts_with_obstacles_as_explicit_pairs_are_the_same_bit_for_bit(monk
         "phases": [{"kind": "straight", "duration_s": 6.0, "speed_m_s": 1.0}]})
     tm = terrain_from_dict({
         "default": {"name": "e", "kind": "easy", "mu": 0.1, "beta_s_per_m": 0.07},
-        "zones": [{"name": "rock", "kind": "obstacle", "shape": "circle", "center_m": [0.0, 3.0],
+        # (north of every start: a rover starting inside an obstacle is refused)
+        "zones": [{"name": "rock", "kind": "obstacle", "shape": "circle", "center_m": [0.0, 4.0],
                    "radius_m": 1.0, "height_m": 0.6},
                   {"name": "wall", "kind": "obstacle", "shape": "polygon", "height_m": 0.6,
-                   "vertices_m": [[2.0, 3.0], [2.9, 3.0], [2.9, 4.0], [2.0, 4.0], [2.0, 3.0]]}]})
+                   "vertices_m": [[2.0, 4.0], [2.9, 4.0], [2.9, 5.0], [2.0, 5.0], [2.0, 4.0]]}]})
     paired = Simulation(sc, terrain=tm)
     m = paired.plant.model
     assert m.npair == 3 * 2 and not m.body_contype[1:].any()  # each hull with each obstacle
