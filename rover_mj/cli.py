@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import math
 import signal
 import sys
 import time
@@ -300,7 +301,7 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"run is the loop with the sinks writing beside it in their own thread, busy "
           f"{timed.wall_s:.1f} s)")
     err_max = summary["max_formation_error_outside_step_switches"]
-    headline = ("no formation error after the rendezvous (it never ended)" if err_max != err_max
+    headline = ("no formation error after the rendezvous (it never ended)" if math.isnan(err_max)
                 else f"largest formation error after the rendezvous {100 * err_max:.2f} % (Eq. "
                      "36; outside step switches of formation, where it restarts by design)")
     print(f"rover-mj: {sc.name}: {summary['duration_s']:.1f} s simulated in {wall:.1f} s; "

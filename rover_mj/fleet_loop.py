@@ -60,7 +60,7 @@ from .laws.planar import norm2
 from .mission import Mission
 from .plant_kernel import data_time, physics_step, warning_count
 from .record import AXIS, FIELD_NAMES, Event, LogLayout, Result, rover_event
-from .route import PIECE_COLS, expected_time_s, route_reference, run_length_key, run_time_s
+from .route import PIECE_COLS, route_reference, run_length_key, run_time_s, run_times_s
 from .scenario import Scenario, check_starts_clear, follower_links
 from .sensing import DRAWS, STATE_COLS, sense_kernel, sensing_params
 from .terrain import TerrainMap
@@ -1797,10 +1797,9 @@ class FleetLoop:
         check_run_size(self.scs, duration_s, log_every, bounded=window_rows is not None)
         expected = np.zeros(len(self.scs), dtype=np.int64)
         for k, sc in enumerate(self.scs):
-            total = run_time_s(sc) if duration_s is None else duration_s
+            likely, total = run_times_s(sc) if duration_s is None else (duration_s, duration_s)
             fl.until_end[k] = duration_s is None and sc.duration_s <= 0
             fl.steps[k] = int(round(total / self.dt))
-            likely = expected_time_s(sc) if duration_s is None else duration_s
             expected[k] = int(round(likely / self.dt))
         self.planned_rows = logged_rows(fl.steps, log_every)
         rows = int(self.planned_rows.max(initial=0))
@@ -1811,8 +1810,7 @@ class FleetLoop:
         # for ROUTE_TIME_MARGIN x their nominal time, the rest is mapped only if written
         likely_rows = int(logged_rows(expected, log_every).max(initial=0))
         self.__dict__.pop("_log", None)  # (a run before: its log goes before the next comes)
-        self._log = _Log(rows, self.plant.n, self.kk, len(self.fo.k),
-                         True if likely_rows >= rows else likely_rows)
+        self._log = _Log(rows, self.plant.n, self.kk, len(self.fo.k), likely_rows)
         fl.active[:] = fl.steps > 0
         self._rows_run = np.zeros(self.kk, dtype=np.int64)
         # the phase each fleet is in: a second run goes on with the first one's mission

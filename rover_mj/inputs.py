@@ -31,6 +31,12 @@ def _drop_none(value: Any) -> Any:
     return value
 
 
+def model_attachment(rover_name: str, file: str | Path) -> str:
+    """The name under which an external rover's model ``file`` travels with the run's
+    inputs (and is attached to its archive): ``rovers/<name><suffix>``."""
+    return f"rovers/{rover_name}{Path(file).suffix}"
+
+
 def resolved_inputs(sc: Scenario, terrain: TerrainMap) -> dict[str, bytes]:
     """{file name: bytes} of the run's inputs: ``scenario.toml`` (resolved), ``terrain.toml``
     (the terrain the run used, wherever it came from), each external rover's model file under ``rovers/``, and
@@ -46,7 +52,7 @@ def resolved_inputs(sc: Scenario, terrain: TerrainMap) -> dict[str, bytes]:
         if isinstance(ext, dict) and ext.get("file"):
             src = Path(ext["file"])
             src = src if src.is_absolute() else sc.base_dir / src
-            name = f"rovers/{rover.name}{src.suffix}"
+            name = model_attachment(rover.name, src)
             if src.is_file():
                 files[name] = src.read_bytes()
             ext["file"] = name

@@ -137,9 +137,10 @@ def zeros_populated(shape: tuple[int, int], dtype: type, populate: bool | int = 
     MAP_POPULATE, the same 57 MB take 19-23 ms in the kernel at allocation, against ~100 ms
     of faults in the loop (docs/mission-loop.md, "The log's memory").
 
-    ``populate``: True, every row's pages; an int n, only the first n rows' (a log sized
-    beyond the rows its run is expected to write: the rest are mapped as they are written,
-    and cost no memory if never written); False or 0, none. It is np.zeros without
+    ``populate``: True, every row's pages; an int n, only the first n rows' (all of them
+    if n >= the rows; a log sized beyond the rows its run is expected to write: the rest
+    are mapped as they are written, and cost no memory if never written); False or 0,
+    none. It is np.zeros without
     MAP_POPULATE (not Linux), when less than :data:`POPULATE_MIN_BYTES` would be mapped,
     above :data:`POPULATE_MAX_BYTES`, or if the mapping is refused.
     """
@@ -147,7 +148,7 @@ def zeros_populated(shape: tuple[int, int], dtype: type, populate: bool | int = 
     nbytes = int(np.prod(shape)) * dt.itemsize
     rows = int(shape[0])
     want = rows if populate is True else min(max(int(populate), 0), rows)
-    prefix = nbytes if want >= rows else (nbytes // rows) * want if rows else 0
+    prefix = (nbytes // rows) * want if rows else 0  # (all rows: nbytes)
     flag = getattr(mmap, "MAP_POPULATE", 0)
     if not (flag and prefix >= POPULATE_MIN_BYTES and nbytes <= POPULATE_MAX_BYTES):
         return np.zeros(shape, dt)

@@ -382,31 +382,33 @@ def plan_route(sc: Scenario) -> RoutePlan:
     return RoutePlan(pieces, labels, tuple(phase_s), tuple(end_s), tuple(goals), float(b.s))
 
 
-def run_time_s(sc: Scenario) -> float:
-    """Simulated time of a run of ``sc`` (s): ``duration_s`` if set; a route mission's run
-    lasts until its mission ends, at most ROUTE_TIME_MARGIN x its nominal time (the log is
-    allocated for that, but untouched rows cost no memory: the pages are never written); a
-    timed mission's, the sum of its phases, its turns that end only on a heading given
-    ROUTE_TIME_MARGIN x their bound (:func:`timed_phases_s`; the run ends with the
-    mission)."""
+def run_times_s(sc: Scenario) -> tuple[float, float]:
+    """(expected, bound) simulated time of a run of ``sc`` (s).
+
+    ``duration_s`` if set, for both. A route mission lasts until its mission ends:
+    expected, its nominal time; bound, ROUTE_TIME_MARGIN x that (the log is allocated for
+    the bound, but untouched rows cost no memory: the pages are never written). A timed
+    mission: the sum of its phases, its turns that end only on a heading at their nominal
+    time (expected) or ROUTE_TIME_MARGIN x their bound (:func:`timed_phases_s`; the run
+    ends with the mission). The expected time serves estimates: the archive's size, the
+    recording's rate, the log's pages mapped at once."""
     if sc.duration_s > 0:
-        return sc.duration_s
+        return sc.duration_s, sc.duration_s
     if not is_route(sc):
-        fixed, _, bound = timed_phases_s(sc)
-        return fixed + ROUTE_TIME_MARGIN * bound
-    return ROUTE_TIME_MARGIN * nominal_time_s(sc, plan_route(sc))
+        fixed, nominal, bound = timed_phases_s(sc)
+        return fixed + nominal, fixed + ROUTE_TIME_MARGIN * bound
+    nominal = nominal_time_s(sc, plan_route(sc))
+    return nominal, ROUTE_TIME_MARGIN * nominal
+
+
+def run_time_s(sc: Scenario) -> float:
+    """The longest a run of ``sc`` may last (s): :func:`run_times_s`' bound."""
+    return run_times_s(sc)[1]
 
 
 def expected_time_s(sc: Scenario) -> float:
-    """Simulated time a run of ``sc`` is expected to take (s): as :func:`run_time_s`, but a
-    mission's nominal time, not the bound its log is sized for (for estimates: the
-    archive's size, the recording's rate)."""
-    if sc.duration_s > 0:
-        return sc.duration_s
-    if not is_route(sc):
-        fixed, nominal, _ = timed_phases_s(sc)
-        return fixed + nominal
-    return nominal_time_s(sc, plan_route(sc))
+    """The time a run of ``sc`` is expected to take (s): :func:`run_times_s`' expected."""
+    return run_times_s(sc)[0]
 
 
 def timed_phases_s(sc: Scenario) -> tuple[float, float, float]:

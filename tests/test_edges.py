@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -45,12 +46,10 @@ def test_a_mujoco_warning_stops_the_run_with_an_error(tmp_path, capsys):
     the run went on from t = 0 each step and exited 0 after "0.001 s simulated". Now the
     step's warning stops every fleet with a mujoco_warning event naming the rover, the
     outputs up to there are written, and the CLI says so in one line, exit status 1."""
-    sc = tmp_path / "huge.toml"
-    sc.write_text('name = "huge"\n[[rovers]]\nname = "leader"\nf_max_n = 1e300\n'
-                  'k_p_s1 = 1e290\n[[phases]]\nkind = "straight"\nduration_s = 3.0\n'
-                  'speed_m_s = 0.5\n')
-    out = tmp_path / "out"
-    assert main(["run", str(sc), "--out", str(out), "--progress", "off", "--no-rrd"]) == 1
+    code, sc, out = _run(tmp_path, 'name = "huge"\n[[rovers]]\nname = "leader"\nf_max_n = '
+                         '1e300\nk_p_s1 = 1e290\n[[phases]]\nkind = "straight"\nduration_s = '
+                         '3.0\nspeed_m_s = 0.5\n')
+    assert code == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "MuJoCo warned" in err[0] and "at leader" in err[0]
     _, _, res = result_from_archive(out / "run.mcap")
@@ -76,6 +75,15 @@ def test_an_unstable_mission_does_not_stop_the_missions_sharing_its_world():
     assert not res_good.events_of("mujoco_warning") and not res_good.aborted
     assert res_good.t_s[-1] == pytest.approx(0.5, abs=0.02)
     assert res_bad.events_of("mujoco_warning") and res_bad.aborted
+
+
+def _run(tmp_path: Path, text: str) -> tuple[int, Path, Path]:
+    """rover-mj run of the scenario ``text`` (no recording, no progress): (exit status, the
+    scenario's path, the output folder)."""
+    sc = tmp_path / "scenario.toml"
+    sc.write_text(text)
+    out = tmp_path / "out"
+    return main(["run", str(sc), "--out", str(out), "--progress", "off", "--no-rrd"]), sc, out
 
 
 def _err(capsys) -> list[str]:
@@ -373,12 +381,11 @@ def test_an_aborted_mission_is_not_reported_as_a_success(tmp_path, capsys):
     line naming the file."""
     import math
 
-    sc = tmp_path / "rdv.toml"
-    sc.write_text('name = "rdv"\n[[rovers]]\nname = "leader"\n[[rovers]]\nname = "f1"\n'
-                  'start_xy_m = [200.0, 0.0]\n[[phases]]\nkind = "rendezvous"\ntimeout_s = 2.0\n'
-                  '[[phases]]\nkind = "straight"\nduration_s = 5.0\nspeed_m_s = 1.0\n')
-    out = tmp_path / "out"
-    assert main(["run", str(sc), "--out", str(out), "--progress", "off", "--no-rrd"]) == 1
+    code, sc, out = _run(tmp_path, 'name = "rdv"\n[[rovers]]\nname = "leader"\n[[rovers]]\n'
+                         'name = "f1"\nstart_xy_m = [200.0, 0.0]\n[[phases]]\nkind = '
+                         '"rendezvous"\ntimeout_s = 2.0\n[[phases]]\nkind = "straight"\n'
+                         'duration_s = 5.0\nspeed_m_s = 1.0\n')
+    assert code == 1
     err = _err(capsys)
     assert len(err) == 1 and str(sc) in err[0] and "rendezvous timed out" in err[0], err
     summary = json.loads((out / "results.json").read_text())

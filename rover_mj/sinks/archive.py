@@ -39,18 +39,18 @@ def result_from_archive(path: str | Path):
     arch = _readable(read_archive, path)
     scen = arch.scenario_dict()
     scen["terrain_map"] = ""  # the terrain comes from the archive itself
+    from ..inputs import model_attachment, write_inputs
+
     with tempfile.TemporaryDirectory() as tmp:
-        # an external rover's model comes from the archive too (rover_mj.inputs attaches it
-        # as rovers/<name><suffix>): the file it named may be relative, moved or gone
+        # an external rover's model comes from the archive too (attached as
+        # inputs.model_attachment names it): the file it named may be relative, moved or gone
         for r in scen.get("rovers", []):
             ext = r.get("external") if isinstance(r, dict) else None
             if isinstance(ext, dict) and ext.get("file"):
-                name = f"rovers/{r.get('name')}{Path(str(ext['file'])).suffix}"
+                name = model_attachment(str(r.get("name")), str(ext["file"]))
                 if name in arch.attachments:
-                    copy = Path(tmp) / name
-                    copy.parent.mkdir(parents=True, exist_ok=True)
-                    copy.write_bytes(arch.attachments[name])
-                    ext["file"] = str(copy)
+                    write_inputs({name: arch.attachments[name]}, Path(tmp))
+                    ext["file"] = str(Path(tmp) / name)
         # checked against the run it records: a --duration run's faults may lie beyond the
         # scenario's own length
         duration = arch.metadata.get("run_duration_s")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -89,11 +90,9 @@ def run_sweep(spec: SweepSpec, missions: Sequence[Mission], out_dir: str | Path,
     False. ``should_stop()`` ends it early (resumable: the same call again runs the rest).
     The folder is locked meanwhile (rover_mj.atomic.FolderLock: a second driver on it is
     refused in one line), unless ``lock`` is False (the caller holds the lock)."""
-    if not lock:
-        return _run_sweep(spec, missions, out_dir, engine, batch_size, progress, should_stop,
-                          batch_fn, summary)
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
-    with FolderLock(Path(out_dir)):
+    if lock:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+    with FolderLock(Path(out_dir)) if lock else contextlib.nullcontext():
         return _run_sweep(spec, missions, out_dir, engine, batch_size, progress, should_stop,
                           batch_fn, summary)
 
